@@ -1,0 +1,31 @@
+# ehcli: `make run` and `make test` set everything up on a fresh machine.
+PYTHON ?= python3
+VENV   := .venv
+BIN    := $(VENV)/bin
+STAMP  := $(VENV)/.installed
+
+.PHONY: run test bench lint setup clean
+
+setup: $(STAMP)
+
+# the venv, the project and its built-in plugins (a distribution of their own)
+$(STAMP): pyproject.toml plugins/ehcli-builtin/pyproject.toml
+	@test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
+	$(BIN)/python -m pip install --quiet --disable-pip-version-check \
+		-e '.[dev]' -e plugins/ehcli-builtin
+	@touch $(STAMP)
+
+run: $(STAMP)
+	$(BIN)/ehcli run experiments/paper/fig14-c2.toml
+
+test: $(STAMP)
+	$(BIN)/python -m pytest -q
+
+bench: $(STAMP)
+	$(BIN)/python bench/bench.py
+
+lint: $(STAMP)
+	$(BIN)/ruff check ehcli plugins tests bench
+
+clean:
+	rm -rf $(VENV) results .pytest_cache

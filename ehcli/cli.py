@@ -1,0 +1,110 @@
+"""The ``ehcli`` command line.
+
+Exit status: 0 when every case ran, 1 when a case failed, 2 on bad input
+(one line on stderr, no traceback, nothing written).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import sys
+from pathlib import Path
+
+import click
+
+from . import __version__
+from .errors import UserError
+
+__all__ = ["main"]
+
+
+class _Group(click.Group):
+    """Turns a UserError anywhere below into one line on stderr and exit 2."""
+
+    def invoke(self, ctx):
+        try:
+            return super().invoke(ctx)
+        except UserError as exc:
+            click.echo(f"error: {exc}", err=True)
+            ctx.exit(2)
+
+
+@click.group(cls=_Group)
+@click.version_option(__version__, prog_name="ehcli")
+def main():
+    """Force-control experiments on a simulated electro-hydraulic actuator.
+
+    Reproduces Alleyne & Liu (2000). Start with `ehcli run experiments/paper/fig14-c2.toml`.
+    """
+
+
+def _fmt(value: float, unit: str, digits: int = 4) -> str:
+    return "nan" if value is None or not math.isfinite(value) else f"{value:.{digits}g} {unit}"
+
+
+@main.command()
+@click.argument("file", type=click.Path(dir_okay=False, path_type=Path))
+@click.option("--out", "out", type=click.Path(file_okay=False, path_type=Path),
+              help="Run folder (default: results/<experiment name>).")
+@click.option("--set", "overrides", multiple=True, metavar="KEY=VALUE",
+              help="Override a key, e.g. --set plant.c_neg=6e9 (repeatable; TOML value, "
+                   "else string).")
+def run(file, out, overrides):
+    """Run the experiment FILE and store its results."""
+    from .config import load_experiment
+    from .runner import run_experiment
+
+    experiment = load_experiment(file, list(overrides))
+    run_dir = out or Path("results") / experiment.config.experiment.name
+    if run_dir.exists() and not run_dir.is_dir():
+        raise UserError(f"--out {run_dir}: exists and is not a folder")
+    total = len(experiment.cases)
+    click.echo(f"{experiment.config.experiment.name}: {total} case(s)")
+
+    def report(row):
+        varied = " ".join(f"{key}={row[key]}" for key in experiment.varied_keys)
+        line = (f"case {row['case']:>4} {row['status']:<8} rms_error={_fmt(row['rms_error'], 'N')}"
+                f"  phase_lag={_fmt(row['phase_lag_deg'], 'deg', 3)}")
+        if varied:
+            line += f"  {varied}"
+        if row["error"]:
+            line += f"  ({row['error']})"
+        click.echo(line)
+
+    summary = run_experiment(experiment, run_dir, report)
+    click.echo(f"results: {summary.run_dir}/  (cases.parquet, timeseries/, experiment.toml, "
+               "run.json)")
+    sys.exit(1 if summary.failed else 0)
+
+
+@main.command()
+@click.argument("file", type=click.Path(dir_okay=False, path_type=Path))
+@click.option("--set", "overrides", multiple=True, metavar="KEY=VALUE",
+              help="Override a key before validating.")
+def validate(file, overrides):
+    """Check the experiment FILE without running it."""
+    from .config import load_experiment
+
+    experiment = load_experiment(file, list(overrides))
+    click.echo(f"{file}: valid, {len(experiment.cases)} case(s)")
+
+
+@main.command()
+@click.option("--json", "as_json", is_flag=True, help="Print JSON instead of a table.")
+def plugins(as_json):
+    """List installed controllers and friction models, and broken plugins."""
+    from .plugins import discover
+
+    infos = discover()
+    if as_json:
+        click.echo(json.dumps([{"name": i.name, "kind": i.kind, "distribution": i.distribution,
+                                "version": i.version, "status": i.status, "error": i.error,
+                                "entry_point": i.target} for i in infos], indent=2))
+        return
+    header = ("name", "kind", "distribution", "version", "status")
+    rows = [(i.name, i.kind, i.distribution, i.version,
+             i.status if i.error is None else f"broken: {i.error}") for i in infos]
+    widths = [max(len(str(r[j])) for r in [header, *rows]) for j in range(4)]
+    for r in [header, *rows]:
+        click.echo("  ".join(str(r[j]).ljust(widths[j]) for j in range(4)) + "  " + r[4])

@@ -1,0 +1,194 @@
+"""The plugin contracts: controllers and friction models, on arrays of cases.
+
+A plugin is a class registered under an entry point, group
+``ehcli.controllers`` or ``ehcli.friction``; the entry point's name is the
+name used in experiment files. Every array a plugin sees or returns has shape
+``(n,)``, one element per case of the batch being run.
+
+Parameters come from the ``[controller]`` or ``[friction]`` table (less its
+``model`` key), validated by the plugin's ``Params`` (a pydantic model whose
+unknown keys are errors), then stacked over the batch by :func:`stack_params`:
+a float field becomes an array of shape ``(n,)``; any other field (int, str,
+bool) is the same for every case of a batch and stays a scalar.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from types import SimpleNamespace
+from typing import Any, ClassVar
+
+import numba as nb
+import numpy as np
+from numba import types
+from pydantic import BaseModel, ConfigDict
+
+from . import API_VERSION
+
+__all__ = [
+    "FRICTION_KERNEL_SIGNATURE",
+    "Controller",
+    "FrictionModel",
+    "Measurement",
+    "PluginParams",
+    "ReferenceSample",
+    "friction_kernel",
+    "stack_params",
+]
+
+#: Signature of a friction model's compiled force kernel:
+#: ``kernel(v, f_other, z, params, out)`` with ``v`` the velocity [m/s],
+#: ``f_other`` the sum of the other forces on the mass [N], ``z`` a pointer to
+#: the model's own states, ``params`` a pointer to its kernel parameters
+#: (one row of :meth:`FrictionModel.kernel_params`), and ``out`` a pointer
+#: that receives ``out[0]`` the friction force [N] (opposing motion, so the
+#: mass feels ``f_other - out[0]``), ``out[1]`` 1.0 in a stick mode (velocity
+#: held at zero) else 0.0, and ``out[2 + j]`` the derivative of ``z[j]``.
+FRICTION_KERNEL_SIGNATURE = types.void(
+    types.float64,
+    types.float64,
+    types.CPointer(types.float64),
+    types.CPointer(types.float64),
+    types.CPointer(types.float64),
+)
+
+
+def friction_kernel(function):
+    """Compile ``function`` as a friction kernel (a numba cfunc, cached).
+
+    Use as a decorator on a module-level function of signature
+    :data:`FRICTION_KERNEL_SIGNATURE`. The plant's RK4 loop calls it through
+    a function pointer, so it is compiled once whatever the model.
+    """
+    return nb.cfunc(FRICTION_KERNEL_SIGNATURE, cache=True)(function)
+
+
+class PluginParams(BaseModel):
+    """Base for plugin ``Params``: unknown keys are errors, values are checked."""
+
+    model_config = ConfigDict(extra="forbid", validate_assignment=True)
+
+
+def stack_params(cases: list[BaseModel]) -> SimpleNamespace:
+    """Stack one validated ``Params`` per case into a batch.
+
+    Float fields become arrays of shape ``(n,)``; other fields must be equal
+    across the batch (the runner groups cases so) and are kept as scalars.
+    """
+    first = cases[0]
+    stacked: dict[str, Any] = {}
+    for name in type(first).model_fields:
+        values = [getattr(case, name) for case in cases]
+        if isinstance(values[0], float):
+            stacked[name] = np.array(values, dtype=np.float64)
+        else:
+            if any(value != values[0] for value in values[1:]):
+                raise ValueError(f"parameter {name!r} differs within a batch")
+            stacked[name] = values[0]
+    return SimpleNamespace(**stacked)
+
+
+@dataclass
+class Measurement:
+    """What the rig's sensors give at one sample, for a batch of cases.
+
+    All arrays have shape ``(n,)``, SI units. A simulation and a replay fill
+    the same fields, so a controller cannot tell them apart; ``v_true`` is
+    the simulated true velocity (None in a replay), for analysis only.
+    """
+
+    t: float                       #: time [s]
+    x: np.ndarray                  #: piston position [m]
+    p_load: np.ndarray             #: load pressure P1 - P2 [Pa]
+    x_spool: np.ndarray            #: spool position [m]
+    v_true: np.ndarray | None = None  #: true velocity [m/s], simulation only
+
+
+@dataclass
+class ReferenceSample:
+    """Desired force at one sample: ``F_d`` [N] and its time derivative [N/s]."""
+
+    F_d: np.ndarray
+    dF_d: np.ndarray
+
+
+class Controller:
+    """Base of a controller plugin (entry-point group ``ehcli.controllers``).
+
+    Lifecycle: constructed once per batch, before the first sample; then
+    :meth:`step` once per sample, followed by :meth:`signals`; nothing is
+    called at the end of a run.
+
+    Parameters
+    ----------
+    params : SimpleNamespace
+        The ``[controller]`` table stacked over the batch (:func:`stack_params`).
+    plant : ehcli.plant.PlantParams
+        The plant model the controller may use (the true one in simulation).
+    friction : FrictionModel
+        The friction model of the experiment, for feedforward (eq. 23).
+    n : int
+        Number of cases.
+    dt : float
+        Controller period [s].
+    """
+
+    #: pydantic model of the ``[controller]`` table, less ``model``.
+    Params: ClassVar[type[BaseModel]] = PluginParams
+    #: Plugin contract version this plugin is written against.
+    api_version: ClassVar[str] = API_VERSION
+
+    def __init__(self, params, plant, friction, n: int, dt: float):
+        self.params = params
+        self.plant = plant
+        self.friction = friction
+        self.n = n
+        self.dt = dt
+
+    def step(self, t: float, meas: Measurement, ref: ReferenceSample) -> np.ndarray:
+        """Return the valve command u [V], shape ``(n,)``, for this sample."""
+        raise NotImplementedError
+
+    def signals(self) -> dict[str, np.ndarray]:
+        """Internal signals to record as ``ctrl.<name>``, each shape ``(n,)``."""
+        return {}
+
+
+class FrictionModel:
+    """Base of a friction model plugin (entry-point group ``ehcli.friction``).
+
+    The plant integrates the model through its compiled :attr:`kernel`;
+    controllers use :meth:`estimate` for feedforward.
+
+    Parameters
+    ----------
+    params : SimpleNamespace
+        The ``[friction]`` table stacked over the batch (:func:`stack_params`).
+    n : int
+        Number of cases.
+    """
+
+    Params: ClassVar[type[BaseModel]] = PluginParams
+    api_version: ClassVar[str] = API_VERSION
+    #: Compiled force kernel (see :func:`friction_kernel`).
+    kernel: ClassVar[Any] = None
+    #: Number of internal states the plant integrates with its own (LuGre's z).
+    n_states: ClassVar[int] = 0
+    #: The kernel may report a stick mode, in which the velocity is held at zero.
+    stick_mode: ClassVar[bool] = False
+
+    def __init__(self, params, n: int):
+        self.params = params
+        self.n = n
+
+    def kernel_params(self) -> np.ndarray:
+        """Kernel parameters, shape ``(n, q)``, one row per case."""
+        return np.zeros((self.n, 1))
+
+    def initial_states(self) -> np.ndarray:
+        """Initial internal states, shape ``(n, n_states)``."""
+        return np.zeros((self.n, self.n_states))
+
+    def estimate(self, v: np.ndarray) -> np.ndarray:
+        """Friction force [N] expected at velocity ``v`` [m/s], for feedforward."""
+        return np.zeros(np.shape(v))

@@ -1,0 +1,140 @@
+"""Building blocks that controller plugins share, on arrays of cases.
+
+- :class:`VelocitySource`: the velocity a controller feeds back, by the
+  paper's filtered numerical differentiation or the true (simulated) state.
+- :class:`SwitchedEstimate`: the variable-structure adaptation of eq. 24,
+  one estimate per sign of the spool position.
+- :class:`DesiredMotion`: the environment's motion under the desired force,
+  ``m x_d'' + b x_d' + k x_d = F_d``, computed from the reference alone.
+"""
+
+from __future__ import annotations
+
+from typing import Literal
+
+import numpy as np
+
+from .contracts import Measurement
+from .filters import Differentiator
+
+__all__ = ["VELOCITY_SOURCES", "DesiredMotion", "SwitchedEstimate", "VelocitySource",
+           "check_velocity_source"]
+
+VelocityName = Literal["butterworth", "kalman", "true"]
+VELOCITY_SOURCES = ("butterworth", "kalman", "true")
+
+
+def check_velocity_source(name: str) -> str:
+    """Validator for a ``velocity`` parameter: refuse sources not available yet."""
+    if name == "kalman":
+        raise ValueError("'kalman' needs the Kalman estimator, which this ehcli does not have "
+                         "yet; use 'butterworth' or 'true'")
+    return name
+
+
+class VelocitySource:
+    """The velocity [m/s] fed back by a controller, shape ``(n,)`` per sample.
+
+    Parameters
+    ----------
+    source : {"butterworth", "true"}
+        ``butterworth``: numerical differentiation of the measured position
+        through a 2nd-order Butterworth low-pass (paper section 4);
+        ``true``: the simulated true velocity, for analysis only.
+    cutoff : float or ndarray
+        Low-pass cut-off [Hz] for ``butterworth``.
+    sample_rate : float
+        [Hz]
+    n : int
+        Number of cases.
+    """
+
+    def __init__(self, source: str, cutoff, sample_rate: float, n: int):
+        check_velocity_source(source)
+        self.source = source
+        self.differentiator = Differentiator(cutoff, sample_rate, n)
+
+    def __call__(self, meas: Measurement) -> np.ndarray:
+        """Velocity at this sample."""
+        if self.source == "true":
+            if meas.v_true is None:
+                raise ValueError("velocity = 'true' needs a simulated plant (no true state here)")
+            return meas.v_true
+        return self.differentiator(meas.x)
+
+
+class SwitchedEstimate:
+    """Two estimates of one parameter, switched on the sign of the spool (eq. 24).
+
+    ``positive`` is updated while x4 >= 0 and frozen otherwise; ``negative``
+    while x4 < 0. The controller uses the one of the current branch.
+
+    Parameters
+    ----------
+    positive, negative : float or ndarray, shape (n,)
+        Initial estimates.
+    n : int
+        Number of cases.
+    """
+
+    def __init__(self, positive, negative, n: int):
+        self.positive = np.array(np.broadcast_to(positive, (n,)), dtype=float)
+        self.negative = np.array(np.broadcast_to(negative, (n,)), dtype=float)
+
+    def current(self, x_spool: np.ndarray) -> np.ndarray:
+        """The estimate of the branch ``x_spool`` is on."""
+        return np.where(x_spool >= 0.0, self.positive, self.negative)
+
+    def update(self, x_spool: np.ndarray, increment: np.ndarray, lower=-np.inf,
+               upper=np.inf) -> None:
+        """Add ``increment`` to the estimate of the active branch only.
+
+        The result is projected onto ``[lower, upper]`` (parameter projection).
+        """
+        on_positive = x_spool >= 0.0
+        self.positive = np.clip(self.positive + np.where(on_positive, increment, 0.0),
+                                lower, upper)
+        self.negative = np.clip(self.negative + np.where(on_positive, 0.0, increment),
+                                lower, upper)
+
+
+class DesiredMotion:
+    """Motion of the known environment under the desired force.
+
+    Integrates ``m x_d'' + b x_d' + k x_d = F_d`` by RK4 at the controller
+    rate, with F_d interpolated linearly over the period from its value and
+    derivative, starting at rest in equilibrium with the first F_d. Depends
+    on the reference only, so it can be computed a priori (paper eq. 27).
+
+    Parameters
+    ----------
+    m, k, b : ndarray, shape (n,)
+        Environment mass [kg], stiffness [N/m], damping [N s/m].
+    dt : float
+        Controller period [s].
+    """
+
+    def __init__(self, m, k, b, dt: float):
+        self.m, self.k, self.b, self.dt = m, k, b, dt
+        self.position = None
+        self.velocity = None
+
+    def _accel(self, x, v, force):
+        return (force - self.k * x - self.b * v) / self.m
+
+    def step(self, F_d: np.ndarray, dF_d: np.ndarray) -> np.ndarray:
+        """Desired velocity [m/s] at this sample; then advance one period."""
+        if self.position is None:
+            safe_k = np.where(self.k > 0.0, self.k, 1.0)
+            self.position = np.where(self.k > 0.0, F_d / safe_k, 0.0)
+            self.velocity = np.zeros_like(self.position)
+        x, v, h = self.position, self.velocity, self.dt
+        velocity_now = v
+        f_mid, f_end = F_d + 0.5 * h * dF_d, F_d + h * dF_d
+        a1 = self._accel(x, v, F_d)
+        a2 = self._accel(x + 0.5 * h * v, v + 0.5 * h * a1, f_mid)
+        a3 = self._accel(x + 0.5 * h * (v + 0.5 * h * a1), v + 0.5 * h * a2, f_mid)
+        a4 = self._accel(x + h * (v + 0.5 * h * a2), v + h * a3, f_end)
+        self.position = x + h * v + h * h / 6.0 * (a1 + a2 + a3)
+        self.velocity = v + h / 6.0 * (a1 + 2.0 * a2 + 2.0 * a3 + a4)
+        return velocity_now

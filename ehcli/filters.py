@@ -1,0 +1,84 @@
+"""Causal filters run sample by sample over arrays of cases.
+
+The paper's rig (section 4) passes the pressure measurement through a
+second-order 70 Hz Butterworth low-pass and differentiates numerically
+through the same filter. These classes do that for a batch of cases, one
+call per sample; the coefficients come from :func:`scipy.signal.butter`.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy import signal
+
+__all__ = ["Differentiator", "LowPass"]
+
+
+class LowPass:
+    """Second-order Butterworth low-pass, one sample per call.
+
+    Direct form II transposed, with the state started at the steady state of
+    the first input so that a constant signal passes without a transient::
+
+        y  = b0 x + s1
+        s1 = b1 x - a1 y + s2
+        s2 = b2 x - a2 y
+
+    Parameters
+    ----------
+    cutoff : float or ndarray, shape (n,)
+        Cut-off frequency [Hz]; 0 means no filtering. Below ``sample_rate / 2``.
+    sample_rate : float
+        [Hz]
+    n : int
+        Number of cases.
+    """
+
+    def __init__(self, cutoff, sample_rate: float, n: int):
+        cutoff = np.broadcast_to(np.asarray(cutoff, dtype=float), (n,))
+        if np.any(cutoff >= sample_rate / 2.0):
+            raise ValueError(f"cut-off must be below the Nyquist frequency {sample_rate / 2} Hz")
+        coefficients = np.empty((n, 5))
+        for value in np.unique(cutoff):
+            if value > 0.0:
+                b, a = signal.butter(2, value, fs=sample_rate)
+            else:
+                b, a = np.array([1.0, 0.0, 0.0]), np.array([1.0, 0.0, 0.0])
+            coefficients[cutoff == value] = [b[0], b[1], b[2], a[1], a[2]]
+        self.b0, self.b1, self.b2, self.a1, self.a2 = coefficients.T.copy()
+        # steady-state state per unit input (scipy.signal.lfilter_zi, in closed form)
+        self._zi1 = self.b1 + self.b2 - (self.a1 + self.a2) * (self.b0 + self.b1 + self.b2) / (
+            1.0 + self.a1 + self.a2)
+        self._zi2 = self.b2 - self.a2 * (self.b0 + self.b1 + self.b2) / (1.0 + self.a1 + self.a2)
+        self.s1 = None
+        self.s2 = None
+
+    def __call__(self, x: np.ndarray) -> np.ndarray:
+        """Filter one sample ``x`` (shape (n,)) and return the output."""
+        if self.s1 is None:
+            self.s1 = self._zi1 * x
+            self.s2 = self._zi2 * x
+        y = self.b0 * x + self.s1
+        self.s1 = self.b1 * x - self.a1 * y + self.s2
+        self.s2 = self.b2 * x - self.a2 * y
+        return y
+
+
+class Differentiator:
+    """Numerical derivative through a :class:`LowPass`: ``LPF((x_k - x_{k-1}) / dt)``.
+
+    The first sample gives a zero derivative.
+    """
+
+    def __init__(self, cutoff, sample_rate: float, n: int):
+        self.lowpass = LowPass(cutoff, sample_rate, n)
+        self.rate = sample_rate
+        self.previous = None
+
+    def __call__(self, x: np.ndarray) -> np.ndarray:
+        """Derivative estimate [unit of x per second] at this sample."""
+        if self.previous is None:
+            self.previous = x
+        difference = (x - self.previous) * self.rate
+        self.previous = x
+        return self.lowpass(difference)

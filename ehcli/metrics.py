@@ -1,0 +1,75 @@
+"""Tracking metrics of a run, over the window ``[metrics] start`` to the end.
+
+- ``rms_error``, ``max_error`` [N]: of ``force_ref - force``.
+- ``phase_lag_deg`` [deg], ``gain_ratio`` [-]: from least-squares fits of
+  ``c0 + c1 sin(w t) + c2 cos(w t)`` to the reference and to the force at the
+  reference frequency; lag = phase(reference) - phase(force), wrapped to
+  (-180, 180]; gain = amplitude(force) / amplitude(reference). NaN unless the
+  reference is a sine with a nonzero amplitude and frequency.
+- ``u_rms`` [V]: of the command; ``saturation_fraction`` [-]: share of
+  samples with ``|u| >= u_max``.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+__all__ = ["METRIC_UNITS", "tracking_metrics"]
+
+METRIC_UNITS: dict[str, str] = {
+    "rms_error": "N", "max_error": "N", "phase_lag_deg": "deg", "gain_ratio": "",
+    "u_rms": "V", "saturation_fraction": "",
+}
+
+
+def _sine_fit(t: np.ndarray, y: np.ndarray, omega: float) -> tuple[float, float]:
+    """Amplitude and phase [rad] of the component of ``y`` at ``omega`` [rad/s]."""
+    basis = np.column_stack([np.ones_like(t), np.sin(omega * t), np.cos(omega * t)])
+    (_, s, c), *_ = np.linalg.lstsq(basis, y, rcond=None)
+    # s sin + c cos = R sin(w t + phi)
+    return float(np.hypot(s, c)), float(np.arctan2(c, s))
+
+
+def tracking_metrics(t, force, force_ref, u, u_max, start, reference) -> dict[str, float]:
+    """Metrics of one case.
+
+    Parameters
+    ----------
+    t : ndarray, shape (samples,)
+        Time [s].
+    force, force_ref, u : ndarray, shape (samples,)
+        Force and desired force [N], command [V].
+    u_max : float
+        Command limit [V].
+    start : float
+        Start of the metrics window [s].
+    reference : ehcli.signals.SignalParams
+        The reference, for the frequency of the sine fit.
+
+    Returns
+    -------
+    dict
+        Keys of :data:`METRIC_UNITS`.
+    """
+    window = t >= start
+    tw, fw, rw, uw = t[window], force[window], force_ref[window], u[window]
+    error = rw - fw
+    finite = bool(np.all(np.isfinite(error)))
+    result = {
+        "rms_error": float(np.sqrt(np.mean(error**2))) if finite else np.nan,
+        "max_error": float(np.max(np.abs(error))) if finite else np.nan,
+        "phase_lag_deg": np.nan,
+        "gain_ratio": np.nan,
+        "u_rms": float(np.sqrt(np.mean(uw**2))),
+        "saturation_fraction": float(np.mean(np.abs(uw) >= u_max)),
+    }
+    is_sine = (reference.kind == "sine" and reference.amplitude != 0.0
+               and reference.frequency > 0.0)
+    if finite and is_sine and tw.size >= 3:
+        omega = 2.0 * np.pi * reference.frequency
+        ref_amplitude, ref_phase = _sine_fit(tw, rw, omega)
+        amplitude, phase = _sine_fit(tw, fw, omega)
+        lag = np.degrees(ref_phase - phase)
+        result["phase_lag_deg"] = float(-((-lag + 180.0) % 360.0 - 180.0))
+        result["gain_ratio"] = amplitude / ref_amplitude
+    return result

@@ -1,0 +1,67 @@
+"""``karnopp-stribeck``: Karnopp stick-slip with a linear Stribeck drop (MODEL.md section 2)."""
+
+import numpy as np
+from pydantic import Field, model_validator
+
+from ehcli.contracts import FrictionModel, PluginParams, friction_kernel
+
+__all__ = ["KarnoppStribeck"]
+
+
+@friction_kernel
+def _karnopp(v, f_other, z, params, out):
+    Fs, Fc, sigma_s, v_s, v_stick, viscous = (params[0], params[1], params[2], params[3],
+                                              params[4], params[5])
+    if abs(v) < v_stick:
+        if abs(f_other) <= Fs:
+            # stick: friction balances the other forces, up to the breakaway force
+            out[0] = f_other
+            out[1] = 1.0
+            return
+        # breakaway: motion starts in the direction of the applied force
+        out[0] = Fs if f_other > 0.0 else -Fs
+        out[1] = 0.0
+        return
+    speed = abs(v)
+    # slip: F = sgn(v) max(Fc, Fs - sigma_s |v|) inside the Stribeck range, sgn(v) Fc beyond
+    magnitude = max(Fc, Fs - sigma_s * speed) if speed <= v_s else Fc
+    out[0] = (magnitude if v > 0.0 else -magnitude) + viscous * v
+    out[1] = 0.0
+
+
+class KarnoppStribeck(FrictionModel):
+    """Karnopp (1985) stick-slip friction with a linear Stribeck effect.
+
+    Stick while ``|v| < v_stick`` and the other forces stay within ``Fs``
+    (velocity held at zero); slip with ``sgn(v) max(Fc, Fs - sigma_s |v|)``
+    for ``|v| <= v_s`` and ``sgn(v) Fc`` beyond, plus ``viscous v``.
+    Defaults: the paper's Table 1 III.
+    """
+
+    class Params(PluginParams):
+        Fs: float = Field(200.0, ge=0.0, description="breakaway force, N")
+        Fc: float = Field(131.0, ge=0.0, description="Coulomb force, N")
+        sigma_s: float = Field(1144.0, ge=0.0, description="Stribeck slope, N s/m")
+        v_s: float = Field(0.1, gt=0.0, description="Stribeck velocity range, m/s")
+        v_stick: float = Field(1.0e-3, gt=0.0, description="stick band, m/s")
+        viscous: float = Field(0.0, ge=0.0, description="viscous coefficient, N s/m")
+
+        @model_validator(mode="after")
+        def _check(self):
+            if self.Fc > self.Fs:
+                raise ValueError(f"Fc ({self.Fc}) must not exceed Fs ({self.Fs})")
+            return self
+
+    kernel = _karnopp
+    stick_mode = True
+
+    def kernel_params(self):
+        p = self.params
+        return np.column_stack([p.Fs, p.Fc, p.sigma_s, p.v_s, p.v_stick, p.viscous])
+
+    def estimate(self, v):
+        """Slip friction at ``v`` [m/s], no stick band: ``sgn(v) max(Fc, Fs - sigma_s |v|)``."""
+        p = self.params
+        speed = np.abs(v)
+        magnitude = np.where(speed <= p.v_s, np.maximum(p.Fc, p.Fs - p.sigma_s * speed), p.Fc)
+        return np.sign(v) * magnitude + p.viscous * v

@@ -1,0 +1,43 @@
+"""``pi``: linear PI on the force error, force measured as A p_load (the baseline).
+
+    e = F_d - A p_load,     u = Kp e + Ki ∫ e dt
+
+The integral is frozen while the command is saturated in the direction
+that would wind it up further (conditional integration).
+"""
+
+import numpy as np
+from pydantic import Field
+
+from ehcli.contracts import Controller, PluginParams
+from ehcli.filters import LowPass
+
+__all__ = ["PIForce"]
+
+
+class PIForce(Controller):
+    """Linear PI force controller on the pressure-derived force."""
+
+    class Params(PluginParams):
+        Kp: float = Field(2.0e-3, ge=0.0, description="proportional gain, V/N")
+        Ki: float = Field(0.5, ge=0.0, description="integral gain, V/(N s)")
+        pressure_cutoff: float = Field(0.0, ge=0.0, description="Hz, 0 = unfiltered")
+
+    def __init__(self, params, plant, friction, n, dt):
+        super().__init__(params, plant, friction, n, dt)
+        self.pressure_filter = LowPass(params.pressure_cutoff, 1.0 / dt, n)
+        self.integral = np.zeros(n)
+        self._error = np.zeros(n)
+
+    def step(self, t, meas, ref):
+        p = self.params
+        error = ref.F_d - self.plant.A * self.pressure_filter(meas.p_load)
+        u = p.Kp * error + p.Ki * self.integral
+        u_max = self.plant.u_max
+        winding_up = ((u >= u_max) & (error > 0.0)) | ((u <= -u_max) & (error < 0.0))
+        self.integral = self.integral + np.where(winding_up, 0.0, error * self.dt)
+        self._error = error
+        return u
+
+    def signals(self):
+        return {"error": self._error, "integral": self.integral}
