@@ -50,7 +50,9 @@ def _fmt(value: float, unit: str, digits: int = 4) -> str:
 @click.option("--set", "overrides", multiple=True, metavar="KEY=VALUE",
               help="Override a key, e.g. --set plant.c_neg=6e9 (repeatable; TOML value, "
                    "else string).")
-def run(file, out, overrides):
+@click.option("--batch-size", type=click.IntRange(min=1), default=None,
+              help="At most this many cases per batch (default: as many as share plugins).")
+def run(file, out, overrides, batch_size):
     """Run the experiment FILE and store its results."""
     from .config import load_experiment
     from .runner import run_experiment
@@ -72,7 +74,7 @@ def run(file, out, overrides):
             line += f"  ({row['error']})"
         click.echo(line)
 
-    summary = run_experiment(experiment, run_dir, report)
+    summary = run_experiment(experiment, run_dir, report, batch_size)
     click.echo(f"results: {summary.run_dir}/  (cases.parquet, timeseries/, experiment.toml, "
                "run.json)")
     sys.exit(1 if summary.failed else 0)

@@ -9,7 +9,7 @@ hold) while the compiled plant integrates one period::
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -42,7 +42,6 @@ class BatchResult:
     t: np.ndarray
     columns: dict[str, np.ndarray]
     diverged_at: np.ndarray               # (n,), time [s] or NaN
-    truth_columns: tuple[str, ...] = field(default=())
 
 
 def _initial_state(cases: list[Case], plant: PlantParams, force0: np.ndarray) -> np.ndarray:

@@ -28,14 +28,7 @@ from .metrics import METRIC_UNITS, tracking_metrics
 from .plugins import discover
 from .store import RunWriter
 
-__all__ = ["CaseOutcome", "RunSummary", "batch_key", "plan_batches", "run_experiment"]
-
-
-@dataclass
-class CaseOutcome:
-    """One case's row of ``cases.parquet``."""
-
-    row: dict
+__all__ = ["RunSummary", "batch_key", "plan_batches", "run_experiment"]
 
 
 @dataclass
@@ -141,7 +134,8 @@ def _plugin_versions(experiment: Experiment) -> dict[str, dict]:
 
 
 def run_experiment(experiment: Experiment, run_dir: Path,
-                   report: Callable[[dict], None] = lambda row: None) -> RunSummary:
+                   report: Callable[[dict], None] = lambda row: None,
+                   batch_size: int | None = None) -> RunSummary:
     """Run every case of ``experiment`` and store the run in ``run_dir``.
 
     Parameters
@@ -152,13 +146,15 @@ def run_experiment(experiment: Experiment, run_dir: Path,
         Destination folder; replaced only once the new run is complete.
     report : callable
         Called with each case's row as soon as its batch is done.
+    batch_size : int, optional
+        At most this many cases a batch (default: all that can batch together).
     """
     started = time.time()
     writer = RunWriter(run_dir)
     rows: list[dict] = []
     timings = []
     try:
-        for batch in plan_batches(experiment.cases):
+        for batch in plan_batches(experiment.cases, batch_size):
             t0 = time.perf_counter()
             try:
                 result, error = simulate_batch(batch), None

@@ -1,0 +1,52 @@
+"""Arrays of cases: a batch gives, case by case, exactly what separate runs give."""
+
+import numpy as np
+import pandas as pd
+
+from ehcli.config import load_experiment
+from ehcli.runner import plan_batches
+from ehcli.store import read_timeseries
+from tests.conftest import base_experiment
+
+K3_VALUES = [1.0e-11, 1.5e-11, 2.0e-11]
+
+
+def test_grid_batch_equals_single_runs(write_experiment, cli, tmp_path):
+    # no sensor noise: the single runs are case 0 of their own sweep, and must
+    # still equal cases 0, 1, 2 of the batch
+    grid = base_experiment(sweep={"grid": {"controller.K3": K3_VALUES}})
+    path = write_experiment(grid)
+    assert len(plan_batches(load_experiment(path).cases)) == 1, "the grid must be one batch"
+    assert cli("run", path, "--out", tmp_path / "batch").exit_code == 0
+    single = write_experiment(base_experiment(), "single.toml")
+    for case, k3 in enumerate(K3_VALUES):
+        out = tmp_path / f"single{case}"
+        assert cli("run", single, "--out", out, "--set", f"controller.K3={k3}").exit_code == 0
+        alone = read_timeseries(out, 0).drop(columns="case")
+        batched = read_timeseries(tmp_path / "batch", case).drop(columns="case")
+        pd.testing.assert_frame_equal(alone, batched, check_exact=True)
+
+
+def test_noisy_case_is_the_same_in_any_batch(write_experiment, cli, tmp_path):
+    noisy = base_experiment(sensors={"position_noise": 1e-6, "pressure_noise": 2e4},
+                            sweep={"grid": {"controller.K3": K3_VALUES}})
+    path = write_experiment(noisy)
+    assert cli("run", path, "--out", tmp_path / "one-batch").exit_code == 0
+    assert cli("run", path, "--out", tmp_path / "singles", "--batch-size", 1).exit_code == 0
+    for case in range(3):
+        a = read_timeseries(tmp_path / "one-batch", case)
+        b = read_timeseries(tmp_path / "singles", case)
+        pd.testing.assert_frame_equal(a, b, check_exact=True)
+    # and the cases did get different noise
+    first, second = (read_timeseries(tmp_path / "singles", c)["meas.p_load"] for c in (0, 1))
+    assert not np.array_equal(first - read_timeseries(tmp_path / "singles", 0)["p_load"],
+                              second - read_timeseries(tmp_path / "singles", 1)["p_load"])
+
+
+def test_cases_with_different_plugins_go_to_different_batches(write_experiment):
+    doc = base_experiment(sweep={"grid": {"friction.model": ["none", "karnopp-stribeck"],
+                                          "controller.K3": K3_VALUES}})
+    batches = plan_batches(load_experiment(write_experiment(doc)).cases)
+    assert sorted(len(b) for b in batches) == [3, 3]
+    for batch in batches:
+        assert len({case.config.friction.model for case in batch}) == 1
