@@ -28,6 +28,10 @@ class _Group(click.Group):
         except UserError as exc:
             click.echo(f"error: {exc}", err=True)
             ctx.exit(2)
+        except KeyboardInterrupt:
+            click.echo("interrupted: nothing of this run was stored; earlier results are "
+                       "untouched", err=True)
+            ctx.exit(130)
 
 
 @click.group(cls=_Group)

@@ -69,9 +69,20 @@ class PlantTable(_Table):
     u_max: Positive | None = None
     x4_max: Positive | None = None
     eps: Positive | None = None
-    x0: Literal["equilibrium", "zero"] | Annotated[list[float], Field(min_length=4,
-                                                                      max_length=4)] = (
-        "equilibrium")
+    x0: str | list[float] = Field("equilibrium", description=(
+        "initial state: 'equilibrium' (at rest with the reference at t = 0), 'zero', "
+        "or [x, v, p_load, x_spool] in m, m/s, Pa, m"))
+
+    @field_validator("x0", mode="before")
+    @classmethod
+    def _check_x0(cls, value):
+        if value in ("equilibrium", "zero"):
+            return value
+        if (isinstance(value, list) and len(value) == 4
+                and all(isinstance(v, int | float) and not isinstance(v, bool) for v in value)):
+            return [float(v) for v in value]
+        raise ValueError("must be 'equilibrium', 'zero' or a list of 4 numbers "
+                         "[x, v, p_load, x_spool]")
 
 
 class PluginTable(BaseModel):
@@ -213,7 +224,9 @@ def _allowed_keys(model: type[BaseModel], loc: tuple) -> list[str]:
 
 def _describe(error: ValidationError, model: type[BaseModel], prefix: tuple = ()) -> str:
     """One line for the first error: ``[table] key: what is wrong``."""
-    first = error.errors()[0]
+    # an unknown or missing key says more than a bad value: report it first
+    errors = sorted(error.errors(), key=lambda e: e["type"] not in ("extra_forbidden", "missing"))
+    first = errors[0]
     # union members add tags such as "list[float]" to the location: drop them
     loc = prefix + tuple(p for p in first["loc"] if not (isinstance(p, str) and "[" in p))
     kind = first["type"]

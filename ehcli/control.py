@@ -92,10 +92,10 @@ class SwitchedEstimate:
         The result is projected onto ``[lower, upper]`` (parameter projection).
         """
         on_positive = x_spool >= 0.0
-        self.positive = np.clip(self.positive + np.where(on_positive, increment, 0.0),
-                                lower, upper)
-        self.negative = np.clip(self.negative + np.where(on_positive, 0.0, increment),
-                                lower, upper)
+        self.positive = np.minimum(np.maximum(
+            self.positive + np.where(on_positive, increment, 0.0), lower), upper)
+        self.negative = np.minimum(np.maximum(
+            self.negative + np.where(on_positive, 0.0, increment), lower), upper)
 
 
 class DesiredMotion:

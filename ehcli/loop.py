@@ -15,7 +15,14 @@ import numpy as np
 
 from .config import Case, resolved_plant
 from .contracts import ReferenceSample, stack_params
-from .plant import PlantParams, advance, equilibrium_state
+from .plant import (
+    PARALLEL_MIN_CASES,
+    PlantParams,
+    advance,
+    advance_parallel,
+    bound_entry_point,
+    equilibrium_state,
+)
 from .sensors import Sensors
 from .signals import evaluate
 
@@ -42,6 +49,26 @@ class BatchResult:
     t: np.ndarray
     columns: dict[str, np.ndarray]
     diverged_at: np.ndarray               # (n,), time [s] or NaN
+
+
+class ReferenceBlocks:
+    """The reference evaluated for blocks of samples at once (one numpy call per block)."""
+
+    BLOCK = 1024
+
+    def __init__(self, ref_args, t_axis):
+        self.kind, *self.keys = ref_args
+        self.t_axis = t_axis
+        self.start = -1
+        self.values = self.derivatives = None
+
+    def at(self, k: int):
+        """F_d and dF_d at sample ``k``, each shape (n,)."""
+        if self.values is None or not self.start <= k < self.start + self.BLOCK:
+            self.start = k
+            t = self.t_axis[k:k + self.BLOCK, None]
+            self.values, self.derivatives = evaluate(self.kind, *self.keys, t)
+        return self.values[k - self.start], self.derivatives[k - self.start]
 
 
 def _initial_state(cases: list[Case], plant: PlantParams, force0: np.ndarray) -> np.ndarray:
@@ -102,21 +129,25 @@ def simulate_batch(cases: list[Case]) -> BatchResult:
                         f"{type(exc).__name__}: {exc}") from exc
 
     t_axis = np.arange(samples) * dt
-    columns = {name: np.empty((samples, n)) for name in (
-        *_STATE_COLUMNS, "u", "force", "force_ref", "friction",
-        "meas.x", "meas.p_load", "meas.x_spool")}
+    # recorded per sample, split into named columns at the end
+    states = np.empty((samples, n, 4))
+    readings = np.empty((samples, 3, n))
+    columns = {name: np.empty((samples, n)) for name in ("u", "force_ref", "friction")}
     signal_columns: dict[str, np.ndarray] = {}
     alive = np.ones(n, dtype=bool)
     diverged_at = np.full(n, np.nan)
     friction_now = np.zeros(n)
     kernel, stick_mode = friction_cls.kernel, bool(friction_cls.stick_mode)
     # friction at the initial state: an advance over zero time
-    advance(state, fstate, np.zeros(n), plant.matrix, fparams, kernel, stick_mode, 1, 0.0,
-            alive, friction_now)
+    dispatcher = advance_parallel if n >= PARALLEL_MIN_CASES else advance
+    step_plant = bound_entry_point(dispatcher, state, fstate, np.zeros(n), plant.matrix, fparams,
+                                   kernel, stick_mode, 1, 0.0, 0.0, alive, diverged_at,
+                                   friction_now)
+    reference_blocks = ReferenceBlocks(ref_args, t_axis)
 
     for k in range(samples):
         t = t_axis[k]
-        F_d, dF_d = evaluate(*ref_args, t)
+        F_d, dF_d = reference_blocks.at(k)
         meas = sensors.read(t, state)
         try:
             u = controller.step(t, meas, ReferenceSample(F_d, dF_d))
@@ -127,24 +158,26 @@ def simulate_batch(cases: list[Case]) -> BatchResult:
         except Exception as exc:
             raise StepError(f"controller {first.controller.model!r} raised at t={t:.4g} s: "
                             f"{type(exc).__name__}: {exc}") from exc
-        for j, name in enumerate(_STATE_COLUMNS):
-            columns[name][k] = state[:, j]
+        states[k] = state
+        readings[k] = meas.x, meas.p_load, meas.x_spool
         columns["u"][k] = u
         columns["friction"][k] = friction_now
-        columns["force"][k] = plant.A * state[:, 2] - friction_now
         columns["force_ref"][k] = F_d
-        columns["meas.x"][k] = meas.x
-        columns["meas.p_load"][k] = meas.p_load
-        columns["meas.x_spool"][k] = meas.x_spool
         for name, value in signals.items():
             buffer = signal_columns.get(name)
             if buffer is None:
                 buffer = signal_columns[name] = np.full((samples, n), np.nan)
             buffer[k] = value
-        was_alive = alive.copy()
-        advance(state, fstate, u, plant.matrix, fparams, kernel, stick_mode, substeps, dt,
-                alive, friction_now)
-        diverged_at[was_alive & ~alive] = t + dt
+        step_plant(state, fstate, u, plant.matrix, fparams, kernel, stick_mode, substeps, dt,
+                   t + dt, alive, diverged_at, friction_now)
 
-    columns.update({f"ctrl.{name}": buffer for name, buffer in signal_columns.items()})
-    return BatchResult([case.index for case in cases], t_axis, columns, diverged_at)
+    ordered = {name: states[:, :, j] for j, name in enumerate(_STATE_COLUMNS)}
+    ordered["u"] = columns["u"]
+    # F = A x3 - F_f, the true force on the environment
+    ordered["force"] = plant.A * ordered["p_load"] - columns["friction"]
+    ordered["force_ref"] = columns["force_ref"]
+    ordered["friction"] = columns["friction"]
+    for j, name in enumerate(("meas.x", "meas.p_load", "meas.x_spool")):
+        ordered[name] = readings[:, j]
+    ordered.update({f"ctrl.{name}": buffer for name, buffer in signal_columns.items()})
+    return BatchResult([case.index for case in cases], t_axis, ordered, diverged_at)

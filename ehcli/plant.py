@@ -17,8 +17,6 @@ otherwise be paid 40 times a period in a 10-substep RK4 (DESIGN.md).
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import numba as nb
 import numpy as np
 
@@ -26,7 +24,10 @@ __all__ = [
     "PLANT_PARAMETERS",
     "PRESETS",
     "PlantParams",
+    "PARALLEL_MIN_CASES",
     "advance",
+    "advance_parallel",
+    "bound_entry_point",
     "equilibrium_state",
     "rhs_reference",
 ]
@@ -60,7 +61,6 @@ PRESETS: dict[str, dict[str, float]] = {
 }
 
 
-@dataclass(frozen=True)
 class PlantParams:
     """Plant parameters of a batch of cases, each an array of shape ``(n,)``.
 
@@ -69,26 +69,20 @@ class PlantParams:
     for the compiled loop.
     """
 
-    matrix: np.ndarray
+    def __init__(self, matrix: np.ndarray):
+        self.matrix = np.ascontiguousarray(matrix, dtype=np.float64)
+        for column, name in enumerate(PLANT_PARAMETERS):
+            setattr(self, name, self.matrix[:, column])
 
     @classmethod
     def from_cases(cls, cases: list[dict[str, float]]) -> PlantParams:
         """Stack one resolved parameter dict per case into a batch."""
-        matrix = np.array([[case[name] for name in PLANT_PARAMETERS] for case in cases],
-                          dtype=np.float64)
-        return cls(np.ascontiguousarray(matrix))
+        return cls(np.array([[case[name] for name in PLANT_PARAMETERS] for case in cases]))
 
     @property
     def n(self) -> int:
         """Number of cases."""
         return self.matrix.shape[0]
-
-    def __getattr__(self, name: str) -> np.ndarray:
-        try:
-            column = PLANT_PARAMETERS.index(name)
-        except ValueError:
-            raise AttributeError(name) from None
-        return self.matrix[:, column]
 
     def c_of(self, x_spool: np.ndarray) -> np.ndarray:
         """Flow gain c(x4) [Pa^0.5/(m s)]: ``c_pos`` for x4 >= 0, else ``c_neg``."""
@@ -131,128 +125,184 @@ def equilibrium_state(plant: PlantParams, force: np.ndarray) -> np.ndarray:
 
 
 @nb.njit(cache=True, inline="always")
-def _rhs(x, z, u, p, fp, kernel, work, dx):
+def _rhs(x1, x2, x3, x4, u, p, kernel, z_ptr, fp_ptr, work, work_ptr):
     """Right-hand side of MODEL.md eq. 3 for one case (scalar code).
 
-    ``work[0]`` receives the friction force, ``work[1]`` the stick flag,
-    ``work[2:]`` the derivatives of the friction model's own states; ``dx``
-    receives the derivatives of ``[x1, x2, x3, x4, z...]``.
+    Returns the derivatives of ``x1..x4``; the friction kernel leaves the
+    friction force in ``work[0]``, its stick flag in ``work[1]`` and the
+    derivatives of its own states in ``work[2:]``.
     """
-    x1, x2, x3, x4 = x[0], x[1], x[2], x[3]
     f_other = -p[_K] * x1 - p[_B] * x2 + p[_A] * x3
-    kernel(x2, f_other, z.ctypes, fp.ctypes, work.ctypes)
-    friction, stick = work[0], work[1]
-    if stick != 0.0:
+    kernel(x2, f_other, z_ptr, fp_ptr, work_ptr)
+    if work[1] != 0.0:
         # Karnopp stick mode: friction balances the other forces and the
         # velocity is held at zero, so the mass does not creep
         v = 0.0
-        dx[1] = 0.0
+        dv = 0.0
     else:
         v = x2
-        dx[1] = (f_other - friction) / p[_M]
-    dx[0] = v
+        dv = (f_other - work[0]) / p[_M]
     # orifice flow: sqrt of the pressure drop across the open land, floored at eps
-    drop = p[_PS] - np.sign(x4) * x3
+    if x4 >= 0.0:
+        drop = p[_PS] - x3 if x4 > 0.0 else p[_PS]
+        c = p[_CP]
+    else:
+        drop = p[_PS] + x3
+        c = p[_CN]
     if drop < p[_EPS]:
         drop = p[_EPS]
-    c = p[_CP] if x4 >= 0.0 else p[_CN]
-    dx[2] = -p[_AH] * v - p[_LAM] * x3 + c * np.sqrt(drop) * x4
-    dx[3] = (-x4 + p[_KV] * u) / p[_TAU]
-    for j in range(z.shape[0]):
-        dx[4 + j] = work[2 + j]
+    dp = -p[_AH] * v - p[_LAM] * x3 + c * np.sqrt(drop) * x4
+    dspool = (-x4 + p[_KV] * u) / p[_TAU]
+    return v, dv, dp, dspool
 
 
-@nb.njit(cache=True)
-def advance(state, fstate, u, params, fparams, kernel, stick_mode, substeps, dt, alive,
-            friction_out):
-    """Integrate every live case over one controller period, in place.
-
-    Parameters
-    ----------
-    state : ndarray, shape (n, 4)
-        ``[x, v, p_load, x_spool]``, updated in place.
-    fstate : ndarray, shape (n, nz)
-        The friction model's internal states (nz may be 0), updated in place.
-    u : ndarray, shape (n,)
-        Valve command [V], held over the period and saturated at +-u_max.
-    params : ndarray, shape (n, 14)
-        :attr:`PlantParams.matrix`.
-    fparams : ndarray, shape (n, q)
-        The friction model's kernel parameters.
-    kernel : numba cfunc
-        Friction force kernel of signature
-        :data:`ehcli.contracts.FRICTION_KERNEL_SIGNATURE`.
-    stick_mode : bool
-        The model has a stick mode: after each substep the kernel is asked
-        again and, where it says "stick", the velocity is set to zero.
-    substeps : int
-        RK4 steps per period.
-    dt : float
-        Controller period [s].
-    alive : ndarray of bool, shape (n,)
-        Cases to integrate; a case whose state becomes non-finite or leaves
-        physical bounds (|p_load| > 2 Ps) is set False here and frozen.
-    friction_out : ndarray, shape (n,)
-        Receives the friction force [N] at the end of the period.
-    """
-    n = state.shape[0]
+@nb.njit(cache=True, inline="always")
+def _advance_case(i, state, fstate, u, params, fparams, kernel, stick_mode, substeps, h, t_end,
+                  alive, diverged_at, friction_out, z_all, zt_all, kz_all, work_all):
+    """One case's period: RK4 substeps, stroke limit, stick mode, divergence check."""
     nz = fstate.shape[1]
-    m = 4 + nz
-    h = dt / substeps
-    y = np.empty(m)
-    yt = np.empty(m)
-    k1 = np.empty(m)
-    k2 = np.empty(m)
-    k3 = np.empty(m)
-    k4 = np.empty(m)
-    work = np.empty(2 + max(nz, 1))
-    for i in range(n):
-        if not alive[i]:
-            continue
-        p = params[i]
-        fp = fparams[i]
-        umax = p[_UMAX]
-        ui = min(max(u[i], -umax), umax)
-        for j in range(4):
-            y[j] = state[i, j]
+    if not alive[i]:
+        return
+    z, zt, kz, work = z_all[i], zt_all[i], kz_all[i], work_all[i]
+    z_ptr, zt_ptr, work_ptr = z.ctypes, zt.ctypes, work.ctypes
+    p = params[i]
+    fp_ptr = fparams[i].ctypes
+    umax = p[_UMAX]
+    ui = min(max(u[i], -umax), umax)
+    lim = p[_X4MAX]
+    x1, x2, x3, x4 = state[i, 0], state[i, 1], state[i, 2], state[i, 3]
+    for j in range(nz):
+        z[j] = fstate[i, j]
+    for _ in range(substeps):
+        # classical RK4: y += h/6 (k1 + 2 k2 + 2 k3 + k4)
+        a1, b1, c1, d1 = _rhs(x1, x2, x3, x4, ui, p, kernel, z_ptr, fp_ptr, work, work_ptr)
         for j in range(nz):
-            y[4 + j] = fstate[i, j]
-        for _ in range(substeps):
-            # classical RK4: y += h/6 (k1 + 2 k2 + 2 k3 + k4)
-            _rhs(y[:4], y[4:], ui, p, fp, kernel, work, k1)
-            for j in range(m):
-                yt[j] = y[j] + 0.5 * h * k1[j]
-            _rhs(yt[:4], yt[4:], ui, p, fp, kernel, work, k2)
-            for j in range(m):
-                yt[j] = y[j] + 0.5 * h * k2[j]
-            _rhs(yt[:4], yt[4:], ui, p, fp, kernel, work, k3)
-            for j in range(m):
-                yt[j] = y[j] + h * k3[j]
-            _rhs(yt[:4], yt[4:], ui, p, fp, kernel, work, k4)
-            for j in range(m):
-                y[j] += h / 6.0 * (k1[j] + 2.0 * k2[j] + 2.0 * k3[j] + k4[j])
-            # stroke limit of the spool
-            lim = p[_X4MAX]
-            if y[3] > lim:
-                y[3] = lim
-            elif y[3] < -lim:
-                y[3] = -lim
-            if stick_mode:
-                # the stick mode holds the velocity at zero
-                _rhs(y[:4], y[4:], ui, p, fp, kernel, work, k1)
-                if work[1] != 0.0:
-                    y[1] = 0.0
-        _rhs(y[:4], y[4:], ui, p, fp, kernel, work, k1)
-        friction_out[i] = work[0]
-        ok = np.abs(y[2]) <= 2.0 * p[_PS]
-        for j in range(m):
-            ok = ok and np.isfinite(y[j])
-        if not ok:
-            alive[i] = False
-        for j in range(4):
-            state[i, j] = y[j]
+            kz[0, j] = work[2 + j]
+            zt[j] = z[j] + 0.5 * h * kz[0, j]
+        a2, b2, c2, d2 = _rhs(x1 + 0.5 * h * a1, x2 + 0.5 * h * b1, x3 + 0.5 * h * c1,
+                              x4 + 0.5 * h * d1, ui, p, kernel, zt_ptr, fp_ptr, work,
+                              work_ptr)
         for j in range(nz):
-            fstate[i, j] = y[4 + j]
+            kz[1, j] = work[2 + j]
+            zt[j] = z[j] + 0.5 * h * kz[1, j]
+        a3, b3, c3, d3 = _rhs(x1 + 0.5 * h * a2, x2 + 0.5 * h * b2, x3 + 0.5 * h * c2,
+                              x4 + 0.5 * h * d2, ui, p, kernel, zt_ptr, fp_ptr, work,
+                              work_ptr)
+        for j in range(nz):
+            kz[2, j] = work[2 + j]
+            zt[j] = z[j] + h * kz[2, j]
+        a4, b4, c4, d4 = _rhs(x1 + h * a3, x2 + h * b3, x3 + h * c3, x4 + h * d3, ui, p,
+                              kernel, zt_ptr, fp_ptr, work, work_ptr)
+        for j in range(nz):
+            z[j] += h / 6.0 * (kz[0, j] + 2.0 * kz[1, j] + 2.0 * kz[2, j] + work[2 + j])
+        x1 += h / 6.0 * (a1 + 2.0 * a2 + 2.0 * a3 + a4)
+        x2 += h / 6.0 * (b1 + 2.0 * b2 + 2.0 * b3 + b4)
+        x3 += h / 6.0 * (c1 + 2.0 * c2 + 2.0 * c3 + c4)
+        x4 += h / 6.0 * (d1 + 2.0 * d2 + 2.0 * d3 + d4)
+        # stroke limit of the spool
+        if x4 > lim:
+            x4 = lim
+        elif x4 < -lim:
+            x4 = -lim
+        if stick_mode:
+            # the stick mode holds the velocity at zero
+            kernel(x2, -p[_K] * x1 - p[_B] * x2 + p[_A] * x3, z_ptr, fp_ptr, work_ptr)
+            if work[1] != 0.0:
+                x2 = 0.0
+    _rhs(x1, x2, x3, x4, ui, p, kernel, z_ptr, fp_ptr, work, work_ptr)
+    friction_out[i] = work[0]
+    ok = (np.abs(x3) <= 2.0 * p[_PS] and np.isfinite(x1) and np.isfinite(x2)
+          and np.isfinite(x4))
+    for j in range(nz):
+        ok = ok and np.isfinite(z[j])
+    if not ok:
+        alive[i] = False
+        diverged_at[i] = t_end
+    state[i, 0], state[i, 1], state[i, 2], state[i, 3] = x1, x2, x3, x4
+    for j in range(nz):
+        fstate[i, j] = z[j]
+
+
+
+
+def _make_advance(parallel: bool):
+    loop = nb.prange if parallel else range
+
+    def advance(state, fstate, u, params, fparams, kernel, stick_mode, substeps, dt, t_end,
+                alive, diverged_at, friction_out):
+        """Integrate every live case over one controller period, in place.
+
+        Parameters
+        ----------
+        state : ndarray, shape (n, 4)
+            ``[x, v, p_load, x_spool]``, updated in place.
+        fstate : ndarray, shape (n, nz)
+            The friction model's internal states (nz may be 0), updated in place.
+        u : ndarray, shape (n,)
+            Valve command [V], held over the period and saturated at +-u_max.
+        params : ndarray, shape (n, 14)
+            :attr:`PlantParams.matrix`.
+        fparams : ndarray, shape (n, q)
+            The friction model's kernel parameters.
+        kernel : numba cfunc
+            Friction force kernel of signature
+            :data:`ehcli.contracts.FRICTION_KERNEL_SIGNATURE`.
+        stick_mode : bool
+            The model has a stick mode: after each substep the kernel is asked
+            again and, where it says "stick", the velocity is set to zero.
+        substeps : int
+            RK4 steps per period.
+        dt : float
+            Controller period [s].
+        t_end : float
+            Time at the end of the period [s].
+        alive : ndarray of bool, shape (n,)
+            Cases to integrate; a case whose state becomes non-finite or leaves
+            physical bounds (|p_load| > 2 Ps) is set False here and frozen.
+        diverged_at : ndarray, shape (n,)
+            Receives ``t_end`` for a case that diverges in this period.
+        friction_out : ndarray, shape (n,)
+            Receives the friction force [N] at the end of the period.
+        """
+        n = state.shape[0]
+        nz = fstate.shape[1]
+        h = dt / substeps
+        # scratch rows, one per case (so that cases may run on parallel threads):
+        # friction states, their stage values and derivatives, the kernel's output
+        z_all = np.empty((n, max(nz, 1)))
+        zt_all = np.empty((n, max(nz, 1)))
+        kz_all = np.empty((n, 4, max(nz, 1)))
+        work_all = np.empty((n, 2 + max(nz, 1)))
+        for i in loop(n):
+            _advance_case(i, state, fstate, u, params, fparams, kernel, stick_mode, substeps,
+                          h, t_end, alive, diverged_at, friction_out, z_all, zt_all, kz_all,
+                          work_all)
+
+    advance.__qualname__ = advance.__name__ = "advance_parallel" if parallel else "advance"
+    return nb.njit(cache=True, parallel=parallel)(advance)
+
+
+#: Integrate a batch over one period, case after case (see ``advance.__doc__``).
+advance = _make_advance(parallel=False)
+#: The same on numba's threads, one case per task.
+advance_parallel = _make_advance(parallel=True)
+
+#: Batches at least this large use the multi-threaded loop (below it, starting
+#: threads costs more than it saves).
+PARALLEL_MIN_CASES = 16
+
+
+def bound_entry_point(dispatcher, *args):
+    """Call a numba dispatcher once and return its compiled entry point for these types.
+
+    Calling the entry point directly skips numba's per-call type resolution,
+    which for a cfunc argument costs about 10 µs: more than one period of the
+    plant itself for a single case. Later calls must pass arguments of the
+    same types.
+    """
+    dispatcher(*args)
+    signature = tuple(dispatcher.typeof_pyval(arg) for arg in args)
+    return dispatcher.overloads[signature].entry_point
 
 
 def rhs_reference(t, y, u, plant_row, friction=lambda v, f_other: 0.0):

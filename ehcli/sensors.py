@@ -16,6 +16,7 @@ __all__ = ["SENSOR_STREAM", "Sensors", "case_stream"]
 
 #: Spawn-key slot of the sensor noise in a case's seed sequence.
 SENSOR_STREAM = 0
+_CHANNELS = [0, 2, 3]  # state columns measured: position, load pressure, spool
 _BLOCK = 1024  # samples drawn per refill; fixed, so draws never depend on the batch
 
 
@@ -64,14 +65,12 @@ class Sensors:
 
     def read(self, t: float, state: np.ndarray) -> Measurement:
         """Measure ``state`` (shape (n, 4)) at time ``t``; new arrays every call."""
-        channels = [state[:, 0].copy(), state[:, 2].copy(), state[:, 3].copy()]
+        channels = state[:, _CHANNELS].T  # a new (3, n) array
         if self.noisy:
             if self._used == _BLOCK:
                 self._refill()
-            noise = self._noise[self._used]
+            channels += self.sigma * self._noise[self._used]
             self._used += 1
-            for j in range(3):
-                channels[j] += self.sigma[j] * noise[j]
         for j in range(3):
             if self.quantized[j]:
                 q = self._safe_quantum[j]

@@ -55,7 +55,8 @@ def evaluate(kind: str, offset, amplitude, frequency, start, t: float):
     offset = np.asarray(offset, dtype=float)
     active = t >= start
     if kind == "constant":
-        return offset + 0.0 * amplitude, np.zeros(np.broadcast(offset, amplitude).shape)
+        value = offset + np.zeros(np.broadcast(offset, amplitude, active).shape)
+        return value, np.zeros(value.shape)
     if kind == "step":
         value = offset + np.where(active, amplitude, 0.0)
         return value, np.zeros(value.shape)
@@ -66,6 +67,8 @@ def evaluate(kind: str, offset, amplitude, frequency, start, t: float):
         derivative = np.where(active, amplitude * omega * np.cos(phase), 0.0)
         return value, derivative
     if kind == "square":
-        value = offset + np.where(active, amplitude * np.sign(np.sin(phase)), 0.0)
+        # the first half-period is high, so the square starts with a jump at `start`
+        level = np.where(np.sin(phase) >= 0.0, amplitude, -amplitude)
+        value = offset + np.where(active, level, 0.0)
         return value, np.zeros(value.shape)
     raise ValueError(f"unknown signal kind {kind!r}")

@@ -70,7 +70,9 @@ def test_error_falls_with_substeps(write_experiment, reference_solution):
     print("\nsubsteps  max|p_load error|/range  observed order")
     previous = None
     for substeps, error in errors.items():
-        order = "" if previous is None else f"{np.log(previous[1] / error) / np.log(substeps / previous[0]):.2f}"
+        order = ""
+        if previous is not None:
+            order = f"{np.log(previous[1] / error) / np.log(substeps / previous[0]):.2f}"
         print(f"{substeps:>8}  {error:.3e}  {order}")
         previous = (substeps, error)
     values = list(errors.values())

@@ -62,11 +62,13 @@ class AlleyneC2(Controller):
     def step(self, t, meas, ref):
         p = self.params
         v = self.velocity(meas)
-        v_desired = self.desired.step(ref.F_d, ref.dF_d)
         force = ref.F_d
         if p.friction_feedforward:
             # eq. 23: x3d = (F_d + F̂_f) / A
-            v_ff = v_desired if p.feedforward_velocity == "desired" else v
+            if p.feedforward_velocity == "desired":
+                v_ff = self.desired.step(ref.F_d, ref.dF_d)
+            else:
+                v_ff = v
             force = force + self.friction.estimate(v_ff)
         x3d = force / self.plant.A
         e3 = self.pressure_filter(meas.p_load) - x3d

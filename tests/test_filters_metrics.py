@@ -1,0 +1,49 @@
+"""Filters against scipy.signal.lfilter; metrics on analytic signals."""
+
+import numpy as np
+from scipy import signal
+
+from ehcli.filters import Differentiator, LowPass
+from ehcli.metrics import tracking_metrics
+from ehcli.signals import SignalParams, evaluate
+
+
+def test_lowpass_matches_scipy_lfilter_with_steady_state_start():
+    rng = np.random.default_rng(0)
+    x = 5.0 + rng.standard_normal((500, 3))
+    cutoffs = np.array([20.0, 70.0, 0.0])
+    lowpass = LowPass(cutoffs, 1000.0, 3)
+    ours = np.array([lowpass(row) for row in x])
+    for j, cutoff in enumerate(cutoffs[:2]):
+        b, a = signal.butter(2, cutoff, fs=1000.0)
+        expected, _ = signal.lfilter(b, a, x[:, j], zi=signal.lfilter_zi(b, a) * x[0, j])
+        np.testing.assert_allclose(ours[:, j], expected, rtol=1e-12, atol=1e-12)
+    np.testing.assert_array_equal(ours[:, 2], x[:, 2])  # cut-off 0: no filtering
+
+
+def test_differentiator_of_a_ramp_settles_on_its_slope():
+    d = Differentiator(70.0, 1000.0, 1)
+    out = [d(np.array([0.3 * k / 1000.0])) for k in range(200)]
+    assert out[0][0] == 0.0
+    np.testing.assert_allclose(out[-1], 0.3, rtol=1e-9)
+
+
+def test_sine_metrics_recover_known_lag_and_gain():
+    t = np.arange(0, 5, 1e-3)
+    ref = SignalParams(kind="sine", offset=1000.0, amplitude=131.0, frequency=1.0)
+    force_ref, _ = evaluate("sine", 1000.0, 131.0, 1.0, 0.0, t)
+    force = 1000.0 + 0.8 * 131.0 * np.sin(2 * np.pi * t - np.radians(30.0))
+    u = np.where(t > 4.0, 10.0, 1.0)
+    m = tracking_metrics(t, force, force_ref, u, 10.0, 1.0, ref)
+    np.testing.assert_allclose(m["phase_lag_deg"], 30.0, atol=1e-9)
+    np.testing.assert_allclose(m["gain_ratio"], 0.8, rtol=1e-9)
+    np.testing.assert_allclose(m["max_error"], np.max(np.abs(force_ref - force)[t >= 1.0]))
+    np.testing.assert_allclose(m["saturation_fraction"], 1.0 / 4.0, atol=1e-3)
+
+
+def test_metrics_without_a_sine_have_nan_phase_and_gain():
+    t = np.arange(0, 1, 1e-3)
+    ref = SignalParams(kind="step", offset=0.0, amplitude=100.0, start=0.5)
+    m = tracking_metrics(t, np.zeros_like(t), np.ones_like(t), np.zeros_like(t), 10.0, 0.0, ref)
+    assert np.isnan(m["phase_lag_deg"]) and np.isnan(m["gain_ratio"])
+    assert m["rms_error"] == 1.0
