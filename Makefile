@@ -4,7 +4,7 @@ VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 
-.PHONY: run test bench lint setup clean
+.PHONY: run test bench lint docs setup clean
 
 setup: $(STAMP)
 
@@ -24,8 +24,12 @@ test: $(STAMP)
 bench: $(STAMP)
 	$(BIN)/python bench/bench.py
 
+# docs/friction.md and its figures
+docs: $(STAMP)
+	$(BIN)/python tools/docs_friction.py
+
 lint: $(STAMP)
-	$(BIN)/ruff check ehcli plugins tests bench
+	$(BIN)/ruff check ehcli plugins tests bench tools
 
 clean:
 	rm -rf $(VENV) results .pytest_cache

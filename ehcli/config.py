@@ -254,8 +254,29 @@ def _validate(raw: dict, where: str) -> ExperimentFile:
 
 
 def _plugin_params(kind: str, table: PluginTable, where: str):
+    """The plugin class and its validated parameters.
+
+    Keys of the table apply to the chosen model. A subtable named after a
+    model (``[friction.lugre]``) holds keys for that model only: used when it
+    is chosen, validated against it either way, so that a sweep over
+    ``friction.model`` can carry every model's parameters in one file.
+    """
     cls = load_plugin(kind, table.model, f"{where}: [{kind}] model")
-    keys = dict(table.model_extra or {})
+    extras = dict(table.model_extra or {})
+    keys = {key: value for key, value in extras.items() if not isinstance(value, dict)}
+    for name, subtable in extras.items():
+        if not isinstance(subtable, dict):
+            continue
+        sub_cls = load_plugin(kind, name, f"{where}: [{kind}.{name}] (a subtable must name a "
+                                          f"{kind} model)")
+        try:
+            sub_cls.Params.model_validate({**keys, **subtable} if name == table.model
+                                          else subtable)
+        except ValidationError as exc:
+            raise UserError(f"{where}: {_describe(exc, sub_cls.Params, (f'{kind}.{name}',))}"
+                            ) from None
+        if name == table.model:
+            keys.update(subtable)
     try:
         return cls, cls.Params.model_validate(keys)
     except ValidationError as exc:

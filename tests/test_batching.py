@@ -6,7 +6,7 @@ import pandas as pd
 from ehcli.config import load_experiment
 from ehcli.runner import plan_batches
 from ehcli.store import read_timeseries
-from tests.conftest import base_experiment
+from tests.conftest import REPO, base_experiment
 
 K3_VALUES = [1.0e-11, 1.5e-11, 2.0e-11]
 
@@ -50,3 +50,13 @@ def test_cases_with_different_plugins_go_to_different_batches(write_experiment):
     assert sorted(len(b) for b in batches) == [3, 3]
     for batch in batches:
         assert len({case.config.friction.model for case in batch}) == 1
+
+
+def test_friction_model_sweep_uses_each_models_subtable():
+    experiment = load_experiment(REPO / "experiments/friction/compare-models.toml")
+    batches = plan_batches(experiment.cases)
+    assert len(batches) == 6 and all(len(b) == 1 for b in batches)
+    by_model = {c.config.friction.model: c.friction_params for c in experiment.cases}
+    assert by_model["lugre"].sigma2 == 300.0 and by_model["lugre"].sigma0 == 1.0e6
+    assert by_model["coulomb-viscous"].viscous == 300.0
+    assert by_model["exp-stribeck"].v_s == 0.03

@@ -39,6 +39,10 @@ def test_invalid_toml(cli, tmp_path):
     ({"controller": {"velocity": "kalman"}}, ["[controller] velocity", "Kalman estimator"]),
     ({"friction": {"model": "karnopp-stribeck", "Fc": 300.0}}, ["[friction]", "Fs"]),
     ({"sweep": {"grid": {"controller.K3": []}}}, ["[sweep] grid", "empty list"]),
+    ({"friction": {"model": "none", "lugre": {"sigma9": 1.0}}},
+     ["[friction.lugre] sigma9", "unknown key", "sigma0"]),
+    ({"friction": {"model": "none", "stickum": {"Fs": 1.0}}},
+     ["[friction.stickum]", "unknown friction 'stickum'"]),
     ({"sweep": {"grid": {"controller.K3": [1e-11, -1.0]}}},
      ["case 1", "controller.K3=-1.0", "[controller] K3", "greater than 0"]),
 ], ids=lambda v: str(v)[:40])

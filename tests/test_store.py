@@ -77,7 +77,7 @@ def test_failed_run_leaves_previous_results_intact(stored_run, write_experiment,
 
 def test_controller_failure_is_a_failed_case_and_exit_1(write_experiment, cli, monkeypatch,
                                                         tmp_path):
-    from ehcli_builtin.alleyne_c2 import AlleyneC2
+    from ehcli_builtin.simplified import AlleyneC2
 
     def broken_step(self, t, meas, ref):
         raise RuntimeError("gain table missing")

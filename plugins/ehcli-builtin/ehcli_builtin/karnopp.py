@@ -4,6 +4,7 @@ import numpy as np
 from pydantic import Field, model_validator
 
 from ehcli.contracts import FrictionModel, PluginParams, friction_kernel
+from ehcli.stiction import karnopp_stick
 
 __all__ = ["KarnoppStribeck"]
 
@@ -12,15 +13,7 @@ __all__ = ["KarnoppStribeck"]
 def _karnopp(v, f_other, z, params, out):
     Fs, Fc, sigma_s, v_s, v_stick, viscous = (params[0], params[1], params[2], params[3],
                                               params[4], params[5])
-    if abs(v) < v_stick:
-        if abs(f_other) <= Fs:
-            # stick: friction balances the other forces, up to the breakaway force
-            out[0] = f_other
-            out[1] = 1.0
-            return
-        # breakaway: motion starts in the direction of the applied force
-        out[0] = Fs if f_other > 0.0 else -Fs
-        out[1] = 0.0
+    if karnopp_stick(v, f_other, Fs, v_stick, out):
         return
     speed = abs(v)
     # slip: F = sgn(v) max(Fc, Fs - sigma_s |v|) inside the Stribeck range, sgn(v) Fc beyond

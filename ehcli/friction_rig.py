@@ -1,0 +1,66 @@
+"""A friction test rig made of the plant itself: constant force, no spring, no hydraulics.
+
+With ``a = 0``, ``lam = 0`` and the valve shut, the load pressure stays at its
+initial value, so the mass feels the constant force ``A p_load``, a damper
+``b`` and the friction model under test, integrated by the plant's own
+compiled RK4 loop (stick mode and internal states included). Used by the
+friction tests and by ``make docs`` for the steady-state curves.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .config import Case, ExperimentFile, PlantTable
+from .contracts import stack_params
+from .loop import BatchResult, simulate_batch
+from .plant import PRESETS
+from .plugins import load_plugin
+
+__all__ = ["friction_law", "run_rig", "steady_friction"]
+
+_A = PRESETS["alleyne2000"]["A"]
+
+
+def friction_law(model: str, params: dict):
+    """The model's configured steady-state law ``F(v)`` (its ``estimate``), for arrays v."""
+    cls = load_plugin("friction", model, "friction rig")
+    return cls(stack_params([cls.Params(**params)]), 1).estimate
+
+
+def run_rig(model: str, params: dict, forces, velocities=None, damper: float = 0.0,
+            duration: float = 1.0, substeps: int = 10) -> BatchResult:
+    """Apply constant forces [N] (one case each) to the 24 kg mass, from velocities [m/s].
+
+    Returns the batch's recorded columns; ``friction`` is the model's force.
+    """
+    forces = np.atleast_1d(np.asarray(forces, dtype=float))
+    velocities = np.zeros_like(forces) if velocities is None else np.asarray(velocities, float)
+    friction_cls = load_plugin("friction", model, "friction rig")
+    friction_params = friction_cls.Params(**params)
+    controller_cls = load_plugin("controller", "open-loop", "friction rig")
+    cases = []
+    for i, (force, velocity) in enumerate(zip(forces, velocities, strict=True)):
+        plant = PlantTable(k=0.0, b=damper, a=0.0, lam=0.0,
+                           x0=[0.0, float(velocity), float(force) / _A, 0.0])
+        config = ExperimentFile(
+            experiment={"name": "friction-rig", "duration": duration, "substeps": substeps},
+            plant=plant, friction={"model": model, **params},
+            controller={"model": "open-loop"})
+        cases.append(Case(i, {}, config, controller_cls, controller_cls.Params(),
+                           friction_cls, friction_params))
+    return simulate_batch(cases)
+
+
+def steady_friction(model: str, params: dict, velocities, damper: float = 2.0e4,
+                    duration: float = 0.2):
+    """Simulated steady sliding friction at the given velocities.
+
+    A stiff damper makes every steady state stable, the Stribeck curve's
+    negative slope included: the applied force ``b v + F(v)`` holds the mass
+    at ``v``. Returns the final velocities [m/s] and friction forces [N].
+    """
+    velocities = np.asarray(velocities, dtype=float)
+    forces = damper * velocities + friction_law(model, params)(velocities)
+    result = run_rig(model, params, forces, velocities, damper=damper, duration=duration)
+    return result.columns["v"][-1], result.columns["friction"][-1]

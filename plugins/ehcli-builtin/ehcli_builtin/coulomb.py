@@ -1,0 +1,59 @@
+"""``coulomb`` and ``coulomb-viscous``: constant friction, with viscous friction added.
+
+    F = sgn(v) Fc                  (coulomb)
+    F = sgn(v) Fc + viscous v      (coulomb-viscous)
+
+At rest the friction holds the mass up to Fc (Karnopp's stick band), so the
+mass neither chatters about zero velocity nor creeps.
+"""
+
+import numpy as np
+from pydantic import Field
+
+from ehcli.contracts import FrictionModel, PluginParams, friction_kernel
+from ehcli.stiction import karnopp_stick
+
+__all__ = ["Coulomb", "CoulombViscous"]
+
+
+@friction_kernel
+def _coulomb_viscous(v, f_other, z, params, out):
+    Fc, viscous, v_stick = params[0], params[1], params[2]
+    if karnopp_stick(v, f_other, Fc, v_stick, out):
+        return
+    out[0] = (Fc if v > 0.0 else -Fc) + viscous * v
+    out[1] = 0.0
+
+
+class CoulombViscous(FrictionModel):
+    """Coulomb plus viscous friction, ``sgn(v) Fc + viscous v``."""
+
+    class Params(PluginParams):
+        Fc: float = Field(131.0, ge=0.0, description="Coulomb force, N")
+        viscous: float = Field(300.0, ge=0.0, description="viscous coefficient, N s/m")
+        v_stick: float = Field(1.0e-3, gt=0.0, description="stick band, m/s")
+
+    kernel = _coulomb_viscous
+    stick_mode = True
+
+    def _viscous(self):
+        return self.params.viscous
+
+    def kernel_params(self):
+        p = self.params
+        viscous = np.broadcast_to(self._viscous(), (self.n,))
+        return np.column_stack([p.Fc, viscous, p.v_stick])
+
+    def estimate(self, v):
+        return np.sign(v) * self.params.Fc + self._viscous() * v
+
+
+class Coulomb(CoulombViscous):
+    """Coulomb friction, ``sgn(v) Fc``."""
+
+    class Params(PluginParams):
+        Fc: float = Field(131.0, ge=0.0, description="Coulomb force, N")
+        v_stick: float = Field(1.0e-3, gt=0.0, description="stick band, m/s")
+
+    def _viscous(self):
+        return np.zeros(self.n)

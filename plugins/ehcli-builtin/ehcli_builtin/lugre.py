@@ -1,0 +1,64 @@
+"""``lugre``: the LuGre dynamic friction model (Canudas de Wit et al. 1995).
+
+A bristle deflection z [m], integrated by the plant's RK4 with the mechanical
+states:
+
+    z' = v - sigma0 |v| z / g(v)
+    F  = sigma0 z + sigma1 z' + sigma2 v
+    g(v) = Fc + (Fs - Fc) exp(-(v / v_s)^2)
+
+Small forces deflect the bristles like a spring of stiffness sigma0
+(presliding); in steady sliding F = sgn(v) g(v) + sigma2 v. No stick band is
+needed: sticking is the bristles' own dynamics.
+"""
+
+import numpy as np
+from pydantic import Field, model_validator
+
+from ehcli.contracts import FrictionModel, PluginParams, friction_kernel
+
+from .exp_stribeck import stribeck_curve
+
+__all__ = ["LuGre"]
+
+
+@friction_kernel
+def _lugre(v, f_other, z, params, out):
+    Fs, Fc, v_s, sigma0, sigma1, sigma2 = (params[0], params[1], params[2], params[3],
+                                           params[4], params[5])
+    ratio = v / v_s
+    g = Fc + (Fs - Fc) * np.exp(-ratio * ratio)
+    dz = v - sigma0 * abs(v) * z[0] / g
+    out[0] = sigma0 * z[0] + sigma1 * dz + sigma2 * v
+    out[1] = 0.0
+    out[2] = dz
+
+
+class LuGre(FrictionModel):
+    """LuGre friction: bristle stiffness sigma0, bristle damping sigma1, viscous sigma2."""
+
+    class Params(PluginParams):
+        Fs: float = Field(200.0, gt=0.0, description="breakaway (static) force, N")
+        Fc: float = Field(131.0, gt=0.0, description="Coulomb force, N")
+        v_s: float = Field(0.03, gt=0.0, description="Stribeck velocity, m/s")
+        sigma0: float = Field(1.0e6, gt=0.0, description="bristle stiffness, N/m")
+        sigma1: float = Field(2.0e3, ge=0.0, description="bristle damping, N s/m")
+        sigma2: float = Field(0.0, ge=0.0, description="viscous coefficient, N s/m")
+
+        @model_validator(mode="after")
+        def _check(self):
+            if self.Fc > self.Fs:
+                raise ValueError(f"Fc ({self.Fc}) must not exceed Fs ({self.Fs})")
+            return self
+
+    kernel = _lugre
+    n_states = 1
+
+    def kernel_params(self):
+        p = self.params
+        return np.column_stack([p.Fs, p.Fc, p.v_s, p.sigma0, p.sigma1, p.sigma2])
+
+    def estimate(self, v):
+        """Steady-state friction at ``v``: ``sgn(v) g(v) + sigma2 v``."""
+        p = self.params
+        return np.sign(v) * stribeck_curve(v, p.Fs, p.Fc, p.v_s) + p.sigma2 * v
