@@ -16,7 +16,7 @@ $(STAMP): pyproject.toml plugins/ehcli-builtin/pyproject.toml
 	@touch $(STAMP)
 
 run: $(STAMP)
-	$(BIN)/ehcli run experiments/paper/fig14-c2.toml
+	$(BIN)/ehcli run experiments/paper/fig14-c2.toml --plot
 
 test: $(STAMP)
 	$(BIN)/python -m pytest -q

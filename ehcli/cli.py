@@ -56,7 +56,9 @@ def _fmt(value: float, unit: str, digits: int = 4) -> str:
                    "else string).")
 @click.option("--batch-size", type=click.IntRange(min=1), default=None,
               help="At most this many cases per batch (default: as many as share plugins).")
-def run(file, out, overrides, batch_size):
+@click.option("--plot", "with_plot", is_flag=True,
+              help="Also write the default figure as plot.png beside the results.")
+def run(file, out, overrides, batch_size, with_plot):
     """Run the experiment FILE and store its results."""
     from .config import load_experiment
     from .runner import run_experiment
@@ -81,6 +83,14 @@ def run(file, out, overrides, batch_size):
     summary = run_experiment(experiment, run_dir, report, batch_size)
     click.echo(f"results: {summary.run_dir}/  (cases.parquet, timeseries/, experiment.toml, "
                "run.json)")
+    if with_plot:
+        if experiment.config.output.timeseries == "none":
+            click.echo("plot: skipped, the run stored no time series", err=True)
+        else:
+            from .plot import make_figure, save_figure
+
+            path = save_figure(make_figure([summary.run_dir]), summary.run_dir / "plot.png")
+            click.echo(f"plot: {path}")
     sys.exit(1 if summary.failed else 0)
 
 
@@ -114,3 +124,49 @@ def plugins(as_json):
     widths = [max(len(str(r[j])) for r in [header, *rows]) for j in range(4)]
     for r in [header, *rows]:
         click.echo("  ".join(str(r[j]).ljust(widths[j]) for j in range(4)) + "  " + r[4])
+
+
+@main.command()
+@click.argument("runs", nargs=-1, required=True,
+                type=click.Path(path_type=Path))
+@click.option("--baseline", type=click.Path(path_type=Path),
+              help="Run to compare against: ratio and difference of each metric.")
+@click.option("--metrics", help="Comma-separated metrics to show (default: all).")
+@click.option("--format", "fmt", type=click.Choice(["table", "markdown", "csv", "json"]),
+              default="table", show_default=True)
+@click.option("--sort", help="Sort rows by this metric, ascending.")
+def compare(runs, baseline, metrics, fmt, sort):
+    """Compare stored RUNS case by case (reads the store only).
+
+    One row per (run, case): the parameters that differ between rows and the
+    metrics, units in the headers. With --baseline, each row is matched to
+    the baseline case that agrees on every parameter the two runs share;
+    where none does, its ratio and difference are NaN and a warning says so.
+    """
+    from .compare import compare as build
+    from .compare import format_rows
+
+    chosen = [m.strip() for m in metrics.split(",") if m.strip()] if metrics else None
+    frame, warnings = build(list(runs), baseline, chosen, sort)
+    for warning in warnings:
+        click.echo(f"warning: {warning}", err=True)
+    click.echo(format_rows(frame, fmt), nl=False)
+
+
+@main.command()
+@click.argument("runs", nargs=-1, required=True, type=click.Path(path_type=Path))
+@click.option("--case", "cases", type=int, multiple=True,
+              help="Case to draw (repeatable; default: every stored case, at most 8).")
+@click.option("--signals", help="Comma-separated columns, one panel each "
+                                "(default: the paper's layout).")
+@click.option("--window", help="Time window T0:T1 in seconds.")
+@click.option("-o", "--output", type=click.Path(dir_okay=False, path_type=Path),
+              help="Figure file, .png, .svg or .pdf (default: <first run>/plot.png).")
+def plot(runs, cases, signals, window, output):
+    """Plot stored RUNS: desired and actual force, error, command, adapted parameters."""
+    from .plot import make_figure, parse_window, save_figure
+
+    chosen = [s.strip() for s in signals.split(",") if s.strip()] if signals else None
+    figure = make_figure(list(runs), list(cases) or None, chosen, parse_window(window))
+    path = save_figure(figure, output or Path(runs[0]) / "plot.png")
+    click.echo(f"plot: {path}")

@@ -1,0 +1,170 @@
+"""`ehcli plot`: the paper's pictures from stored runs (matplotlib, headless).
+
+Default layout, one panel each, time on the shared x axis: desired and
+actual force (and the force estimate when the run has one); the force
+error; the command u; the controller's signals (adapted parameters). Several
+runs, or several cases, overlay with a legend.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import pyarrow.parquet as pq  # noqa: E402
+
+from .compare import read_run  # noqa: E402
+from .errors import UserError  # noqa: E402
+
+__all__ = ["default_panels", "make_figure", "parse_window", "save_figure"]
+
+_ESTIMATES = ("force_hat", "force_hat_smooth")
+_SKIP_SIGNALS = {"ctrl.x3d", "ctrl.x4d"}  # internal set-points: large, and not what one reads
+
+
+def parse_window(text: str | None):
+    """``"T0:T1"`` -> (t0, t1) in s; either side may be empty."""
+    if text is None:
+        return None, None
+    start, sep, end = text.partition(":")
+    try:
+        if not sep:
+            raise ValueError
+        return (float(start) if start else None, float(end) if end else None)
+    except ValueError:
+        raise UserError(f"--window {text!r}: expected T0:T1 in seconds, e.g. 2:5") from None
+
+
+def _load(run, case, columns_wanted=None):
+    part = run.path / "timeseries" / f"case-{case:06d}.parquet"
+    if not part.is_file():
+        stored = sorted(int(p.stem.split("-")[1]) for p in (run.path / "timeseries").glob(
+            "case-*.parquet")) if (run.path / "timeseries").is_dir() else []
+        raise UserError(f"{run.path}: no time series stored for case {case} (stored: "
+                        f"{', '.join(map(str, stored[:20])) or 'none'})")
+    table = pq.read_table(part)
+    units = {f.name: (f.metadata or {}).get(b"unit", b"").decode() for f in table.schema}
+    return table.to_pandas(), units
+
+
+def default_panels(columns) -> list[list[str]]:
+    """The paper's layout for the columns a run has."""
+    panels = []
+    force = [c for c in ("force_ref", "force", *_ESTIMATES) if c in columns]
+    if force:
+        panels.append(force)
+    if "force" in columns and "force_ref" in columns:
+        panels.append(["force error"])
+    if "u" in columns:
+        panels.append(["u"])
+    signals = [c for c in columns if c.startswith("ctrl.") and c not in _SKIP_SIGNALS]
+    if signals:
+        panels.append(signals)
+    return panels
+
+
+def make_figure(runs, cases=None, signals=None, window=(None, None)):
+    """Build the figure for run folders ``runs``.
+
+    Parameters
+    ----------
+    runs : list of path
+    cases : list of int, optional
+        Cases to draw (default: every stored case of each run, at most 8).
+    signals : list of str, optional
+        Columns to draw, one panel each, instead of the default layout.
+    window : (t0, t1)
+        Time window [s]; None for either end.
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+    """
+    tables = [read_run(r) for r in runs]
+    series = []
+    for run in tables:
+        stored = sorted(int(p.stem.split("-")[1])
+                        for p in (run.path / "timeseries").glob("case-*.parquet"))
+        wanted = cases if cases is not None else stored[:8]
+        if not wanted:
+            raise UserError(f"{run.path}: the run stored no time series "
+                            "([output] timeseries = \"none\")")
+        for case in wanted:
+            frame, units = _load(run, case)
+            if window[0] is not None:
+                frame = frame[frame["t"] >= window[0]]
+            if window[1] is not None:
+                frame = frame[frame["t"] <= window[1]]
+            if frame.empty:
+                raise UserError(f"--window: no samples of {run.name} case {case} in it")
+            series.append((_label(run, case, len(wanted) > 1), frame, units))
+    columns = list(dict.fromkeys(c for _, f, _ in series for c in f.columns))
+    if signals:
+        missing = [s for s in signals if s not in columns and s != "force error"]
+        if missing:
+            raise UserError(f"--signals: no column {', '.join(missing)}; the runs have "
+                            f"{', '.join(c for c in columns if c not in ('case', 't'))}")
+        panels = [[s] for s in signals]
+    else:
+        panels = default_panels(columns)
+    fig, axes = plt.subplots(len(panels), 1, sharex=True, squeeze=False,
+                             figsize=(8.0, 2.2 * len(panels) + 0.6), layout="constrained")
+    for ax, panel in zip(axes[:, 0], panels, strict=True):
+        _draw_panel(ax, panel, series)
+    axes[-1, 0].set_xlabel("t [s]")
+    fig.suptitle(", ".join(dict.fromkeys(r.name for r in tables)), fontsize=10)
+    return fig
+
+
+def _label(run, case, several_cases):
+    """A series' legend: the run, and the case's swept values when it has any."""
+    if not several_cases:
+        return run.name
+    row = run.cases[run.cases["case"] == case]
+    values = ", ".join(f"{k}={row.iloc[0][k]}" for k in run.varied) if len(row) else ""
+    return f"{run.name}: {values or f'case {case}'}"
+
+
+def _draw_panel(ax, panel, series):
+    """One panel: a colour per series; a line style per signal when the panel has several."""
+    styles = ["-", "--", ":", "-."]
+    units = ""
+    for j, (label, frame, unit_map) in enumerate(series):
+        color = f"C{j % 10}"
+        for name in panel:
+            if name == "force error":
+                values, units = frame["force_ref"] - frame["force"], "N"
+            elif name in frame:
+                values, units = frame[name], unit_map.get(name, "")
+            else:
+                continue
+            if name == "force_ref":
+                if j > 0:
+                    continue  # one desired force is enough: the runs share it
+                ax.plot(frame["t"], values, "--", lw=1.0, color="0.2", label="desired force")
+                continue
+            drawn = [n for n in panel if n != "force_ref"]
+            style = styles[drawn.index(name) % len(styles)]
+            ax.plot(frame["t"], values, style, lw=0.9, color=color,
+                    label=f"{label}: {name}" if len(drawn) > 1 else label)
+    name = panel[0] if len(panel) == 1 else ("force" if "force" in panel else "controller")
+    ax.set_ylabel(f"{name} [{units}]" if units else name)
+    ax.grid(True, lw=0.3)
+    if len(ax.get_lines()) > 1:
+        ax.legend(fontsize=7, loc="best")
+
+
+def save_figure(fig, path: Path) -> Path:
+    """Save as PNG, SVG or PDF by the file's suffix (written under a temporary name)."""
+    path = Path(path)
+    if path.suffix.lower() not in (".png", ".svg", ".pdf"):
+        raise UserError(f"-o {path}: the file must end in .png, .svg or .pdf")
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.stem}.tmp{path.suffix}")
+    fig.savefig(tmp, dpi=120)
+    plt.close(fig)
+    tmp.replace(path)
+    return path

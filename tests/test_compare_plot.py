@@ -1,0 +1,133 @@
+"""`ehcli compare` and `ehcli plot` on small runs the tests make themselves."""
+
+import csv
+import io
+import json
+
+import matplotlib
+import pandas as pd
+import pytest
+
+from ehcli.compare import compare
+from ehcli.plot import make_figure
+from tests.conftest import base_experiment
+
+matplotlib.use("Agg")
+METRICS = ["rms_error", "max_error", "phase_lag_deg", "gain_ratio", "u_rms",
+           "saturation_fraction"]
+
+
+@pytest.fixture
+def runs(write_experiment, cli, tmp_path):
+    """Two small runs: a K3 grid under C2, and C1 at one K3 value as a baseline."""
+    grid = base_experiment(experiment={"duration": 0.6},
+                           sweep={"grid": {"controller.K3": [1e-11, 2e-11]}})
+    assert cli("run", write_experiment(grid, "grid.toml"), "--out", tmp_path / "grid",
+               "--plot").exit_code == 0
+    single = base_experiment(experiment={"duration": 0.6})
+    assert cli("run", write_experiment(single, "c1.toml"), "--out", tmp_path / "c1", "--set",
+               "controller.model=alleyne-c1", "--set", "controller.K3=2e-11").exit_code == 0
+    return tmp_path / "grid", tmp_path / "c1"
+
+
+def stored(run):
+    return pd.read_parquet(run / "cases.parquet")
+
+
+def test_compare_csv_and_json_hold_the_stored_values_exactly(runs, cli):
+    grid, c1 = runs
+    result = cli("compare", grid, c1, "--format", "csv")
+    assert result.exit_code == 0
+    rows = list(csv.DictReader(io.StringIO(result.output)))
+    assert [r["run"] for r in rows] == ["grid", "grid", "c1"]
+    assert rows[0]["controller.model"] == "alleyne-c2" and rows[2]["controller.model"] == (
+        "alleyne-c1")
+    assert float(rows[1]["controller.K3"]) == 2e-11
+    expected = pd.concat([stored(grid), stored(c1)], ignore_index=True)
+    for row, (_, want) in zip(rows, expected.iterrows(), strict=True):
+        assert float(row["rms_error [N]"]) == want["rms_error"]
+        assert float(row["phase_lag_deg [deg]"]) == want["phase_lag_deg"]
+        assert float(row["saturation_fraction"]) == want["saturation_fraction"]
+    records = json.loads(cli("compare", grid, c1, "--format", "json").output)
+    assert [r["u_rms [V]"] for r in records] == list(expected["u_rms"])
+    assert set(records[0]) == {"run", "case", "controller.K3", "controller.model",
+                               "rms_error [N]", "max_error [N]", "phase_lag_deg [deg]",
+                               "gain_ratio", "u_rms [V]", "saturation_fraction"}
+
+
+def test_compare_table_and_markdown(runs, cli):
+    grid, c1 = runs
+    table = cli("compare", grid, c1).output.splitlines()
+    assert table[0].split()[:4] == ["run", "case", "controller.K3", "controller.model"]
+    assert len(table) == 4 and len({len(line) for line in table[:1]}) == 1
+    first_rms = f"{stored(grid)['rms_error'][0]:.6g}"
+    assert first_rms in table[1]
+    markdown = cli("compare", grid, "--format", "markdown", "--metrics",
+                   "rms_error,u_rms").output.splitlines()
+    assert markdown[0] == "| run | case | controller.K3 | rms_error [N] | u_rms [V] |"
+    assert markdown[1] == "|---|---:|---:|---:|---:|"
+    cells = [c.strip() for c in markdown[3].strip("|").split("|")]
+    assert cells == ["grid", "1", "2e-11", f"{stored(grid)['rms_error'][1]:.6g}",
+                     f"{stored(grid)['u_rms'][1]:.6g}"]
+
+
+def test_compare_sort_and_baseline_ratios(runs, cli):
+    grid, c1 = runs
+    frame, warnings = compare([grid], baseline=c1, metrics=["rms_error"], sort="rms_error")
+    assert list(frame["rms_error [N]"]) == sorted(stored(grid)["rms_error"])
+    # the baseline shares controller.K3 with the grid: case 1 (2e-11) matches, case 0 does not
+    base = stored(c1)["rms_error"][0]
+    row = frame[frame["controller.K3"] == 2e-11].iloc[0]
+    assert row["rms_error ratio"] == row["rms_error [N]"] / base
+    assert row["rms_error diff [N]"] == row["rms_error [N]"] - base
+    unmatched = frame[frame["controller.K3"] == 1e-11].iloc[0]
+    assert pd.isna(unmatched["rms_error ratio"])
+    assert len(warnings) == 1 and "no matching baseline case" in warnings[0]
+    result = cli("compare", grid, "--baseline", c1)
+    assert result.exit_code == 0 and "warning:" in result.stderr
+
+
+@pytest.mark.parametrize("args, fragment", [
+    (["nowhere"], "not an ehcli run"),
+    (["{grid}", "--metrics", "speed"], "--metrics: unknown speed"),
+    (["{grid}", "--sort", "speed"], "--sort: unknown metric"),
+])
+def test_compare_refuses_bad_input(runs, cli, args, fragment):
+    grid, _ = runs
+    result = cli("compare", *[a.format(grid=grid) for a in args])
+    assert result.exit_code == 2 and fragment in result.stderr
+    assert len(result.stderr.strip().splitlines()) == 1
+
+
+def test_default_plot_has_the_papers_panels(runs):
+    grid, c1 = runs
+    fig = make_figure([grid])
+    labels = [ax.get_ylabel() for ax in fig.axes]
+    assert labels == ["force [N]", "force error [N]", "u [V]", "controller"]
+    force_ax = fig.axes[0]
+    # desired force once, then one line per case
+    assert len(force_ax.get_lines()) == 3
+    legend = [t.get_text() for t in force_ax.get_legend().get_texts()]
+    assert legend == ["desired force", "grid: controller.K3=1e-11", "grid: controller.K3=2e-11"]
+    assert len(fig.axes[3].get_lines()) == 4  # Ka_pos and Ka_neg for both cases
+    assert fig.axes[-1].get_xlabel() == "t [s]"
+
+
+def test_plot_overlays_runs_signals_and_window(runs, cli, tmp_path):
+    grid, c1 = runs
+    fig = make_figure([grid, c1], cases=[0], signals=["p_load", "ctrl.Ka_pos"],
+                      window=(0.2, 0.4))
+    assert [ax.get_ylabel() for ax in fig.axes] == ["p_load [Pa]", "ctrl.Ka_pos"]
+    lines = fig.axes[0].get_lines()
+    assert [line.get_label() for line in lines] == ["grid", "c1"]
+    t = lines[0].get_xdata()
+    assert t.min() >= 0.2 and t.max() <= 0.4
+    out = tmp_path / "fig.svg"
+    result = cli("plot", grid, c1, "--case", 0, "-o", out)
+    assert result.exit_code == 0 and out.read_text().startswith("<?xml")
+    assert (grid / "plot.png").stat().st_size > 10_000  # written by run --plot
+    for bad, fragment in [(["--window", "5"], "--window"), (["--signals", "nope"], "--signals"),
+                          (["-o", tmp_path / "x.gif"], ".png, .svg or .pdf"),
+                          (["--case", 7], "no time series stored for case 7")]:
+        result = cli("plot", grid, *bad)
+        assert result.exit_code == 2 and fragment in result.stderr, result.stderr
