@@ -120,9 +120,15 @@ class OutputTable(_Table):
 
 
 class SweepTable(_Table):
-    """``[sweep]``: ``grid`` is a cartesian product over dotted keys."""
+    """``[sweep]``: ``grid`` is a cartesian product over dotted keys.
+
+    ``repeat`` runs every point that many times, each with its own random
+    streams (a Monte Carlo over the sensor noise); the replicate number is
+    recorded as ``sweep.replicate``.
+    """
 
     grid: dict[str, list[Any]] = Field(default_factory=dict)
+    repeat: int = Field(1, ge=1, le=100_000)
 
     @field_validator("grid")
     @classmethod
@@ -324,17 +330,21 @@ def load_experiment(path: str | Path, overrides: list[str] = ()) -> Experiment:
     for text in overrides:
         key, value = parse_override(text)
         _set_dotted(raw, key, value, f"{where}: --set")
-        override_values[key] = value
+        if not key.startswith("sweep."):  # the sweep's own keys shape the cases instead
+            override_values[key] = value
     base = copy.deepcopy(raw)
     base.pop("sweep", None)
     config = _validate(raw, where)
     _validate(base, where)
     grid = config.sweep.grid
     keys = list(grid)
+    repeat = config.sweep.repeat
     experiment = Experiment(path, raw, config,
                             varied_keys=list(override_values) + [k for k in keys
-                                                                 if k not in override_values])
-    for index, combination in enumerate(itertools.product(*grid.values())):
+                                                                 if k not in override_values]
+                            + (["sweep.replicate"] if repeat > 1 else []))
+    points = itertools.product(itertools.product(*grid.values()), range(repeat))
+    for index, (combination, replicate) in enumerate(points):
         case_raw = copy.deepcopy(base)
         assignment = dict(zip(keys, combination, strict=True))
         for key, value in assignment.items():
@@ -349,7 +359,9 @@ def load_experiment(path: str | Path, overrides: list[str] = ()) -> Experiment:
         controller_cls, controller_params = _plugin_params("controller",
                                                            case_config.controller, label)
         friction_cls, friction_params = _plugin_params("friction", case_config.friction, label)
-        experiment.cases.append(Case(index, {**override_values, **assignment}, case_config,
+        replicate_column = {"sweep.replicate": replicate} if repeat > 1 else {}
+        experiment.cases.append(Case(index, {**override_values, **assignment,
+                                             **replicate_column}, case_config,
                                      controller_cls, controller_params,
                                      friction_cls, friction_params))
     return experiment

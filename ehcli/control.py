@@ -15,10 +15,10 @@ from typing import Literal
 import numpy as np
 
 from .contracts import Measurement
-from .filters import Differentiator
+from .filters import Differentiator, LowPass
 
-__all__ = ["VELOCITY_SOURCES", "DesiredMotion", "SwitchedEstimate", "VelocitySource",
-           "check_velocity_source"]
+__all__ = ["VELOCITY_SOURCES", "DesiredMotion", "FilteredForceEstimate", "SwitchedEstimate",
+           "VelocitySource", "check_velocity_source"]
 
 VelocityName = Literal["butterworth", "kalman", "true"]
 VELOCITY_SOURCES = ("butterworth", "kalman", "true")
@@ -138,3 +138,33 @@ class DesiredMotion:
         self.position = x + h * v + h * h / 6.0 * (a1 + a2 + a3)
         self.velocity = v + h / 6.0 * (a1 + 2.0 * a2 + 2.0 * a3 + a4)
         return velocity_now
+
+
+class FilteredForceEstimate:
+    """The paper's force estimate without a load cell, by filtered differentiation.
+
+    ``F̂ = m x'' + k x + b x'`` (paper section 4), with x low-passed and its
+    derivatives taken through the same 2nd-order Butterworth filter.
+
+    Parameters
+    ----------
+    m, k, b : ndarray, shape (n,)
+        Environment mass [kg], stiffness [N/m], damping [N s/m].
+    cutoff : float or ndarray
+        Filter cut-off [Hz].
+    sample_rate : float
+        [Hz]
+    n : int
+        Number of cases.
+    """
+
+    def __init__(self, m, k, b, cutoff, sample_rate: float, n: int):
+        self.m, self.k, self.b = m, k, b
+        self.position = LowPass(cutoff, sample_rate, n)
+        self.velocity = Differentiator(cutoff, sample_rate, n)
+        self.acceleration = Differentiator(cutoff, sample_rate, n)
+
+    def __call__(self, x: np.ndarray) -> np.ndarray:
+        """Force estimate [N] from the measured position [m] at this sample."""
+        v = self.velocity(x)
+        return self.m * self.acceleration(v) + self.k * self.position(x) + self.b * v

@@ -1,11 +1,12 @@
-"""``alleyne-c1`` and ``alleyne-c2``: the paper's two simplifications (eq. 25, 26).
+"""``alleyne-c1``, ``alleyne-c2`` and ``alleyne-c2ff``: the paper's simplifications.
 
-Both keep the adaptive velocity-cancellation term ``K̂a x2`` (it cancels the
+All keep the adaptive velocity-cancellation term ``K̂a x2`` (it cancels the
 natural flow feedback -a x2, paper Fig. 16) and a pressure-error feedback
-``-K3 e3``, with e3 = x3 - x3d and x3d = (F_d + F̂_f) / A:
+``-K3 e3``, with e3 = x3 - x3d and x3d from :mod:`ehcli_builtin.common`:
 
-    C1:  x4d = K̂a x2 - K3 e3,   u = (tau/K) (x4/tau + x4d' - k4 e4),  e4 = x4 - x4d
-    C2:  u = (K̂a x2 - K3 e3) / K              (valve dynamics ignored)
+    C1   (eq. 25):  x4d = K̂a x2 - K3 e3,   u = (tau/K) (x4/tau + x4d' - k4 e4),  e4 = x4 - x4d
+    C2   (eq. 26):  u = (K̂a x2 - K3 e3) / K               (valve dynamics ignored)
+    C2ff (eq. 27):  u = (K̂a x2d - K3 e3) / K              (x2d: desired velocity, a priori)
 
 with the switched adaptation of eq. 24:
 
@@ -18,19 +19,18 @@ the loop can otherwise drift through zero, and a negative K̂a turns the
 cancellation into positive velocity feedback.
 """
 
-from typing import Literal
-
 import numpy as np
-from pydantic import Field, field_validator
+from pydantic import Field
 
-from ehcli.contracts import Controller, PluginParams
-from ehcli.control import DesiredMotion, SwitchedEstimate, VelocitySource, check_velocity_source
-from ehcli.filters import Differentiator, LowPass
+from ehcli.control import DesiredMotion, SwitchedEstimate
+from ehcli.filters import Differentiator
 
-__all__ = ["AlleyneC1", "AlleyneC2"]
+from .common import ForceController, ForceControllerParams
+
+__all__ = ["AlleyneC1", "AlleyneC2", "AlleyneC2FF"]
 
 
-class VelocityCancellationParams(PluginParams):
+class VelocityCancellationParams(ForceControllerParams):
     """Keys shared by C1 and C2."""
 
     K3: float = Field(2.0e-11, gt=0.0, description="pressure-error gain, m/Pa")
@@ -39,54 +39,35 @@ class VelocityCancellationParams(PluginParams):
     Ka_neg0: float = Field(4.5e-4, description="initial K̂a- (x_spool < 0), s")
     Ka_min: float = Field(0.0, ge=0.0, description="projection floor of K̂a, s")
     Ka_max: float = Field(2.0e-3, gt=0.0, description="projection ceiling of K̂a, s")
-    velocity: Literal["butterworth", "kalman", "true"] = "butterworth"
-    velocity_cutoff: float = Field(150.0, gt=0.0, description="Hz")
-    pressure_cutoff: float = Field(0.0, ge=0.0, description="Hz, 0 = unfiltered")
-    friction_feedforward: bool = False
-    feedforward_velocity: Literal["desired", "measured"] = Field(
-        "measured", description="velocity the friction estimate of eq. 23 is taken at")
-
-    @field_validator("velocity")
-    @classmethod
-    def _check_velocity(cls, value):
-        return check_velocity_source(value)
 
 
-class VelocityCancellation(Controller):
-    """What C1 and C2 share: velocity, desired pressure, e3 and the switched K̂a."""
+class VelocityCancellation(ForceController):
+    """What C1 and C2 share: e3 and the switched K̂a."""
 
     Params = VelocityCancellationParams
 
     def __init__(self, params, plant, friction, n, dt):
         super().__init__(params, plant, friction, n, dt)
-        rate = 1.0 / dt
-        self.velocity = VelocitySource(params.velocity, params.velocity_cutoff, rate, n)
-        self.pressure_filter = LowPass(params.pressure_cutoff, rate, n)
         self.gain = SwitchedEstimate(params.Ka_pos0, params.Ka_neg0, n)
-        self.desired = DesiredMotion(plant.m, plant.k, plant.b, dt)
-        self._x3d = np.zeros(n)
+
+    def feedback_velocity(self, meas, ref, v):
+        """The velocity the cancellation term multiplies: the measured one here."""
+        return v
 
     def cancellation_and_error(self, meas, ref):
         """``K̂a x2`` [m] and e3 [Pa] at this sample; then adapt K̂a (explicit Euler)."""
         p = self.params
         v = self.velocity(meas)
-        force = ref.F_d
-        if p.friction_feedforward:
-            # eq. 23: x3d = (F_d + F̂_f) / A
-            if p.feedforward_velocity == "desired":
-                v_ff = self.desired.step(ref.F_d, ref.dF_d)
-            else:
-                v_ff = v
-            force = force + self.friction.estimate(v_ff)
-        self._x3d = force / self.plant.A
-        e3 = self.pressure_filter(meas.p_load) - self._x3d
-        cancellation = self.gain.current(meas.x_spool) * v
+        e3 = self.pressure(meas) - self.desired_pressure(meas, ref, v)
+        v_feedback = self.feedback_velocity(meas, ref, v)
+        cancellation = self.gain.current(meas.x_spool) * v_feedback
         # switched gradient adaptation (eq. 24-26)
-        self.gain.update(meas.x_spool, -p.rho_K * v * e3 * self.dt, p.Ka_min, p.Ka_max)
+        self.gain.update(meas.x_spool, -p.rho_K * v_feedback * e3 * self.dt, p.Ka_min,
+                         p.Ka_max)
         return cancellation, e3
 
     def signals(self):
-        return {"Ka_pos": self.gain.positive, "Ka_neg": self.gain.negative, "x3d": self._x3d}
+        return {**super().signals(), "Ka_pos": self.gain.positive, "Ka_neg": self.gain.negative}
 
 
 class AlleyneC2(VelocityCancellation):
@@ -95,6 +76,23 @@ class AlleyneC2(VelocityCancellation):
     def step(self, t, meas, ref):
         cancellation, e3 = self.cancellation_and_error(meas, ref)
         return (cancellation - self.params.K3 * e3) / self.plant.K
+
+
+class AlleyneC2FF(AlleyneC2):
+    """C2 with feedforward velocity cancellation (eq. 27): the desired velocity x2d,
+    from the desired force through the known environment m, k, b, replaces x2."""
+
+    def __init__(self, params, plant, friction, n, dt):
+        super().__init__(params, plant, friction, n, dt)
+        self.desired_velocity = DesiredMotion(plant.m, plant.k, plant.b, dt)
+        self._x2d = np.zeros(n)
+
+    def feedback_velocity(self, meas, ref, v):
+        self._x2d = self.desired_velocity.step(ref.F_d, ref.dF_d)
+        return self._x2d
+
+    def signals(self):
+        return {**super().signals(), "x2d": self._x2d}
 
 
 class AlleyneC1(VelocityCancellation):

@@ -1,0 +1,95 @@
+"""What the paper's force controllers share: velocity, desired pressure, the outer loop.
+
+Desired pressure (eq. 23, with the optional outer force loop beyond the paper):
+
+    x3d = (F_d + F̂_f + Ki ∫ (F_d - F̂) dt) / A
+
+F̂_f is the friction model's own estimate at the measured (or desired)
+velocity; F̂ = m x'' + k x + b x' is the force estimate from the measured
+position (no load cell, as on the paper's rig). Friction acts outside the
+pressure loop, so a pressure-tracking law cannot see it; the outer loop
+closes on the estimated force instead.
+"""
+
+from typing import Literal
+
+import numpy as np
+from pydantic import Field, field_validator
+
+from ehcli.contracts import Controller, PluginParams
+from ehcli.control import (
+    DesiredMotion,
+    FilteredForceEstimate,
+    VelocitySource,
+    check_velocity_source,
+)
+from ehcli.filters import LowPass
+
+__all__ = ["ForceController", "ForceControllerParams"]
+
+
+class ForceControllerParams(PluginParams):
+    """Keys shared by the paper's controllers."""
+
+    velocity: Literal["butterworth", "kalman", "true"] = Field(
+        "butterworth", description="velocity source; 'true' is for analysis only")
+    velocity_cutoff: float = Field(150.0, gt=0.0, description="Hz")
+    pressure_cutoff: float = Field(0.0, ge=0.0, description="Hz, 0 = unfiltered")
+    friction_feedforward: bool = False
+    feedforward_velocity: Literal["desired", "measured"] = Field(
+        "measured", description="velocity the friction estimate of eq. 23 is taken at")
+    force_loop_Ki: float = Field(0.0, ge=0.0, description="outer force loop gain, 1/s; 0 = off")
+    force_estimate_cutoff: float = Field(70.0, gt=0.0, description="Hz, filter of F̂")
+
+    @field_validator("velocity")
+    @classmethod
+    def _check_velocity(cls, value):
+        return check_velocity_source(value)
+
+
+class ForceController(Controller):
+    """Base of the paper's controllers: velocity, filtered pressure, desired pressure."""
+
+    Params = ForceControllerParams
+
+    def __init__(self, params, plant, friction, n, dt):
+        super().__init__(params, plant, friction, n, dt)
+        rate = 1.0 / dt
+        self.velocity = VelocitySource(params.velocity, params.velocity_cutoff, rate, n)
+        self.pressure_filter = LowPass(params.pressure_cutoff, rate, n)
+        self.desired = DesiredMotion(plant.m, plant.k, plant.b, dt)
+        self.force_estimate = FilteredForceEstimate(plant.m, plant.k, plant.b,
+                                                    params.force_estimate_cutoff, rate, n)
+        # float keys are arrays over the batch: the loop is on when any case has it
+        self.force_loop = bool(np.any(params.force_loop_Ki > 0.0))
+        self.force_integral = np.zeros(n)
+        self._x3d = np.zeros(n)
+        self._force_hat = np.zeros(n)
+
+    def desired_pressure(self, meas, ref, v):
+        """x3d [Pa] at this sample (eq. 23 and the outer loop); advances the loop's integral."""
+        p = self.params
+        force = ref.F_d
+        if p.friction_feedforward:
+            # eq. 23: x3d = (F_d + F̂_f) / A
+            if p.feedforward_velocity == "desired":
+                v_ff = self.desired.step(ref.F_d, ref.dF_d)
+            else:
+                v_ff = v
+            force = force + self.friction.estimate(v_ff)
+        if self.force_loop:
+            self._force_hat = self.force_estimate(meas.x)
+            force = force + p.force_loop_Ki * self.force_integral
+            self.force_integral = self.force_integral + (ref.F_d - self._force_hat) * self.dt
+        self._x3d = force / self.plant.A
+        return self._x3d
+
+    def pressure(self, meas):
+        """The load pressure through the controller's filter [Pa]."""
+        return self.pressure_filter(meas.p_load)
+
+    def signals(self):
+        out = {"x3d": self._x3d}
+        if self.force_loop:
+            out["force_hat"] = self._force_hat
+        return out

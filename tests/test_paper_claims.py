@@ -1,0 +1,77 @@
+"""The paper's claims (MODEL.md section 8), checked in simulation.
+
+Each test names the claim it checks; the figures come from
+ehcli.reproduction, averaged over independent sensor-noise replicates (the
+stick-slip hunting under friction makes a single realisation noisy), with
+the tuned gains of experiments/paper/*.toml. docs/paper/RESULTS.md has the
+same figures, written by `make paper`.
+"""
+
+import pytest
+
+from ehcli import reproduction as claims
+from tests.conftest import REPO
+
+PAPER = REPO / "experiments" / "paper"
+
+
+@pytest.mark.parametrize("friction", [True, False], ids=["karnopp", "no-friction"])
+def test_full_controller_tracks_the_sine_and_c1_is_nearly_as_good(friction):
+    """Paper: the full controller tracks the 1 Hz sine closely (Fig. 10); C1 is
+    nearly as good (Fig. 12). Checked: full within 35% rms, 10 deg, gain 0.8-1.2;
+    C1's rms_error within 1.5x of the full controller's."""
+    out = claims.claim_full_tracks_c1_close(PAPER, friction)
+    print(out)
+    assert out["full_rms"] < 0.35 * 131.0
+    assert abs(out["full_lag"]) < 10.0 and 0.8 < out["full_gain"] < 1.2
+    assert out["ratio"] <= 1.5
+
+
+@pytest.mark.parametrize("friction", [True, False], ids=["karnopp", "no-friction"])
+def test_c2_lags_more_than_c1(friction):
+    """Paper: C2 shows a visibly larger phase lag than C1 (Fig. 14 against Fig. 12),
+    with the rig's measurement chain (noise, filtered differentiation)."""
+    out = claims.claim_c2_lags_c1(PAPER, friction)
+    print(out)
+    assert out["c2_lag"] > out["c1_lag"]
+
+
+def test_switched_adaptation_converges_to_one_or_two_values():
+    """Paper Fig. 11: the switched adaptation converges to two distinct values with
+    the rig's asymmetric valve. Checked: â+ and â- within 3% of each other for a
+    symmetric valve, more than 10% apart with c_neg = 0.75 c_pos."""
+    out = claims.claim_switched_adaptation(PAPER)
+    print(out)
+    assert out["symmetric"]["gap"] < 0.03
+    assert out["asymmetric"]["gap"] > 0.10
+    # and to the right values: a, and a c_pos / c_neg for the mis-modelled branch
+    assert out["symmetric"]["a_hat_pos"] == pytest.approx(1.513e10, rel=0.03)
+    assert out["asymmetric"]["a_hat_neg"] == pytest.approx(1.513e10 * 8 / 6, rel=0.05)
+
+
+def test_adaptation_recovers_from_an_estimate_30_percent_off():
+    """Paper: without adaptation tracking degrades, the loop being sensitive to a/c.
+    Checked: from â 30% low, the force error in the last second is smaller than in
+    the first second after the controller's sine starts."""
+    out = claims.claim_adaptation_recovers_from_30_percent(PAPER)
+    print(out)
+    assert out["last_second_rms"] < out["first_second_rms"]
+
+
+@pytest.mark.parametrize("friction", [True, False], ids=["karnopp", "no-friction"])
+def test_linear_pi_tracks_worse_than_c1(friction):
+    """Paper (and Alleyne & Liu 1999a): linear force feedback has fundamental limits.
+    Checked: the PI baseline at its best gains on a grid (ehcli.reproduction.PI_GRID)
+    has a larger rms_error than C1 on the same sine."""
+    out = claims.claim_pi_worse_than_c1(PAPER, friction)
+    print(out)
+    assert out["pi_rms"] > out["c1_rms"]
+
+
+def test_friction_feedforward_and_outer_force_loop():
+    """Paper eq. 23: friction feedforward improves tracking under friction. Beyond
+    the paper: the outer force loop on the estimated force lowers the error further."""
+    out = claims.claim_friction_compensation(PAPER)
+    print(out)
+    assert out["feedforward"] < out["no compensation"]
+    assert out["feedforward + force loop"] < out["feedforward"]
