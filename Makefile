@@ -4,7 +4,7 @@ VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 
-.PHONY: run test bench lint docs setup clean
+.PHONY: run test bench lint docs paper setup clean
 
 setup: $(STAMP)
 
@@ -26,6 +26,11 @@ bench: $(STAMP)
 
 # docs/friction.md and its figures
 docs: $(STAMP)
+	$(BIN)/python tools/docs_friction.py
+
+# every experiment of experiments/paper, docs/paper/*.png and docs/paper/RESULTS.md
+paper: $(STAMP)
+	$(BIN)/python tools/paper.py
 	$(BIN)/python tools/docs_friction.py
 
 lint: $(STAMP)

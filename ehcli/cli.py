@@ -80,6 +80,10 @@ def run(file, out, overrides, batch_size, with_plot):
             line += f"  ({row['error']})"
         click.echo(line)
 
+    from .runner import analysis_notes
+
+    for note in analysis_notes(experiment):
+        click.echo(f"note: {note}")
     summary = run_experiment(experiment, run_dir, report, batch_size)
     click.echo(f"results: {summary.run_dir}/  (cases.parquet, timeseries/, experiment.toml, "
                "run.json)")

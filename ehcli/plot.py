@@ -66,7 +66,7 @@ def default_panels(columns) -> list[list[str]]:
     return panels
 
 
-def make_figure(runs, cases=None, signals=None, window=(None, None)):
+def make_figure(runs, cases=None, signals=None, window=(None, None), panels=None):
     """Build the figure for run folders ``runs``.
 
     Parameters
@@ -78,6 +78,8 @@ def make_figure(runs, cases=None, signals=None, window=(None, None)):
         Columns to draw, one panel each, instead of the default layout.
     window : (t0, t1)
         Time window [s]; None for either end.
+    panels : list of list of str, optional
+        Explicit layout: the columns of each panel (overrides ``signals``).
 
     Returns
     -------
@@ -102,7 +104,9 @@ def make_figure(runs, cases=None, signals=None, window=(None, None)):
                 raise UserError(f"--window: no samples of {run.name} case {case} in it")
             series.append((_label(run, case, len(wanted) > 1), frame, units))
     columns = list(dict.fromkeys(c for _, f, _ in series for c in f.columns))
-    if signals:
+    if panels is not None:
+        pass
+    elif signals:
         missing = [s for s in signals if s not in columns and s != "force error"]
         if missing:
             raise UserError(f"--signals: no column {', '.join(missing)}; the runs have "

@@ -28,7 +28,7 @@ from .metrics import METRIC_UNITS, tracking_metrics
 from .plugins import discover
 from .store import RunWriter
 
-__all__ = ["RunSummary", "batch_key", "plan_batches", "run_experiment"]
+__all__ = ["RunSummary", "analysis_notes", "batch_key", "plan_batches", "run_experiment"]
 
 
 @dataclass
@@ -133,6 +133,17 @@ def _plugin_versions(experiment: Experiment) -> dict[str, dict]:
             for info in discover() if (info.kind, info.name) in used}
 
 
+def analysis_notes(experiment: Experiment) -> list[str]:
+    """Warnings that a run used what a real rig cannot have (the true velocity)."""
+    true_velocity = sorted(c.index for c in experiment.cases
+                           if getattr(c.controller_params, "velocity", None) == "true")
+    if not true_velocity:
+        return []
+    shown = ", ".join(map(str, true_velocity[:10])) + (" ..." if len(true_velocity) > 10 else "")
+    return [f"analysis only: case(s) {shown} feed back the simulated true velocity "
+            "(controller velocity = \"true\"), which no rig measures"]
+
+
 def run_experiment(experiment: Experiment, run_dir: Path,
                    report: Callable[[dict], None] = lambda row: None,
                    batch_size: int | None = None) -> RunSummary:
@@ -185,6 +196,7 @@ def run_experiment(experiment: Experiment, run_dir: Path,
             "started_at": time.strftime("%Y-%m-%dT%H:%M:%S%z", time.localtime(started)),
             "timings": {"wall_seconds": time.time() - started, "batches": timings},
         }
+        run_info["notes"] = analysis_notes(experiment)
         units = {"case": "", "status": "", "error": "", **METRIC_UNITS}
         path = writer.finish(cases, units, experiment.raw, run_info)
     except BaseException:
