@@ -6,6 +6,8 @@ Not a test: it prints numbers and the targets beside them, and asserts nothing.
    signal recorded and stored), one case, after a first run that compiles.
 2. A 100-case grid over controller.K3 and plant.c_neg, run as one batch,
    against the same 100 cases run one case a batch (batch_size = 1).
+3. The Kalman force estimator's cost: 1000 cases (2 s each, metrics only) with
+   [estimator] model = "constant-acceleration" against "none".
 """
 
 from __future__ import annotations
@@ -52,6 +54,14 @@ def main():
               f"case-sample ({batched / (steps * substeps) * 1e9:.0f} ns per case-substep)")
         print(f"  {n} single runs {singles:7.2f} s")
         print(f"  ratio singles / batch {singles / batched:.1f}x   (target >= 30x)")
+
+        many = ["experiment.duration=2.0", "metrics.start=1.0", "output.timeseries=none",
+                "sweep.repeat=1000"]
+        off, _ = timed_run([*many, "estimator.model=none"], tmp / "est-off")
+        on, _ = timed_run(many, tmp / "est-on")
+        print("1000 cases x 2 s, metrics only")
+        print(f"  estimator off {off:6.2f} s   on (constant-acceleration) {on:6.2f} s   "
+              f"ratio {on / off:.2f}x   (target <= 2x)")
 
 
 if __name__ == "__main__":

@@ -18,6 +18,7 @@ from typing import Annotated, Any, Literal
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
 
 from .errors import UserError
+from .estimator import EstimatorTable
 from .plant import PLANT_PARAMETERS, PRESETS
 from .plugins import load_plugin
 from .signals import SignalParams
@@ -150,6 +151,7 @@ class ExperimentFile(_Table):
     plant: PlantTable = Field(default_factory=PlantTable)
     friction: FrictionTable = Field(default_factory=FrictionTable)
     sensors: SensorsTable = Field(default_factory=SensorsTable)
+    estimator: EstimatorTable = Field(default_factory=EstimatorTable)
     reference: SignalParams = Field(default_factory=SignalParams)
     controller: PluginTable
     metrics: MetricsTable = Field(default_factory=MetricsTable)
@@ -359,6 +361,11 @@ def load_experiment(path: str | Path, overrides: list[str] = ()) -> Experiment:
         controller_cls, controller_params = _plugin_params("controller",
                                                            case_config.controller, label)
         friction_cls, friction_params = _plugin_params("friction", case_config.friction, label)
+        if (getattr(controller_params, "velocity", None) == "kalman"
+                and case_config.estimator.model == "none"):
+            raise UserError(f"{label}: [controller] velocity: 'kalman' takes the estimator's "
+                            "velocity, but [estimator] model is \"none\"; set it to "
+                            "\"constant-acceleration\"")
         replicate_column = {"sweep.replicate": replicate} if repeat > 1 else {}
         experiment.cases.append(Case(index, {**override_values, **assignment,
                                              **replicate_column}, case_config,

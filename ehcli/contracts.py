@@ -94,7 +94,9 @@ class Measurement:
 
     All arrays have shape ``(n,)``, SI units. A simulation and a replay fill
     the same fields, so a controller cannot tell them apart; ``v_true`` is
-    the simulated true velocity (None in a replay), for analysis only.
+    the simulated true velocity (None in a replay), for analysis only. The
+    ``*_hat`` fields are the causal estimator's (``[estimator]``), None when
+    it is off.
     """
 
     t: float                       #: time [s]
@@ -102,6 +104,10 @@ class Measurement:
     p_load: np.ndarray             #: load pressure P1 - P2 [Pa]
     x_spool: np.ndarray            #: spool position [m]
     v_true: np.ndarray | None = None  #: true velocity [m/s], simulation only
+    x_hat: np.ndarray | None = None   #: estimated position [m] (None: no estimator)
+    v_hat: np.ndarray | None = None   #: estimated velocity [m/s]
+    a_hat: np.ndarray | None = None   #: estimated acceleration [m/s^2]
+    force_hat: np.ndarray | None = None  #: m a_hat + k x_hat + b v_hat [N]
 
 
 @dataclass

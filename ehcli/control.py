@@ -25,10 +25,9 @@ VELOCITY_SOURCES = ("butterworth", "kalman", "true")
 
 
 def check_velocity_source(name: str) -> str:
-    """Validator for a ``velocity`` parameter: refuse sources not available yet."""
-    if name == "kalman":
-        raise ValueError("'kalman' needs the Kalman estimator, which this ehcli does not have "
-                         "yet; use 'butterworth' or 'true'")
+    """Validator for a ``velocity`` parameter (every source is available)."""
+    if name not in VELOCITY_SOURCES:
+        raise ValueError(f"must be one of {', '.join(VELOCITY_SOURCES)}")
     return name
 
 
@@ -37,9 +36,10 @@ class VelocitySource:
 
     Parameters
     ----------
-    source : {"butterworth", "true"}
+    source : {"butterworth", "kalman", "true"}
         ``butterworth``: numerical differentiation of the measured position
         through a 2nd-order Butterworth low-pass (paper section 4);
+        ``kalman``: the estimator's v_hat (``[estimator]``);
         ``true``: the simulated true velocity, for analysis only.
     cutoff : float or ndarray
         Low-pass cut-off [Hz] for ``butterworth``.
@@ -60,6 +60,11 @@ class VelocitySource:
             if meas.v_true is None:
                 raise ValueError("velocity = 'true' needs a simulated plant (no true state here)")
             return meas.v_true
+        if self.source == "kalman":
+            if meas.v_hat is None:
+                raise ValueError("velocity = 'kalman' needs an estimator: set [estimator] model "
+                                 "= \"constant-acceleration\" (it is \"none\")")
+            return meas.v_hat
         return self.differentiator(meas.x)
 
 

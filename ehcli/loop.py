@@ -15,6 +15,7 @@ import numpy as np
 
 from .config import Case, resolved_plant
 from .contracts import ReferenceSample, stack_params
+from .estimator import build_estimator
 from .plant import (
     PARALLEL_MIN_CASES,
     PlantParams,
@@ -33,6 +34,7 @@ TIMESERIES_UNITS: dict[str, str] = {
     "case": "", "t": "s", "x": "m", "v": "m/s", "p_load": "Pa", "x_spool": "m", "u": "V",
     "force": "N", "force_ref": "N", "friction": "N",
     "meas.x": "m", "meas.p_load": "Pa", "meas.x_spool": "m",
+    "x_hat": "m", "v_hat": "m/s", "a_hat": "m/s^2", "force_hat": "N", "force_hat_smooth": "N",
 }
 _STATE_COLUMNS = ("x", "v", "p_load", "x_spool")
 
@@ -69,6 +71,13 @@ class ReferenceBlocks:
             t = self.t_axis[k:k + self.BLOCK, None]
             self.values, self.derivatives = evaluate(self.kind, *self.keys, t)
         return self.values[k - self.start], self.derivatives[k - self.start]
+
+
+def _estimate_columns(estimates: np.ndarray, plant: PlantParams) -> dict[str, np.ndarray]:
+    """x_hat, v_hat, a_hat and force_hat = m a_hat + k x_hat + b v_hat from (samples, n, 3)."""
+    x, v, a = estimates[:, :, 0], estimates[:, :, 1], estimates[:, :, 2]
+    return {"x_hat": x, "v_hat": v, "a_hat": a,
+            "force_hat": plant.m * a + plant.k * x + plant.b * v}
 
 
 def _initial_state(cases: list[Case], plant: PlantParams, force0: np.ndarray) -> np.ndarray:
@@ -119,6 +128,10 @@ def simulate_batch(cases: list[Case]) -> BatchResult:
     state = _initial_state(cases, plant, evaluate(*ref_args, 0.0)[0])
     sensors = Sensors([case.config.sensors for case in cases], first.experiment.seed,
                       [case.index for case in cases])
+    estimator = build_estimator([case.config.estimator for case in cases],
+                                [case.config.sensors.position_noise for case in cases], dt,
+                                samples)
+    estimates = np.empty((samples, n, 3)) if estimator is not None else None
 
     controller_cls = cases[0].controller_cls
     try:
@@ -137,7 +150,8 @@ def simulate_batch(cases: list[Case]) -> BatchResult:
     alive = np.ones(n, dtype=bool)
     diverged_at = np.full(n, np.nan)
     friction_now = np.zeros(n)
-    kernel, stick_mode = friction_cls.kernel, bool(friction_cls.stick_mode)
+    # the kernel goes to the compiled loop as its address (see plant.kernel_from_address)
+    kernel, stick_mode = friction_cls.kernel.address, bool(friction_cls.stick_mode)
     # friction at the initial state: an advance over zero time
     dispatcher = advance_parallel if n >= PARALLEL_MIN_CASES else advance
     step_plant = bound_entry_point(dispatcher, state, fstate, np.zeros(n), plant.matrix, fparams,
@@ -149,6 +163,12 @@ def simulate_batch(cases: list[Case]) -> BatchResult:
         t = t_axis[k]
         F_d, dF_d = reference_blocks.at(k)
         meas = sensors.read(t, state)
+        if estimator is not None:
+            s = estimator.step(meas.x)[:, :3]
+            meas.x_hat, meas.v_hat, meas.a_hat = s[:, 0], s[:, 1], s[:, 2]
+            # F̂ = m x'' + k x + b x'  (paper section 4: no load cell)
+            meas.force_hat = plant.m * s[:, 2] + plant.k * s[:, 0] + plant.b * s[:, 1]
+            estimates[k] = s
         try:
             u = controller.step(t, meas, ReferenceSample(F_d, dF_d))
             u = np.asarray(u, dtype=np.float64)
@@ -179,5 +199,11 @@ def simulate_batch(cases: list[Case]) -> BatchResult:
     ordered["friction"] = columns["friction"]
     for j, name in enumerate(("meas.x", "meas.p_load", "meas.x_spool")):
         ordered[name] = readings[:, j]
+    if estimator is not None:
+        ordered.update(_estimate_columns(estimates, plant))
+        if any(case.config.estimator.smooth for case in cases):
+            smoothed = estimator.smooth()
+            ordered["force_hat_smooth"] = _estimate_columns(smoothed[:, :, :3], plant)[
+                "force_hat"]
     ordered.update({f"ctrl.{name}": buffer for name, buffer in signal_columns.items()})
     return BatchResult([case.index for case in cases], t_axis, ordered, diverged_at)

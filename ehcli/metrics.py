@@ -14,12 +14,18 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["METRIC_UNITS", "tracking_metrics"]
+__all__ = ["ESTIMATE_METRIC_UNITS", "METRIC_UNITS", "estimate_metrics", "tracking_metrics"]
 
 METRIC_UNITS: dict[str, str] = {
     "rms_error": "N", "max_error": "N", "phase_lag_deg": "deg", "gain_ratio": "",
     "u_rms": "V", "saturation_fraction": "",
 }
+#: Metrics of the force estimate against the true force (simulation only).
+ESTIMATE_METRIC_UNITS: dict[str, str] = {
+    "force_hat_rms_error": "N", "force_hat_lag_ms": "ms",
+    "force_hat_smooth_rms_error": "N", "force_hat_smooth_lag_ms": "ms",
+}
+_MAX_LAG = 0.05  # s: the alignment search spans +-50 ms
 
 
 def _sine_fit(t: np.ndarray, y: np.ndarray, omega: float) -> tuple[float, float]:
@@ -73,3 +79,50 @@ def tracking_metrics(t, force, force_ref, u, u_max, start, reference) -> dict[st
         result["phase_lag_deg"] = float(-((-lag + 180.0) % 360.0 - 180.0))
         result["gain_ratio"] = amplitude / ref_amplitude
     return result
+
+
+def best_lag(t, estimate, truth) -> tuple[float, float]:
+    """The delay [s] that best aligns ``estimate`` with ``truth``, and the rms [N] there.
+
+    Searches whole samples in +-50 ms; a positive delay means the estimate
+    lags: ``estimate[k]`` matches ``truth[k - d]``.
+    """
+    dt = t[1] - t[0]
+    span = int(round(_MAX_LAG / dt))
+    best = (np.inf, 0)
+    for d in range(-span, span + 1):
+        if d >= 0:
+            a, b = estimate[d:], truth[: truth.size - d]
+        else:
+            a, b = estimate[:d], truth[-d:]
+        rms = float(np.sqrt(np.mean((a - b) ** 2)))
+        if rms < best[0]:
+            best = (rms, d)
+    return best[1] * dt, best[0]
+
+
+def estimate_metrics(t, force, columns, start) -> dict[str, float]:
+    """RMS error [N] and best-aligning lag [ms] of force_hat (and force_hat_smooth).
+
+    Parameters
+    ----------
+    t, force : ndarray, shape (samples,)
+        Time [s] and the true force [N].
+    columns : dict of ndarray
+        ``force_hat`` and, when smoothed, ``force_hat_smooth`` for this case.
+    start : float
+        Start of the metrics window [s].
+    """
+    window = t >= start
+    out = {}
+    for name in ("force_hat", "force_hat_smooth"):
+        if name not in columns:
+            continue
+        estimate = columns[name][window]
+        if not np.all(np.isfinite(estimate)):
+            out[f"{name}_rms_error"] = out[f"{name}_lag_ms"] = np.nan
+            continue
+        out[f"{name}_rms_error"] = float(np.sqrt(np.mean((estimate - force[window]) ** 2)))
+        lag, _ = best_lag(t[window], estimate, force[window])
+        out[f"{name}_lag_ms"] = 1e3 * lag
+    return out

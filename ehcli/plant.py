@@ -19,6 +19,12 @@ from __future__ import annotations
 
 import numba as nb
 import numpy as np
+from llvmlite import ir
+from numba import types
+from numba.core import cgutils
+from numba.extending import intrinsic
+
+from .contracts import FRICTION_KERNEL_SIGNATURE
 
 __all__ = [
     "PLANT_PARAMETERS",
@@ -28,6 +34,7 @@ __all__ = [
     "advance",
     "advance_parallel",
     "bound_entry_point",
+    "kernel_from_address",
     "equilibrium_state",
     "rhs_reference",
 ]
@@ -122,6 +129,31 @@ def equilibrium_state(plant: PlantParams, force: np.ndarray) -> np.ndarray:
     x_spool = plant.lam * p_load / (c * root)
     state = np.stack([position, np.zeros(plant.n), p_load, x_spool], axis=1)
     return np.ascontiguousarray(state)
+
+
+_KERNEL_TYPE = types.FunctionType(FRICTION_KERNEL_SIGNATURE)
+
+
+@intrinsic
+def kernel_from_address(typingctx, address):
+    """The friction kernel at ``address`` (a cfunc's ``.address``) as a callable.
+
+    The loop takes the kernel as a plain integer: numba then neither types nor
+    unboxes a function object on each call (about 10 µs a call, more than a
+    period of the plant for one case), and the loop compiles, and caches, once
+    for every friction model. The address must be a cfunc of
+    :data:`~ehcli.contracts.FRICTION_KERNEL_SIGNATURE`.
+    """
+
+    def codegen(context, builder, signature, args):
+        function = cgutils.create_struct_proxy(_KERNEL_TYPE)(context, builder)
+        voidptr = context.get_value_type(types.voidptr)
+        function.c_addr = builder.inttoptr(args[0], voidptr)
+        function.py_addr = ir.Constant(voidptr, None)
+        function.jit_addr = ir.Constant(voidptr, None)
+        return function._getvalue()
+
+    return _KERNEL_TYPE(types.intp), codegen
 
 
 @nb.njit(cache=True, inline="always")
@@ -228,8 +260,8 @@ def _advance_case(i, state, fstate, u, params, fparams, kernel, stick_mode, subs
 def _make_advance(parallel: bool):
     loop = nb.prange if parallel else range
 
-    def advance(state, fstate, u, params, fparams, kernel, stick_mode, substeps, dt, t_end,
-                alive, diverged_at, friction_out):
+    def advance(state, fstate, u, params, fparams, kernel_address, stick_mode, substeps, dt,
+                t_end, alive, diverged_at, friction_out):
         """Integrate every live case over one controller period, in place.
 
         Parameters
@@ -273,6 +305,7 @@ def _make_advance(parallel: bool):
         zt_all = np.empty((n, max(nz, 1)))
         kz_all = np.empty((n, 4, max(nz, 1)))
         work_all = np.empty((n, 2 + max(nz, 1)))
+        kernel = kernel_from_address(kernel_address)
         for i in loop(n):
             _advance_case(i, state, fstate, u, params, fparams, kernel, stick_mode, substeps,
                           h, t_end, alive, diverged_at, friction_out, z_all, zt_all, kz_all,

@@ -24,7 +24,7 @@ import pandas as pd
 from . import __version__
 from .config import Case, Experiment, resolved_plant
 from .loop import TIMESERIES_UNITS, BatchResult, StepError, simulate_batch
-from .metrics import METRIC_UNITS, tracking_metrics
+from .metrics import ESTIMATE_METRIC_UNITS, METRIC_UNITS, estimate_metrics, tracking_metrics
 from .plugins import discover
 from .store import RunWriter
 
@@ -90,6 +90,10 @@ def _case_rows(batch: list[Case], result: BatchResult | None, error: str | None,
                 result.t, result.columns["force"][:, i], result.columns["force_ref"][:, i],
                 result.columns["u"][:, i], resolved_plant(config.plant)["u_max"],
                 config.metrics.start, config.reference)
+            metrics.update(estimate_metrics(
+                result.t, result.columns["force"][:, i],
+                {name: result.columns[name][:, i] for name in ("force_hat", "force_hat_smooth")
+                 if name in result.columns}, config.metrics.start))
             if np.isfinite(result.diverged_at[i]):
                 row.update(status="diverged", error=(
                     f"diverged at t={result.diverged_at[i]:.6g} s "
@@ -197,7 +201,7 @@ def run_experiment(experiment: Experiment, run_dir: Path,
             "timings": {"wall_seconds": time.time() - started, "batches": timings},
         }
         run_info["notes"] = analysis_notes(experiment)
-        units = {"case": "", "status": "", "error": "", **METRIC_UNITS}
+        units = {"case": "", "status": "", "error": "", **METRIC_UNITS, **ESTIMATE_METRIC_UNITS}
         path = writer.finish(cases, units, experiment.raw, run_info)
     except BaseException:
         writer.abort()

@@ -60,3 +60,18 @@ def test_friction_model_sweep_uses_each_models_subtable():
     assert by_model["lugre"].sigma2 == 300.0 and by_model["lugre"].sigma0 == 1.0e6
     assert by_model["coulomb-viscous"].viscous == 300.0
     assert by_model["exp-stribeck"].v_s == 0.03
+
+
+def test_threaded_batch_equals_serial_single_runs(write_experiment, cli, tmp_path):
+    # 20 cases run on numba's threads (batches of 16 or more) against 20 serial singles
+    k3 = [1.0e-11 + i * 5.0e-13 for i in range(20)]
+    doc = base_experiment(experiment={"duration": 0.3},
+                          sensors={"position_noise": 1e-6, "pressure_noise": 2e4},
+                          sweep={"grid": {"controller.K3": k3}})
+    path = write_experiment(doc)
+    assert cli("run", path, "--out", tmp_path / "threads").exit_code == 0
+    assert cli("run", path, "--out", tmp_path / "serial", "--batch-size", 1).exit_code == 0
+    for case in (0, 7, 19):
+        pd.testing.assert_frame_equal(read_timeseries(tmp_path / "threads", case),
+                                      read_timeseries(tmp_path / "serial", case),
+                                      check_exact=True)

@@ -52,7 +52,8 @@ def test_compare_csv_and_json_hold_the_stored_values_exactly(runs, cli):
     assert [r["u_rms [V]"] for r in records] == list(expected["u_rms"])
     assert set(records[0]) == {"run", "case", "controller.K3", "controller.model",
                                "rms_error [N]", "max_error [N]", "phase_lag_deg [deg]",
-                               "gain_ratio", "u_rms [V]", "saturation_fraction"}
+                               "gain_ratio", "u_rms [V]", "saturation_fraction",
+                               "force_hat_rms_error [N]", "force_hat_lag_ms [ms]"}
 
 
 def test_compare_table_and_markdown(runs, cli):
@@ -105,10 +106,12 @@ def test_default_plot_has_the_papers_panels(runs):
     labels = [ax.get_ylabel() for ax in fig.axes]
     assert labels == ["force [N]", "force error [N]", "u [V]", "controller"]
     force_ax = fig.axes[0]
-    # desired force once, then one line per case
-    assert len(force_ax.get_lines()) == 3
+    # desired force once, then the force and its estimate for each case
+    assert len(force_ax.get_lines()) == 5
     legend = [t.get_text() for t in force_ax.get_legend().get_texts()]
-    assert legend == ["desired force", "grid: controller.K3=1e-11", "grid: controller.K3=2e-11"]
+    assert legend == ["desired force", "grid: controller.K3=1e-11: force",
+                      "grid: controller.K3=1e-11: force_hat", "grid: controller.K3=2e-11: force",
+                      "grid: controller.K3=2e-11: force_hat"]
     assert len(fig.axes[3].get_lines()) == 4  # Ka_pos and Ka_neg for both cases
     assert fig.axes[-1].get_xlabel() == "t [s]"
 

@@ -33,13 +33,14 @@ def test_layout_and_columns(stored_run):
         "case-000000.parquet", "case-000001.parquet"]
     ts = pq.read_table(run_dir / "timeseries" / "case-000001.parquet")
     assert ts.column_names[:len(TIMESERIES)] == TIMESERIES
-    assert {"ctrl.Ka_pos", "ctrl.Ka_neg"} <= set(ts.column_names)
+    assert {"ctrl.Ka_pos", "ctrl.Ka_neg", "x_hat", "v_hat", "a_hat", "force_hat"} <= set(
+        ts.column_names)
     assert set(ts.column("case").to_pylist()) == {1}
     assert ts.schema.field("p_load").metadata[b"unit"] == b"Pa"
     assert json.loads(ts.schema.metadata[b"ehcli.units"])["force"] == "N"
     cases = pq.read_table(run_dir / "cases.parquet")
     assert cases.column_names == ["case", "status", "error", "plant.c_neg", "controller.K3",
-                                  *METRICS]
+                                  *METRICS, "force_hat_rms_error", "force_hat_lag_ms"]
     assert cases.column("controller.K3").to_pylist() == [1e-11, 2e-11]
     assert cases.column("plant.c_neg").to_pylist() == [7e9, 7e9]
     assert cases.column("status").to_pylist() == ["ok", "ok"]
