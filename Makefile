@@ -24,14 +24,14 @@ test: $(STAMP)
 bench: $(STAMP)
 	$(BIN)/python bench/bench.py
 
-# docs/friction.md and its figures
+# docs/friction.md, docs/replay.md and their figures
 docs: $(STAMP)
 	$(BIN)/python tools/docs_friction.py
+	$(BIN)/python tools/docs_replay.py
 
 # every experiment of experiments/paper, docs/paper/*.png and docs/paper/RESULTS.md
 paper: $(STAMP)
 	$(BIN)/python tools/paper.py
-	$(BIN)/python tools/docs_friction.py
 
 lint: $(STAMP)
 	$(BIN)/ruff check ehcli plugins tests bench tools

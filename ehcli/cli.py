@@ -69,6 +69,13 @@ def run(file, out, overrides, batch_size, with_plot):
         raise UserError(f"--out {run_dir}: exists and is not a folder")
     total = len(experiment.cases)
     click.echo(f"{experiment.config.experiment.name}: {total} case(s)")
+    if experiment.recording is not None:
+        rec = experiment.recording
+        missing = ", ".join(f"{k} {v}" for k, v in rec.missing.items() if v) or "none"
+        import os
+
+        click.echo(f"replay: {os.path.relpath(rec.path)} ({rec.t.size} samples at "
+                   f"{experiment.config.experiment.sample_rate:g} Hz; missing: {missing})")
 
     def report(row):
         varied = " ".join(f"{key}={row[key]}" for key in experiment.varied_keys)
@@ -174,3 +181,78 @@ def plot(runs, cases, signals, window, output):
     figure = make_figure(list(runs), list(cases) or None, chosen, parse_window(window))
     path = save_figure(figure, output or Path(runs[0]) / "plot.png")
     click.echo(f"plot: {path}")
+
+
+@main.command()
+@click.argument("run_dir", metavar="RUN", type=click.Path(path_type=Path))
+@click.option("--case", type=int, default=0, show_default=True, help="Case to export.")
+@click.option("-o", "--output", type=click.Path(dir_okay=False, path_type=Path), required=True,
+              help="Parquet file to write.")
+def export(run_dir, case, output):
+    """Write a simulated case's sensor signals (with their noise) in the replay format.
+
+    Prints a [replay] table that replays the file.
+    """
+    from .replay import export_case
+
+    table = export_case(run_dir, case, output)
+    click.echo(f"wrote {output}; replay it with [experiment] source = \"replay\" and:\n{table}",
+               nl=False)
+
+
+@main.group()
+def identify():
+    """Identify model parameters from a run or an experiment."""
+
+
+@identify.command("friction")
+@click.argument("target", metavar="RUN_OR_EXPERIMENT", type=click.Path(path_type=Path))
+@click.option("--case", type=int, default=0, show_default=True)
+@click.option("--min-speed", type=float, default=2e-3, show_default=True,
+              help="Fit only samples sliding faster than this [m/s].")
+@click.option("-o", "--output", type=click.Path(dir_okay=False, path_type=Path),
+              help="Scatter plot (default: friction-identification.png beside the run).")
+@click.option("--write-toml", is_flag=True, help="Also print a [friction] table.")
+def identify_friction(target, case, min_speed, output, write_toml):
+    """Fit Karnopp-Stribeck friction by eq. 4 to a stored run or an experiment file.
+
+    F_f = A p_load - m x'' - k x - b x', the derivatives RTS-smoothed from the
+    measured position; prints the fit with 95% confidence intervals.
+    """
+    from .identify import eq4_friction, fit_karnopp_stribeck, scatter_figure
+
+    t, x, p, plant, sigma, folder = _measurements(target, case)
+    velocity, friction = eq4_friction(t, x, p, plant, sigma)
+    fit = fit_karnopp_stribeck(velocity, friction, min_speed)
+    click.echo(fit.table())
+    path = scatter_figure(velocity, friction, fit,
+                          output or folder / "friction-identification.png", min_speed)
+    click.echo(f"plot: {path}")
+    if write_toml:
+        click.echo(fit.toml(), nl=False)
+
+
+def _measurements(target: Path, case: int):
+    """t, measured position and pressure, plant parameters and position noise of a case."""
+    import pandas as pd
+
+    from .config import ExperimentFile, load_experiment, read_toml, resolved_plant
+    from .loop import simulate_batch
+
+    if target.is_dir():
+        part = target / "timeseries" / f"case-{case:06d}.parquet"
+        if not part.is_file():
+            raise UserError(f"{target}: no time series stored for case {case} (is it a run?)")
+        frame = pd.read_parquet(part)
+        config = ExperimentFile.model_validate(read_toml(target / "experiment.toml"))
+        return (frame["t"].to_numpy(), frame["meas.x"].to_numpy(),
+                frame["meas.p_load"].to_numpy(), resolved_plant(config.plant),
+                config.sensors.position_noise or 1e-9, target)
+    experiment = load_experiment(target)
+    chosen = [c for c in experiment.cases if c.index == case]
+    if not chosen:
+        raise UserError(f"{target}: no case {case} (it has {len(experiment.cases)})")
+    result = simulate_batch(chosen, experiment.recording)
+    config = chosen[0].config
+    return (result.t, result.columns["meas.x"][:, 0], result.columns["meas.p_load"][:, 0],
+            resolved_plant(config.plant), config.sensors.position_noise or 1e-9, target.parent)

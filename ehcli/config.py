@@ -15,12 +15,20 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Field,
+    ValidationError,
+    field_validator,
+    model_validator,
+)
 
 from .errors import UserError
 from .estimator import EstimatorTable
 from .plant import PLANT_PARAMETERS, PRESETS
 from .plugins import load_plugin
+from .replay import Recording, ReplayTable, read_recording
 from .signals import SignalParams
 
 __all__ = [
@@ -45,11 +53,12 @@ class ExperimentTable(_Table):
 
     name: str = Field(pattern=r"^[A-Za-z0-9][A-Za-z0-9._-]*$", max_length=120,
                       description="run name; the store is results/<name>")
-    duration: float = Field(gt=0.0, le=1.0e5, description="s")
+    duration: float | None = Field(None, gt=0.0, le=1.0e5, description=(
+        "s; required for a simulation, optional for a replay (default: the whole recording)"))
     sample_rate: float = Field(1000.0, gt=0.0, le=1.0e6, description="controller rate, Hz")
     substeps: int = Field(10, ge=1, le=10_000, description="plant RK4 steps per period")
     seed: int = Field(0, ge=0, description="seed of every case's random streams")
-    source: Literal["simulation"] = "simulation"
+    source: Literal["simulation", "replay"] = "simulation"
 
 
 class PlantTable(_Table):
@@ -137,7 +146,7 @@ class SweepTable(_Table):
         for key, values in grid.items():
             if "." not in key:
                 raise ValueError(f"key {key!r} must be dotted, like \"controller.K3\"")
-            if key.split(".")[0] in ("experiment", "sweep", "output"):
+            if key.split(".")[0] in ("experiment", "sweep", "output", "replay"):
                 raise ValueError(f"key {key!r}: [{key.split('.')[0]}] cannot be swept")
             if not values:
                 raise ValueError(f"key {key!r} has an empty list")
@@ -157,6 +166,20 @@ class ExperimentFile(_Table):
     metrics: MetricsTable = Field(default_factory=MetricsTable)
     output: OutputTable = Field(default_factory=OutputTable)
     sweep: SweepTable = Field(default_factory=SweepTable)
+    replay: ReplayTable | None = None
+
+    @model_validator(mode="after")
+    def _check_source(self):
+        source = self.experiment.source
+        if source == "simulation" and self.experiment.duration is None:
+            raise ValueError("[experiment] duration: missing required key (a simulation "
+                             "needs one)")
+        if source == "replay" and self.replay is None:
+            raise ValueError("[experiment] source = \"replay\" needs a [replay] table")
+        if source == "simulation" and self.replay is not None:
+            raise ValueError("[replay] is given but [experiment] source is \"simulation\"; "
+                             "set source = \"replay\"")
+        return self
 
 
 @dataclass
@@ -181,6 +204,7 @@ class Experiment:
     config: ExperimentFile          # the file without its sweep
     cases: list[Case] = field(default_factory=list)
     varied_keys: list[str] = field(default_factory=list)
+    recording: Recording | None = None   # the replayed recording, when source = "replay"
 
 
 def resolved_plant(plant: PlantTable) -> dict[str, float]:
@@ -244,7 +268,9 @@ def _describe(error: ValidationError, model: type[BaseModel], prefix: tuple = ()
         if kind == "missing":
             return f"missing table [{loc[0]}]"
     key = ".".join(str(p) for p in loc[1:])
-    where = (f"[{loc[0]}] {key}" if key else f"[{loc[0]}]") if loc else "file"
+    if not loc:  # a check across tables: its message names them
+        return first["msg"].removeprefix("Value error, ")
+    where = f"[{loc[0]}] {key}" if key else f"[{loc[0]}]"
     if kind == "extra_forbidden":
         allowed = ", ".join(_allowed_keys(model, loc[:-1])) or "none"
         return f"{where}: unknown key; allowed: {allowed}"
@@ -338,10 +364,15 @@ def load_experiment(path: str | Path, overrides: list[str] = ()) -> Experiment:
     base.pop("sweep", None)
     config = _validate(raw, where)
     _validate(base, where)
+    recording = None
+    if config.experiment.source == "replay":
+        recording = read_recording(config.replay, path.resolve().parent,
+                                   config.experiment.sample_rate, config.experiment.duration)
+    duration = recording.duration if recording is not None else config.experiment.duration
     grid = config.sweep.grid
     keys = list(grid)
     repeat = config.sweep.repeat
-    experiment = Experiment(path, raw, config,
+    experiment = Experiment(path, raw, config, recording=recording,
                             varied_keys=list(override_values) + [k for k in keys
                                                                  if k not in override_values]
                             + (["sweep.replicate"] if repeat > 1 else []))
@@ -355,8 +386,8 @@ def load_experiment(path: str | Path, overrides: list[str] = ()) -> Experiment:
             f"{where}: case {index} (" + ", ".join(f"{k}={v!r}" for k, v in assignment.items())
             + ")")
         case_config = _validate(case_raw, label)
-        if case_config.metrics.start >= case_config.experiment.duration:
-            raise UserError(f"{label}: [metrics] start: must be below [experiment] duration "
+        if case_config.metrics.start >= duration:
+            raise UserError(f"{label}: [metrics] start: must be below the duration, {duration:g} s "
                             f"(got {case_config.metrics.start!r})")
         controller_cls, controller_params = _plugin_params("controller",
                                                            case_config.controller, label)

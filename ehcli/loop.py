@@ -32,7 +32,7 @@ __all__ = ["BatchResult", "StepError", "TIMESERIES_UNITS", "simulate_batch"]
 #: Units of the recorded columns (``ctrl.*`` columns take the plugin's own).
 TIMESERIES_UNITS: dict[str, str] = {
     "case": "", "t": "s", "x": "m", "v": "m/s", "p_load": "Pa", "x_spool": "m", "u": "V",
-    "force": "N", "force_ref": "N", "friction": "N",
+    "force": "N", "force_ref": "N", "friction": "N", "u_recorded": "V",
     "meas.x": "m", "meas.p_load": "Pa", "meas.x_spool": "m",
     "x_hat": "m", "v_hat": "m/s", "a_hat": "m/s^2", "force_hat": "N", "force_hat_smooth": "N",
 }
@@ -91,13 +91,83 @@ def _initial_state(cases: list[Case], plant: PlantParams, force0: np.ndarray) ->
     return state
 
 
-def simulate_batch(cases: list[Case]) -> BatchResult:
+class SimulatedSource:
+    """The loop's source for a simulation: the compiled plant, its friction, the sensors.
+
+    Parameters
+    ----------
+    cases : list of Case
+    plant : PlantParams
+    dt : float
+        Controller period [s].
+    samples : int
+    initial_force : ndarray, shape (n,)
+        F_d(0), for the default equilibrium initial state.
+    """
+
+    def __init__(self, cases, plant, dt, samples, initial_force):
+        first = cases[0].config
+        n = len(cases)
+        self.plant, self.dt, self.n = plant, dt, n
+        self.substeps = first.experiment.substeps
+        friction_cls = cases[0].friction_cls
+        self.friction = friction_cls(stack_params([case.friction_params for case in cases]), n)
+        self.fparams = np.ascontiguousarray(self.friction.kernel_params(), dtype=np.float64)
+        self.fstate = np.ascontiguousarray(self.friction.initial_states(),
+                                           dtype=np.float64).reshape(n, friction_cls.n_states)
+        self.state = _initial_state(cases, plant, initial_force)
+        self.sensors = Sensors([case.config.sensors for case in cases], first.experiment.seed,
+                               [case.index for case in cases])
+        self.alive = np.ones(n, dtype=bool)
+        self.diverged_at = np.full(n, np.nan)
+        self.friction_now = np.zeros(n)
+        # the kernel goes to the compiled loop as its address (see plant.kernel_from_address)
+        self.kernel = friction_cls.kernel.address
+        self.stick_mode = bool(friction_cls.stick_mode)
+        dispatcher = advance_parallel if n >= PARALLEL_MIN_CASES else advance
+        # friction at the initial state: an advance over zero time
+        self._step = bound_entry_point(dispatcher, self.state, self.fstate, np.zeros(n),
+                                       plant.matrix, self.fparams, self.kernel, self.stick_mode,
+                                       1, 0.0, 0.0, self.alive, self.diverged_at,
+                                       self.friction_now)
+        self.states = np.empty((samples, n, 4))
+        self.readings = np.empty((samples, 3, n))
+        self.frictions = np.empty((samples, n))
+
+    def measure(self, k: int, t: float):
+        """The sensors' readings of the plant at sample k (and the true velocity)."""
+        meas = self.sensors.read(t, self.state)
+        self.states[k] = self.state
+        self.readings[k] = meas.x, meas.p_load, meas.x_spool
+        self.frictions[k] = self.friction_now
+        return meas
+
+    def apply(self, k: int, u: np.ndarray, t: float) -> None:
+        """Hold u over one period while the compiled plant integrates it."""
+        self._step(self.state, self.fstate, u, self.plant.matrix, self.fparams, self.kernel,
+                   self.stick_mode, self.substeps, self.dt, t + self.dt, self.alive,
+                   self.diverged_at, self.friction_now)
+
+    def columns(self) -> dict[str, np.ndarray]:
+        """The true state, force and friction, and the sensor readings, (samples, n) each."""
+        out = {name: self.states[:, :, j] for j, name in enumerate(_STATE_COLUMNS)}
+        # F = A x3 - F_f, the true force on the environment
+        out["force"] = self.plant.A * out["p_load"] - self.frictions
+        out["friction"] = self.frictions
+        for j, name in enumerate(("meas.x", "meas.p_load", "meas.x_spool")):
+            out[name] = self.readings[:, j]
+        return out
+
+
+def simulate_batch(cases: list[Case], recording=None) -> BatchResult:
     """Run one batch of cases that share their plugins and structural settings.
 
     Parameters
     ----------
     cases : list of Case
         Grouped by :func:`ehcli.runner.batch_key`.
+    recording : ehcli.replay.Recording, optional
+        Replay this recording (open loop) instead of simulating the plant.
 
     Returns
     -------
@@ -112,22 +182,21 @@ def simulate_batch(cases: list[Case]) -> BatchResult:
     n = len(cases)
     rate = first.experiment.sample_rate
     dt = 1.0 / rate
-    samples = int(round(first.experiment.duration * rate))
-    substeps = first.experiment.substeps
-
     plant = PlantParams.from_cases([resolved_plant(case.config.plant) for case in cases])
-    friction_cls = cases[0].friction_cls
-    friction = friction_cls(stack_params([case.friction_params for case in cases]), n)
-    fparams = np.ascontiguousarray(friction.kernel_params(), dtype=np.float64)
-    fstate = np.ascontiguousarray(friction.initial_states(), dtype=np.float64).reshape(
-        n, friction_cls.n_states)
-
     reference = stack_params([case.config.reference for case in cases])
     ref_args = (reference.kind, reference.offset, reference.amplitude, reference.frequency,
                 reference.start)
-    state = _initial_state(cases, plant, evaluate(*ref_args, 0.0)[0])
-    sensors = Sensors([case.config.sensors for case in cases], first.experiment.seed,
-                      [case.index for case in cases])
+    if recording is None:
+        samples = int(round(first.experiment.duration * rate))
+        source = SimulatedSource(cases, plant, dt, samples, evaluate(*ref_args, 0.0)[0])
+        friction = source.friction
+    else:
+        from .replay import ReplaySource
+
+        source = ReplaySource(recording, n)
+        samples = source.samples
+        friction_cls = cases[0].friction_cls
+        friction = friction_cls(stack_params([case.friction_params for case in cases]), n)
     estimator = build_estimator([case.config.estimator for case in cases],
                                 [case.config.sensors.position_noise for case in cases], dt,
                                 samples)
@@ -142,27 +211,15 @@ def simulate_batch(cases: list[Case]) -> BatchResult:
                         f"{type(exc).__name__}: {exc}") from exc
 
     t_axis = np.arange(samples) * dt
-    # recorded per sample, split into named columns at the end
-    states = np.empty((samples, n, 4))
-    readings = np.empty((samples, 3, n))
-    columns = {name: np.empty((samples, n)) for name in ("u", "force_ref", "friction")}
+    commands = np.empty((samples, n))
+    references = np.empty((samples, n))
     signal_columns: dict[str, np.ndarray] = {}
-    alive = np.ones(n, dtype=bool)
-    diverged_at = np.full(n, np.nan)
-    friction_now = np.zeros(n)
-    # the kernel goes to the compiled loop as its address (see plant.kernel_from_address)
-    kernel, stick_mode = friction_cls.kernel.address, bool(friction_cls.stick_mode)
-    # friction at the initial state: an advance over zero time
-    dispatcher = advance_parallel if n >= PARALLEL_MIN_CASES else advance
-    step_plant = bound_entry_point(dispatcher, state, fstate, np.zeros(n), plant.matrix, fparams,
-                                   kernel, stick_mode, 1, 0.0, 0.0, alive, diverged_at,
-                                   friction_now)
     reference_blocks = ReferenceBlocks(ref_args, t_axis)
 
     for k in range(samples):
         t = t_axis[k]
         F_d, dF_d = reference_blocks.at(k)
-        meas = sensors.read(t, state)
+        meas = source.measure(k, t)
         if estimator is not None:
             s = estimator.step(meas.x)[:, :3]
             meas.x_hat, meas.v_hat, meas.a_hat = s[:, 0], s[:, 1], s[:, 2]
@@ -178,27 +235,26 @@ def simulate_batch(cases: list[Case]) -> BatchResult:
         except Exception as exc:
             raise StepError(f"controller {first.controller.model!r} raised at t={t:.4g} s: "
                             f"{type(exc).__name__}: {exc}") from exc
-        states[k] = state
-        readings[k] = meas.x, meas.p_load, meas.x_spool
-        columns["u"][k] = u
-        columns["friction"][k] = friction_now
-        columns["force_ref"][k] = F_d
+        commands[k] = u
+        references[k] = F_d
         for name, value in signals.items():
             buffer = signal_columns.get(name)
             if buffer is None:
                 buffer = signal_columns[name] = np.full((samples, n), np.nan)
             buffer[k] = value
-        step_plant(state, fstate, u, plant.matrix, fparams, kernel, stick_mode, substeps, dt,
-                   t + dt, alive, diverged_at, friction_now)
+        source.apply(k, u, t)
 
-    ordered = {name: states[:, :, j] for j, name in enumerate(_STATE_COLUMNS)}
-    ordered["u"] = columns["u"]
-    # F = A x3 - F_f, the true force on the environment
-    ordered["force"] = plant.A * ordered["p_load"] - columns["friction"]
-    ordered["force_ref"] = columns["force_ref"]
-    ordered["friction"] = columns["friction"]
-    for j, name in enumerate(("meas.x", "meas.p_load", "meas.x_spool")):
-        ordered[name] = readings[:, j]
+    recorded = source.columns()
+    ordered = {name: recorded[name] for name in _STATE_COLUMNS}
+    ordered["u"] = commands
+    if "u_recorded" in recorded:
+        ordered["u_recorded"] = recorded["u_recorded"]
+    ordered["force"] = recorded["force"]
+    ordered["force_ref"] = references
+    if "friction" in recorded:
+        ordered["friction"] = recorded["friction"]
+    for name in ("meas.x", "meas.p_load", "meas.x_spool"):
+        ordered[name] = recorded[name]
     if estimator is not None:
         ordered.update(_estimate_columns(estimates, plant))
         if any(case.config.estimator.smooth for case in cases):
@@ -206,4 +262,4 @@ def simulate_batch(cases: list[Case]) -> BatchResult:
             ordered["force_hat_smooth"] = _estimate_columns(smoothed[:, :, :3], plant)[
                 "force_hat"]
     ordered.update({f"ctrl.{name}": buffer for name, buffer in signal_columns.items()})
-    return BatchResult([case.index for case in cases], t_axis, ordered, diverged_at)
+    return BatchResult([case.index for case in cases], t_axis, ordered, source.diverged_at)

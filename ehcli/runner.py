@@ -90,6 +90,11 @@ def _case_rows(batch: list[Case], result: BatchResult | None, error: str | None,
                 result.t, result.columns["force"][:, i], result.columns["force_ref"][:, i],
                 result.columns["u"][:, i], resolved_plant(config.plant)["u_max"],
                 config.metrics.start, config.reference)
+            if "u_recorded" in result.columns:
+                difference = result.columns["u"][:, i] - result.columns["u_recorded"][:, i]
+                finite = np.isfinite(difference)
+                metrics["u_rms_difference"] = (float(np.sqrt(np.mean(difference[finite] ** 2)))
+                                               if finite.any() else np.nan)
             metrics.update(estimate_metrics(
                 result.t, result.columns["force"][:, i],
                 {name: result.columns[name][:, i] for name in ("force_hat", "force_hat_smooth")
@@ -172,7 +177,7 @@ def run_experiment(experiment: Experiment, run_dir: Path,
         for batch in plan_batches(experiment.cases, batch_size):
             t0 = time.perf_counter()
             try:
-                result, error = simulate_batch(batch), None
+                result, error = simulate_batch(batch, experiment.recording), None
             except StepError as exc:
                 result, error = None, str(exc)
             batch_rows = _case_rows(batch, result, error, experiment.varied_keys)
@@ -201,7 +206,12 @@ def run_experiment(experiment: Experiment, run_dir: Path,
             "timings": {"wall_seconds": time.time() - started, "batches": timings},
         }
         run_info["notes"] = analysis_notes(experiment)
-        units = {"case": "", "status": "", "error": "", **METRIC_UNITS, **ESTIMATE_METRIC_UNITS}
+        if experiment.recording is not None:
+            run_info["replay"] = {"file": str(experiment.recording.path),
+                                  "samples": int(experiment.recording.t.size),
+                                  "missing_samples": experiment.recording.missing}
+        units = {"case": "", "status": "", "error": "", "u_rms_difference": "V", **METRIC_UNITS,
+                 **ESTIMATE_METRIC_UNITS}
         path = writer.finish(cases, units, experiment.raw, run_info)
     except BaseException:
         writer.abort()

@@ -1,0 +1,128 @@
+"""Recorded-data replay: round trip, bad data, and the real vtnsi recordings."""
+
+import tomllib
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+import tomli_w
+
+from tests.conftest import REPO
+
+SHARED = REPO.parent / "shared" / "data" / "vtnsi-rotary-actuator"
+VTNSI = sorted(SHARED.glob("vtnsi_Act_*.txt")) if SHARED.is_dir() else []
+
+
+def fig14(duration=3.0):
+    doc = tomllib.loads((REPO / "experiments/paper/fig14-c2.toml").read_text())
+    doc["experiment"]["duration"] = duration
+    doc["metrics"]["start"] = 1.0
+    return doc
+
+
+def test_round_trip_replay_reproduces_the_simulated_commands(write_experiment, cli, tmp_path):
+    sim = write_experiment(fig14(), "sim.toml")
+    assert cli("run", sim, "--out", tmp_path / "sim").exit_code == 0
+    exported = tmp_path / "case0.parquet"
+    result = cli("export", tmp_path / "sim", "--case", 0, "-o", exported)
+    assert result.exit_code == 0 and "[replay]" in result.output
+    replay = fig14()
+    replay["experiment"]["source"] = "replay"
+    del replay["experiment"]["duration"]
+    replay["replay"] = tomllib.loads(result.output.split("\n", 1)[1])["replay"]
+    path = write_experiment(replay, "replay.toml")
+    out = cli("run", path, "--out", tmp_path / "replay")
+    assert out.exit_code == 0, out.output
+    simulated = pd.read_parquet(tmp_path / "sim" / "timeseries")
+    replayed = pd.read_parquet(tmp_path / "replay" / "timeseries")
+    assert len(replayed) == len(simulated)
+    # the controller cannot tell replay from simulation: the same commands, to rounding
+    np.testing.assert_allclose(replayed["u"], simulated["u"], rtol=0, atol=1e-12)
+    np.testing.assert_allclose(replayed["u_recorded"], simulated["u"], rtol=0, atol=0)
+    np.testing.assert_array_equal(replayed["force_hat"], simulated["force_hat"])
+    cases = pd.read_parquet(tmp_path / "replay" / "cases.parquet")
+    assert cases["u_rms_difference"][0] < 1e-12
+    # the load cell (the exported true force) is what the replay's force metrics use
+    sim_cases = pd.read_parquet(tmp_path / "sim" / "cases.parquet")
+    assert cases["rms_error"][0] == pytest.approx(sim_cases["rms_error"][0], rel=1e-12)
+
+
+def test_a_sweep_over_controller_parameters_on_one_recording(write_experiment, cli, tmp_path):
+    rng = np.random.default_rng(0)
+    t = np.arange(0, 2.0, 1e-3)
+    frame = pd.DataFrame({"time_ms": t * 1e3, "x_um": 1e3 * np.sin(2 * np.pi * t),
+                          "p1_bar": 40 + 5 * np.sin(2 * np.pi * t) + rng.normal(0, 0.1, t.size),
+                          "p2_bar": np.full(t.size, 10.0)})
+    frame.loc[500:505, "x_um"] = np.nan
+    csv = tmp_path / "rig.csv"
+    frame.to_csv(csv, index=False)
+    doc = fig14(duration=2.0)
+    doc["experiment"]["source"] = "replay"
+    doc["replay"] = {"file": "rig.csv", "time": {"column": "time_ms", "scale": 1e-3},
+                     "position": {"column": "x_um", "scale": 1e-6},
+                     "p1": {"column": "p1_bar", "scale": 1e5},
+                     "p2": {"column": "p2_bar", "scale": 1e5}}
+    doc["sweep"] = {"grid": {"controller.K3": [1e-11, 2e-11]}}
+    result = cli("run", write_experiment(doc, "sweep.toml"), "--out", tmp_path / "r")
+    assert result.exit_code == 0, result.output
+    assert "missing: position 6" in result.output
+    ts = pd.read_parquet(tmp_path / "r" / "timeseries")
+    assert np.allclose(ts[ts.case == 0]["p_load"].to_numpy()[:3],
+                       (frame["p1_bar"][:3] - 10.0) * 1e5)
+    assert np.all(np.isfinite(ts["x_hat"])), "missing samples are predict-only steps"
+    u0, u1 = (ts[ts.case == c]["u"].to_numpy() for c in (0, 1))
+    assert not np.allclose(u0, u1)
+
+
+BAD = [
+    ("no_column.csv", "t,x\n0,1\n0.001,2\n", {"position": {"column": "pos"}}, "no column 'pos'"),
+    ("text.csv", "t,x\n0,1\n0.001,abc\n", {}, "non-numeric value 'abc'"),
+    ("backwards.csv", "t,x\n0,1\n0.002,2\n0.001,3\n", {}, "time goes backwards at data row 3"),
+    ("repeat.csv", "t,x\n0,1\n0.001,2\n0.001,3\n", {}, "time repeats at data row 3"),
+    ("empty.csv", "", {}, "the file is empty"),
+    ("one.csv", "t,x\n0,1\n", {}, "1 data row(s)"),
+    ("nowhere.csv", None, {}, "no such file"),
+]
+
+
+@pytest.mark.parametrize("name, text, mapping, fragment", BAD, ids=[b[0] for b in BAD])
+def test_bad_recordings_give_one_line(write_experiment, cli, tmp_path, name, text, mapping,
+                                      fragment):
+    if text is not None:
+        (tmp_path / name).write_text(text)
+    doc = fig14()
+    doc["experiment"]["source"] = "replay"
+    doc["replay"] = {"file": name, "time": {"column": "t"}, "position": {"column": "x"},
+                     **mapping}
+    result = cli("run", write_experiment(doc, "bad.toml"))
+    assert result.exit_code == 2, result.output
+    lines = result.stderr.strip().splitlines()
+    assert len(lines) == 1 and fragment in lines[0] and name in lines[0], lines
+    assert not (tmp_path / "results").exists()
+
+
+@pytest.mark.skipif(not VTNSI, reason=f"the real recordings are not there ({SHARED}); "
+                                      "they come with the project's shared/ folder")
+@pytest.mark.parametrize("path", VTNSI, ids=[p.name[:12] for p in VTNSI])
+def test_vtnsi_recordings_replay_with_finite_estimates(cli, tmp_path, path):
+    doc = tomllib.loads((REPO / "experiments/replay/vtnsi-act5.toml").read_text())
+    doc["replay"]["file"] = str(path)
+    experiment = tmp_path / "vtnsi.toml"
+    experiment.write_text(tomli_w.dumps(doc))
+    result = cli("run", experiment, "--out", tmp_path / "v")
+    assert result.exit_code == 0, result.output
+    ts = pd.read_parquet(tmp_path / "v" / "timeseries")
+    for column in ("x_hat", "v_hat", "a_hat", "force_hat", "u"):
+        assert np.all(np.isfinite(ts[column])), column
+    # during the stroke the pressure difference pushes the way the actuator moves
+    stroke = np.abs(ts["v_hat"]) > 0.3 * np.abs(ts["v_hat"]).max()
+    assert stroke.sum() > 50
+    agree = np.sign(ts["p_load"][stroke]) == np.sign(ts["v_hat"][stroke])
+    assert agree.mean() > 0.95, f"{path.name}: sign agreement {agree.mean():.2f}"
+
+
+def test_replay_file_path_is_relative_to_the_experiment():
+    doc = tomllib.loads((REPO / "experiments/replay/vtnsi-act5.toml").read_text())
+    target = (REPO / "experiments/replay" / doc["replay"]["file"]).resolve()
+    assert target == (SHARED / Path(doc["replay"]["file"]).name).resolve()
