@@ -1,17 +1,24 @@
-"""`make bench`: wall time and speed ratios, measured in one run on this machine.
+"""`make bench`: wall times and speed ratios, measured in one run on this machine.
 
-Not a test: it prints numbers and the targets beside them, and asserts nothing.
+Not a test: it prints numbers with the targets beside them and asserts nothing.
+Everything runs fig14 (C2, 10 s at 1 kHz, 10 RK4 substeps, Karnopp friction,
+sensor noise, the Kalman estimator on), with overrides:
 
-1. fig14 (C2, 10 s at 1 kHz, 10 RK4 substeps, friction, sensor noise, every
-   signal recorded and stored), one case, after a first run that compiles.
-2. A 100-case grid over controller.K3 and plant.c_neg, run as one batch,
-   against the same 100 cases run one case a batch (batch_size = 1).
-3. The Kalman force estimator's cost: 1000 cases (2 s each, metrics only) with
-   [estimator] model = "constant-acceleration" against "none".
+(a) one case, every signal recorded and stored, after a first run that compiles;
+(b) a 1000-case Monte Carlo sweep over plant.a, plant.c_neg and controller.K3,
+    metrics only, batched, on 2 local processes;
+(c) single-case runs of 20 of those cases, extrapolated to 1000; the ratio (c)/(b);
+(d) a 100-case grid as one batch against the same 100 cases one case a batch;
+(e) the estimator's cost: 1000 cases of 2 s with it on against off;
+(f) peak memory (max RSS of a fresh process) of 1,000- and 10,000-case
+    metrics-only sweeps (2 s each, to keep the run short).
 """
 
 from __future__ import annotations
 
+import json
+import subprocess
+import sys
 import tempfile
 import time
 from pathlib import Path
@@ -21,13 +28,36 @@ from ehcli.runner import run_experiment
 
 REPO = Path(__file__).resolve().parents[1]
 FIG14 = REPO / "experiments/paper/fig14-c2.toml"
+MONTE_CARLO = (
+    'sweep.random={n = %d, seed = 3, '
+    '"plant.a" = {dist = "normal", mean = 1.513e10, relative = 0.05}, '
+    '"plant.c_neg" = {dist = "uniform", mean = 7.0e9, relative = 0.1}, '
+    '"controller.K3" = {dist = "lognormal", mean = 2.0e-11, relative = 0.1}}')
+METRICS_ONLY = "output.timeseries=none"
 
 
-def timed_run(overrides, out, batch_size=None):
+def timed_run(overrides, out, **kwargs):
     experiment = load_experiment(FIG14, overrides)
     t0 = time.perf_counter()
-    run_experiment(experiment, out, batch_size=batch_size)
+    run_experiment(experiment, out, **kwargs)
     return time.perf_counter() - t0, experiment
+
+
+def peak_memory(cases: int, out: Path) -> float:
+    """Max RSS [MB] of a fresh process running a metrics-only sweep of ``cases``."""
+    code = f"""
+import resource, sys
+from pathlib import Path
+from ehcli.config import load_experiment
+from ehcli.runner import run_experiment
+e = load_experiment({str(FIG14)!r}, [{MONTE_CARLO % cases!r}, {METRICS_ONLY!r},
+                    "experiment.duration=2.0", "metrics.start=1.0"])
+run_experiment(e, Path({str(out)!r}))
+print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024)
+"""
+    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                            check=True)
+    return float(result.stdout.strip().splitlines()[-1])
 
 
 def main():
@@ -36,32 +66,50 @@ def main():
         first, experiment = timed_run([], tmp / "first")
         one, _ = timed_run([], tmp / "one")
         duration = experiment.config.experiment.duration
-        print(f"fig14, one case, everything on (first run, compiling or loading the cache: "
-              f"{first:.2f} s)")
-        print(f"  wall {one:.3f} s   real-time factor {duration / one:.1f}x   (target >= 20x)")
+        rate = experiment.config.experiment.sample_rate
+        substeps = experiment.config.experiment.substeps
+        print(f"(a) fig14, one case, everything on and stored (first run, compiling or loading "
+              f"the cache: {first:.2f} s)")
+        print(f"    wall {one:.3f} s   real-time factor {duration / one:.1f}x   (target >= 20x)")
+
+        mc = [MONTE_CARLO % 1000, METRICS_ONLY]
+        batched, experiment = timed_run(mc, tmp / "mc", jobs=2)
+        n = len(experiment.cases)
+        steps = n * duration * rate
+        print(f"(b) {n}-case Monte Carlo, metrics only, estimator on, jobs = 2")
+        print(f"    wall {batched:.2f} s   (target < 8 s)   "
+              f"{batched / steps * 1e9:.0f} ns per case-sample, "
+              f"{batched / (steps * substeps) * 1e9:.1f} ns per case-substep")
+        sample = 20
+        singles, _ = timed_run([*mc, f"sweep.random.n={sample}"], tmp / "singles", batch_size=1)
+        extrapolated = singles / sample * n
+        print(f"(c) {sample} single-case runs {singles:.2f} s, extrapolated to {n}: "
+              f"{extrapolated:.0f} s   ratio (c)/(b) {extrapolated / batched:.0f}x   "
+              "(target >= 50x)")
 
         k3 = [1.0e-11 + i * 1.0e-12 for i in range(10)]
         c_neg = [6.0e9 + i * 2.0e8 for i in range(10)]
         grid = [f"sweep.grid={{\"controller.K3\" = {k3}, \"plant.c_neg\" = {c_neg}}}",
-                "output.timeseries=none"]
-        batched, experiment = timed_run(grid, tmp / "batch")
-        n = len(experiment.cases)
-        singles, _ = timed_run(grid, tmp / "singles", batch_size=1)
-        steps = n * duration * experiment.config.experiment.sample_rate
-        substeps = experiment.config.experiment.substeps
-        print(f"{n}-case grid (metrics only)")
-        print(f"  one batch       {batched:7.2f} s   {batched / steps * 1e9:8.0f} ns per "
-              f"case-sample ({batched / (steps * substeps) * 1e9:.0f} ns per case-substep)")
-        print(f"  {n} single runs {singles:7.2f} s")
-        print(f"  ratio singles / batch {singles / batched:.1f}x   (target >= 30x)")
+                METRICS_ONLY]
+        batch100, _ = timed_run(grid, tmp / "batch", batch_size=100)
+        singles100, _ = timed_run(grid, tmp / "singles100", batch_size=1)
+        print(f"(d) 100-case grid: one batch {batch100:.2f} s, 100 single runs "
+              f"{singles100:.2f} s   ratio {singles100 / batch100:.1f}x   (target >= 30x)")
 
-        many = ["experiment.duration=2.0", "metrics.start=1.0", "output.timeseries=none",
-                "sweep.repeat=1000"]
+        many = [MONTE_CARLO % 1000, METRICS_ONLY, "experiment.duration=2.0", "metrics.start=1.0"]
         off, _ = timed_run([*many, "estimator.model=none"], tmp / "est-off")
         on, _ = timed_run(many, tmp / "est-on")
-        print("1000 cases x 2 s, metrics only")
-        print(f"  estimator off {off:6.2f} s   on (constant-acceleration) {on:6.2f} s   "
+        print(f"(e) 1000 cases x 2 s, metrics only: estimator off {off:.2f} s, on {on:.2f} s   "
               f"ratio {on / off:.2f}x   (target <= 2x)")
+
+        small = peak_memory(1000, tmp / "mem1k")
+        large = peak_memory(10000, tmp / "mem10k")
+        print(f"(f) peak memory, metrics-only sweeps of 2 s: 1,000 cases {small:.0f} MB, "
+              f"10,000 cases {large:.0f} MB   ratio {large / small:.2f}x   (target <= 1.5x)")
+        print(json.dumps({"one_case_s": one, "mc1000_jobs2_s": batched,
+                          "singles_extrapolated_s": extrapolated, "grid100_batch_s": batch100,
+                          "grid100_singles_s": singles100, "estimator_off_s": off,
+                          "estimator_on_s": on, "peak_mb_1k": small, "peak_mb_10k": large}))
 
 
 if __name__ == "__main__":

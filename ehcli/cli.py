@@ -29,8 +29,7 @@ class _Group(click.Group):
             click.echo(f"error: {exc}", err=True)
             ctx.exit(2)
         except KeyboardInterrupt:
-            click.echo("interrupted: nothing of this run was stored; earlier results are "
-                       "untouched", err=True)
+            click.echo("interrupted; earlier results are untouched", err=True)
             ctx.exit(130)
 
 
@@ -47,6 +46,10 @@ def _fmt(value: float, unit: str, digits: int = 4) -> str:
     return "nan" if value is None or not math.isfinite(value) else f"{value:.{digits}g} {unit}"
 
 
+#: Up to this many cases, ``ehcli run`` prints a line per case; beyond, a progress bar.
+CASE_LINES = 20
+
+
 @main.command()
 @click.argument("file", type=click.Path(dir_okay=False, path_type=Path))
 @click.option("--out", "out", type=click.Path(file_okay=False, path_type=Path),
@@ -55,14 +58,28 @@ def _fmt(value: float, unit: str, digits: int = 4) -> str:
               help="Override a key, e.g. --set plant.c_neg=6e9 (repeatable; TOML value, "
                    "else string).")
 @click.option("--batch-size", type=click.IntRange(min=1), default=None,
-              help="At most this many cases per batch (default: as many as share plugins).")
+              help="At most this many cases per batch (default: [sweep] batch_size, 256).")
+@click.option("--jobs", type=click.IntRange(min=1), default=1, show_default=True,
+              help="Run batches on this many local processes (or Dask workers).")
+@click.option("--executor", type=click.Choice(["local", "dask"]), default="local",
+              show_default=True, help="dask: run batches on a Dask cluster (pip install "
+                                      "'ehcli[dask]').")
+@click.option("--scheduler", metavar="ADDR",
+              help="Dask scheduler address, e.g. tcp://host:8786 (default: a local cluster).")
+@click.option("--resume", is_flag=True,
+              help="Finish an interrupted run: run only the cases not yet stored.")
 @click.option("--plot", "with_plot", is_flag=True,
               help="Also write the default figure as plot.png beside the results.")
-def run(file, out, overrides, batch_size, with_plot):
+def run(file, out, overrides, batch_size, jobs, executor, scheduler, resume, with_plot):
     """Run the experiment FILE and store its results."""
-    from .config import load_experiment
-    from .runner import run_experiment
+    import os
 
+    from .config import load_experiment
+    from .progress import Progress
+    from .runner import Interrupted, analysis_notes, run_experiment
+
+    if scheduler and executor != "dask":
+        raise UserError("--scheduler goes with --executor dask")
     experiment = load_experiment(file, list(overrides))
     run_dir = out or Path("results") / experiment.config.experiment.name
     if run_dir.exists() and not run_dir.is_dir():
@@ -72,12 +89,14 @@ def run(file, out, overrides, batch_size, with_plot):
     if experiment.recording is not None:
         rec = experiment.recording
         missing = ", ".join(f"{k} {v}" for k, v in rec.missing.items() if v) or "none"
-        import os
-
         click.echo(f"replay: {os.path.relpath(rec.path)} ({rec.t.size} samples at "
                    f"{experiment.config.experiment.sample_rate:g} Hz; missing: {missing})")
+    for note in analysis_notes(experiment):
+        click.echo(f"note: {note}")
 
     def report(row):
+        if total > CASE_LINES:
+            return
         varied = " ".join(f"{key}={row[key]}" for key in experiment.varied_keys)
         line = (f"case {row['case']:>4} {row['status']:<8} rms_error={_fmt(row['rms_error'], 'N')}"
                 f"  phase_lag={_fmt(row['phase_lag_deg'], 'deg', 3)}")
@@ -87,15 +106,29 @@ def run(file, out, overrides, batch_size, with_plot):
             line += f"  ({row['error']})"
         click.echo(line)
 
-    from .runner import analysis_notes
-
-    for note in analysis_notes(experiment):
-        click.echo(f"note: {note}")
-    summary = run_experiment(experiment, run_dir, report, batch_size)
+    progress = Progress(total) if total > CASE_LINES else None
+    try:
+        summary = run_experiment(experiment, run_dir, report, batch_size, jobs, executor,
+                                 scheduler, resume, progress)
+    except Interrupted as exc:
+        if progress is not None:
+            progress.close()
+        again = " ".join(["ehcli run", str(file), *(f"--set {o}" for o in overrides)])
+        click.echo(f"{exc}; the finished batches are kept. Resume with: {again} --resume",
+                   err=True)
+        sys.exit(130)
+    if progress is not None:
+        progress.close()
+    if summary.resumed_cases:
+        click.echo(f"resumed: {summary.resumed_cases} case(s) were already stored")
+    if total > CASE_LINES:
+        counts = summary.cases["status"].value_counts().to_dict()
+        click.echo("status: " + ", ".join(f"{k} {v}" for k, v in sorted(counts.items())))
     click.echo(f"results: {summary.run_dir}/  (cases.parquet, timeseries/, experiment.toml, "
                "run.json)")
     if with_plot:
-        if experiment.config.output.timeseries == "none":
+        stored = list((summary.run_dir / "timeseries").glob("case-*.parquet"))
+        if not stored:
             click.echo("plot: skipped, the run stored no time series", err=True)
         else:
             from .plot import make_figure, save_figure

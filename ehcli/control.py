@@ -97,10 +97,12 @@ class SwitchedEstimate:
         The result is projected onto ``[lower, upper]`` (parameter projection).
         """
         on_positive = x_spool >= 0.0
-        self.positive = np.minimum(np.maximum(
-            self.positive + np.where(on_positive, increment, 0.0), lower), upper)
-        self.negative = np.minimum(np.maximum(
-            self.negative + np.where(on_positive, 0.0, increment), lower), upper)
+        positive = self.positive + np.where(on_positive, increment, 0.0)
+        negative = self.negative + np.where(on_positive, 0.0, increment)
+        for estimate in (positive, negative):
+            np.maximum(estimate, lower, out=estimate)
+            np.minimum(estimate, upper, out=estimate)
+        self.positive, self.negative = positive, negative
 
 
 class DesiredMotion:

@@ -52,9 +52,12 @@ class LowPass:
         self._zi2 = self.b2 - self.a2 * (self.b0 + self.b1 + self.b2) / (1.0 + self.a1 + self.a2)
         self.s1 = None
         self.s2 = None
+        self.passthrough = bool(np.all(cutoff == 0.0))
 
     def __call__(self, x: np.ndarray) -> np.ndarray:
         """Filter one sample ``x`` (shape (n,)) and return the output."""
+        if self.passthrough:
+            return x
         if self.s1 is None:
             self.s1 = self._zi1 * x
             self.s2 = self._zi2 * x

@@ -2,13 +2,17 @@
 
 Cases batch together (arrays of cases, one compiled plant call per period)
 when they share their plugins and every non-float setting; float settings
-become per-case arrays (:func:`ehcli.contracts.stack_params`).
+become per-case arrays (:func:`ehcli.contracts.stack_params`). Batches run
+inline, on local processes (``jobs``) or on a Dask cluster; each finished
+batch is committed to the store at once, so memory stays flat as a sweep
+grows and an interrupted run can be resumed.
 """
 
 from __future__ import annotations
 
 import hashlib
 import json
+import os
 import platform
 import subprocess
 import sys
@@ -18,17 +22,26 @@ from dataclasses import dataclass
 from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
 
-import numpy as np
 import pandas as pd
 
 from . import __version__
-from .config import Case, Experiment, resolved_plant
-from .loop import TIMESERIES_UNITS, BatchResult, StepError, simulate_batch
-from .metrics import ESTIMATE_METRIC_UNITS, METRIC_UNITS, estimate_metrics, tracking_metrics
+from .batch import BatchJob, execute
+from .config import Case, Experiment
+from .errors import UserError
+from .metrics import ESTIMATE_METRIC_UNITS, METRIC_UNITS
 from .plugins import discover
 from .store import RunWriter
 
-__all__ = ["RunSummary", "analysis_notes", "batch_key", "plan_batches", "run_experiment"]
+__all__ = ["Interrupted", "RunSummary", "analysis_notes", "batch_key", "config_hash",
+           "plan_batches", "run_experiment"]
+
+
+class Interrupted(Exception):
+    """Ctrl-C during a run: the finished batches are kept for ``--resume``."""
+
+    def __init__(self, done: int, total: int):
+        super().__init__(f"interrupted after {done} of {total} cases")
+        self.done, self.total = done, total
 
 
 @dataclass
@@ -37,6 +50,7 @@ class RunSummary:
 
     run_dir: Path
     cases: pd.DataFrame
+    resumed_cases: int = 0
 
     @property
     def failed(self) -> bool:
@@ -75,43 +89,10 @@ def plan_batches(cases: list[Case], batch_size: int | None = None) -> list[list[
     return batches
 
 
-def _case_rows(batch: list[Case], result: BatchResult | None, error: str | None,
-               varied: list[str]) -> list[dict]:
-    rows = []
-    for i, case in enumerate(batch):
-        row = {"case": case.index, "status": "ok", "error": ""}
-        row.update({key: case.values.get(key) for key in varied})
-        metrics = dict.fromkeys(METRIC_UNITS, np.nan)
-        if result is None:
-            row.update(status="failed", error=error)
-        else:
-            config = case.config
-            metrics = tracking_metrics(
-                result.t, result.columns["force"][:, i], result.columns["force_ref"][:, i],
-                result.columns["u"][:, i], resolved_plant(config.plant)["u_max"],
-                config.metrics.start, config.reference)
-            if "u_recorded" in result.columns:
-                difference = result.columns["u"][:, i] - result.columns["u_recorded"][:, i]
-                finite = np.isfinite(difference)
-                metrics["u_rms_difference"] = (float(np.sqrt(np.mean(difference[finite] ** 2)))
-                                               if finite.any() else np.nan)
-            metrics.update(estimate_metrics(
-                result.t, result.columns["force"][:, i],
-                {name: result.columns[name][:, i] for name in ("force_hat", "force_hat_smooth")
-                 if name in result.columns}, config.metrics.start))
-            if np.isfinite(result.diverged_at[i]):
-                row.update(status="diverged", error=(
-                    f"diverged at t={result.diverged_at[i]:.6g} s "
-                    "(state non-finite or |p_load| > 2 Ps); frozen from then on"))
-        row.update(metrics)
-        rows.append(row)
-    return rows
-
-
-def _timeseries_frame(result: BatchResult, i: int) -> pd.DataFrame:
-    frame = {"case": np.full(result.t.size, result.case_ids[i], dtype=np.int64), "t": result.t}
-    frame.update({name: values[:, i] for name, values in result.columns.items()})
-    return pd.DataFrame(frame)
+def config_hash(experiment: Experiment) -> str:
+    """SHA-256 of the experiment as run (file and overrides)."""
+    canonical = json.dumps(experiment.raw, sort_keys=True, default=str)
+    return hashlib.sha256(canonical.encode()).hexdigest()
 
 
 def _git_commit(folder: Path) -> str | None:
@@ -153,9 +134,88 @@ def analysis_notes(experiment: Experiment) -> list[str]:
             "(controller velocity = \"true\"), which no rig measures"]
 
 
+def _worker_setup(threads: int) -> None:
+    """A local worker process: leave Ctrl-C to the parent, share the cores."""
+    import signal
+
+    import numba
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    numba.set_num_threads(max(1, threads))
+
+
+class _Inline:
+    """Runs batches one after the other in this process."""
+
+    def run(self, jobs):
+        for job in jobs:
+            yield execute(job)
+
+    def close(self):
+        pass
+
+
+class _ProcessPool:
+    """Runs batches on local processes (spawned: no forked numba threads)."""
+
+    def __init__(self, workers: int):
+        import multiprocessing
+        from concurrent.futures import ProcessPoolExecutor
+
+        threads = max(1, (os.cpu_count() or 1) // workers)
+        self.pool = ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn"),
+                                        initializer=_worker_setup, initargs=(threads,))
+
+    def run(self, jobs):
+        from concurrent.futures import as_completed
+
+        futures = [self.pool.submit(execute, job) for job in jobs]
+        for future in as_completed(futures):
+            yield future.result()
+
+    def close(self):
+        for process in list(getattr(self.pool, "_processes", {}).values()):
+            process.terminate()
+        self.pool.shutdown(wait=False, cancel_futures=True)
+
+
+class _Dask:
+    """Runs batches on a Dask cluster: the one at ``scheduler``, or a local one."""
+
+    def __init__(self, scheduler: str | None, workers: int):
+        try:
+            from dask.distributed import Client, LocalCluster
+        except ImportError:
+            raise UserError("--executor dask needs Dask: pip install 'ehcli[dask]'") from None
+        self.cluster = None
+        try:
+            if scheduler is None:
+                self.cluster = LocalCluster(n_workers=workers, threads_per_worker=1,
+                                            processes=True, dashboard_address=None)
+                self.client = Client(self.cluster)
+            else:
+                self.client = Client(scheduler, timeout=10)
+        except OSError as exc:
+            raise UserError(f"--scheduler {scheduler}: cannot connect: {exc}") from None
+
+    def run(self, jobs):
+        from dask.distributed import as_completed
+
+        futures = [self.client.submit(execute, job, pure=False) for job in jobs]
+        for future in as_completed(futures):
+            yield future.result()
+
+    def close(self):
+        self.client.close()
+        if self.cluster is not None:
+            self.cluster.close()
+
+
 def run_experiment(experiment: Experiment, run_dir: Path,
                    report: Callable[[dict], None] = lambda row: None,
-                   batch_size: int | None = None) -> RunSummary:
+                   batch_size: int | None = None, jobs: int = 1, executor: str = "local",
+                   scheduler: str | None = None, resume: bool = False,
+                   progress=None) -> RunSummary:
     """Run every case of ``experiment`` and store the run in ``run_dir``.
 
     Parameters
@@ -167,53 +227,79 @@ def run_experiment(experiment: Experiment, run_dir: Path,
     report : callable
         Called with each case's row as soon as its batch is done.
     batch_size : int, optional
-        At most this many cases a batch (default: all that can batch together).
+        At most this many cases a batch (default: ``[sweep] batch_size``).
+    jobs : int
+        Local worker processes (1: run inline); workers of a local Dask cluster.
+    executor : {"local", "dask"}
+    scheduler : str, optional
+        Address of a Dask scheduler (default: start a local cluster).
+    resume : bool
+        Keep the batches a previous, interrupted run of the same experiment stored.
+    progress : ehcli.progress.Progress, optional
+        Told how many cases each finished batch held.
+
+    Raises
+    ------
+    Interrupted
+        On Ctrl-C; the finished batches stay for a resume.
     """
     started = time.time()
-    writer = RunWriter(run_dir)
-    rows: list[dict] = []
-    timings = []
+    identity = config_hash(experiment)
+    writer = RunWriter(run_dir, identity, resume)
+    rows = writer.done_rows()
+    done = {row["case"] for row in rows}
+    todo = [case for case in experiment.cases if case.index not in done]
+    total = len(experiment.cases)
+    output = experiment.config.output
+    varied = experiment.varied_keys
+    row_units = {"case": "", "status": "", "error": "", "u_rms_difference": "V", **METRIC_UNITS,
+                 **ESTIMATE_METRIC_UNITS}
+    batches = plan_batches(todo, batch_size or experiment.config.sweep.batch_size)
+    jobs_list = [BatchJob(batch, experiment.recording, writer.timeseries_dir,
+                          [output.stores(case.index, total) for case in batch], output.every,
+                          varied) for batch in batches]
+    if executor == "dask":
+        runner = _Dask(scheduler, max(jobs, 1))
+    elif jobs > 1 and len(jobs_list) > 1:
+        runner = _ProcessPool(jobs)
+    else:
+        runner = _Inline()
+    t0 = time.perf_counter()
     try:
-        for batch in plan_batches(experiment.cases, batch_size):
-            t0 = time.perf_counter()
-            try:
-                result, error = simulate_batch(batch, experiment.recording), None
-            except StepError as exc:
-                result, error = None, str(exc)
-            batch_rows = _case_rows(batch, result, error, experiment.varied_keys)
-            if result is not None and experiment.config.output.timeseries == "all":
-                for i, case in enumerate(batch):
-                    units = {**TIMESERIES_UNITS,
-                             **{name: "" for name in result.columns if name.startswith("ctrl.")}}
-                    writer.write_timeseries(case.index, _timeseries_frame(result, i), units)
-            timings.append({"cases": len(batch), "seconds": time.perf_counter() - t0})
+        for batch_rows in runner.run(jobs_list):
+            writer.commit_rows(batch_rows, row_units)
+            rows.extend(batch_rows)
             for row in batch_rows:
                 report(row)
-            rows.extend(batch_rows)
-        cases = pd.DataFrame(rows).sort_values("case", ignore_index=True)
-        canonical = json.dumps(experiment.raw, sort_keys=True, default=str)
-        run_info = {
-            "ehcli_command": sys.argv,
-            "versions": _versions(),
-            "plugins": _plugin_versions(experiment),
-            "config_hash": hashlib.sha256(canonical.encode()).hexdigest(),
-            "experiment_file": str(experiment.path),
-            "git_commit": _git_commit(experiment.path.resolve().parent),
-            "seed": experiment.config.experiment.seed,
-            "n_cases": len(experiment.cases),
-            "host": platform.node(),
-            "started_at": time.strftime("%Y-%m-%dT%H:%M:%S%z", time.localtime(started)),
-            "timings": {"wall_seconds": time.time() - started, "batches": timings},
-        }
-        run_info["notes"] = analysis_notes(experiment)
-        if experiment.recording is not None:
-            run_info["replay"] = {"file": str(experiment.recording.path),
-                                  "samples": int(experiment.recording.t.size),
-                                  "missing_samples": experiment.recording.missing}
-        units = {"case": "", "status": "", "error": "", "u_rms_difference": "V", **METRIC_UNITS,
-                 **ESTIMATE_METRIC_UNITS}
-        path = writer.finish(cases, units, experiment.raw, run_info)
-    except BaseException:
-        writer.abort()
-        raise
-    return RunSummary(path, cases)
+            if progress is not None:
+                progress.update(len(batch_rows))
+    except KeyboardInterrupt:
+        raise Interrupted(len(rows), total) from None
+    finally:
+        runner.close()
+    compute_seconds = time.perf_counter() - t0
+    cases = pd.DataFrame(rows).sort_values("case", ignore_index=True)
+    run_info = {
+        "ehcli_command": sys.argv,
+        "versions": _versions(),
+        "plugins": _plugin_versions(experiment),
+        "config_hash": identity,
+        "experiment_file": str(experiment.path),
+        "git_commit": _git_commit(experiment.path.resolve().parent),
+        "seed": experiment.config.experiment.seed,
+        "n_cases": total,
+        "resumed_cases": len(done),
+        "host": platform.node(),
+        "executor": executor if executor == "dask" else ("processes" if jobs > 1 else "inline"),
+        "jobs": jobs,
+        "started_at": time.strftime("%Y-%m-%dT%H:%M:%S%z", time.localtime(started)),
+        "timings": {"wall_seconds": time.time() - started,
+                    "compute_seconds": compute_seconds, "batches": len(batches)},
+        "notes": analysis_notes(experiment),
+    }
+    if experiment.recording is not None:
+        run_info["replay"] = {"file": str(experiment.recording.path),
+                              "samples": int(experiment.recording.t.size),
+                              "missing_samples": experiment.recording.missing}
+    path = writer.finish(cases, row_units, experiment.raw, run_info)
+    return RunSummary(path, cases, len(done))

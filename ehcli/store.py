@@ -7,9 +7,10 @@
       run.json             versions, config hash, git commit, seed, timings
 
 Every file is written under a temporary name and renamed. A run is built in
-a hidden staging folder beside its destination and moved into place only when
-complete, so a crash or Ctrl-C never leaves a torn run, nor harms the run
-that was there before.
+a hidden staging folder beside its destination (``.<name>.partial``), batch
+by batch, and moved into place only when complete, so a crash or Ctrl-C
+never leaves a torn run, nor harms the run that was there before; and
+``ehcli run --resume`` finishes what the staging folder lacks.
 """
 
 from __future__ import annotations
@@ -52,23 +53,60 @@ def write_parquet(frame: pd.DataFrame, path: Path, units: dict[str, str]) -> Non
 class RunWriter:
     """Builds one run folder in a staging area and moves it into place at the end.
 
+    The staging folder, ``.<name>.partial`` beside the destination, holds the
+    time series parts and one rows file per finished batch (written after
+    the batch's parts, so a rows file means the batch is complete). An
+    interrupted run leaves it behind; :meth:`done_rows` reads what it holds,
+    so a resumed run runs only the rest.
+
     Parameters
     ----------
     run_dir : Path
         Final destination, e.g. ``results/fig14-c2``.
+    config_hash : str
+        Identity of the experiment as run: a resume must match it.
+    resume : bool
+        Keep a matching staging folder instead of starting afresh.
     """
 
-    def __init__(self, run_dir: Path):
+    def __init__(self, run_dir: Path, config_hash: str, resume: bool = False):
+        from .errors import UserError
+
         self.run_dir = Path(run_dir)
         self.run_dir.parent.mkdir(parents=True, exist_ok=True)
-        self.staging = self.run_dir.parent / f".{self.run_dir.name}.partial-{os.getpid()}"
+        self.staging = self.run_dir.parent / f".{self.run_dir.name}.partial"
+        meta = self.staging / "meta.json"
         if self.staging.exists():
-            shutil.rmtree(self.staging)
-        (self.staging / "timeseries").mkdir(parents=True)
+            same = meta.is_file() and json.loads(meta.read_text()).get("config_hash") == (
+                config_hash)
+            if resume and not same:
+                raise UserError(f"--resume: {self.staging} was made from a different experiment "
+                                "or overrides; run without --resume to start afresh")
+            if not resume:
+                shutil.rmtree(self.staging)
+        self.resumed = self.staging.exists()
+        (self.staging / "timeseries").mkdir(parents=True, exist_ok=True)
+        (self.staging / "rows").mkdir(exist_ok=True)
+        if not meta.is_file():
+            _atomic_write_bytes(meta, json.dumps({"config_hash": config_hash}).encode())
 
-    def write_timeseries(self, case: int, frame: pd.DataFrame, units: dict[str, str]) -> None:
-        """Store one case's time series as ``timeseries/case-<id>.parquet``."""
-        write_parquet(frame, self.staging / "timeseries" / f"case-{case:06d}.parquet", units)
+    @property
+    def timeseries_dir(self) -> Path:
+        """Where the time series parts go."""
+        return self.staging / "timeseries"
+
+    def done_rows(self) -> list[dict]:
+        """Rows of the batches already committed (on a resume)."""
+        rows = []
+        for part in sorted((self.staging / "rows").glob("batch-*.parquet")):
+            rows.extend(pd.read_parquet(part).to_dict("records"))
+        return rows
+
+    def commit_rows(self, rows: list[dict], units: dict[str, str]) -> None:
+        """Record a finished batch's rows (after its time series parts)."""
+        first = min(row["case"] for row in rows)
+        write_parquet(pd.DataFrame(rows), self.staging / "rows" / f"batch-{first:09d}.parquet",
+                      units)
 
     def finish(self, cases: pd.DataFrame, units: dict[str, str], experiment: dict,
                run_info: dict) -> Path:
@@ -77,6 +115,8 @@ class RunWriter:
         _atomic_write_bytes(self.staging / "experiment.toml", tomli_w.dumps(experiment).encode())
         _atomic_write_bytes(self.staging / "run.json",
                             (json.dumps(run_info, indent=2, default=str) + "\n").encode())
+        shutil.rmtree(self.staging / "rows")
+        (self.staging / "meta.json").unlink()
         old = None
         if self.run_dir.exists():
             old = self.run_dir.parent / f".{self.run_dir.name}.old-{os.getpid()}"
@@ -85,10 +125,6 @@ class RunWriter:
         if old is not None:
             shutil.rmtree(old, ignore_errors=True)
         return self.run_dir
-
-    def abort(self) -> None:
-        """Remove the staging folder; whatever was at the destination stays."""
-        shutil.rmtree(self.staging, ignore_errors=True)
 
 
 def read_cases(run_dir: str | Path) -> pd.DataFrame:

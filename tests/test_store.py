@@ -68,12 +68,14 @@ def test_failed_run_leaves_previous_results_intact(stored_run, write_experiment,
     def explode(*args, **kwargs):
         raise KeyboardInterrupt
 
-    monkeypatch.setattr("ehcli.runner.simulate_batch", explode)
+    monkeypatch.setattr("ehcli.batch.simulate_batch", explode)
     path = write_experiment(base_experiment(experiment={"duration": 0.5}))
     result = cli("run", path)
-    assert result.exit_code == 130 and "interrupted" in result.stderr
+    assert result.exit_code == 130
+    assert "interrupted after 0 of 1 cases" in result.stderr and "--resume" in result.stderr
     assert (run_dir / "cases.parquet").read_bytes() == before
-    assert not [p for p in run_dir.parent.iterdir() if p.name.startswith(".")]
+    # what the interrupted run did is kept aside, for --resume, not over the old results
+    assert [p.name for p in run_dir.parent.iterdir() if p.name.startswith(".")] == [".t.partial"]
 
 
 def test_controller_failure_is_a_failed_case_and_exit_1(write_experiment, cli, monkeypatch,

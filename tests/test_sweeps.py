@@ -1,0 +1,128 @@
+"""Sweeps at scale: grid, zip and random cases; the same numbers on every executor;
+resume after a kill; what the store keeps."""
+
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from ehcli.config import load_experiment
+from tests.conftest import EHCLI, base_experiment
+
+
+def sweep_doc(n=12, duration=0.4):
+    return base_experiment(
+        experiment={"duration": duration},
+        sensors={"position_noise": 1e-6, "pressure_noise": 2e4},
+        friction={"model": "karnopp-stribeck"},
+        sweep={"grid": {"controller.rho_K": [0.0, 5e-8]},
+               "random": {"n": n // 2, "seed": 11,
+                          "plant.a": {"dist": "normal", "mean": 1.513e10, "relative": 0.05},
+                          "plant.c_neg": {"dist": "uniform", "mean": 7e9, "spread": 1e9},
+                          "controller.K3": {"dist": "lognormal", "mean": 2e-11,
+                                            "relative": 0.2}}})
+
+
+def test_grid_zip_and_random_combine(write_experiment):
+    doc = sweep_doc()
+    doc["sweep"]["zip"] = {"controller.Ka_pos0": [6e-4, 5e-4],
+                           "controller.Ka_neg0": [4.5e-4, 4e-4]}
+    experiment = load_experiment(write_experiment(doc))
+    assert len(experiment.cases) == 2 * 2 * 6
+    values = pd.DataFrame([c.values for c in experiment.cases])
+    # zip advances together, grid and random multiply
+    assert set(zip(values["controller.Ka_pos0"], values["controller.Ka_neg0"],
+                   strict=True)) == {
+        (6e-4, 4.5e-4), (5e-4, 4e-4)}
+    draws = values["plant.a"].unique()
+    assert draws.size == 6 and abs(draws.mean() / 1.513e10 - 1) < 0.05
+    assert values["plant.c_neg"].between(6e9, 8e9).all()
+    assert (values["controller.K3"] > 0).all()
+    again = load_experiment(write_experiment(doc, "again.toml"))
+    assert [c.values for c in again.cases] == [c.values for c in experiment.cases]
+
+
+def run_cases(cli, path, out, *args):
+    result = cli("run", path, "--out", out, *args)
+    assert result.exit_code == 0, result.output + result.stderr
+    return pd.read_parquet(out / "cases.parquet")
+
+
+def test_same_cases_whatever_batch_size_jobs_or_executor(write_experiment, cli, tmp_path):
+    pytest.importorskip("dask.distributed")
+    path = write_experiment(sweep_doc())
+    reference = run_cases(cli, path, tmp_path / "one", "--batch-size", 64)
+    for args in (["--batch-size", 1], ["--batch-size", 7], ["--jobs", 2, "--batch-size", 4],
+                 ["--executor", "dask", "--jobs", 2, "--batch-size", 5]):
+        other = run_cases(cli, path, tmp_path / f"run{len(args)}{args[-1]}", *args)
+        pd.testing.assert_frame_equal(reference, other, check_exact=True)
+    assert np.isfinite(reference["rms_error"]).all() and len(reference) == 12
+
+
+def test_resume_after_sigkill_equals_an_uninterrupted_run(write_experiment, cli, tmp_path):
+    path = write_experiment(sweep_doc(n=24, duration=1.0))
+    args = ["--batch-size", "4", "--set", 'output.timeseries="first 10"']
+    proc = subprocess.Popen([*EHCLI, "run", str(path), "--out", str(tmp_path / "run"), *args],
+                            cwd=tmp_path, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    rows = tmp_path / ".run.partial" / "rows"
+    deadline = time.time() + 120
+    while time.time() < deadline and len(list(rows.glob("*.parquet"))) < 3:
+        time.sleep(0.05)
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.wait()
+    committed = len(list(rows.glob("*.parquet")))
+    assert 3 <= committed < 12, "the kill must land mid-way"
+    assert not (tmp_path / "run").exists()
+    resumed = cli("run", path, "--out", tmp_path / "run", *args, "--resume")
+    assert resumed.exit_code == 0, resumed.output
+    assert f"resumed: {4 * committed} case(s)" in resumed.output
+    whole = run_cases(cli, path, tmp_path / "whole", *args)
+    final = pd.read_parquet(tmp_path / "run" / "cases.parquet")
+    pd.testing.assert_frame_equal(final, whole, check_exact=True)
+    assert final["case"].is_unique and len(final) == 24
+    parts = sorted(p.name for p in (tmp_path / "run" / "timeseries").iterdir())
+    assert parts == [f"case-{i:06d}.parquet" for i in range(10)]
+    for name in parts:
+        pd.testing.assert_frame_equal(pd.read_parquet(tmp_path / "run" / "timeseries" / name),
+                                      pd.read_parquet(tmp_path / "whole" / "timeseries" / name))
+    assert not (tmp_path / ".run.partial").exists()
+
+
+def test_resume_refuses_a_partial_run_of_another_experiment(write_experiment, cli, tmp_path):
+    (tmp_path / ".r.partial").mkdir()
+    (tmp_path / ".r.partial" / "meta.json").write_text('{"config_hash": "other"}')
+    result = cli("run", write_experiment(sweep_doc(n=2)), "--out", tmp_path / "r", "--resume")
+    assert result.exit_code == 2 and "different experiment" in result.stderr
+
+
+@pytest.mark.parametrize("choice, every, expected", [
+    ('"none"', 1, []), ('"first 2"', 1, [0, 1]), ("[1, 3]", 1, [1, 3]),
+    ('"all"', 10, [0, 1, 2, 3]), ('"auto"', 1, [0, 1, 2, 3])])
+def test_output_keeps_the_time_series_asked_for(write_experiment, cli, tmp_path, choice, every,
+                                                expected):
+    path = write_experiment(sweep_doc(n=4, duration=0.2))
+    out = tmp_path / "o"
+    run_cases(cli, path, out, "--set", f"output.timeseries={choice}", "--set",
+              f"output.every={every}")
+    stored = sorted(int(p.stem.split("-")[1]) for p in (out / "timeseries").glob("*.parquet"))
+    assert stored == expected
+    if stored:
+        frame = pd.read_parquet(out / "timeseries" / f"case-{stored[0]:06d}.parquet")
+        assert len(frame) == 200 // every
+        assert np.allclose(np.diff(frame["t"]), every * 1e-3)
+
+
+def test_progress_lines_when_not_a_terminal(write_experiment, tmp_path):
+    path = write_experiment(sweep_doc(n=30, duration=0.1))
+    proc = subprocess.run([*EHCLI, "run", str(path), "--batch-size", "8"], cwd=tmp_path,
+                          capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    progress = [line for line in proc.stderr.splitlines() if line.startswith("progress:")]
+    assert progress and progress[-1].startswith("progress: 30/30 cases")
+    assert "status: ok 30" in proc.stdout
+    assert sys.executable
