@@ -180,8 +180,6 @@ class FrictionModel:
     kernel: ClassVar[Any] = None
     #: Number of internal states the plant integrates with its own (LuGre's z).
     n_states: ClassVar[int] = 0
-    #: The kernel may report a stick mode, in which the velocity is held at zero.
-    stick_mode: ClassVar[bool] = False
 
     def __init__(self, params, n: int):
         self.params = params
@@ -194,6 +192,15 @@ class FrictionModel:
     def initial_states(self) -> np.ndarray:
         """Initial internal states, shape ``(n, n_states)``."""
         return np.zeros((self.n, self.n_states))
+
+    def stick_band(self) -> np.ndarray:
+        """Speed [m/s] below which the kernel may report "stick", shape ``(n,)``.
+
+        After each substep the plant asks the kernel again, and holds the
+        velocity at zero where it says "stick", only while |v| is below this
+        band; 0 (the default) means the model has no stick mode.
+        """
+        return np.zeros(self.n)
 
     def estimate(self, v: np.ndarray) -> np.ndarray:
         """Friction force [N] expected at velocity ``v`` [m/s], for feedforward."""

@@ -123,11 +123,11 @@ class SimulatedSource:
         self.friction_now = np.zeros(n)
         # the kernel goes to the compiled loop as its address (see plant.kernel_from_address)
         self.kernel = friction_cls.kernel.address
-        self.stick_mode = bool(friction_cls.stick_mode)
+        self.stick_band = np.ascontiguousarray(self.friction.stick_band(), dtype=np.float64)
         dispatcher = advance_parallel if n >= PARALLEL_MIN_CASES else advance
         # friction at the initial state: an advance over zero time
         self._step = bound_entry_point(dispatcher, self.state, self.fstate, np.zeros(n),
-                                       plant.matrix, self.fparams, self.kernel, self.stick_mode,
+                                       plant.matrix, self.fparams, self.kernel, self.stick_band,
                                        1, 0.0, 0.0, self.alive, self.diverged_at,
                                        self.friction_now)
         self.states = np.empty((samples, n, 4))
@@ -145,7 +145,7 @@ class SimulatedSource:
     def apply(self, k: int, u: np.ndarray, t: float) -> None:
         """Hold u over one period while the compiled plant integrates it."""
         self._step(self.state, self.fstate, u, self.plant.matrix, self.fparams, self.kernel,
-                   self.stick_mode, self.substeps, self.dt, t + self.dt, self.alive,
+                   self.stick_band, self.substeps, self.dt, t + self.dt, self.alive,
                    self.diverged_at, self.friction_now)
 
     def columns(self) -> dict[str, np.ndarray]:

@@ -189,7 +189,7 @@ def _rhs(x1, x2, x3, x4, u, p, kernel, z_ptr, fp_ptr, work, work_ptr):
 
 
 @nb.njit(cache=True, inline="always")
-def _advance_case(i, state, fstate, u, params, fparams, kernel, stick_mode, substeps, h, t_end,
+def _advance_case(i, state, fstate, u, params, fparams, kernel, stick_band, substeps, h, t_end,
                   alive, diverged_at, friction_out, z_all, zt_all, kz_all, work_all):
     """One case's period: RK4 substeps, stroke limit, stick mode, divergence check."""
     nz = fstate.shape[1]
@@ -236,7 +236,7 @@ def _advance_case(i, state, fstate, u, params, fparams, kernel, stick_mode, subs
             x4 = lim
         elif x4 < -lim:
             x4 = -lim
-        if stick_mode:
+        if abs(x2) < stick_band[i]:
             # the stick mode holds the velocity at zero
             kernel(x2, -p[_K] * x1 - p[_B] * x2 + p[_A] * x3, z_ptr, fp_ptr, work_ptr)
             if work[1] != 0.0:
@@ -260,7 +260,7 @@ def _advance_case(i, state, fstate, u, params, fparams, kernel, stick_mode, subs
 def _make_advance(parallel: bool):
     loop = nb.prange if parallel else range
 
-    def advance(state, fstate, u, params, fparams, kernel_address, stick_mode, substeps, dt,
+    def advance(state, fstate, u, params, fparams, kernel_address, stick_band, substeps, dt,
                 t_end, alive, diverged_at, friction_out):
         """Integrate every live case over one controller period, in place.
 
@@ -279,9 +279,10 @@ def _make_advance(parallel: bool):
         kernel : numba cfunc
             Friction force kernel of signature
             :data:`ehcli.contracts.FRICTION_KERNEL_SIGNATURE`.
-        stick_mode : bool
-            The model has a stick mode: after each substep the kernel is asked
-            again and, where it says "stick", the velocity is set to zero.
+        stick_band : ndarray, shape (n,)
+            After a substep that ends with |v| below this speed [m/s], the
+            kernel is asked again and, where it says "stick", the velocity is
+            set to zero (0: the model has no stick mode).
         substeps : int
             RK4 steps per period.
         dt : float
@@ -307,7 +308,7 @@ def _make_advance(parallel: bool):
         work_all = np.empty((n, 2 + max(nz, 1)))
         kernel = kernel_from_address(kernel_address)
         for i in loop(n):
-            _advance_case(i, state, fstate, u, params, fparams, kernel, stick_mode, substeps,
+            _advance_case(i, state, fstate, u, params, fparams, kernel, stick_band, substeps,
                           h, t_end, alive, diverged_at, friction_out, z_all, zt_all, kz_all,
                           work_all)
 

@@ -25,7 +25,7 @@ from pathlib import Path
 import pandas as pd
 
 from . import __version__
-from .batch import BatchJob, execute
+from .batch import BatchJob, case_rows, execute
 from .config import Case, Experiment
 from .errors import UserError
 from .metrics import ESTIMATE_METRIC_UNITS, METRIC_UNITS
@@ -169,9 +169,14 @@ class _ProcessPool:
     def run(self, jobs):
         from concurrent.futures import as_completed
 
-        futures = [self.pool.submit(execute, job) for job in jobs]
+        futures = {self.pool.submit(execute, job): job for job in jobs}
         for future in as_completed(futures):
-            yield future.result()
+            try:
+                yield future.result()
+            except Exception as exc:  # a worker died (a plugin crashed it): fail its batch
+                job = futures[future]
+                yield case_rows(job.cases, None, f"worker process failed: {type(exc).__name__}: "
+                                f"{exc}".splitlines()[0], job.varied)
 
     def close(self):
         for process in list(getattr(self.pool, "_processes", {}).values()):

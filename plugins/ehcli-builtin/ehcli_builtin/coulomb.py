@@ -34,7 +34,9 @@ class CoulombViscous(FrictionModel):
         v_stick: float = Field(1.0e-3, gt=0.0, description="stick band, m/s")
 
     kernel = _coulomb_viscous
-    stick_mode = True
+
+    def stick_band(self):
+        return np.broadcast_to(self.params.v_stick, (self.n,)).astype(float)
 
     def _viscous(self):
         return self.params.viscous

@@ -47,7 +47,9 @@ class ExpStribeck(FrictionModel):
             return self
 
     kernel = _exp_stribeck
-    stick_mode = True
+
+    def stick_band(self):
+        return np.broadcast_to(self.params.v_stick, (self.n,)).astype(float)
 
     def kernel_params(self):
         p = self.params

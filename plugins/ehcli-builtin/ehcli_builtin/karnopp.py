@@ -46,7 +46,9 @@ class KarnoppStribeck(FrictionModel):
             return self
 
     kernel = _karnopp
-    stick_mode = True
+
+    def stick_band(self):
+        return np.broadcast_to(self.params.v_stick, (self.n,)).astype(float)
 
     def kernel_params(self):
         p = self.params
