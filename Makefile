@@ -4,7 +4,7 @@ VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 
-.PHONY: run test bench lint docs paper setup clean
+.PHONY: run test test-template bench lint docs paper setup clean
 
 setup: $(STAMP)
 
@@ -20,6 +20,11 @@ run: $(STAMP)
 
 test: $(STAMP)
 	$(BIN)/python -m pytest -q
+
+# the plugin template, installed from its folder like a third-party plugin (CI runs this)
+test-template: $(STAMP)
+	$(BIN)/python -m pip install --quiet --disable-pip-version-check -e plugins/ehcli-plugin-template
+	$(BIN)/python -m pytest -q plugins/ehcli-plugin-template/tests
 
 bench: $(STAMP)
 	$(BIN)/python bench/bench.py

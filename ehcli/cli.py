@@ -42,6 +42,16 @@ def main():
     """
 
 
+def _refuse_broken_plugins() -> None:
+    from .plugins import discover
+
+    broken = [i for i in discover() if i.error is not None]
+    if broken:
+        listed = "; ".join(f"{i.kind} {i.name!r} ({i.distribution}): {i.error}" for i in broken)
+        raise UserError(f"--strict: broken plugin(s): {listed}; fix or uninstall them, or run "
+                        "without --strict")
+
+
 def _fmt(value: float, unit: str, digits: int = 4) -> str:
     return "nan" if value is None or not math.isfinite(value) else f"{value:.{digits}g} {unit}"
 
@@ -70,10 +80,14 @@ CASE_LINES = 20
               help="Finish an interrupted run: run only the cases not yet stored.")
 @click.option("--plot", "with_plot", is_flag=True,
               help="Also write the default figure as plot.png beside the results.")
-def run(file, out, overrides, batch_size, jobs, executor, scheduler, resume, with_plot):
+@click.option("--strict", is_flag=True, help="Refuse to run while any installed plugin is "
+                                             "broken (exit 2).")
+def run(file, out, overrides, batch_size, jobs, executor, scheduler, resume, with_plot, strict):
     """Run the experiment FILE and store its results."""
     import os
 
+    if strict:
+        _refuse_broken_plugins()
     from .config import load_experiment
     from .progress import Progress
     from .runner import Interrupted, analysis_notes, run_experiment
@@ -142,10 +156,13 @@ def run(file, out, overrides, batch_size, jobs, executor, scheduler, resume, wit
 @click.argument("file", type=click.Path(dir_okay=False, path_type=Path))
 @click.option("--set", "overrides", multiple=True, metavar="KEY=VALUE",
               help="Override a key before validating.")
-def validate(file, overrides):
+@click.option("--strict", is_flag=True, help="Also fail when any installed plugin is broken.")
+def validate(file, overrides, strict):
     """Check the experiment FILE without running it."""
     from .config import load_experiment
 
+    if strict:
+        _refuse_broken_plugins()
     experiment = load_experiment(file, list(overrides))
     click.echo(f"{file}: valid, {len(experiment.cases)} case(s)")
 
@@ -289,3 +306,11 @@ def _measurements(target: Path, case: int):
     config = chosen[0].config
     return (result.t, result.columns["meas.x"][:, 0], result.columns["meas.p_load"][:, 0],
             resolved_plant(config.plant), config.sensors.position_noise or 1e-9, target.parent)
+
+
+@main.command()
+def schema():
+    """Print the experiment file's JSON Schema (for editors: see docs/plugins.md)."""
+    from .schema import experiment_schema
+
+    click.echo(json.dumps(experiment_schema(), indent=2))

@@ -186,17 +186,21 @@ def simulate_batch(cases: list[Case], recording=None) -> BatchResult:
     reference = stack_params([case.config.reference for case in cases])
     ref_args = (reference.kind, reference.offset, reference.amplitude, reference.frequency,
                 reference.start)
-    if recording is None:
-        samples = int(round(first.experiment.duration * rate))
-        source = SimulatedSource(cases, plant, dt, samples, evaluate(*ref_args, 0.0)[0])
-        friction = source.friction
-    else:
-        from .replay import ReplaySource
+    try:
+        if recording is None:
+            samples = int(round(first.experiment.duration * rate))
+            source = SimulatedSource(cases, plant, dt, samples, evaluate(*ref_args, 0.0)[0])
+            friction = source.friction
+        else:
+            from .replay import ReplaySource
 
-        source = ReplaySource(recording, n)
-        samples = source.samples
-        friction_cls = cases[0].friction_cls
-        friction = friction_cls(stack_params([case.friction_params for case in cases]), n)
+            source = ReplaySource(recording, n)
+            samples = source.samples
+            friction_cls = cases[0].friction_cls
+            friction = friction_cls(stack_params([case.friction_params for case in cases]), n)
+    except Exception as exc:  # a friction plugin that breaks fails its batch, not the run
+        raise StepError(f"friction model {first.friction.model!r} failed to start: "
+                        f"{type(exc).__name__}: {exc}") from exc
     estimator = build_estimator([case.config.estimator for case in cases],
                                 [case.config.sensors.position_noise for case in cases], dt,
                                 samples)

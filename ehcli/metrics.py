@@ -59,6 +59,8 @@ def tracking_metrics(t, force, force_ref, u, u_max, start, reference) -> dict[st
     """
     window = t >= start
     tw, fw, rw, uw = t[window], force[window], force_ref[window], u[window]
+    if tw.size == 0:
+        return dict.fromkeys(METRIC_UNITS, np.nan)
     error = rw - fw
     finite = bool(np.all(np.isfinite(error)))
     result = {
@@ -87,8 +89,11 @@ def best_lag(t, estimate, truth) -> tuple[float, float]:
     Searches whole samples in +-50 ms; a positive delay means the estimate
     lags: ``estimate[k]`` matches ``truth[k - d]``.
     """
+    if t.size < 4:
+        return np.nan, np.nan
     dt = t[1] - t[0]
-    span = int(round(_MAX_LAG / dt))
+    # at most +-50 ms, and at most half the record: the overlap stays the larger part
+    span = min(int(round(_MAX_LAG / dt)), t.size // 2)
     best = (np.inf, 0)
     for d in range(-span, span + 1):
         if d >= 0:
@@ -124,5 +129,5 @@ def estimate_metrics(t, force, columns, start) -> dict[str, float]:
             continue
         out[f"{name}_rms_error"] = float(np.sqrt(np.mean((estimate - force[window]) ** 2)))
         lag, _ = best_lag(t[window], estimate, force[window])
-        out[f"{name}_lag_ms"] = 1e3 * lag
+        out[f"{name}_lag_ms"] = 1e3 * lag if np.isfinite(lag) else np.nan
     return out

@@ -32,6 +32,9 @@ from .errors import UserError
 __all__ = ["ColumnMap", "Recording", "ReplaySource", "ReplayTable", "SIGNALS", "export_case",
            "read_recording"]
 
+#: Longest recording, in controller samples, that a replay accepts.
+MAX_SAMPLES = 1e8
+
 #: Signals a recording may carry, with their SI units.
 SIGNALS: dict[str, str] = {"position": "m", "p_load": "Pa", "p1": "Pa", "p2": "Pa",
                            "x_spool": "m", "u": "V", "force": "N"}
@@ -164,7 +167,15 @@ def read_recording(table: ReplayTable, base: Path, sample_rate: float,
             raw[key] = _numeric(frame, mapping, where, key)
     if "p1" in raw:
         raw["p_load"] = raw.pop("p1") - raw.pop("p2")
+    if not np.all(np.isfinite(t)):
+        raise UserError(f"{where}: [replay] time: non-finite times")
     end = t[-1] if duration is None else min(t[-1], t[0] + duration)
+    samples = (end - t[0]) * sample_rate
+    if samples > MAX_SAMPLES:
+        name = table.time.column if table.time is not None else "the row index"
+        raise UserError(f"{where}: [replay] time ({name}): the recording spans {end - t[0]:.4g} s, "
+                        f"{samples:.3g} samples at {sample_rate:g} Hz (at most {MAX_SAMPLES:.0e}); "
+                        "check the time column's scale")
     # the same arithmetic as the loop's own clock (k * dt), so that grid points hit exactly
     grid = t[0] + np.arange(int(np.floor((end - t[0]) * sample_rate + 1e-9)) + 1) * (
         1.0 / sample_rate)

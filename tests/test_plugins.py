@@ -70,3 +70,12 @@ def test_entry_point_module_is_importable_as_module():
     proc = subprocess.run([sys.executable, "-m", "ehcli", "--version"], capture_output=True,
                           text=True, timeout=60)
     assert proc.returncode == 0 and "ehcli" in proc.stdout
+
+
+def test_strict_refuses_broken_plugins(tmp_path, write_experiment):
+    make_fake_distribution(tmp_path)
+    path = write_experiment(base_experiment(experiment={"duration": 0.05}))
+    refused = run_with_fake(tmp_path, "run", str(path), "--strict", cwd=tmp_path)
+    assert refused.returncode == 2 and "--strict: broken plugin(s)" in refused.stderr
+    assert "exploding" in refused.stderr and "Traceback" not in refused.stderr
+    assert not (tmp_path / "results").exists()

@@ -1,0 +1,1 @@
+"""A template ehcli plugin distribution: a controller and a friction model."""
