@@ -13,8 +13,6 @@ from ehcli.plot import make_figure
 from tests.conftest import base_experiment
 
 matplotlib.use("Agg")
-METRICS = ["rms_error", "max_error", "phase_lag_deg", "gain_ratio", "u_rms",
-           "saturation_fraction"]
 
 
 @pytest.fixture

@@ -155,8 +155,16 @@ def fig14_estimates(friction):
     return rows
 
 
-def test_kalman_beats_paper_butterworth_on_fig14_without_friction():
-    rows = fig14_estimates(friction=False)
+@pytest.mark.parametrize("friction", [
+    False,
+    pytest.param(True, marks=pytest.mark.xfail(strict=True, reason=(
+        "with Karnopp friction the force has stick-slip content no estimator resolves from a "
+        "1 kHz position; the causal Kalman's rms error is about 2% above the 70 Hz "
+        "Butterworth's (at 9 ms less lag). Strict, so that it is noticed if it starts to "
+        "hold."))),
+], ids=["no-friction", "karnopp"])
+def test_kalman_beats_paper_butterworth_on_fig14(friction):
+    rows = fig14_estimates(friction)
     print(rows)
     kalman, butter = rows[("kalman", "causal")], rows[("butterworth", "causal")]
     assert kalman["force_hat_rms_error"] < butter["force_hat_rms_error"]
@@ -164,18 +172,6 @@ def test_kalman_beats_paper_butterworth_on_fig14_without_friction():
     smoother = rows[("kalman", "offline")]["force_hat_rms_error"]
     assert smoother < kalman["force_hat_rms_error"]
     assert smoother < butter["force_hat_rms_error"]
-
-
-@pytest.mark.xfail(strict=True, reason=(
-    "with Karnopp friction the force has stick-slip content no estimator resolves from a "
-    "1 kHz position; the causal Kalman's rms error is about 2% above the 70 Hz Butterworth's "
-    "(at 9 ms less lag). Kept strict so that it is noticed if it starts to hold."))
-def test_kalman_beats_paper_butterworth_on_fig14_with_friction():
-    rows = fig14_estimates(friction=True)
-    print(rows)
-    kalman, butter = rows[("kalman", "causal")], rows[("butterworth", "causal")]
-    assert kalman["force_hat_rms_error"] < butter["force_hat_rms_error"]
-    assert kalman["force_hat_lag_ms"] <= butter["force_hat_lag_ms"]
 
 
 def test_estimates_are_recorded_and_kalman_velocity_feeds_back(write_experiment, cli, tmp_path):

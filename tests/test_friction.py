@@ -55,22 +55,27 @@ def test_lugre_presliding_is_a_spring_of_stiffness_sigma0():
     assert np.abs(result.columns["v"][-1]).max() < 1e-6, "presliding settles"
 
 
+def open_loop_position(write_experiment, model, params, *columns):
+    """Open loop under a 2 V, 3 Hz sine command through ``model``; the columns asked for."""
+    doc = {
+        "experiment": {"name": "open", "duration": 1.0},
+        "plant": {"x0": "zero"},
+        "friction": {"model": model, **params},
+        "controller": {"model": "open-loop", "kind": "sine", "amplitude": 2.0,
+                       "frequency": 3.0},
+    }
+    name = f"{model}-{abs(hash(tuple(sorted(params.items()))))}.toml"
+    result = simulate_batch(load_experiment(write_experiment(doc, name)).cases)
+    return [result.columns[c][:, 0] for c in columns]
+
+
 def test_friction_never_does_positive_work(write_experiment):
-    # open loop under a sine command through every model; cumulative work of friction
-    # on the mass, -int F v dt, must never be positive (LuGre: passive from z(0) = 0)
+    # cumulative work of friction on the mass, -int F v dt, must never be positive
+    # (LuGre: passive from z(0) = 0)
     for model, params in MODELS.items():
-        doc = {
-            "experiment": {"name": "work", "duration": 1.0},
-            "plant": {"x0": "zero"},
-            "friction": {"model": model, **params},
-            "controller": {"model": "open-loop", "kind": "sine", "amplitude": 2.0,
-                           "frequency": 3.0},
-        }
-        experiment = load_experiment(write_experiment(doc, f"w-{model}.toml"))
-        result = simulate_batch(experiment.cases)
-        power = -result.columns["friction"][:, 0] * result.columns["v"][:, 0]
-        work = np.cumsum(power) * 1e-3
-        assert np.abs(result.columns["v"][:, 0]).max() > 0.01, f"{model}: the mass must move"
+        friction, v = open_loop_position(write_experiment, model, params, "friction", "v")
+        work = np.cumsum(-friction * v) * 1e-3
+        assert np.abs(v).max() > 0.01, f"{model}: the mass must move"
         assert work.max() <= 1e-9, f"{model}: friction did positive work {work.max():.3g} J"
 
 
@@ -79,23 +84,14 @@ def test_narrow_exp_stribeck_matches_coulomb_viscous(write_experiment):
     # what remains is the breakaway force during stick (Fs against Fc). Stated tolerance:
     # the trajectories agree within 1e-3 of the stroke for the paper's Fs = 200 N, and
     # the gap shrinks with v_s and with Fs - Fc.
-    def trajectory(model, params):
-        doc = {
-            "experiment": {"name": "x", "duration": 1.0},
-            "plant": {"x0": "zero"},
-            "friction": {"model": model, **params},
-            "controller": {"model": "open-loop", "kind": "sine", "amplitude": 2.0,
-                           "frequency": 3.0},
-        }
-        experiment = load_experiment(write_experiment(doc, f"x-{model}.toml"))
-        return simulate_batch(experiment.cases).columns["x"][:, 0]
-
-    reference = trajectory("coulomb-viscous", {"Fc": 131.0, "viscous": 300.0})
+    (reference,) = open_loop_position(write_experiment, "coulomb-viscous",
+                                      {"Fc": 131.0, "viscous": 300.0}, "x")
     stroke = np.ptp(reference)
     assert stroke > 1e-3
 
     def gap(Fs, v_s):
-        x = trajectory("exp-stribeck", {"Fs": Fs, "Fc": 131.0, "v_s": v_s, "sigma": 300.0})
+        (x,) = open_loop_position(write_experiment, "exp-stribeck",
+                                  {"Fs": Fs, "Fc": 131.0, "v_s": v_s, "sigma": 300.0}, "x")
         return np.abs(x - reference).max() / stroke
 
     assert gap(200.0, 1e-4) < 1e-3

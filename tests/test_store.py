@@ -7,11 +7,9 @@ import pyarrow.parquet as pq
 import pytest
 
 from ehcli.errors import UserError
-from tests.conftest import base_experiment
+from tests.conftest import METRICS, base_experiment
 
 TIMESERIES = ["case", "t", "x", "v", "p_load", "x_spool", "u", "force", "force_ref"]
-METRICS = ["rms_error", "max_error", "phase_lag_deg", "gain_ratio", "u_rms",
-           "saturation_fraction"]
 
 
 @pytest.fixture

@@ -6,10 +6,12 @@ At rest the friction holds the mass up to Fs (Karnopp's stick band).
 """
 
 import numpy as np
-from pydantic import Field, model_validator
+from pydantic import Field
 
-from ehcli.contracts import FrictionModel, PluginParams, friction_kernel
+from ehcli.contracts import FrictionModel, friction_kernel
 from ehcli.stiction import karnopp_stick
+
+from .stribeck import BreakawayParams
 
 __all__ = ["ExpStribeck", "stribeck_curve"]
 
@@ -33,18 +35,10 @@ def _exp_stribeck(v, f_other, z, params, out):
 class ExpStribeck(FrictionModel):
     """Static exponential Stribeck friction with viscous friction and stiction."""
 
-    class Params(PluginParams):
-        Fs: float = Field(200.0, ge=0.0, description="breakaway force, N")
-        Fc: float = Field(131.0, ge=0.0, description="Coulomb force, N")
+    class Params(BreakawayParams):
         v_s: float = Field(0.03, gt=0.0, description="Stribeck velocity, m/s")
         sigma: float = Field(0.0, ge=0.0, description="viscous coefficient, N s/m")
         v_stick: float = Field(1.0e-3, gt=0.0, description="stick band, m/s")
-
-        @model_validator(mode="after")
-        def _check(self):
-            if self.Fc > self.Fs:
-                raise ValueError(f"Fc ({self.Fc}) must not exceed Fs ({self.Fs})")
-            return self
 
     kernel = _exp_stribeck
 

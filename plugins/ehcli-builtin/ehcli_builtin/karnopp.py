@@ -1,10 +1,12 @@
 """``karnopp-stribeck``: Karnopp stick-slip with a linear Stribeck drop (MODEL.md section 2)."""
 
 import numpy as np
-from pydantic import Field, model_validator
+from pydantic import Field
 
-from ehcli.contracts import FrictionModel, PluginParams, friction_kernel
+from ehcli.contracts import FrictionModel, friction_kernel
 from ehcli.stiction import karnopp_stick
+
+from .stribeck import BreakawayParams
 
 __all__ = ["KarnoppStribeck"]
 
@@ -31,19 +33,11 @@ class KarnoppStribeck(FrictionModel):
     Defaults: the paper's Table 1 III.
     """
 
-    class Params(PluginParams):
-        Fs: float = Field(200.0, ge=0.0, description="breakaway force, N")
-        Fc: float = Field(131.0, ge=0.0, description="Coulomb force, N")
+    class Params(BreakawayParams):
         sigma_s: float = Field(1144.0, ge=0.0, description="Stribeck slope, N s/m")
         v_s: float = Field(0.1, gt=0.0, description="Stribeck velocity range, m/s")
         v_stick: float = Field(1.0e-3, gt=0.0, description="stick band, m/s")
         viscous: float = Field(0.0, ge=0.0, description="viscous coefficient, N s/m")
-
-        @model_validator(mode="after")
-        def _check(self):
-            if self.Fc > self.Fs:
-                raise ValueError(f"Fc ({self.Fc}) must not exceed Fs ({self.Fs})")
-            return self
 
     kernel = _karnopp
 

@@ -13,11 +13,12 @@ needed: sticking is the bristles' own dynamics.
 """
 
 import numpy as np
-from pydantic import Field, model_validator
+from pydantic import Field, field_validator
 
-from ehcli.contracts import FrictionModel, PluginParams, friction_kernel
+from ehcli.contracts import FrictionModel, friction_kernel
 
 from .exp_stribeck import stribeck_curve
+from .stribeck import BreakawayParams
 
 __all__ = ["LuGre"]
 
@@ -37,19 +38,18 @@ def _lugre(v, f_other, z, params, out):
 class LuGre(FrictionModel):
     """LuGre friction: bristle stiffness sigma0, bristle damping sigma1, viscous sigma2."""
 
-    class Params(PluginParams):
-        Fs: float = Field(200.0, gt=0.0, description="breakaway (static) force, N")
-        Fc: float = Field(131.0, gt=0.0, description="Coulomb force, N")
+    class Params(BreakawayParams):
         v_s: float = Field(0.03, gt=0.0, description="Stribeck velocity, m/s")
         sigma0: float = Field(1.0e6, gt=0.0, description="bristle stiffness, N/m")
         sigma1: float = Field(2.0e3, ge=0.0, description="bristle damping, N s/m")
         sigma2: float = Field(0.0, ge=0.0, description="viscous coefficient, N s/m")
 
-        @model_validator(mode="after")
-        def _check(self):
-            if self.Fc > self.Fs:
-                raise ValueError(f"Fc ({self.Fc}) must not exceed Fs ({self.Fs})")
-            return self
+        @field_validator("Fc")
+        @classmethod
+        def _positive_coulomb(cls, value):
+            if value <= 0.0:
+                raise ValueError("must be greater than 0: g(v) divides the bristle dynamics")
+            return value
 
     kernel = _lugre
     n_states = 1
