@@ -68,7 +68,7 @@ CASE_LINES = 20
               help="Override a key, e.g. --set plant.c_neg=6e9 (repeatable; TOML value, "
                    "else string).")
 @click.option("--batch-size", type=click.IntRange(min=1), default=None,
-              help="At most this many cases per batch (default: [sweep] batch_size, 256).")
+              help="At most this many cases per batch (default: [sweep] batch_size, 512).")
 @click.option("--jobs", type=click.IntRange(min=1), default=1, show_default=True,
               help="Run batches on this many local processes (or Dask workers).")
 @click.option("--executor", type=click.Choice(["local", "dask"]), default="local",

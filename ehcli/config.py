@@ -247,7 +247,7 @@ class SweepTable(_Table):
     zip: dict[str, list[Any]] = Field(default_factory=dict)
     random: RandomTable | None = None
     repeat: int = Field(1, ge=1, le=100_000)
-    batch_size: int = Field(256, ge=1, le=100_000, description=(
+    batch_size: int = Field(512, ge=1, le=100_000, description=(
         "cases per batch; memory is about 1.5 MB per case per 10 s at 1 kHz"))
 
     @field_validator("grid", "zip")

@@ -138,7 +138,9 @@ class SimulatedSource:
         """The sensors' readings of the plant at sample k (and the true velocity)."""
         meas = self.sensors.read(t, self.state)
         self.states[k] = self.state
-        self.readings[k] = meas.x, meas.p_load, meas.x_spool
+        # one row at a time: assigning the tuple would build a temporary array first
+        readings = self.readings[k]
+        readings[0], readings[1], readings[2] = meas.x, meas.p_load, meas.x_spool
         self.frictions[k] = self.friction_now
         return meas
 
