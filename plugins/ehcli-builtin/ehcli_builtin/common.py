@@ -6,7 +6,9 @@ Desired pressure (eq. 23, with the optional outer force loop beyond the paper):
 
 F̂_f is the friction model's own estimate at the measured (or desired)
 velocity; F̂ = m x'' + k x + b x' is the force estimate from the measured
-position (no load cell, as on the paper's rig). Friction acts outside the
+position (no load cell, as on the paper's rig): the estimator's (``[estimator]``,
+Kalman by default) when it runs, else a Butterworth-filtered differentiation
+at ``force_estimate_cutoff``. Friction acts outside the
 pressure loop, so a pressure-tracking law cannot see it; the outer loop
 closes on the estimated force instead.
 """
@@ -78,7 +80,9 @@ class ForceController(Controller):
                 v_ff = v
             force = force + self.friction.estimate(v_ff)
         if self.force_loop:
-            self._force_hat = self.force_estimate(meas.x)
+            # the estimator's force when there is one (Kalman), else the filtered one
+            self._force_hat = (meas.force_hat if meas.force_hat is not None
+                               else self.force_estimate(meas.x))
             force = force + p.force_loop_Ki * self.force_integral
             self.force_integral = self.force_integral + (ref.F_d - self._force_hat) * self.dt
         self._x3d = force / self.plant.A
