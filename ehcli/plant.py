@@ -91,15 +91,6 @@ class PlantParams:
         """Number of cases."""
         return self.matrix.shape[0]
 
-    def c_of(self, x_spool: np.ndarray) -> np.ndarray:
-        """Flow gain c(x4) [Pa^0.5/(m s)]: ``c_pos`` for x4 >= 0, else ``c_neg``."""
-        return np.where(x_spool >= 0.0, self.c_pos, self.c_neg)
-
-    def pressure_drop_root(self, x_spool: np.ndarray, p_load: np.ndarray) -> np.ndarray:
-        """``sqrt(max(Ps - sgn(x4) x3, eps))`` [Pa^0.5], the valve's orifice term."""
-        drop = self.Ps - np.sign(x_spool) * p_load
-        return np.sqrt(np.maximum(drop, self.eps))
-
 
 def equilibrium_state(plant: PlantParams, force: np.ndarray) -> np.ndarray:
     """State at rest in equilibrium with a constant force on the environment.
