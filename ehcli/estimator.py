@@ -34,6 +34,7 @@ from __future__ import annotations
 
 from typing import Literal
 
+import numba as nb
 import numpy as np
 from filterpy.common import Q_discrete_white_noise
 from filterpy.kalman import KalmanFilter
@@ -75,6 +76,29 @@ def kinematic_model(order: int, dt: float):
     H = np.zeros((1, order))
     H[0, 0] = 1.0
     return F, H
+
+
+@nb.njit(cache=True)
+def _shared_gain_step(s, gains, z, coefficients):
+    """One predict-update step of every case on its shared gain; returns new states.
+
+    Predict ``s_j <- s_j + sum_p c_p s_{j+p}`` (c_p = dt^p / p!, F's upper
+    diagonals) and update ``s <- s + K (z - s_0)``, case by case: the same
+    operations, in the same order, as the numpy path, so that a case's
+    numbers do not depend on its batch.
+    """
+    n, d = s.shape
+    out = np.empty((n, d))
+    for i in range(n):
+        for j in range(d):
+            acc = s[i, j]
+            for p in range(1, d - j):
+                acc += coefficients[p] * s[i, j + p]
+            out[i, j] = acc
+        innovation = z[i] - out[i, 0]
+        for j in range(d):
+            out[i, j] += gains[i, j] * innovation
+    return out
 
 
 def _initial_covariance(order: int, R: float) -> np.ndarray:
@@ -163,6 +187,8 @@ class KalmanBank:
         self.private = np.zeros(self.n, dtype=bool)
         self.P_private = np.zeros((self.n, self.order, self.order))
         self._any_private = False
+        self._fast_step = None
+        self._coefficients = np.array([self.F[0, p] for p in range(self.order)])
         self._settled = max(len(g.gains) for g in self.groups) - 1
         self._steady_gains = None
         self.keep_history = keep_history
@@ -206,12 +232,19 @@ class KalmanBank:
         k = self.k
         if (self.s is not None and not self.keep_history and not self._any_private
                 and not np.isnan(z.sum())):
-            # the common case: every case on its group's shared gain, nothing missing
-            s = self._predict(self.s)                                     # s- = F s
-            s += self._gains(k) * (z - s[:, 0])[:, None]                  # s = s- + K (z - H s-)
-            self.s = s
+            # the common case: every case on its group's shared gain, nothing missing;
+            # s- = F s, s = s- + K (z - H s-), compiled (one call instead of a dozen)
+            z = np.ascontiguousarray(z, dtype=np.float64)  # the bound entry point's layout
+            if self._fast_step is None:
+                from .plant import bound_entry_point
+
+                self._fast_step = bound_entry_point(_shared_gain_step, self.s,
+                                                    np.ascontiguousarray(self._gains(k)), z,
+                                                    self._coefficients)
+            self.s = self._fast_step(self.s, np.ascontiguousarray(self._gains(k)), z,
+                                     self._coefficients)
             self.k += 1
-            return s
+            return self.s
         missing = np.isnan(z)
         if self.s is None:
             self.s = np.zeros((self.n, self.order))

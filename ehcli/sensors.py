@@ -16,7 +16,7 @@ __all__ = ["SENSOR_STREAM", "Sensors", "case_stream"]
 
 #: Spawn-key slot of the sensor noise in a case's seed sequence.
 SENSOR_STREAM = 0
-_CHANNELS = [0, 2, 3]  # state columns measured: position, load pressure, spool
+_CHANNELS = np.array([0, 2, 3])  # state columns measured: position, load pressure, spool
 _BLOCK = 1024  # samples drawn per refill; fixed, so draws never depend on the batch
 
 
@@ -65,7 +65,7 @@ class Sensors:
 
     def read(self, t: float, state: np.ndarray) -> Measurement:
         """Measure ``state`` (shape (n, 4)) at time ``t``; new arrays every call."""
-        channels = state[:, _CHANNELS].T  # a new (3, n) array
+        channels = state.T.take(_CHANNELS, axis=0)  # a new, C-ordered (3, n) array
         if self.noisy:
             if self._used == _BLOCK:
                 self._refill()
