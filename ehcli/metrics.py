@@ -13,6 +13,7 @@
 from __future__ import annotations
 
 import numpy as np
+from scipy import signal
 
 __all__ = ["ESTIMATE_METRIC_UNITS", "METRIC_UNITS", "estimate_metrics", "tracking_metrics"]
 
@@ -86,24 +87,29 @@ def tracking_metrics(t, force, force_ref, u, u_max, start, reference) -> dict[st
 def best_lag(t, estimate, truth) -> tuple[float, float]:
     """The delay [s] that best aligns ``estimate`` with ``truth``, and the rms [N] there.
 
-    Searches whole samples in +-50 ms; a positive delay means the estimate
-    lags: ``estimate[k]`` matches ``truth[k - d]``.
+    Searches whole samples in +-50 ms (at most half the record); a positive
+    delay means the estimate lags: ``estimate[k]`` matches ``truth[k - d]``.
+    For every delay d the mean square of the overlap is
+    ``(sum a^2 + sum b^2 - 2 sum a b) / m`` over the overlapping m samples,
+    the cross sums from one FFT correlation.
     """
     if t.size < 4:
         return np.nan, np.nan
     dt = t[1] - t[0]
-    # at most +-50 ms, and at most half the record: the overlap stays the larger part
-    span = min(int(round(_MAX_LAG / dt)), t.size // 2)
-    best = (np.inf, 0)
-    for d in range(-span, span + 1):
-        if d >= 0:
-            a, b = estimate[d:], truth[: truth.size - d]
-        else:
-            a, b = estimate[:d], truth[-d:]
-        rms = float(np.sqrt(np.mean((a - b) ** 2)))
-        if rms < best[0]:
-            best = (rms, d)
-    return best[1] * dt, best[0]
+    n = t.size
+    span = min(int(round(_MAX_LAG / dt)), n // 2)
+    a, b = np.asarray(estimate, float), np.asarray(truth, float)
+    cross = signal.correlate(a, b, mode="full", method="fft")   # index n - 1 + d: sum a[k] b[k-d]
+    a2 = np.concatenate([[0.0], np.cumsum(a * a)])
+    b2 = np.concatenate([[0.0], np.cumsum(b * b)])
+    lags = np.arange(-span, span + 1)
+    m = n - np.abs(lags)
+    # d >= 0: a[d:] with b[:n-d]; d < 0: a[:n+d] with b[-d:]
+    sum_a2 = np.where(lags >= 0, a2[n] - a2[np.maximum(lags, 0)], a2[n + np.minimum(lags, 0)])
+    sum_b2 = np.where(lags >= 0, b2[n - np.maximum(lags, 0)], b2[n] - b2[-np.minimum(lags, 0)])
+    mean_square = (sum_a2 + sum_b2 - 2.0 * cross[n - 1 + lags]) / m
+    best = int(np.argmin(mean_square))
+    return lags[best] * dt, float(np.sqrt(max(mean_square[best], 0.0)))
 
 
 def estimate_metrics(t, force, columns, start) -> dict[str, float]:

@@ -1,6 +1,7 @@
 """Filters against scipy.signal.lfilter; metrics on analytic signals."""
 
 import numpy as np
+import pytest
 from scipy import signal
 
 from ehcli.filters import Differentiator, LowPass
@@ -47,3 +48,21 @@ def test_metrics_without_a_sine_have_nan_phase_and_gain():
     m = tracking_metrics(t, np.zeros_like(t), np.ones_like(t), np.zeros_like(t), 10.0, 0.0, ref)
     assert np.isnan(m["phase_lag_deg"]) and np.isnan(m["gain_ratio"])
     assert m["rms_error"] == 1.0
+
+
+def test_best_lag_equals_a_direct_search():
+    from ehcli.metrics import best_lag
+
+    rng = np.random.default_rng(4)
+    t = np.arange(3000) * 1e-3
+    truth = 100 * np.sin(2 * np.pi * t) + rng.normal(0, 5, t.size)
+    for shift in (-12, 0, 7):
+        estimate = np.roll(truth, shift) + rng.normal(0, 3, t.size)
+        direct = []
+        for d in range(-50, 51):
+            a, b = (estimate[d:], truth[:t.size - d]) if d >= 0 else (estimate[:d], truth[-d:])
+            direct.append((np.sqrt(np.mean((a - b) ** 2)), d))
+        rms, d = min(direct)
+        lag, found_rms = best_lag(t, estimate, truth)
+        assert round(lag * 1e3) == d == shift
+        assert found_rms == pytest.approx(rms, rel=1e-9)
