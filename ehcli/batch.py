@@ -77,7 +77,8 @@ def _timeseries_frame(result: BatchResult, i: int, every: int) -> pd.DataFrame:
 def execute(job: BatchJob) -> list[dict]:
     """Run a batch, write the time series it keeps, and return its rows."""
     try:
-        result, error = simulate_batch(job.cases, job.recording), None
+        # a batch that stores no time series records only what its metrics need
+        result, error = simulate_batch(job.cases, job.recording, any(job.stored)), None
     except StepError as exc:
         result, error = None, str(exc)
     rows = case_rows(job.cases, result, error, job.varied)

@@ -103,9 +103,12 @@ class SimulatedSource:
     samples : int
     initial_force : ndarray, shape (n,)
         F_d(0), for the default equilibrium initial state.
+    record_all : bool
+        Record every state and reading; else only what the metrics need
+        (the load pressure and the friction, for the force).
     """
 
-    def __init__(self, cases, plant, dt, samples, initial_force):
+    def __init__(self, cases, plant, dt, samples, initial_force, record_all=True):
         first = cases[0].config
         n = len(cases)
         self.plant, self.dt, self.n = plant, dt, n
@@ -130,17 +133,24 @@ class SimulatedSource:
                                        plant.matrix, self.fparams, self.kernel, self.stick_band,
                                        1, 0.0, 0.0, self.alive, self.diverged_at,
                                        self.friction_now)
-        self.states = np.empty((samples, n, 4))
-        self.readings = np.empty((samples, 3, n))
+        self.record_all = record_all
+        if record_all:
+            self.states = np.empty((samples, n, 4))
+            self.readings = np.empty((samples, 3, n))
+        else:
+            self.pressures = np.empty((samples, n))
         self.frictions = np.empty((samples, n))
 
     def measure(self, k: int, t: float):
         """The sensors' readings of the plant at sample k (and the true velocity)."""
         meas = self.sensors.read(t, self.state)
-        self.states[k] = self.state
-        # one row at a time: assigning the tuple would build a temporary array first
-        readings = self.readings[k]
-        readings[0], readings[1], readings[2] = meas.x, meas.p_load, meas.x_spool
+        if self.record_all:
+            self.states[k] = self.state
+            # one row at a time: assigning the tuple would build a temporary array first
+            readings = self.readings[k]
+            readings[0], readings[1], readings[2] = meas.x, meas.p_load, meas.x_spool
+        else:
+            self.pressures[k] = self.state[:, 2]
         self.frictions[k] = self.friction_now
         return meas
 
@@ -151,7 +161,13 @@ class SimulatedSource:
                    self.diverged_at, self.friction_now)
 
     def columns(self) -> dict[str, np.ndarray]:
-        """The true state, force and friction, and the sensor readings, (samples, n) each."""
+        """The true state, force and friction, and the sensor readings, (samples, n) each.
+
+        Only ``p_load``, ``force`` and ``friction`` when recording for the metrics alone.
+        """
+        if not self.record_all:
+            return {"p_load": self.pressures, "force": self.plant.A * self.pressures
+                    - self.frictions, "friction": self.frictions}
         out = {name: self.states[:, :, j] for j, name in enumerate(_STATE_COLUMNS)}
         # F = A x3 - F_f, the true force on the environment
         out["force"] = self.plant.A * out["p_load"] - self.frictions
@@ -161,7 +177,7 @@ class SimulatedSource:
         return out
 
 
-def simulate_batch(cases: list[Case], recording=None) -> BatchResult:
+def simulate_batch(cases: list[Case], recording=None, record_all: bool = True) -> BatchResult:
     """Run one batch of cases that share their plugins and structural settings.
 
     Parameters
@@ -170,6 +186,10 @@ def simulate_batch(cases: list[Case], recording=None) -> BatchResult:
         Grouped by :func:`ehcli.runner.batch_key`.
     recording : ehcli.replay.Recording, optional
         Replay this recording (open loop) instead of simulating the plant.
+    record_all : bool
+        Record every column; else only what the metrics need (``u``,
+        ``force``, ``force_ref``, ``force_hat``, ``p_load``, ``friction``), a
+        third of the memory, for batches that store no time series.
 
     Returns
     -------
@@ -191,7 +211,8 @@ def simulate_batch(cases: list[Case], recording=None) -> BatchResult:
     try:
         if recording is None:
             samples = int(round(first.experiment.duration * rate))
-            source = SimulatedSource(cases, plant, dt, samples, evaluate(*ref_args, 0.0)[0])
+            source = SimulatedSource(cases, plant, dt, samples, evaluate(*ref_args, 0.0)[0],
+                                     record_all)
             friction = source.friction
         else:
             from .replay import ReplaySource
@@ -206,7 +227,9 @@ def simulate_batch(cases: list[Case], recording=None) -> BatchResult:
     estimator = build_estimator([case.config.estimator for case in cases],
                                 [case.config.sensors.position_noise for case in cases], dt,
                                 samples)
-    estimates = np.empty((samples, n, 3)) if estimator is not None else None
+    estimates = None
+    if estimator is not None:
+        estimates = np.empty((samples, n, 3)) if record_all else np.empty((samples, n))
 
     controller_cls = cases[0].controller_cls
     try:
@@ -231,7 +254,7 @@ def simulate_batch(cases: list[Case], recording=None) -> BatchResult:
             meas.x_hat, meas.v_hat, meas.a_hat = s[:, 0], s[:, 1], s[:, 2]
             # F̂ = m x'' + k x + b x'  (paper section 4: no load cell)
             meas.force_hat = plant.m * s[:, 2] + plant.k * s[:, 0] + plant.b * s[:, 1]
-            estimates[k] = s
+            estimates[k] = s if record_all else meas.force_hat
         try:
             u = controller.step(t, meas, ReferenceSample(F_d, dF_d))
             u = np.asarray(u, dtype=np.float64)
@@ -243,7 +266,7 @@ def simulate_batch(cases: list[Case], recording=None) -> BatchResult:
                             f"{type(exc).__name__}: {exc}") from exc
         commands[k] = u
         references[k] = F_d
-        for name, value in signals.items():
+        for name, value in signals.items() if record_all else ():
             buffer = signal_columns.get(name)
             if buffer is None:
                 buffer = signal_columns[name] = np.full((samples, n), np.nan)
@@ -251,7 +274,7 @@ def simulate_batch(cases: list[Case], recording=None) -> BatchResult:
         source.apply(k, u, t)
 
     recorded = source.columns()
-    ordered = {name: recorded[name] for name in _STATE_COLUMNS}
+    ordered = {name: recorded[name] for name in _STATE_COLUMNS if name in recorded}
     ordered["u"] = commands
     if "u_recorded" in recorded:
         ordered["u_recorded"] = recorded["u_recorded"]
@@ -260,9 +283,11 @@ def simulate_batch(cases: list[Case], recording=None) -> BatchResult:
     if "friction" in recorded:
         ordered["friction"] = recorded["friction"]
     for name in ("meas.x", "meas.p_load", "meas.x_spool"):
-        ordered[name] = recorded[name]
+        if name in recorded:
+            ordered[name] = recorded[name]
     if estimator is not None:
-        ordered.update(_estimate_columns(estimates, plant))
+        ordered.update(_estimate_columns(estimates, plant) if record_all
+                       else {"force_hat": estimates})
         if any(case.config.estimator.smooth for case in cases):
             smoothed = estimator.smooth()
             ordered["force_hat_smooth"] = _estimate_columns(smoothed[:, :, :3], plant)[

@@ -130,7 +130,8 @@ def estimate_metrics(t, force, columns, start) -> dict[str, float]:
         if name not in columns:
             continue
         estimate = columns[name][window]
-        if not np.all(np.isfinite(estimate)):
+        if not (np.all(np.isfinite(estimate)) and np.all(np.isfinite(force[window]))):
+            # no true or measured force to compare with (a replay without a load cell)
             out[f"{name}_rms_error"] = out[f"{name}_lag_ms"] = np.nan
             continue
         out[f"{name}_rms_error"] = float(np.sqrt(np.mean((estimate - force[window]) ** 2)))

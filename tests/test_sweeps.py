@@ -126,3 +126,11 @@ def test_progress_lines_when_not_a_terminal(write_experiment, tmp_path):
     assert progress and progress[-1].startswith("progress: 30/30 cases")
     assert "status: ok 30" in proc.stdout
     assert sys.executable
+
+
+def test_metrics_only_batches_give_the_same_metrics(write_experiment, cli, tmp_path):
+    # a batch storing no time series records only what the metrics need
+    path = write_experiment(sweep_doc(n=4, duration=0.3))
+    full = run_cases(cli, path, tmp_path / "all", "--set", 'output.timeseries="all"')
+    lean = run_cases(cli, path, tmp_path / "none", "--set", 'output.timeseries="none"')
+    pd.testing.assert_frame_equal(full, lean, check_exact=True)
