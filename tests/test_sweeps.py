@@ -133,4 +133,5 @@ def test_metrics_only_batches_give_the_same_metrics(write_experiment, cli, tmp_p
     path = write_experiment(sweep_doc(n=4, duration=0.3))
     full = run_cases(cli, path, tmp_path / "all", "--set", 'output.timeseries="all"')
     lean = run_cases(cli, path, tmp_path / "none", "--set", 'output.timeseries="none"')
-    pd.testing.assert_frame_equal(full, lean, check_exact=True)
+    pd.testing.assert_frame_equal(full.drop(columns="output.timeseries"),
+                                  lean.drop(columns="output.timeseries"), check_exact=True)
