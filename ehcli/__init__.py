@@ -5,14 +5,8 @@ control for electro-hydraulic systems". See README.md for the user guide and
 ``ehcli.contracts`` for the plugin contracts.
 """
 
-import os
-
 __all__ = ["API_VERSION", "__version__"]
 
-# numba's OpenMP threads would otherwise spin between the compiled plant's
-# parallel periods and slow the Python half of the loop on the same cores
-# (measured: a 1000-case batch on 2 threads 5.0 s spinning, 2.0 s passive).
-os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
 __version__ = "0.1.0"
 
