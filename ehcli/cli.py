@@ -261,7 +261,8 @@ def identify():
 @click.option("--min-speed", type=float, default=2e-3, show_default=True,
               help="Fit only samples sliding faster than this [m/s].")
 @click.option("-o", "--output", type=click.Path(dir_okay=False, path_type=Path),
-              help="Scatter plot (default: friction-identification.png beside the run).")
+              help="Scatter plot (default: friction-identification.png in the run's folder, "
+                   "results/<name> for an experiment file).")
 @click.option("--write-toml", is_flag=True, help="Also print a [friction] table.")
 def identify_friction(target, case, min_speed, output, write_toml):
     """Fit Karnopp-Stribeck friction by eq. 4 to a stored run or an experiment file.
@@ -305,7 +306,8 @@ def _measurements(target: Path, case: int):
     result = simulate_batch(chosen, experiment.recording)
     config = chosen[0].config
     return (result.t, result.columns["meas.x"][:, 0], result.columns["meas.p_load"][:, 0],
-            resolved_plant(config.plant), config.sensors.position_noise or 1e-9, target.parent)
+            resolved_plant(config.plant), config.sensors.position_noise or 1e-9,
+            Path("results") / config.experiment.name)
 
 
 @main.command()

@@ -18,17 +18,11 @@ from .contracts import Measurement
 from .filters import Differentiator, LowPass
 
 __all__ = ["VELOCITY_SOURCES", "DesiredMotion", "FilteredForceEstimate", "SwitchedEstimate",
-           "VelocitySource", "check_velocity_source"]
+           "VelocityName", "VelocitySource"]
 
+#: The velocity sources a controller may take, for its ``Params``.
 VelocityName = Literal["butterworth", "kalman", "true"]
 VELOCITY_SOURCES = ("butterworth", "kalman", "true")
-
-
-def check_velocity_source(name: str) -> str:
-    """Validator for a ``velocity`` parameter (every source is available)."""
-    if name not in VELOCITY_SOURCES:
-        raise ValueError(f"must be one of {', '.join(VELOCITY_SOURCES)}")
-    return name
 
 
 class VelocitySource:
@@ -50,7 +44,8 @@ class VelocitySource:
     """
 
     def __init__(self, source: str, cutoff, sample_rate: float, n: int):
-        check_velocity_source(source)
+        if source not in VELOCITY_SOURCES:
+            raise ValueError(f"velocity {source!r}: must be one of {', '.join(VELOCITY_SOURCES)}")
         self.source = source
         self.differentiator = Differentiator(cutoff, sample_rate, n)
 

@@ -46,13 +46,6 @@ PLANT_PARAMETERS: tuple[str, ...] = (
 )
 _M, _K, _B, _A, _PS, _AH, _LAM, _CP, _CN, _TAU, _KV, _UMAX, _X4MAX, _EPS = range(14)
 
-#: Units of the plant parameters, for documentation and Parquet metadata.
-PLANT_UNITS: dict[str, str] = {
-    "m": "kg", "k": "N/m", "b": "N s/m", "A": "m^2", "Ps": "Pa", "a": "N/m^3",
-    "lam": "1/s", "c_pos": "Pa^0.5/(m s)", "c_neg": "Pa^0.5/(m s)", "tau": "s",
-    "K": "m/V", "u_max": "V", "x4_max": "m", "eps": "Pa",
-}
-
 #: Parameter sets by name. ``alleyne2000``: the paper's Table 1 as restated in
 #: MODEL.md section 7 (a and c with their reconstructed exponents), with a
 #: D633-class valve: tau = 3 ms, K = 5e-5 m/V so that +-10 V commands +-0.5 mm.

@@ -13,9 +13,9 @@ from pathlib import Path
 
 import numpy as np
 
-from .config import load_experiment, resolved_plant
+from .batch import case_rows
+from .config import load_experiment
 from .loop import simulate_batch
-from .metrics import tracking_metrics
 
 __all__ = [
     "REPLICATES",
@@ -42,13 +42,8 @@ def simulate_file(path: Path, overrides=(), replicates: int = REPLICATES) -> dic
     """
     experiment = load_experiment(path, [*overrides, f"sweep.repeat={replicates}"])
     result = simulate_batch(experiment.cases)
-    rows = []
-    for i, case in enumerate(experiment.cases):
-        config = case.config
-        rows.append(tracking_metrics(
-            result.t, result.columns["force"][:, i], result.columns["force_ref"][:, i],
-            result.columns["u"][:, i], resolved_plant(config.plant)["u_max"],
-            config.metrics.start, config.reference))
+    rows = [{k: v for k, v in row.items() if k not in ("case", "status", "error")}
+            for row in case_rows(experiment.cases, result, None, [])]
     out = {"result": result, "cases": experiment.cases}
     for name in rows[0]:
         values = np.array([row[name] for row in rows])
@@ -126,10 +121,8 @@ def claim_pi_worse_than_c1(folder: Path, friction: bool = True) -> dict:
     experiment = load_experiment(folder / "pi-baseline.toml", [*extra, f"sweep.grid={grid}"])
     result = simulate_batch(experiment.cases)
     best = None
-    for i, case in enumerate(experiment.cases):
-        m = tracking_metrics(result.t, result.columns["force"][:, i],
-                             result.columns["force_ref"][:, i], result.columns["u"][:, i],
-                             10.0, case.config.metrics.start, case.config.reference)
+    for case, m in zip(experiment.cases, case_rows(experiment.cases, result, None, []),
+                       strict=True):
         if np.isfinite(m["rms_error"]) and (best is None or m["rms_error"] < best[0]):
             best = (m["rms_error"], case.controller_params.Kp, case.controller_params.Ki)
     c1 = simulate_file(folder / "fig12-c1.toml", extra)

@@ -25,7 +25,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 import tomli_w
 
-__all__ = ["RunWriter", "read_cases", "read_timeseries", "write_parquet"]
+__all__ = ["RunWriter", "read_timeseries", "write_parquet"]
 
 
 def _atomic_write_bytes(path: Path, data: bytes) -> None:
@@ -125,11 +125,6 @@ class RunWriter:
         if old is not None:
             shutil.rmtree(old, ignore_errors=True)
         return self.run_dir
-
-
-def read_cases(run_dir: str | Path) -> pd.DataFrame:
-    """The ``cases.parquet`` table of a run."""
-    return pd.read_parquet(Path(run_dir) / "cases.parquet")
 
 
 def read_timeseries(run_dir: str | Path, case: int | None = None) -> pd.DataFrame:

@@ -6,7 +6,6 @@ import tomllib
 import pyarrow.parquet as pq
 import pytest
 
-from ehcli.errors import UserError
 from tests.conftest import METRICS, base_experiment
 
 TIMESERIES = ["case", "t", "x", "v", "p_load", "x_spool", "u", "force", "force_ref"]
@@ -89,7 +88,3 @@ def test_controller_failure_is_a_failed_case_and_exit_1(write_experiment, cli, m
     cases = pq.read_table(tmp_path / "results" / "t" / "cases.parquet").to_pylist()
     assert cases[0]["status"] == "failed"
     assert "gain table missing" in cases[0]["error"] and "t=0 s" in cases[0]["error"]
-
-
-def test_user_error_type_is_public():
-    assert issubclass(UserError, Exception)

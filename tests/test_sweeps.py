@@ -4,7 +4,6 @@ resume after a kill; what the store keeps."""
 import os
 import signal
 import subprocess
-import sys
 import time
 
 import numpy as np
@@ -125,7 +124,6 @@ def test_progress_lines_when_not_a_terminal(write_experiment, tmp_path):
     progress = [line for line in proc.stderr.splitlines() if line.startswith("progress:")]
     assert progress and progress[-1].startswith("progress: 30/30 cases")
     assert "status: ok 30" in proc.stdout
-    assert sys.executable
 
 
 def test_metrics_only_batches_give_the_same_metrics(write_experiment, cli, tmp_path):

@@ -16,15 +16,10 @@ closes on the estimated force instead.
 from typing import Literal
 
 import numpy as np
-from pydantic import Field, field_validator
+from pydantic import Field
 
 from ehcli.contracts import Controller, PluginParams
-from ehcli.control import (
-    DesiredMotion,
-    FilteredForceEstimate,
-    VelocitySource,
-    check_velocity_source,
-)
+from ehcli.control import DesiredMotion, FilteredForceEstimate, VelocityName, VelocitySource
 from ehcli.filters import LowPass
 
 __all__ = ["ForceController", "ForceControllerParams"]
@@ -33,7 +28,7 @@ __all__ = ["ForceController", "ForceControllerParams"]
 class ForceControllerParams(PluginParams):
     """Keys shared by the paper's controllers."""
 
-    velocity: Literal["butterworth", "kalman", "true"] = Field(
+    velocity: VelocityName = Field(
         "butterworth", description="velocity source; 'true' is for analysis only")
     velocity_cutoff: float = Field(150.0, gt=0.0, description="Hz")
     pressure_cutoff: float = Field(0.0, ge=0.0, description="Hz, 0 = unfiltered")
@@ -42,11 +37,6 @@ class ForceControllerParams(PluginParams):
         "measured", description="velocity the friction estimate of eq. 23 is taken at")
     force_loop_Ki: float = Field(0.0, ge=0.0, description="outer force loop gain, 1/s; 0 = off")
     force_estimate_cutoff: float = Field(70.0, gt=0.0, description="Hz, filter of F̂")
-
-    @field_validator("velocity")
-    @classmethod
-    def _check_velocity(cls, value):
-        return check_velocity_source(value)
 
 
 class ForceController(Controller):
