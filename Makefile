@@ -4,7 +4,7 @@ VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 
-.PHONY: run test test-template bench lint docs paper setup clean
+.PHONY: run test test-template bench lint docs paper tune-paper setup clean
 
 setup: $(STAMP)
 
@@ -43,3 +43,7 @@ lint: $(STAMP)
 
 clean:
 	rm -rf $(VENV) results .pytest_cache
+
+# re-tune every experiment of experiments/paper by CMA-ES and write the gains back into it
+tune-paper: $(STAMP)
+	for f in experiments/paper/tune/*.toml; do $(BIN)/ehcli tune $$f --apply --jobs 2 || exit 1; done

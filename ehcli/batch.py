@@ -47,7 +47,7 @@ def case_rows(batch: list[Case], result: BatchResult | None, error: str | None,
             metrics = tracking_metrics(
                 result.t, result.columns["force"][:, i], result.columns["force_ref"][:, i],
                 result.columns["u"][:, i], resolved_plant(config.plant)["u_max"],
-                config.metrics.start, config.reference)
+                config.metrics.start, config.reference, config.metrics.settle)
             if "u_recorded" in result.columns:
                 difference = result.columns["u"][:, i] - result.columns["u_recorded"][:, i]
                 finite = np.isfinite(difference)

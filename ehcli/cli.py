@@ -154,6 +154,36 @@ def run(file, out, overrides, batch_size, jobs, executor, scheduler, resume, wit
 
 @main.command()
 @click.argument("file", type=click.Path(dir_okay=False, path_type=Path))
+@click.option("--out", "out", type=click.Path(file_okay=False, path_type=Path),
+              help="Tuning folder (default: results/<[tune] name>, else <experiment>-tune).")
+@click.option("--set", "overrides", multiple=True, metavar="KEY=VALUE",
+              help="Override a key of the experiment or of [tune] (e.g. --set tune.budget=60).")
+@click.option("--jobs", type=click.IntRange(min=1), default=1, show_default=True,
+              help="Split each generation over this many local processes (or Dask workers).")
+@click.option("--executor", type=click.Choice(["local", "dask"]), default="local",
+              show_default=True, help="dask: run the generations' batches on a Dask cluster.")
+@click.option("--scheduler", metavar="ADDR", help="Dask scheduler address (default: local).")
+@click.option("--resume", is_flag=True,
+              help="Continue an interrupted tuning from its last finished generation.")
+@click.option("--apply", "apply_best", is_flag=True,
+              help="Also write the best values into the experiment file (comments kept).")
+def tune(file, out, overrides, jobs, executor, scheduler, resume, apply_best):
+    """Tune the keys of FILE's [tune] table by CMA-ES.
+
+    Each generation's candidates run as one set of batches (every scenario,
+    every noise replicate); diverged or failed candidates are penalized.
+    Writes trials.parquet, best.toml (runnable as is), convergence.png and
+    tune.json, and prints a line per generation.
+    """
+    from .tune.cli import run_tuning
+
+    if scheduler and executor != "dask":
+        raise UserError("--scheduler goes with --executor dask")
+    run_tuning(file, out, list(overrides), jobs, executor, scheduler, resume, apply_best)
+
+
+@main.command()
+@click.argument("file", type=click.Path(dir_okay=False, path_type=Path))
 @click.option("--set", "overrides", multiple=True, metavar="KEY=VALUE",
               help="Override a key before validating.")
 @click.option("--strict", is_flag=True, help="Also fail when any installed plugin is broken.")

@@ -35,10 +35,13 @@ from .signals import SignalParams
 __all__ = [
     "Case",
     "Experiment",
+    "apply_overrides",
+    "build_case",
     "ExperimentFile",
     "load_experiment",
     "parse_override",
     "resolved_plant",
+    "validate_base",
 ]
 
 Positive = Annotated[float, Field(gt=0.0)]
@@ -122,6 +125,8 @@ class MetricsTable(_Table):
     """``[metrics]``: the window the metrics are taken over."""
 
     start: NonNegative = 0.0  # s
+    settle: NonNegative = Field(0.0, description=(
+        "s after each jump of a square or step reference left out of settled_rms_error"))
 
 
 class OutputTable(_Table):
@@ -304,6 +309,8 @@ class ExperimentFile(_Table):
     output: OutputTable = Field(default_factory=OutputTable)
     sweep: SweepTable = Field(default_factory=SweepTable)
     replay: ReplayTable | None = None
+    tune: dict[str, Any] | None = Field(None, description=(
+        "what `ehcli tune` optimizes (validated by ehcli.tune.spec); `ehcli run` ignores it"))
 
     @model_validator(mode="after")
     def _check_source(self):
@@ -330,6 +337,15 @@ class Case:
     controller_params: BaseModel
     friction_cls: type
     friction_params: BaseModel
+    #: Key of the case's random streams (default: its index). Cases that share it
+    #: see the same sensor noise: ``ehcli tune`` gives every candidate the same
+    #: replicates (common random numbers), so candidates differ by their gains only.
+    stream: int | None = None
+
+    @property
+    def stream_key(self) -> int:
+        """The key its random streams are drawn from."""
+        return self.index if self.stream is None else self.stream
 
 
 @dataclass
@@ -468,6 +484,94 @@ def read_toml(path: Path) -> dict[str, Any]:
         raise UserError(f"{path}: invalid TOML: {exc}") from None
 
 
+def apply_overrides(raw: dict[str, Any], overrides, where: str) -> dict[str, Any]:
+    """Apply ``--set dotted.key=value`` strings to ``raw`` in place.
+
+    Returns the overridden keys and values, less the sweep's own keys (which
+    shape the cases instead of being recorded as a case's value).
+    """
+    values: dict[str, Any] = {}
+    for text in overrides:
+        key, value = parse_override(text)
+        _set_dotted(raw, key, value, f"{where}: --set")
+        if not key.startswith("sweep."):
+            values[key] = value
+    return values
+
+
+def validate_base(raw: dict[str, Any], path: Path):
+    """Validate an experiment as parsed; read its recording for a replay.
+
+    Returns
+    -------
+    config : ExperimentFile
+        The whole file, validated.
+    base : dict
+        ``raw`` without ``[sweep]`` and ``[tune]``: what every case starts from.
+    recording : Recording or None
+    duration : float
+        Of every case [s].
+    """
+    where = str(path)
+    base = copy.deepcopy(raw)
+    base.pop("sweep", None)
+    base.pop("tune", None)
+    config = _validate(raw, where)
+    _validate(base, where)
+    recording = None
+    if config.experiment.source == "replay":
+        recording = read_recording(config.replay, path.resolve().parent,
+                                   config.experiment.sample_rate, config.experiment.duration)
+    duration = recording.duration if recording is not None else config.experiment.duration
+    return config, base, recording, duration
+
+
+def build_case(base: dict[str, Any], index: int, assignment: dict[str, Any], label: str,
+               duration: float, values: dict[str, Any] | None = None,
+               stream: int | None = None) -> Case:
+    """One validated case: ``base`` (an experiment without its sweep) with ``assignment`` set.
+
+    Parameters
+    ----------
+    base : dict
+        The experiment file as parsed, without ``[sweep]`` and ``[tune]``.
+    index : int
+        The case's id in its run.
+    assignment : dict
+        Dotted key -> value, set on a copy of ``base`` before validation.
+    label : str
+        Names the case in error messages (the file, and the assignment).
+    duration : float
+        The run's duration [s] (a replay's is its recording's).
+    values : dict, optional
+        What the case records as its varied keys (default: ``assignment``).
+    stream : int, optional
+        Key of its random streams (default: ``index``).
+
+    Raises
+    ------
+    UserError
+        When the case does not validate.
+    """
+    case_raw = copy.deepcopy(base)
+    for key, value in assignment.items():
+        _set_dotted(case_raw, key, value, f"{label}: [sweep] grid")
+    case_config = _validate(case_raw, label)
+    if case_config.metrics.start >= duration:
+        raise UserError(f"{label}: [metrics] start: must be below the duration, {duration:g} s "
+                        f"(got {case_config.metrics.start!r})")
+    controller_cls, controller_params = _plugin_params("controller", case_config.controller,
+                                                       label)
+    friction_cls, friction_params = _plugin_params("friction", case_config.friction, label)
+    if (getattr(controller_params, "velocity", None) == "kalman"
+            and case_config.estimator.model == "none"):
+        raise UserError(f"{label}: [controller] velocity: 'kalman' takes the estimator's "
+                        "velocity, but [estimator] model is \"none\"; set it to "
+                        "\"constant-acceleration\"")
+    return Case(index, dict(assignment) if values is None else values, case_config,
+                controller_cls, controller_params, friction_cls, friction_params, stream)
+
+
 def load_experiment(path: str | Path, overrides: list[str] = ()) -> Experiment:
     """Load, override, validate and expand an experiment file.
 
@@ -489,23 +593,10 @@ def load_experiment(path: str | Path, overrides: list[str] = ()) -> Experiment:
         For any problem with the file, an override or a case.
     """
     path = Path(path)
-    where = str(path)
     raw = read_toml(path)
-    override_values: dict[str, Any] = {}
-    for text in overrides:
-        key, value = parse_override(text)
-        _set_dotted(raw, key, value, f"{where}: --set")
-        if not key.startswith("sweep."):  # the sweep's own keys shape the cases instead
-            override_values[key] = value
-    base = copy.deepcopy(raw)
-    base.pop("sweep", None)
-    config = _validate(raw, where)
-    _validate(base, where)
-    recording = None
-    if config.experiment.source == "replay":
-        recording = read_recording(config.replay, path.resolve().parent,
-                                   config.experiment.sample_rate, config.experiment.duration)
-    duration = recording.duration if recording is not None else config.experiment.duration
+    override_values = apply_overrides(raw, overrides, str(path))
+    config, base, recording, duration = validate_base(raw, path)
+    where = str(path)
     sweep = config.sweep
     keys = list(sweep.grid) + list(sweep.zip) + (
         list(sweep.random.distributions()) if sweep.random else [])
@@ -515,27 +606,11 @@ def load_experiment(path: str | Path, overrides: list[str] = ()) -> Experiment:
                                                                  if k not in override_values]
                             + (["sweep.replicate"] if repeat > 1 else []))
     for index, (assignment, replicate) in enumerate(sweep.points()):
-        case_raw = copy.deepcopy(base)
-        for key, value in assignment.items():
-            _set_dotted(case_raw, key, value, f"{where}: [sweep] grid")
         label = where if not assignment else (
             f"{where}: case {index} (" + ", ".join(f"{k}={v!r}" for k, v in assignment.items())
             + ")")
-        case_config = _validate(case_raw, label)
-        if case_config.metrics.start >= duration:
-            raise UserError(f"{label}: [metrics] start: must be below the duration, {duration:g} s "
-                            f"(got {case_config.metrics.start!r})")
-        controller_cls, controller_params = _plugin_params("controller",
-                                                           case_config.controller, label)
-        friction_cls, friction_params = _plugin_params("friction", case_config.friction, label)
-        if (getattr(controller_params, "velocity", None) == "kalman"
-                and case_config.estimator.model == "none"):
-            raise UserError(f"{label}: [controller] velocity: 'kalman' takes the estimator's "
-                            "velocity, but [estimator] model is \"none\"; set it to "
-                            "\"constant-acceleration\"")
         replicate_column = {"sweep.replicate": replicate} if repeat > 1 else {}
-        experiment.cases.append(Case(index, {**override_values, **assignment,
-                                             **replicate_column}, case_config,
-                                     controller_cls, controller_params,
-                                     friction_cls, friction_params))
+        experiment.cases.append(build_case(base, index, assignment, label, duration,
+                                           {**override_values, **assignment,
+                                            **replicate_column}))
     return experiment

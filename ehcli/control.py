@@ -120,6 +120,8 @@ class DesiredMotion:
         self.m, self.k, self.b, self.dt = m, k, b, dt
         self.position = None
         self.velocity = None
+        #: x_d'' [m/s^2] at the sample of the last :meth:`step`.
+        self.acceleration = 0.0
 
     def _accel(self, x, v, force):
         return (force - self.k * x - self.b * v) / self.m
@@ -134,6 +136,7 @@ class DesiredMotion:
         velocity_now = v
         f_mid, f_end = F_d + 0.5 * h * dF_d, F_d + h * dF_d
         a1 = self._accel(x, v, F_d)
+        self.acceleration = a1
         a2 = self._accel(x + 0.5 * h * v, v + 0.5 * h * a1, f_mid)
         a3 = self._accel(x + 0.5 * h * (v + 0.5 * h * a1), v + 0.5 * h * a2, f_mid)
         a4 = self._accel(x + h * (v + 0.5 * h * a2), v + h * a3, f_end)

@@ -120,7 +120,7 @@ class SimulatedSource:
                                            dtype=np.float64).reshape(n, friction_cls.n_states)
         self.state = _initial_state(cases, plant, initial_force)
         self.sensors = Sensors([case.config.sensors for case in cases], first.experiment.seed,
-                               [case.index for case in cases])
+                               [case.stream_key for case in cases])
         self.alive = np.ones(n, dtype=bool)
         self.diverged_at = np.full(n, np.nan)
         self.friction_now = np.zeros(n)

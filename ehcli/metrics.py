@@ -6,6 +6,9 @@
   reference frequency; lag = phase(reference) - phase(force), wrapped to
   (-180, 180]; gain = amplitude(force) / amplitude(reference). NaN unless the
   reference is a sine with a nonzero amplitude and frequency.
+- ``settled_rms_error`` [N]: ``rms_error`` without the ``settle`` seconds
+  after each jump of a square or step reference (the flat parts only); equal
+  to ``rms_error`` for other references or ``settle = 0``.
 - ``u_rms`` [V]: of the command; ``saturation_fraction`` [-]: share of
   samples with ``|u| >= u_max``.
 """
@@ -19,7 +22,7 @@ __all__ = ["ESTIMATE_METRIC_UNITS", "METRIC_UNITS", "estimate_metrics", "trackin
 
 METRIC_UNITS: dict[str, str] = {
     "rms_error": "N", "max_error": "N", "phase_lag_deg": "deg", "gain_ratio": "",
-    "u_rms": "V", "saturation_fraction": "",
+    "settled_rms_error": "N", "u_rms": "V", "saturation_fraction": "",
 }
 #: Metrics of the force estimate against the true force (simulation only).
 ESTIMATE_METRIC_UNITS: dict[str, str] = {
@@ -37,7 +40,18 @@ def _sine_fit(t: np.ndarray, y: np.ndarray, omega: float) -> tuple[float, float]
     return float(np.hypot(s, c)), float(np.arctan2(c, s))
 
 
-def tracking_metrics(t, force, force_ref, u, u_max, start, reference) -> dict[str, float]:
+def _settled(t: np.ndarray, force_ref: np.ndarray, kind: str, settle: float) -> np.ndarray:
+    """Samples at least ``settle`` seconds after the last jump of the reference."""
+    if settle <= 0.0 or kind not in ("square", "step"):
+        return np.ones(t.size, dtype=bool)
+    jumps = np.flatnonzero(np.diff(force_ref) != 0.0) + 1
+    last_jump = np.full(t.size, -np.inf)
+    last_jump[jumps] = t[jumps]
+    return t - np.maximum.accumulate(last_jump) >= settle
+
+
+def tracking_metrics(t, force, force_ref, u, u_max, start, reference,
+                     settle: float = 0.0) -> dict[str, float]:
     """Metrics of one case.
 
     Parameters
@@ -52,6 +66,9 @@ def tracking_metrics(t, force, force_ref, u, u_max, start, reference) -> dict[st
         Start of the metrics window [s].
     reference : ehcli.signals.SignalParams
         The reference, for the frequency of the sine fit.
+    settle : float
+        Seconds after each jump of a square or step reference left out of
+        ``settled_rms_error``.
 
     Returns
     -------
@@ -64,11 +81,14 @@ def tracking_metrics(t, force, force_ref, u, u_max, start, reference) -> dict[st
         return dict.fromkeys(METRIC_UNITS, np.nan)
     error = rw - fw
     finite = bool(np.all(np.isfinite(error)))
+    flat = _settled(t, force_ref, reference.kind, settle)[window]
     result = {
         "rms_error": float(np.sqrt(np.mean(error**2))) if finite else np.nan,
         "max_error": float(np.max(np.abs(error))) if finite else np.nan,
         "phase_lag_deg": np.nan,
         "gain_ratio": np.nan,
+        "settled_rms_error": (float(np.sqrt(np.mean(error[flat] ** 2)))
+                              if finite and flat.any() else np.nan),
         "u_rms": float(np.sqrt(np.mean(uw**2))),
         "saturation_fraction": float(np.mean(np.abs(uw) >= u_max)),
     }

@@ -33,7 +33,7 @@ from .plugins import discover
 from .store import RunWriter
 
 __all__ = ["Interrupted", "RunSummary", "analysis_notes", "batch_key", "config_hash",
-           "plan_batches", "run_experiment"]
+           "open_executor", "plan_batches", "run_experiment"]
 
 
 class Interrupted(Exception):
@@ -216,6 +216,30 @@ class _Dask:
             self.cluster.close()
 
 
+def open_executor(executor: str = "local", jobs: int = 1, scheduler: str | None = None,
+                  batches: int = 2):
+    """Where batches run: inline, on ``jobs`` local processes, or on Dask.
+
+    The result has ``run(jobs)``, yielding each :class:`~ehcli.batch.BatchJob`'s
+    rows as it finishes (in any order), and ``close()``.
+
+    Parameters
+    ----------
+    executor : {"local", "dask"}
+    jobs : int
+        Local worker processes (1: inline), or workers of a local Dask cluster.
+    scheduler : str, optional
+        Address of a Dask scheduler (default: a local cluster).
+    batches : int
+        How many batches will run: one runs inline, a pool would only cost.
+    """
+    if executor == "dask":
+        return _Dask(scheduler, max(jobs, 1))
+    if jobs > 1 and batches > 1:
+        return _ProcessPool(jobs)
+    return _Inline()
+
+
 def run_experiment(experiment: Experiment, run_dir: Path,
                    report: Callable[[dict], None] = lambda row: None,
                    batch_size: int | None = None, jobs: int = 1, executor: str = "local",
@@ -263,12 +287,7 @@ def run_experiment(experiment: Experiment, run_dir: Path,
     jobs_list = [BatchJob(batch, experiment.recording, writer.timeseries_dir,
                           [output.stores(case.index, total) for case in batch], output.every,
                           varied) for batch in batches]
-    if executor == "dask":
-        runner = _Dask(scheduler, max(jobs, 1))
-    elif jobs > 1 and len(jobs_list) > 1:
-        runner = _ProcessPool(jobs)
-    else:
-        runner = _Inline()
+    runner = open_executor(executor, jobs, scheduler, len(jobs_list))
     t0 = time.perf_counter()
     try:
         for batch_rows in runner.run(jobs_list):

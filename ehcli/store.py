@@ -25,10 +25,11 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 import tomli_w
 
-__all__ = ["RunWriter", "read_timeseries", "write_parquet"]
+__all__ = ["RunWriter", "atomic_write_bytes", "read_timeseries", "write_parquet"]
 
 
-def _atomic_write_bytes(path: Path, data: bytes) -> None:
+def atomic_write_bytes(path: Path, data: bytes) -> None:
+    """Write ``data`` to ``path`` under a temporary name, then rename it into place."""
     tmp = path.with_name(f".{path.name}.tmp")
     tmp.write_bytes(data)
     os.replace(tmp, path)
@@ -88,7 +89,7 @@ class RunWriter:
         (self.staging / "timeseries").mkdir(parents=True, exist_ok=True)
         (self.staging / "rows").mkdir(exist_ok=True)
         if not meta.is_file():
-            _atomic_write_bytes(meta, json.dumps({"config_hash": config_hash}).encode())
+            atomic_write_bytes(meta, json.dumps({"config_hash": config_hash}).encode())
 
     @property
     def timeseries_dir(self) -> Path:
@@ -112,8 +113,8 @@ class RunWriter:
                run_info: dict) -> Path:
         """Write the run's tables and move the folder into place; returns its path."""
         write_parquet(cases, self.staging / "cases.parquet", units)
-        _atomic_write_bytes(self.staging / "experiment.toml", tomli_w.dumps(experiment).encode())
-        _atomic_write_bytes(self.staging / "run.json",
+        atomic_write_bytes(self.staging / "experiment.toml", tomli_w.dumps(experiment).encode())
+        atomic_write_bytes(self.staging / "run.json",
                             (json.dumps(run_info, indent=2, default=str) + "\n").encode())
         shutil.rmtree(self.staging / "rows")
         (self.staging / "meta.json").unlink()

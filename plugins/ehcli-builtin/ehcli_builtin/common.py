@@ -4,8 +4,25 @@ Desired pressure (eq. 23, with the optional outer force loop beyond the paper):
 
     x3d = (F_d + F̂_f + Ki ∫ (F_d - F̂) dt) / A
 
-F̂_f is the friction model's own estimate at the measured (or desired)
-velocity; F̂ = m x'' + k x + b x' is the force estimate from the measured
+F̂_f is the friction model's own estimate, scaled by ``feedforward_scale``,
+at the ``feedforward_velocity``:
+
+- ``measured``: the fed-back velocity v (the paper's way);
+- ``desired``: the desired velocity x2d (from F_d through the known m, k, b);
+- ``desired-sign``: the sign of x2d with the magnitude of v. With Table 1's
+  Stribeck slope (1144 N s/m, more than the environment's b = 310 N s/m) the
+  friction force falls faster with speed than the damper's rises: the mass
+  sees negative damping in the Stribeck range, and a feedforward that takes
+  its sign from a noisy measured velocity flips ±Fs on noise near every
+  reversal, which is what makes C2 hunt. The desired velocity's sign flips
+  once per reversal, where the friction does; the measured speed keeps the
+  Stribeck magnitude of the actual motion.
+
+``feedforward_lead`` [s] takes x2d that far ahead, ``x2d + lead x2d'``
+(the reference is known): the feedforward then flips the friction before
+the reversal by about the valve's lag, beyond the paper.
+
+F̂ = m x'' + k x + b x' is the force estimate from the measured
 position (no load cell, as on the paper's rig): the estimator's (``[estimator]``,
 Kalman by default) when it runs, else a Butterworth-filtered differentiation
 at ``force_estimate_cutoff``. Friction acts outside the
@@ -33,8 +50,13 @@ class ForceControllerParams(PluginParams):
     velocity_cutoff: float = Field(150.0, gt=0.0, description="Hz")
     pressure_cutoff: float = Field(0.0, ge=0.0, description="Hz, 0 = unfiltered")
     friction_feedforward: bool = False
-    feedforward_velocity: Literal["desired", "measured"] = Field(
-        "measured", description="velocity the friction estimate of eq. 23 is taken at")
+    feedforward_velocity: Literal["desired", "measured", "desired-sign"] = Field(
+        "measured", description="velocity the friction estimate of eq. 23 is taken at; "
+                                "desired-sign: the desired velocity's sign, the measured speed")
+    feedforward_scale: float = Field(1.0, ge=0.0, le=10.0,
+                                     description="factor on the friction estimate, -")
+    feedforward_lead: float = Field(0.0, ge=0.0, le=0.1, description=(
+        "s: the desired velocity taken this far ahead (desired and desired-sign)"))
     force_loop_Ki: float = Field(0.0, ge=0.0, description="outer force loop gain, 1/s; 0 = off")
     force_estimate_cutoff: float = Field(70.0, gt=0.0, description="Hz, filter of F̂")
 
@@ -63,12 +85,16 @@ class ForceController(Controller):
         p = self.params
         force = ref.F_d
         if p.friction_feedforward:
-            # eq. 23: x3d = (F_d + F̂_f) / A
-            if p.feedforward_velocity == "desired":
-                v_ff = self.desired.step(ref.F_d, ref.dF_d)
-            else:
+            # eq. 23: x3d = (F_d + s F̂_f(v_ff)) / A
+            if p.feedforward_velocity == "measured":
                 v_ff = v
-            force = force + self.friction.estimate(v_ff)
+            else:
+                # x2d(t + lead) ~ x2d + lead x2d'
+                v_ff = self.desired.step(ref.F_d, ref.dF_d) + (
+                    p.feedforward_lead * self.desired.acceleration)
+                if p.feedforward_velocity == "desired-sign":
+                    v_ff = np.sign(v_ff) * np.abs(v)
+            force = force + p.feedforward_scale * self.friction.estimate(v_ff)
         if self.force_loop:
             # the estimator's force when there is one (Kalman), else the filtered one
             self._force_hat = (meas.force_hat if meas.force_hat is not None
