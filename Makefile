@@ -4,7 +4,7 @@ VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 
-.PHONY: run test test-template bench lint docs paper tune-paper setup clean
+.PHONY: run test test-template bench lint docs paper tune-paper tune-beyond setup clean
 
 setup: $(STAMP)
 
@@ -47,3 +47,7 @@ clean:
 # re-tune every experiment of experiments/paper by CMA-ES and write the gains back into it
 tune-paper: $(STAMP)
 	for f in experiments/paper/tune/*.toml; do $(BIN)/ehcli tune $$f --apply --jobs 2 || exit 1; done
+
+# the anticipating friction feedforward beyond the paper (experiments/beyond), tuned the same way
+tune-beyond: $(STAMP)
+	for f in experiments/beyond/tune/*.toml; do $(BIN)/ehcli tune $$f --apply --jobs 2 || exit 1; done

@@ -60,6 +60,18 @@ print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024)
     return float(result.stdout.strip().splitlines()[-1])
 
 
+def timed_tuning(tmp: Path) -> tuple[float, float]:
+    """Wall time of a 40-generation tuning of fig14 (population 10, 4 replicates), 2 jobs."""
+
+    tune_file = REPO / "experiments" / "paper" / "tune" / "fig14-c2.toml"
+    t0 = time.perf_counter()
+    subprocess.run([sys.executable, "-m", "ehcli", "tune", str(tune_file), "--jobs", "2",
+                    "--out", str(tmp / "tune"), "--set", "tune.budget=400",
+                    "--set", "tune.population=10", "--set", "tune.replicates=4"],
+                   check=True, capture_output=True)
+    wall = time.perf_counter() - t0
+    return wall, wall / 40
+
 def main():
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
@@ -106,11 +118,14 @@ def main():
         large = peak_memory(10000, tmp / "mem10k")
         print(f"(f) peak memory, metrics-only sweeps of 2 s: 1,000 cases {small:.0f} MB, "
               f"10,000 cases {large:.0f} MB   ratio {large / small:.2f}x   (target <= 1.5x)")
-        print(json.dumps({"one_case_s": one, "mc1000_jobs2_s": batched,
+        tune_s, tune_gen = timed_tuning(tmp)
+        print(f"(g) ehcli tune fig14-c2: 40 generations x 10 candidates x 4 replicates "
+              f"(1,600 cases of 10 s), jobs = 2: wall {tune_s:.1f} s, {tune_gen:.2f} s a "
+              f"generation, {1600 * 10 / tune_s:.0f} simulated case-seconds per second")
+        print(json.dumps({"tune40_jobs2_s": tune_s, "one_case_s": one, "mc1000_jobs2_s": batched,
                           "singles_extrapolated_s": extrapolated, "grid100_batch_s": batch100,
                           "grid100_singles_s": singles100, "estimator_off_s": off,
                           "estimator_on_s": on, "peak_mb_1k": small, "peak_mb_10k": large}))
-
 
 if __name__ == "__main__":
     main()

@@ -22,23 +22,27 @@ __all__ = [
     "claim_adaptation_recovers_from_30_percent",
     "claim_c2_lags_c1",
     "claim_friction_compensation",
+    "claim_full_tracks_10hz",
     "claim_full_tracks_c1_close",
+    "claim_order_full_c1_c2",
+    "claim_settled",
     "claim_pi_worse_than_c1",
     "claim_switched_adaptation",
     "simulate_file",
 ]
 
 #: Noise replicates averaged per configuration (one batch: nearly free).
-REPLICATES = 6
+REPLICATES = 8
 _A_TRUE = 1.513e10
 
 
 def simulate_file(path: Path, overrides=(), replicates: int = REPLICATES) -> dict:
     """Run an experiment file ``replicates`` times (independent noise) as one batch.
 
-    Returns the mean of each metric over the replicates (``<metric>``), their
-    values (``<metric>_all``), the final value of every ``ctrl.*`` signal
-    (mean over replicates), and the batch result itself (``result``).
+    Returns the mean of each metric over the replicates (``<metric>``), its
+    sample standard deviation (``<metric>_sd``), the values
+    (``<metric>_all``), the final value of every ``ctrl.*`` signal (mean over
+    replicates), and the batch result itself (``result``).
     """
     experiment = load_experiment(path, [*overrides, f"sweep.repeat={replicates}"])
     result = simulate_batch(experiment.cases)
@@ -48,6 +52,7 @@ def simulate_file(path: Path, overrides=(), replicates: int = REPLICATES) -> dic
     for name in rows[0]:
         values = np.array([row[name] for row in rows])
         out[name] = float(np.mean(values))
+        out[f"{name}_sd"] = float(np.std(values, ddof=1)) if values.size > 1 else np.nan
         out[f"{name}_all"] = values
     for name, values in result.columns.items():
         if name.startswith("ctrl."):
@@ -109,13 +114,41 @@ def claim_adaptation_recovers_from_30_percent(folder: Path) -> dict:
             "holds": bool(last < first)}
 
 
+def claim_order_full_c1_c2(folder: Path, friction: bool = True) -> dict:
+    """At 1 Hz the full controller tracks best, then C1, then C2 (the paper's order)."""
+    extra = () if friction else ("friction.model=none",)
+    runs = {name: simulate_file(folder / f"{file}.toml", extra)
+            for name, file in (("full", "fig10-full"), ("c1", "fig12-c1"), ("c2", "fig14-c2"))}
+    rms = {name: run["rms_error"] for name, run in runs.items()}
+    sd = {name: run["rms_error_sd"] for name, run in runs.items()}
+    return {"rms": rms, "sd": sd, "holds": bool(rms["full"] < rms["c1"] < rms["c2"])}
+
+
+def claim_full_tracks_10hz(folder: Path, friction: bool = False) -> dict:
+    """Fig. 8: the full controller (gradient adaptation on c) tracks the 10 Hz sine."""
+    extra = () if friction else ("friction.model=none",)
+    run = simulate_file(folder / "fig08-full-10hz.toml", extra)
+    return {"rms": run["rms_error"], "rms_sd": run["rms_error_sd"],
+            "gain": run["gain_ratio"], "gain_sd": run["gain_ratio_sd"],
+            "lag": run["phase_lag_deg"], "holds": bool(run["gain_ratio"] >= 0.85)}
+
+
+def claim_settled(folder: Path, file: str, bound: float) -> dict:
+    """A square or step reference is held on its flat parts: settled_rms_error <= bound."""
+    run = simulate_file(folder / f"{file}.toml")
+    return {"settled": run["settled_rms_error"], "settled_sd": run["settled_rms_error_sd"],
+            "rms": run["rms_error"], "bound": bound,
+            "holds": bool(run["settled_rms_error"] <= bound)}
+
+
 #: PI gains tried, V/N and V/(N s): the best rms_error wins.
 PI_GRID = {"controller.Kp": [0.0, 1e-4, 3e-4, 1e-3, 3e-3, 1e-2],
            "controller.Ki": [0.01, 0.03, 0.1, 0.3, 1.0, 3.0, 10.0]}
 
 
 def claim_pi_worse_than_c1(folder: Path, friction: bool = True) -> dict:
-    """The linear PI baseline, at its best gains on a grid, tracks worse than C1."""
+    """The linear PI baseline, at its best gains (a grid, or the file's, tuned by CMA-ES),
+    tracks worse than C1."""
     extra = () if friction else ("friction.model=none",)
     grid = "{" + ", ".join(f'"{k}" = {v}' for k, v in PI_GRID.items()) + "}"
     experiment = load_experiment(folder / "pi-baseline.toml", [*extra, f"sweep.grid={grid}"])
@@ -125,6 +158,10 @@ def claim_pi_worse_than_c1(folder: Path, friction: bool = True) -> dict:
                        strict=True):
         if np.isfinite(m["rms_error"]) and (best is None or m["rms_error"] < best[0]):
             best = (m["rms_error"], case.controller_params.Kp, case.controller_params.Ki)
+    tuned = simulate_file(folder / "pi-baseline.toml", extra)
+    if tuned["rms_error"] < best[0]:
+        params = tuned["cases"][0].controller_params
+        best = (tuned["rms_error"], params.Kp, params.Ki)
     c1 = simulate_file(folder / "fig12-c1.toml", extra)
     return {"pi_rms": best[0], "pi_Kp": best[1], "pi_Ki": best[2], "c1_rms": c1["rms_error"],
             "holds": bool(best[0] > c1["rms_error"])}

@@ -27,6 +27,35 @@ def test_full_controller_tracks_the_sine_and_c1_is_nearly_as_good(friction):
     assert out["ratio"] <= 1.5
 
 
+def test_tuned_targets_at_1hz_with_friction_and_noise():
+    """The tuned files (make tune-paper) against the targets of the tuning issue, replicate
+    means with Karnopp friction and noise: full <= 5 N, C1 <= 10 N, and the paper's order
+    full < C1 < C2."""
+    out = claims.claim_order_full_c1_c2(PAPER)
+    print(out)
+    assert out["rms"]["full"] <= 5.0
+    assert out["rms"]["c1"] <= 10.0
+    assert out["rms"]["full"] < out["rms"]["c1"] < out["rms"]["c2"]
+
+
+def test_full_controller_tracks_10hz_without_friction():
+    """Paper Fig. 8: the full controller with the gradient adaptation on c tracks the
+    10 Hz sine. Checked: gain >= 0.85 without friction (replicate mean)."""
+    out = claims.claim_full_tracks_10hz(PAPER)
+    print(out)
+    assert out["gain"] >= 0.85
+
+
+@pytest.mark.parametrize(("file", "bound"), [("fig09-full-square", 8.0),
+                                              ("fig15-c2-step", 8.0)])
+def test_square_wave_and_step_are_held_on_their_flat_parts(file, bound):
+    """Paper Figs. 9 and 15: the square wave (full controller) and the slow step (C2) are
+    tracked. Checked: rms over the flat parts (settled_rms_error) <= 8 N."""
+    out = claims.claim_settled(PAPER, file, bound)
+    print(out)
+    assert out["holds"]
+
+
 @pytest.mark.parametrize("friction", [True, False], ids=["karnopp", "no-friction"])
 def test_c2_lags_more_than_c1(friction):
     """Paper: C2 shows a visibly larger phase lag than C1 (Fig. 14 against Fig. 12),

@@ -24,6 +24,7 @@ from ehcli.store import read_timeseries
 
 REPO = Path(__file__).resolve().parents[1]
 PAPER = REPO / "experiments" / "paper"
+BEYOND = REPO / "experiments" / "beyond"
 DOCS = REPO / "docs" / "paper"
 RESULTS = REPO / "results"
 
@@ -54,27 +55,53 @@ def fmt(value, digits=4):
 
 
 def run_one(path: Path, overrides, name: str):
-    experiment = load_experiment(path, overrides)
+    """Run a file with REPLICATES noise seeds; returns its folder, metric means and sds, finals."""
+    experiment = load_experiment(path, [*overrides, f"sweep.repeat={claims.REPLICATES}"])
     summary = run_experiment(experiment, RESULTS / name)
-    row = summary.cases.iloc[0].to_dict()
-    series = read_timeseries(summary.run_dir, 0)
-    finals = {k: float(series[f"ctrl.{k}"].iloc[-1]) for k in ADAPTED if f"ctrl.{k}" in series}
+    cases = summary.cases
+    row = {}
+    for metric in METRICS:
+        values = cases[metric].to_numpy(dtype=float)
+        row[metric] = float(np.mean(values))
+        row[f"{metric}_sd"] = float(np.std(values, ddof=1))
+    series = read_timeseries(summary.run_dir)
+    last = series.groupby("case").tail(1)
+    finals = {k: float(last[f"ctrl.{k}"].mean()) for k in ADAPTED if f"ctrl.{k}" in last}
     return summary.run_dir, row, finals
+
+
+METRICS = ("rms_error", "max_error", "phase_lag_deg", "gain_ratio", "settled_rms_error")
+
+
+def pm(row, metric, digits=3):
+    """mean ± sd of a metric over the replicates."""
+    if not np.isfinite(row[metric]):
+        return "–"
+    return f"{fmt(row[metric], digits)} ± {fmt(row[metric + '_sd'], 2)}"
 
 
 def table(rows) -> str:
     lines = ["| experiment | friction | rms_error [N] | max_error [N] | phase lag [deg] | gain | "
-             "final adapted values |", "|---|---|---:|---:|---:|---:|---|"]
+             "flat-part rms [N] | final adapted values (mean) |",
+             "|---|---|---:|---:|---:|---:|---:|---|"]
     for name, label, row, finals in rows:
         adapted = ", ".join(f"{k} = {v:.4g}" for k, v in finals.items()) or "–"
-        lines.append(f"| {name} | {label} | {fmt(row['rms_error'])} | {fmt(row['max_error'])} | "
-                     f"{fmt(row['phase_lag_deg'], 3)} | {fmt(row['gain_ratio'], 3)} | {adapted} |")
+        flat = pm(row, "settled_rms_error") if name in FLAT else "–"
+        lines.append(f"| {name} | {label} | {pm(row, 'rms_error')} | {pm(row, 'max_error')} | "
+                     f"{pm(row, 'phase_lag_deg')} | {pm(row, 'gain_ratio')} | {flat} | "
+                     f"{adapted} |")
     return "\n".join(lines) + "\n"
+
+
+#: Experiments whose reference has jumps: their flat-part rms is reported.
+FLAT = ("fig09-full-square", "fig15-c2-step")
 
 
 def claims_section() -> str:
     full = claims.claim_full_tracks_c1_close(PAPER)
     full_nf = claims.claim_full_tracks_c1_close(PAPER, friction=False)
+    order = claims.claim_order_full_c1_c2(PAPER)
+    order_nf = claims.claim_order_full_c1_c2(PAPER, friction=False)
     lag = claims.claim_c2_lags_c1(PAPER)
     lag_nf = claims.claim_c2_lags_c1(PAPER, friction=False)
     switched = claims.claim_switched_adaptation(PAPER)
@@ -82,56 +109,122 @@ def claims_section() -> str:
     pi = claims.claim_pi_worse_than_c1(PAPER)
     pi_nf = claims.claim_pi_worse_than_c1(PAPER, friction=False)
     friction = claims.claim_friction_compensation(PAPER)
+    fast = claims.claim_full_tracks_10hz(PAPER)
+    fast_f = claims.claim_full_tracks_10hz(PAPER, friction=True)
+    square = claims.claim_settled(PAPER, "fig09-full-square", 8.0)
+    step = claims.claim_settled(PAPER, "fig15-c2-step", 8.0)
 
     def verdict(ok):
         return "**reproduced**" if ok else "**not reproduced**"
 
+    def spread(d, key):
+        return f"{fmt(d['rms'][key])} ± {fmt(d['sd'][key], 2)}"
+
+    def lags(d, which):
+        values = d[f"{which}_lags"]
+        return f"{fmt(float(np.mean(values)), 3)} ± {fmt(float(np.std(values, ddof=1)), 2)}"
+
     sym, asym = switched["symmetric"], switched["asymmetric"]
     loop_text = (
         "lowers it further" if friction["force_loop_helps"] else
-        "does **not** lower it further: the force it closes on is estimated by filtered "
-        "double differentiation of a noisy position, whose noise and lag cost as much as the "
-        "integral gains")
+        "does **not** lower it further with the tuned gains: the force it closes on is "
+        "estimated from a noisy position (F̂ = m x'' + k x + b x', Kalman-filtered), and at "
+        "a few newtons of error the estimate's own error (force_hat_rms_error in the table "
+        "above) is larger than what is left to correct")
+    c2_lag_text = (
+        "C2's phase lag is larger than C1's, as the paper says" if lag["holds"] else
+        "C2's phase lag is **not** larger than C1's here: once tuned, both lag by a degree "
+        "or less, and C2's larger error is in the shape of the wave (the friction "
+        "reversals) rather than a lag; the paper's \"fairly large phase lag\" does not "
+        "appear with gains tuned for rms_error in this simulation")
     return f"""## The paper's claims
 
-Each figure is the mean over {claims.REPLICATES} independent sensor-noise
-replicates (one batch); under friction a single realisation of the stick-slip
-hunting moves rms_error by up to 20%. The tests in
-`tests/test_paper_claims.py` assert the same claims.
+Every figure is the mean ± sample sd over {claims.REPLICATES} independent sensor-noise
+replicates (one batch each), over the metrics window of the file (from 5 s for the 1 Hz
+sines: three periods after the sine starts, past the adaptation transient). The tests in
+`tests/test_paper_claims.py` assert the same claims on the same files.
 
 | claim (MODEL.md §8) | figures | verdict |
 |---|---|---|
-| the full controller tracks the 1 Hz sine | Karnopp: rms {fmt(full['full_rms'])} N, lag {fmt(full['full_lag'], 3)} deg, gain {fmt(full['full_gain'], 3)}; no friction: rms {fmt(full_nf['full_rms'])} N | {verdict(full['full_rms'] < 0.35 * 131)} |
-| C1's rms_error within 1.5x of the full controller's | Karnopp: {fmt(full['c1_rms'])} N against {fmt(full['full_rms'])} N (x{fmt(full['ratio'], 3)}); no friction: {fmt(full_nf['c1_rms'])} against {fmt(full_nf['full_rms'])} N (x{fmt(full_nf['ratio'], 3)}) | {verdict(full['holds'] and full_nf['holds'])} |
-| C2 lags more than C1 at 1 Hz (rig's noise and filters) | Karnopp: C2 {fmt(lag['c2_lag'], 3)} deg, C1 {fmt(lag['c1_lag'], 3)} deg; no friction: C2 {fmt(lag_nf['c2_lag'], 3)}, C1 {fmt(lag_nf['c1_lag'], 3)} deg | {verdict(lag['holds'] and lag_nf['holds'])} |
-| switched adaptation: one value for a symmetric valve, two for an asymmetric one | symmetric: â+ {fmt(sym['a_hat_pos'])}, â− {fmt(sym['a_hat_neg'])} ({100 * sym['gap']:.1f}% apart); c_neg = 0.75 c_pos: â+ {fmt(asym['a_hat_pos'])}, â− {fmt(asym['a_hat_neg'])} ({100 * asym['gap']:.1f}% apart) | {verdict(switched['holds'])} |
+| the full controller tracks the 1 Hz sine (Fig. 10) | Karnopp: rms {fmt(full['full_rms'])} N, lag {fmt(full['full_lag'], 3)} deg, gain {fmt(full['full_gain'], 3)}; no friction: rms {fmt(full_nf['full_rms'])} N | {verdict(full['full_rms'] < 0.35 * 131)} |
+| C1 is nearly as good (rms within 1.5x of the full controller's) | Karnopp: {fmt(full['c1_rms'])} N against {fmt(full['full_rms'])} N (x{fmt(full['ratio'], 3)}); no friction: {fmt(full_nf['c1_rms'])} against {fmt(full_nf['full_rms'])} N (x{fmt(full_nf['ratio'], 3)}) | {verdict(full['holds'] and full_nf['holds'])} |
+| the order at 1 Hz: full < C1 < C2 | Karnopp, rms [N]: full {spread(order, 'full')}, C1 {spread(order, 'c1')}, C2 {spread(order, 'c2')}; no friction: full {spread(order_nf, 'full')}, C1 {spread(order_nf, 'c1')}, C2 {spread(order_nf, 'c2')} | {verdict(order['holds'])} with friction; {verdict(order_nf['holds'])} without |
+| C2 lags more than C1 at 1 Hz (Fig. 14) | lag [deg], Karnopp: C2 {lags(lag, 'c2')}, C1 {lags(lag, 'c1')}; no friction: C2 {lags(lag_nf, 'c2')}, C1 {lags(lag_nf, 'c1')} | {verdict(lag['holds'] and lag_nf['holds'])} |
+| the full controller tracks the 10 Hz sine (Fig. 8; gain ≥ 0.85) | no friction: gain {fmt(fast['gain'], 3)} ± {fmt(fast['gain_sd'], 2)}, rms {fmt(fast['rms'])} ± {fmt(fast['rms_sd'], 2)} N, lag {fmt(fast['lag'], 3)} deg; Karnopp: gain {fmt(fast_f['gain'], 3)}, rms {fmt(fast_f['rms'])} N | {verdict(fast['holds'])} |
+| the square wave is held (Fig. 9; flat-part rms ≤ 8 N) | rms over the flat parts (0.2 s after each jump left out) {fmt(square['settled'])} ± {fmt(square['settled_sd'], 2)} N (whole window {fmt(square['rms'])} N) | {verdict(square['holds'])} |
+| C2 is adequate for slow steps (Fig. 15) | rms after the step has settled (0.5 s) {fmt(step['settled'])} ± {fmt(step['settled_sd'], 2)} N (whole window {fmt(step['rms'])} N) | {verdict(step['holds'])} |
+| switched adaptation: one value for a symmetric valve, two for an asymmetric one (Fig. 11) | symmetric: â+ {fmt(sym['a_hat_pos'])}, â− {fmt(sym['a_hat_neg'])} ({100 * sym['gap']:.1f}% apart); c_neg = 0.75 c_pos: â+ {fmt(asym['a_hat_pos'])}, â− {fmt(asym['a_hat_neg'])} ({100 * asym['gap']:.1f}% apart) | {verdict(switched['holds'])} |
 | adaptation recovers from an estimate 30% off | force error rms {fmt(recover['first_second_rms'])} N in the first second of the sine, {fmt(recover['last_second_rms'])} N in the last | {verdict(recover['holds'])} |
-| linear PI, best-tuned, tracks worse than C1 | best PI on the grid (Kp = {pi['pi_Kp']} V/N, Ki = {pi['pi_Ki']} V/(N s)): {fmt(pi['pi_rms'])} N against C1's {fmt(pi['c1_rms'])} N with friction; {fmt(pi_nf['pi_rms'])} against {fmt(pi_nf['c1_rms'])} N without | {verdict(pi['holds'] and pi_nf['holds'])} |
+| linear PI, best-tuned, tracks worse than C1 | best PI (grid, or CMA-ES on pi-baseline.toml; Kp = {fmt(pi['pi_Kp'])} V/N, Ki = {fmt(pi['pi_Ki'])} V/(N s)): {fmt(pi['pi_rms'])} N against C1's {fmt(pi['c1_rms'])} N with friction; {fmt(pi_nf['pi_rms'])} against {fmt(pi_nf['c1_rms'])} N without | {verdict(pi['holds'] and pi_nf['holds'])} |
 | friction feedforward (eq. 23) lowers rms_error under Karnopp friction | full controller: {fmt(friction['no compensation'])} N without, {fmt(friction['feedforward'])} N with | {verdict(friction['feedforward_helps'])} |
 | the outer force loop (beyond the paper) lowers it further | Ki = {friction['force_loop_Ki']} 1/s: {fmt(friction['feedforward + force loop'])} N | {verdict(friction['force_loop_helps'])} |
 
+{c2_lag_text}.
+
 Without feedforward the piston never breaks away: the 131 N sine is below the
 200 N breakaway force, so the force on the environment stays constant and the
-rms error is the sine's own rms (92.6 N). The outer force loop {loop_text}.
+rms error is the sine's own rms (92.6 N); the best linear PI is stuck the same way.
+The outer force loop {loop_text}.
 
-The feedforward is the friction model's estimate at the *measured* velocity,
-as the paper's identified model was used. While the piston sticks that
-velocity is only differentiated sensor noise, whose random sign is what lets
-the feedforward push the piston through breakaway: fed the true velocity
-(zero while stuck, analysis only) C2 stays stuck (fig14-c2 row above, 92.6 N).
-`feedforward_velocity = "desired"` takes the estimate at the desired velocity
-instead, which breaks away deterministically but tracked worse in our sweeps.
+**Friction feedforward that does not hunt.** Table 1's Stribeck slope
+σ_s = 1144 N s/m is larger than the environment's damping b = 310 N s/m, so in
+the Stribeck range the friction falls faster with speed than the damper's force
+rises: the mass sees negative damping there. A feedforward F̂_f(v) at the
+*measured* velocity (the paper's) takes its sign from a noisy, differentiated
+signal near every reversal and flips ±F_s on noise, which is what makes C2 hunt.
+`feedforward_velocity = "desired-sign"` takes the sign from the desired velocity
+x2d (computed from F_d through the known m, k, b; it flips once per reversal) and
+the magnitude from the measured speed. Mean rms over 4 replicates with the
+earlier gains: C2 33.3 N (measured) → 54.1 N (desired) → 19.6 N (desired-sign);
+C1 9.1 → 7.6 N with desired-sign; the full controller 3.9 N measured against
+4.5 N desired-sign. The tuned files use the best of these: `measured` for the
+full controller (fig10, fig08, fig09), `desired-sign` for C1 and C2 (fig12, fig14).
 
-What does not match the paper: its gains. k3 = 2000 1/s, K3 = 1.5e-10 m/Pa
-and rho3/rho4 of order 1e-20 are all unstable with a 1 ms hold and a 3 ms valve
-in this simulation (each experiment file says what it uses instead and why);
-here C1 tracks better than the full controller rather than slightly worse
-(we have not isolated why); and the full controller does not track the 10 Hz
-sine of Fig. 8 closely: with the velocity differentiated through the
-Butterworth filter its gain at 10 Hz is well below 1 (table above), and even
-with the true velocity (analysis only) k3 = 300 1/s leaves it near 0.8. The
-velocity estimate is the weak link at 10 Hz; the Kalman estimator is the
-planned remedy.
+**What changed from Table 1, and why** (each file says so in its comments): the
+paper's k3 = 2000 1/s, K3 = 1.5e-10 m/Pa and ρ3/ρ4 ≈ 1e-20 are unstable with a
+1 ms hold and a 3 ms valve in this simulation; the gains now in
+`experiments/paper/*.toml` were found by `ehcli tune` (`make tune-paper`, the tuning
+files in `experiments/paper/tune/`: CMA-ES, 4 common noise replicates a
+candidate, 300 evaluations), and the velocity fed back is the Kalman estimator's
+(`velocity = "kalman"`) rather than a Butterworth-differentiated position, which
+is what the earlier reproduction lacked: with the 150 Hz Butterworth the full
+controller reached 35 N at 1 Hz and a gain of 0.33 at 10 Hz, and C1 looked better
+than the full controller, an artifact of those gains.
+"""
+
+
+def beyond_section() -> str:
+    """The anticipating friction feedforward at 10 Hz and 1 Hz, beside the paper's."""
+    rows = []
+    for label, path in (("paper's full controller, fig08 (10 Hz)", PAPER / "fig08-full-10hz.toml"),
+                        ("anticipating feedforward (10 Hz)", BEYOND / "full-10hz-lead.toml"),
+                        ("paper's full controller, fig10 (1 Hz)", PAPER / "fig10-full.toml"),
+                        ("anticipating feedforward (1 Hz)", BEYOND / "full-1hz-lead.toml")):
+        run = claims.simulate_file(path)
+        params = run["cases"][0].controller_params
+        lead = (f"{1e3 * params.feedforward_lead:.3g} ms, scale {params.feedforward_scale:.3g}"
+                if params.feedforward_velocity == "desired" else
+                f"{params.feedforward_velocity} velocity")
+        rows.append(f"| {label} | {path.relative_to(REPO)} | {lead} | "
+                    f"{fmt(run['rms_error'])} ± {fmt(run['rms_error_sd'], 2)} | "
+                    f"{fmt(run['max_error'])} | {fmt(run['phase_lag_deg'], 3)} | "
+                    f"{fmt(run['gain_ratio'], 3)} |")
+    table_rows = "\n".join(rows)
+    return f"""## Beyond the paper: friction reversals at 10 Hz
+
+With Table 1's friction every velocity reversal flips the friction force from
+about +F_s to −F_s (400 N) in a few milliseconds, while the valve alone lags by
+3 ms. `experiments/beyond/` feeds forward the friction estimate at the desired
+velocity `feedforward_lead` seconds ahead (x2d + lead·x2d', the reference being
+known), scaled by `feedforward_scale`, both tuned with the loop gains by
+`ehcli tune` (`make tune-beyond`). Karnopp friction and sensor noise on; mean ± sd
+over {claims.REPLICATES} replicates:
+
+| controller | file | feedforward | rms_error [N] | max_error [N] | lag [deg] | gain |
+|---|---|---|---:|---:|---:|---:|
+{table_rows}
+
+Goal of the issue: ≤ 15 N at 10 Hz and ≤ 4 N at 1 Hz.
 """
 
 
@@ -150,37 +243,43 @@ def main() -> int:
             if extra_name == name:
                 _, row_x, finals_x = run_one(path, overrides, f"{name}-analysis")
                 rows.append((name, label, row_x, finals_x))
-        figure = make_figure([run_dir], panels=LAYOUT.get(name))
+        figure = make_figure([run_dir], cases=[0], panels=LAYOUT.get(name))
         save_figure(figure, DOCS / f"{name}.png")
         print(f"{name}: rms_error {fmt(row['rms_error'])} N -> docs/paper/{name}.png")
     trio = [RESULTS / n for n in ("fig10-full", "fig12-c1", "fig14-c2")]
     frame, _ = compare(trio, metrics=["rms_error", "max_error", "phase_lag_deg", "gain_ratio",
                                       "force_hat_rms_error"])
-    comparison = format_rows(frame, "markdown")
-    overlay = make_figure(trio, cases=[0], window=(2.0, 6.0),
+    comparison = format_rows(frame[frame["case"] == 0], "markdown")
+    overlay = make_figure(trio, cases=[0], window=(4.0, 7.0),
                           panels=[["force_ref", "force"], ["force error"]])
     save_figure(overlay, DOCS / "compare-fig10-fig12-fig14.png")
     text = f"""# Reproducing Alleyne & Liu (2000) in simulation
 
 Generated by `make paper` (tools/paper.py) from `experiments/paper/*.toml`; do
 not edit by hand. Each experiment ran as written (Karnopp–Stribeck friction
-with feedforward, sensor noise) and again with `--set friction.model=none`.
-The figures are `docs/paper/<experiment>.png`; the runs are in `results/`.
+with feedforward, sensor noise) and again with `--set friction.model=none`,
+{claims.REPLICATES} noise replicates each (`sweep.repeat`). The figures are
+`docs/paper/<experiment>.png` (replicate 0); the runs are in `results/`. The
+gains were found by `ehcli tune` (`make tune-paper`).
 
 ## Per experiment
 
-Metrics from `[metrics] start` to the end; the phase lag and gain are NaN (–)
-where the reference is not a sine; the adapted values are the last sample's.
+Mean ± sample sd over the replicates, from `[metrics] start` to the end; the
+phase lag and gain are NaN (–) where the reference is not a sine; the flat-part
+rms leaves out `[metrics] settle` seconds after each jump of a square or step;
+the adapted values are the last sample's, averaged over the replicates.
 
 {table(rows)}
 ## The three controllers side by side
 
-`ehcli compare results/fig10-full results/fig12-c1 results/fig14-c2 --format markdown`:
+`ehcli compare results/fig10-full results/fig12-c1 results/fig14-c2 --format markdown`
+(replicate 0 of each):
 
 {comparison}
 ![fig10, fig12 and fig14 overlaid](compare-fig10-fig12-fig14.png)
 
-{claims_section()}"""
+{claims_section()}
+{beyond_section()}"""
     (DOCS / "RESULTS.md").write_text(text)
     print(f"wrote {DOCS / 'RESULTS.md'} in {time.time() - t0:.0f} s")
     return 0
