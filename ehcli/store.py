@@ -25,7 +25,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 import tomli_w
 
-__all__ = ["RunWriter", "atomic_write_bytes", "read_timeseries", "write_parquet"]
+__all__ = ["RunWriter", "atomic_write_bytes", "move_into_place", "read_timeseries", "write_parquet"]
 
 
 def atomic_write_bytes(path: Path, data: bytes) -> None:
@@ -118,14 +118,19 @@ class RunWriter:
                             (json.dumps(run_info, indent=2, default=str) + "\n").encode())
         shutil.rmtree(self.staging / "rows")
         (self.staging / "meta.json").unlink()
-        old = None
-        if self.run_dir.exists():
-            old = self.run_dir.parent / f".{self.run_dir.name}.old-{os.getpid()}"
-            os.replace(self.run_dir, old)
-        os.replace(self.staging, self.run_dir)
-        if old is not None:
-            shutil.rmtree(old, ignore_errors=True)
-        return self.run_dir
+        return move_into_place(self.staging, self.run_dir)
+
+
+def move_into_place(staging: Path, destination: Path) -> Path:
+    """Replace ``destination`` by the finished ``staging`` folder (the old one removed after)."""
+    old = None
+    if destination.exists():
+        old = destination.parent / f".{destination.name}.old-{os.getpid()}"
+        os.replace(destination, old)
+    os.replace(staging, destination)
+    if old is not None:
+        shutil.rmtree(old, ignore_errors=True)
+    return destination
 
 
 def read_timeseries(run_dir: str | Path, case: int | None = None) -> pd.DataFrame:

@@ -14,7 +14,7 @@ from ehcli.cli import main
 
 REPO = Path(__file__).resolve().parents[1]
 #: The tracking metrics every run stores, in cases.parquet's order.
-METRICS = ["rms_error", "max_error", "phase_lag_deg", "gain_ratio", "u_rms",
+METRICS = ["rms_error", "max_error", "phase_lag_deg", "gain_ratio", "settled_rms_error", "u_rms",
            "saturation_fraction"]
 EHCLI = [sys.executable, "-m", "ehcli"]
 

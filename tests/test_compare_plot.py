@@ -50,7 +50,8 @@ def test_compare_csv_and_json_hold_the_stored_values_exactly(runs, cli):
     assert [r["u_rms [V]"] for r in records] == list(expected["u_rms"])
     assert set(records[0]) == {"run", "case", "controller.K3", "controller.model",
                                "rms_error [N]", "max_error [N]", "phase_lag_deg [deg]",
-                               "gain_ratio", "u_rms [V]", "saturation_fraction",
+                               "gain_ratio", "settled_rms_error [N]", "u_rms [V]",
+                               "saturation_fraction",
                                "force_hat_rms_error [N]", "force_hat_lag_ms [ms]"}
 
 

@@ -27,6 +27,7 @@ def test_identification_from_an_experiment_file_and_bad_targets(cli, tmp_path, w
     doc = tomllib.loads((REPO / "experiments/paper/fig14-c2.toml").read_text())
     doc["friction"] = {"model": "none"}
     doc["experiment"]["duration"] = 4.0
+    doc["metrics"]["start"] = 1.0
     result = cli("identify", "friction", write_experiment(doc, "nofriction.toml"), "-o",
                  tmp_path / "scatter.png")
     assert result.exit_code == 0, result.output

@@ -97,10 +97,21 @@ def test_linear_pi_tracks_worse_than_c1(friction):
     assert out["pi_rms"] > out["c1_rms"]
 
 
-def test_friction_feedforward_and_outer_force_loop():
-    """Paper eq. 23: friction feedforward improves tracking under friction. Beyond
-    the paper: the outer force loop on the estimated force lowers the error further."""
-    out = claims.claim_friction_compensation(PAPER)
-    print(out)
-    assert out["feedforward"] < out["no compensation"]
-    assert out["feedforward + force loop"] < out["feedforward"]
+@pytest.fixture(scope="module")
+def compensation():
+    return claims.claim_friction_compensation(PAPER)
+
+
+def test_friction_feedforward(compensation):
+    """Paper eq. 23: friction feedforward improves tracking under friction."""
+    print(compensation)
+    assert compensation["feedforward"] < compensation["no compensation"]
+
+
+@pytest.mark.xfail(strict=True, reason=(
+    "beyond the paper: with the tuned gains (full controller 3.5 N) the outer force loop "
+    "on the Kalman force estimate (Ki = 5) gives 3.7 N: the estimate's own error is larger "
+    "than what is left to correct. It helped with the earlier gains (39 -> 36 N). Strict, "
+    "so that it is noticed if it starts to hold."))
+def test_outer_force_loop_lowers_the_error_further(compensation):
+    assert compensation["feedforward + force loop"] < compensation["feedforward"]

@@ -8,7 +8,9 @@ import pytest
 
 from tests.conftest import REPO
 
-FILES = sorted((REPO / "experiments").rglob("*.toml"))
+#: Experiment files; the tuning files in tune/ folders hold [tune] only.
+FILES = sorted(p for p in (REPO / "experiments").rglob("*.toml") if p.parent.name != "tune")
+TUNE_FILES = sorted((REPO / "experiments").rglob("tune/*.toml"))
 
 
 @pytest.fixture(scope="module")
@@ -25,6 +27,15 @@ def schema(tmp_path_factory):
 @pytest.mark.parametrize("path", FILES, ids=[p.name for p in FILES])
 def test_shipped_experiments_validate(schema, path):
     jsonschema.validate(tomllib.loads(path.read_text()), schema)
+
+
+@pytest.mark.parametrize("path", TUNE_FILES, ids=lambda p: p.name)
+def test_shipped_tuning_files_load(path):
+    """Each tuning file names an experiment and float keys that validate at both bounds."""
+    from ehcli.tune.problem import load_problem
+
+    problem = load_problem(path)
+    assert problem.experiment_path.is_file() and problem.spec.keys
 
 
 def test_schema_refuses_what_the_loader_refuses(schema):

@@ -132,6 +132,12 @@ def claims_section() -> str:
         "a few newtons of error the estimate's own error (force_hat_rms_error in the table "
         "above) is larger than what is left to correct")
     c2_lag_text = (
+        ("C2's phase lag is larger than C1's, as the paper says, but by tenths of a degree "
+         f"(C2 {fmt(lag['c2_lag'], 2)} against C1 {fmt(lag['c1_lag'], 2)} deg with friction): "
+         "the paper's \"fairly large phase lag\" does not appear with gains tuned for "
+         "rms_error; C2's larger error is in the shape of the wave at the friction "
+         "reversals (its max_error in the table above)")
+        if lag["holds"] and lag["c2_lag"] < 2.0 else
         "C2's phase lag is larger than C1's, as the paper says" if lag["holds"] else
         "C2's phase lag is **not** larger than C1's here: once tuned, both lag by a degree "
         "or less, and C2's larger error is in the shape of the wave (the friction "
@@ -164,6 +170,10 @@ sines: three periods after the sine starts, past the adaptation transient). The 
 Without feedforward the piston never breaks away: the 131 N sine is below the
 200 N breakaway force, so the force on the environment stays constant and the
 rms error is the sine's own rms (92.6 N); the best linear PI is stuck the same way.
+Fed the true velocity (analysis only, zero while stuck), C2 with the
+`desired-sign` feedforward stays stuck too (the fig14 "true velocity" row): the
+feedforward's magnitude is the measured speed's, and it is the sensor noise in
+the measured velocity that starts the motion.
 The outer force loop {loop_text}.
 
 **Friction feedforward that does not hunt.** Table 1's Stribeck slope
@@ -195,12 +205,13 @@ than the full controller, an artifact of those gains.
 
 def beyond_section() -> str:
     """The anticipating friction feedforward at 10 Hz and 1 Hz, beside the paper's."""
-    rows = []
+    rows, results = [], []
     for label, path in (("paper's full controller, fig08 (10 Hz)", PAPER / "fig08-full-10hz.toml"),
                         ("anticipating feedforward (10 Hz)", BEYOND / "full-10hz-lead.toml"),
                         ("paper's full controller, fig10 (1 Hz)", PAPER / "fig10-full.toml"),
                         ("anticipating feedforward (1 Hz)", BEYOND / "full-1hz-lead.toml")):
         run = claims.simulate_file(path)
+        results.append(run)
         params = run["cases"][0].controller_params
         lead = (f"{1e3 * params.feedforward_lead:.3g} ms, scale {params.feedforward_scale:.3g}"
                 if params.feedforward_velocity == "desired" else
@@ -210,6 +221,7 @@ def beyond_section() -> str:
                     f"{fmt(run['max_error'])} | {fmt(run['phase_lag_deg'], 3)} | "
                     f"{fmt(run['gain_ratio'], 3)} |")
     table_rows = "\n".join(rows)
+    fast_paper, fast_lead, slow_paper, slow_lead = results
     return f"""## Beyond the paper: friction reversals at 10 Hz
 
 With Table 1's friction every velocity reversal flips the friction force from
@@ -224,7 +236,23 @@ over {claims.REPLICATES} replicates:
 |---|---|---|---:|---:|---:|---:|
 {table_rows}
 
-Goal of the issue: ≤ 15 N at 10 Hz and ≤ 4 N at 1 Hz.
+Goal of the issue: ≤ 15 N at 10 Hz and ≤ 4 N at 1 Hz. **Not reached at 10 Hz**:
+the anticipating feedforward takes the 10 Hz error from
+{fmt(fast_paper['rms_error'])} N to {fmt(fast_lead['rms_error'])} N (the earlier best
+was 36 N), no further. What limits it: the error is concentrated at the reversals
+(max_error {fmt(fast_lead['max_error'])} N), where the friction steps by about 2 F_s
+while the pressure must follow through the 3 ms valve and a pressure loop that the
+1 ms hold keeps slow (the tuned k3 sits at the lower end of its range, ρ3/ρ4 at the
+upper: the tuning trades the pressure loop for the spool loop); a lead of about
+{1e3 * fast_lead['cases'][0].controller_params.feedforward_lead:.2g} ms is the best
+compromise between flipping early and pushing the wrong way before the reversal.
+At 1 Hz the anticipating feedforward is **worse** ({fmt(slow_lead['rms_error'])} N)
+than the paper's feedforward at the measured velocity
+({fmt(slow_paper['rms_error'])} N, which meets the ≤ 4 N goal): at 1 Hz the piston
+sticks for a while at each reversal, and a feedforward at the desired velocity
+pushes with ±F_s while it is stuck, where the measured velocity waits for the
+breakaway. An on-line friction estimate (a friction-force state in the estimator,
+driven by the measured load pressure) is the next thing to try; it is not built.
 """
 
 

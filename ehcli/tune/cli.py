@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import sys
 import time
 from pathlib import Path
@@ -84,7 +85,7 @@ def run_tuning(file: Path, out: Path | None, overrides: list[str], jobs: int, ex
         keep = target == problem.tune_path
         applied = best_document(_without_overrides(problem), values, "", keep_tune=keep)
         atomic_write_bytes(target, applied.encode("utf-8"))
-        click.echo(f"applied: {target}")
+        click.echo(f"applied: {os.path.normpath(target)}")
 
 
 def _without_overrides(problem):

@@ -16,7 +16,6 @@ it ends, so an interruption leaves the last finished generation for
 from __future__ import annotations
 
 import json
-import os
 import shutil
 import time
 from pathlib import Path
@@ -24,7 +23,7 @@ from pathlib import Path
 import pandas as pd
 
 from ..errors import UserError
-from ..store import atomic_write_bytes, write_parquet
+from ..store import atomic_write_bytes, move_into_place, write_parquet
 from .problem import OBJECTIVE_UNITS, TuneProblem
 
 __all__ = ["TuneWriter", "best_document", "convergence_figure", "set_dotted_toml"]
@@ -78,14 +77,7 @@ class TuneWriter:
         atomic_write_bytes(self.staging / "tune.json",
                            (json.dumps(info, indent=2, default=str) + "\n").encode())
         (self.staging / "meta.json").unlink()
-        old = None
-        if self.out.exists():
-            old = self.out.parent / f".{self.out.name}.old-{os.getpid()}"
-            os.replace(self.out, old)
-        os.replace(self.staging, self.out)
-        if old is not None:
-            shutil.rmtree(old, ignore_errors=True)
-        return self.out
+        return move_into_place(self.staging, self.out)
 
 
 def set_dotted_toml(document, key: str, value) -> None:
@@ -154,7 +146,7 @@ def convergence_figure(trials: pd.DataFrame, objective: str, direction: str, tit
     ax.set_ylabel(f"{objective} [{unit}]" if unit else objective)
     ax.set_title(title)
     ax.grid(True, alpha=0.3)
-    ax.legend(loc="upper right")
+    ax.legend(loc="center right")  # penalized evaluations sit along the top
     return fig
 
 
