@@ -199,20 +199,14 @@ def _check_keys(problem: TuneProblem) -> dict[str, float]:
     starts = {}
     for s, scenario_name in enumerate(spec.scenario_names):
         scenario = spec.scenario_overrides(s)
-        try:
-            plain = build_case(problem.base, 0, scenario, f"{where}: [tune] scenario "
-                               f"{scenario_name!r}", problem.duration)
-        except UserError as exc:
-            raise UserError(str(exc)) from None
+        plain = build_case(problem.base, 0, scenario, f"{where}: [tune] scenario "
+                           f"{scenario_name!r}", problem.duration)
         for key, bounds in spec.keys.items():
             current = _validated_value(plain, key)
             for value in (bounds.low, bounds.high):
-                try:
-                    case = build_case(problem.base, 0, {**scenario, key: value},
-                                      f"{where}: [tune] keys.\"{key}\" = {value!r}",
-                                      problem.duration)
-                except UserError as exc:
-                    raise UserError(str(exc)) from None
+                case = build_case(problem.base, 0, {**scenario, key: value},
+                                  f"{where}: [tune] keys.\"{key}\" = {value!r}",
+                                  problem.duration)
                 got = _validated_value(case, key)
                 if isinstance(got, bool) or not isinstance(got, float):
                     raise UserError(f"{where}: [tune] keys.\"{key}\": not a number setting "
