@@ -116,6 +116,17 @@ def test_diverging_candidates_are_penalized_not_fatal(write_experiment, cli, tmp
     assert (trials["status"] == "ok").sum() > 0
 
 
+def test_a_tuning_where_every_candidate_diverges_exits_2_and_leaves_nothing(
+        write_experiment, cli, tmp_path):
+    keys = {"plant.tau": {"low": 1e-5, "high": 2e-5, "scale": "log"}}
+    doc = tune_doc(keys=keys, budget=8, population=4)
+    doc["experiment"]["substeps"] = 1
+    result = cli("tune", write_experiment(doc))
+    assert result.exit_code == 2
+    assert "every candidate diverged or failed (first: diverged at t=" in result.stderr
+    assert list((tmp_path / "results").iterdir()) == []
+
+
 def test_scenarios_mean_and_worst(write_experiment, cli, tmp_path):
     """The objective is the mean, or the worst, of the per-scenario replicate means."""
     scenarios = [{"name": "stiff"}, {"name": "soft", "plant.c_neg": 6e9}]

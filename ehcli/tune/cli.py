@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import shutil
 import sys
 import time
 from pathlib import Path
@@ -63,6 +64,11 @@ def run_tuning(file: Path, out: Path | None, overrides: list[str], jobs: int, ex
                    "--resume", err=True)
         sys.exit(130)
     best = result.best
+    if best is None:
+        first = result.trials["error"].iloc[0]
+        shutil.rmtree(writer.staging, ignore_errors=True)
+        raise UserError(f"{file}: every candidate diverged or failed (first: {first}); narrow "
+                        "the [tune] keys' bounds")
     values = {key: best[key] for key in spec.keys}
     header = (f"Tuned by `ehcli tune {file}` ({time.strftime('%Y-%m-%d')}): {spec.aggregate} "
               f"{spec.objective} = {best['objective']:.4g} {unit} over "

@@ -52,7 +52,7 @@ class TuneResult:
     """The whole tuning: every trial, the best one, why it stopped."""
 
     trials: pd.DataFrame
-    best: dict
+    best: dict | None                      # None when no candidate ran ok
     stop: str
     generations: int
     resumed_generations: int = 0
@@ -217,10 +217,7 @@ def tune(problem: TuneProblem, done: pd.DataFrame | None = None,
         runner.close()
     frame = _frame(problem, trials)
     ok = frame[frame["status"] == "ok"]
-    if ok.empty:
-        raise UserError(f"{problem.tune_path}: every candidate diverged or failed (first: "
-                        f"{frame['error'].iloc[0]}); narrow the [tune] keys' bounds")
-    best = ok.loc[ok["fitness"].idxmin()].to_dict()
+    best = ok.loc[ok["fitness"].idxmin()].to_dict() if len(ok) else None
     stop = "budget" if number >= generations else ", ".join(sorted(_stopped(es)))
     return TuneResult(frame, best, stop, number, resumed, time.perf_counter() - t0, timings)
 
