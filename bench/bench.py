@@ -24,7 +24,7 @@ import time
 from pathlib import Path
 
 from ehcli.config import load_experiment
-from ehcli.runner import run_experiment
+from ehcli.run.runner import run_experiment
 
 REPO = Path(__file__).resolve().parents[1]
 FIG14 = REPO / "experiments/paper/fig14-c2.toml"
@@ -49,7 +49,7 @@ def peak_memory(cases: int, out: Path) -> float:
 import resource, sys
 from pathlib import Path
 from ehcli.config import load_experiment
-from ehcli.runner import run_experiment
+from ehcli.run.runner import run_experiment
 e = load_experiment({str(FIG14)!r}, [{MONTE_CARLO % cases!r}, {METRICS_ONLY!r},
                     "experiment.duration=2.0", "metrics.start=1.0"])
 run_experiment(e, Path({str(out)!r}))

@@ -1,5 +1,5 @@
 """``python -m ehcli``: the same as the ``ehcli`` command."""
 
-from .cli import main
+from ehcli.cli import main
 
 main()

@@ -13,8 +13,8 @@ from pathlib import Path
 
 import click
 
-from . import __version__
-from .errors import UserError
+from ehcli import __version__
+from ehcli.errors import UserError
 
 __all__ = ["main"]
 
@@ -43,7 +43,7 @@ def main():
 
 
 def _refuse_broken_plugins() -> None:
-    from .plugins import discover
+    from ehcli.plugin.registry import discover
 
     broken = [i for i in discover() if i.error is not None]
     if broken:
@@ -88,9 +88,9 @@ def run(file, out, overrides, batch_size, jobs, executor, scheduler, resume, wit
 
     if strict:
         _refuse_broken_plugins()
-    from .config import load_experiment
-    from .progress import Progress
-    from .runner import Interrupted, analysis_notes, run_experiment
+    from ehcli.config import load_experiment
+    from ehcli.run.progress import Progress
+    from ehcli.run.runner import Interrupted, analysis_notes, run_experiment
 
     if scheduler and executor != "dask":
         raise UserError("--scheduler goes with --executor dask")
@@ -145,7 +145,7 @@ def run(file, out, overrides, batch_size, jobs, executor, scheduler, resume, wit
         if not stored:
             click.echo("plot: skipped, the run stored no time series", err=True)
         else:
-            from .plot import make_figure, save_figure
+            from ehcli.analysis.plot import make_figure, save_figure
 
             path = save_figure(make_figure([summary.run_dir]), summary.run_dir / "plot.png")
             click.echo(f"plot: {path}")
@@ -175,7 +175,7 @@ def tune(file, out, overrides, jobs, executor, scheduler, resume, apply_best):
     Writes trials.parquet, best.toml (runnable as is), convergence.png and
     tune.json, and prints a line per generation.
     """
-    from .tune.cli import run_tuning
+    from ehcli.tune.cli import run_tuning
 
     if scheduler and executor != "dask":
         raise UserError("--scheduler goes with --executor dask")
@@ -189,7 +189,7 @@ def tune(file, out, overrides, jobs, executor, scheduler, resume, apply_best):
 @click.option("--strict", is_flag=True, help="Also fail when any installed plugin is broken.")
 def validate(file, overrides, strict):
     """Check the experiment FILE without running it."""
-    from .config import load_experiment
+    from ehcli.config import load_experiment
 
     if strict:
         _refuse_broken_plugins()
@@ -201,7 +201,7 @@ def validate(file, overrides, strict):
 @click.option("--json", "as_json", is_flag=True, help="Print JSON instead of a table.")
 def plugins(as_json):
     """List installed controllers and friction models, and broken plugins."""
-    from .plugins import discover
+    from ehcli.plugin.registry import discover
 
     infos = discover()
     if as_json:
@@ -234,8 +234,8 @@ def compare(runs, baseline, metrics, fmt, sort):
     the baseline case that agrees on every parameter the two runs share;
     where none does, its ratio and difference are NaN and a warning says so.
     """
-    from .compare import compare as build
-    from .compare import format_rows
+    from ehcli.analysis.compare import compare as build
+    from ehcli.analysis.compare import format_rows
 
     chosen = [m.strip() for m in metrics.split(",") if m.strip()] if metrics else None
     frame, warnings = build(list(runs), baseline, chosen, sort)
@@ -255,7 +255,7 @@ def compare(runs, baseline, metrics, fmt, sort):
               help="Figure file, .png, .svg or .pdf (default: <first run>/plot.png).")
 def plot(runs, cases, signals, window, output):
     """Plot stored RUNS: desired and actual force, error, command, adapted parameters."""
-    from .plot import make_figure, parse_window, save_figure
+    from ehcli.analysis.plot import make_figure, parse_window, save_figure
 
     chosen = [s.strip() for s in signals.split(",") if s.strip()] if signals else None
     figure = make_figure(list(runs), list(cases) or None, chosen, parse_window(window))
@@ -273,7 +273,7 @@ def export(run_dir, case, output):
 
     Prints a [replay] table that replays the file.
     """
-    from .replay import export_case
+    from ehcli.engine.replay import export_case
 
     table = export_case(run_dir, case, output)
     click.echo(f"wrote {output}; replay it with [experiment] source = \"replay\" and:\n{table}",
@@ -300,7 +300,7 @@ def identify_friction(target, case, min_speed, output, write_toml):
     F_f = A p_load - m x'' - k x - b x', the derivatives RTS-smoothed from the
     measured position; prints the fit with 95% confidence intervals.
     """
-    from .identify import eq4_friction, fit_karnopp_stribeck, scatter_figure
+    from ehcli.analysis.identify import eq4_friction, fit_karnopp_stribeck, scatter_figure
 
     t, x, p, plant, sigma, folder = _measurements(target, case)
     velocity, friction = eq4_friction(t, x, p, plant, sigma)
@@ -317,8 +317,8 @@ def _measurements(target: Path, case: int):
     """t, measured position and pressure, plant parameters and position noise of a case."""
     import pandas as pd
 
-    from .config import ExperimentFile, load_experiment, read_toml, resolved_plant
-    from .loop import simulate_batch
+    from ehcli.config import ExperimentFile, load_experiment, read_toml, resolved_plant
+    from ehcli.engine.loop import simulate_batch
 
     if target.is_dir():
         part = target / "timeseries" / f"case-{case:06d}.parquet"
@@ -343,6 +343,6 @@ def _measurements(target: Path, case: int):
 @main.command()
 def schema():
     """Print the experiment file's JSON Schema (for editors: see docs/plugins.md)."""
-    from .schema import experiment_schema
+    from ehcli.config.json_schema import experiment_schema
 
     click.echo(json.dumps(experiment_schema(), indent=2))

@@ -4,7 +4,7 @@ import numpy as np
 import pandas as pd
 
 from ehcli.config import load_experiment
-from ehcli.runner import plan_batches
+from ehcli.run.runner import plan_batches
 from ehcli.store import read_timeseries
 from tests.conftest import REPO, base_experiment
 

@@ -8,8 +8,8 @@ import matplotlib
 import pandas as pd
 import pytest
 
-from ehcli.compare import compare
-from ehcli.plot import make_figure
+from ehcli.analysis.compare import compare
+from ehcli.analysis.plot import make_figure
 from tests.conftest import base_experiment
 
 matplotlib.use("Agg")

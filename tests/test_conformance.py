@@ -3,8 +3,8 @@
 import numpy as np
 import pytest
 
-from ehcli.contracts import Controller, PluginParams
-from ehcli.plugins import discover
+from ehcli.plugin.contracts import Controller, PluginParams
+from ehcli.plugin.registry import discover
 from ehcli.testing import check_controller, check_friction_model
 
 BUILTIN = [info for info in discover() if info.distribution == "ehcli-builtin"]

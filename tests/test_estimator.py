@@ -5,15 +5,15 @@ import numpy as np
 import pytest
 
 from ehcli.config import load_experiment
-from ehcli.estimator import (
+from ehcli.engine.estimator import (
     ButterworthEstimator,
     EstimatorTable,
     KalmanBank,
     _process_variance,
     reference_filter,
 )
-from ehcli.loop import simulate_batch
-from ehcli.metrics import estimate_metrics
+from ehcli.engine.loop import simulate_batch
+from ehcli.analysis.metrics import estimate_metrics
 from tests.conftest import REPO
 
 DT = 1e-3

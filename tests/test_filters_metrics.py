@@ -4,9 +4,9 @@ import numpy as np
 import pytest
 from scipy import signal
 
-from ehcli.filters import Differentiator, LowPass
-from ehcli.metrics import tracking_metrics
-from ehcli.signals import SignalParams, evaluate
+from ehcli.plugin.filters import Differentiator, LowPass
+from ehcli.analysis.metrics import tracking_metrics
+from ehcli.plugin.waveforms import SignalParams, evaluate
 
 
 def test_lowpass_matches_scipy_lfilter_with_steady_state_start():
@@ -51,7 +51,7 @@ def test_metrics_without_a_sine_have_nan_phase_and_gain():
 
 
 def test_best_lag_equals_a_direct_search():
-    from ehcli.metrics import best_lag
+    from ehcli.analysis.metrics import best_lag
 
     rng = np.random.default_rng(4)
     t = np.arange(3000) * 1e-3

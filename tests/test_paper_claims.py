@@ -9,7 +9,7 @@ same figures, written by `make paper`.
 
 import pytest
 
-from ehcli import reproduction as claims
+import reproduction as claims
 from tests.conftest import REPO
 
 PAPER = REPO / "experiments" / "paper"

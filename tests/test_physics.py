@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from ehcli.config import load_experiment
-from ehcli.loop import simulate_batch
+from ehcli.engine.loop import simulate_batch
 from tests.conftest import base_experiment
 
 

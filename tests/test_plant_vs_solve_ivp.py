@@ -11,8 +11,8 @@ import tomli_w
 from scipy.integrate import solve_ivp
 
 from ehcli.config import load_experiment, resolved_plant
-from ehcli.loop import simulate_batch
-from ehcli.plant import rhs_reference
+from ehcli.engine.loop import simulate_batch
+from ehcli.engine.plant import rhs_reference
 
 DURATION = 0.3  # s: 4.5 periods of the command, several spool sign changes
 

@@ -65,7 +65,7 @@ def test_failed_run_leaves_previous_results_intact(stored_run, write_experiment,
     def explode(*args, **kwargs):
         raise KeyboardInterrupt
 
-    monkeypatch.setattr("ehcli.batch.simulate_batch", explode)
+    monkeypatch.setattr("ehcli.run.batch.simulate_batch", explode)
     path = write_experiment(base_experiment(experiment={"duration": 0.5}))
     result = cli("run", path)
     assert result.exit_code == 130

@@ -15,11 +15,11 @@ from pathlib import Path
 
 import numpy as np
 
-from ehcli import reproduction as claims
-from ehcli.compare import compare, format_rows
+import reproduction as claims
+from ehcli.analysis.compare import compare, format_rows
 from ehcli.config import load_experiment
-from ehcli.plot import make_figure, save_figure
-from ehcli.runner import run_experiment
+from ehcli.analysis.plot import make_figure, save_figure
+from ehcli.run.runner import run_experiment
 from ehcli.store import read_timeseries
 
 REPO = Path(__file__).resolve().parents[1]

@@ -11,11 +11,11 @@ from pathlib import Path
 import click
 import numpy as np
 
-from ..errors import UserError
-from ..store import atomic_write_bytes
-from .output import TuneWriter, best_document, convergence_figure, run_info
-from .problem import OBJECTIVE_UNITS, load_problem
-from .search import tune
+from ehcli.errors import UserError
+from ehcli.store import atomic_write_bytes
+from ehcli.tune.output import TuneWriter, best_document, convergence_figure, run_info
+from ehcli.tune.problem import OBJECTIVE_UNITS, load_problem
+from ehcli.tune.search import tune
 
 __all__ = ["run_tuning"]
 

@@ -22,9 +22,9 @@ from pathlib import Path
 
 import pandas as pd
 
-from ..errors import UserError
-from ..store import atomic_write_bytes, move_into_place, write_parquet
-from .problem import OBJECTIVE_UNITS, TuneProblem
+from ehcli.errors import UserError
+from ehcli.store import atomic_write_bytes, move_into_place, write_parquet
+from ehcli.tune.problem import OBJECTIVE_UNITS, TuneProblem
 
 __all__ = ["TuneWriter", "best_document", "convergence_figure", "set_dotted_toml"]
 
@@ -152,7 +152,7 @@ def convergence_figure(trials: pd.DataFrame, objective: str, direction: str, tit
 
 def run_info(problem: TuneProblem, result, command: list[str], started: float) -> dict:
     """tune.json: what ran, on what, how it ended."""
-    from ..runner import _git_commit, _versions
+    from ehcli.run.runner import _git_commit, _versions
 
     spec = problem.spec
     return {

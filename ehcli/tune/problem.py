@@ -18,16 +18,16 @@ from typing import Any
 
 from pydantic import BaseModel, ValidationError
 
-from ..config import (
+from ehcli.config import (
     ExperimentFile,
     apply_overrides,
     build_case,
     read_toml,
     validate_base,
 )
-from ..errors import UserError
-from ..metrics import ESTIMATE_METRIC_UNITS, METRIC_UNITS
-from .spec import TuneTable, describe_error
+from ehcli.errors import UserError
+from ehcli.analysis.metrics import ESTIMATE_METRIC_UNITS, METRIC_UNITS
+from ehcli.tune.spec import TuneTable, describe_error
 
 __all__ = ["OBJECTIVE_UNITS", "TuneProblem", "load_problem"]
 

@@ -20,10 +20,10 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from ..batch import BatchJob
-from ..errors import UserError
-from ..runner import open_executor, plan_batches
-from .problem import TuneProblem
+from ehcli.run.batch import BatchJob
+from ehcli.errors import UserError
+from ehcli.run.runner import open_executor, plan_batches
+from ehcli.tune.problem import TuneProblem
 
 __all__ = ["Generation", "TuneResult", "score", "tune"]
 

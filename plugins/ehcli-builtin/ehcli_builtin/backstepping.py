@@ -27,8 +27,8 @@ from typing import Literal
 import numpy as np
 from pydantic import Field
 
-from ehcli.control import SwitchedEstimate
-from ehcli.filters import Differentiator
+from ehcli.plugin.blocks import SwitchedEstimate
+from ehcli.plugin.filters import Differentiator
 
 from .common import ForceController, ForceControllerParams
 

@@ -35,9 +35,9 @@ from typing import Literal
 import numpy as np
 from pydantic import Field
 
-from ehcli.contracts import Controller, PluginParams
-from ehcli.control import DesiredMotion, FilteredForceEstimate, VelocityName, VelocitySource
-from ehcli.filters import LowPass
+from ehcli.plugin.contracts import Controller, PluginParams
+from ehcli.plugin.blocks import DesiredMotion, FilteredForceEstimate, VelocityName, VelocitySource
+from ehcli.plugin.filters import LowPass
 
 __all__ = ["ForceController", "ForceControllerParams"]
 

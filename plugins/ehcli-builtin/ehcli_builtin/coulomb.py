@@ -10,8 +10,8 @@ mass neither chatters about zero velocity nor creeps.
 import numpy as np
 from pydantic import Field
 
-from ehcli.contracts import FrictionModel, PluginParams, friction_kernel
-from ehcli.stiction import karnopp_stick
+from ehcli.plugin.contracts import FrictionModel, PluginParams, friction_kernel
+from ehcli.plugin.friction_law import karnopp_stick
 
 __all__ = ["Coulomb", "CoulombViscous"]
 

@@ -8,8 +8,8 @@ At rest the friction holds the mass up to Fs (Karnopp's stick band).
 import numpy as np
 from pydantic import Field
 
-from ehcli.contracts import FrictionModel, friction_kernel
-from ehcli.stiction import karnopp_stick
+from ehcli.plugin.contracts import FrictionModel, friction_kernel
+from ehcli.plugin.friction_law import karnopp_stick
 
 from .stribeck import BreakawayParams
 

@@ -2,7 +2,7 @@
 
 import numpy as np
 
-from ehcli.contracts import FrictionModel, PluginParams, friction_kernel
+from ehcli.plugin.contracts import FrictionModel, PluginParams, friction_kernel
 
 __all__ = ["NoFriction"]
 

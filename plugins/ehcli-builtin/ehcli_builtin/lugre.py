@@ -15,7 +15,7 @@ needed: sticking is the bristles' own dynamics.
 import numpy as np
 from pydantic import Field, field_validator
 
-from ehcli.contracts import FrictionModel, friction_kernel
+from ehcli.plugin.contracts import FrictionModel, friction_kernel
 
 from .exp_stribeck import stribeck_curve
 from .stribeck import BreakawayParams

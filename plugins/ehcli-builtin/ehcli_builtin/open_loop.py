@@ -1,7 +1,7 @@
 """``open-loop``: plays a valve command u(t), for model validation (paper Fig. 7)."""
 
-from ehcli.contracts import Controller
-from ehcli.signals import SignalParams, evaluate
+from ehcli.plugin.contracts import Controller
+from ehcli.plugin.waveforms import SignalParams, evaluate
 
 __all__ = ["OpenLoop"]
 

@@ -9,8 +9,8 @@ that would wind it up further (conditional integration).
 import numpy as np
 from pydantic import Field
 
-from ehcli.contracts import Controller, PluginParams
-from ehcli.filters import LowPass
+from ehcli.plugin.contracts import Controller, PluginParams
+from ehcli.plugin.filters import LowPass
 
 __all__ = ["PIForce"]
 

@@ -22,8 +22,8 @@ cancellation into positive velocity feedback.
 import numpy as np
 from pydantic import Field
 
-from ehcli.control import DesiredMotion, SwitchedEstimate
-from ehcli.filters import Differentiator
+from ehcli.plugin.blocks import DesiredMotion, SwitchedEstimate
+from ehcli.plugin.filters import Differentiator
 
 from .common import ForceController, ForceControllerParams
 

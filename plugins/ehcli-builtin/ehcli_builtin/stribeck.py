@@ -2,7 +2,7 @@
 
 from pydantic import Field, model_validator
 
-from ehcli.contracts import PluginParams
+from ehcli.plugin.contracts import PluginParams
 
 __all__ = ["BreakawayParams"]
 

@@ -4,7 +4,7 @@ import json
 import subprocess
 import sys
 
-from ehcli.plugins import load_plugin
+from ehcli.plugin.registry import load_plugin
 from ehcli.testing import check_controller, check_friction_model
 
 

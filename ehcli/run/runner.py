@@ -24,13 +24,13 @@ from pathlib import Path
 
 import pandas as pd
 
-from . import __version__
-from .batch import BatchJob, case_rows, execute
-from .config import Case, Experiment
-from .errors import UserError
-from .metrics import ESTIMATE_METRIC_UNITS, METRIC_UNITS
-from .plugins import discover
-from .store import RunWriter
+from ehcli import __version__
+from ehcli.run.batch import BatchJob, case_rows, execute
+from ehcli.config import Case, Experiment
+from ehcli.errors import UserError
+from ehcli.analysis.metrics import ESTIMATE_METRIC_UNITS, METRIC_UNITS
+from ehcli.plugin.registry import discover
+from ehcli.store import RunWriter
 
 __all__ = ["Interrupted", "RunSummary", "analysis_notes", "batch_key", "config_hash",
            "open_executor", "plan_batches", "run_experiment"]

@@ -23,8 +23,8 @@ from pathlib import Path
 import numpy as np
 from scipy.optimize import least_squares
 
-from .errors import UserError
-from .estimator import EstimatorTable, KalmanBank
+from ehcli.errors import UserError
+from ehcli.engine.estimator import EstimatorTable, KalmanBank
 
 __all__ = ["FrictionFit", "eq4_friction", "fit_karnopp_stribeck", "karnopp_curve"]
 
@@ -125,7 +125,7 @@ def scatter_figure(velocity, friction, fit: FrictionFit, path: Path, min_speed: 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from .plot import save_figure
+    from ehcli.analysis.plot import save_figure
 
     fig, ax = plt.subplots(figsize=(6.0, 4.0), layout="constrained")
     ax.plot(velocity, friction, ".", ms=1.5, alpha=0.4, color="0.4", label="eq. 4 estimate")

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .contracts import Measurement
+from ehcli.plugin.contracts import Measurement
 
 __all__ = ["SENSOR_STREAM", "Sensors", "case_stream"]
 

@@ -26,8 +26,8 @@ import numpy as np
 import pandas as pd
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
-from .contracts import Measurement
-from .errors import UserError
+from ehcli.plugin.contracts import Measurement
+from ehcli.errors import UserError
 
 __all__ = ["ColumnMap", "Recording", "ReplaySource", "ReplayTable", "SIGNALS", "export_case",
            "read_recording"]
@@ -251,7 +251,7 @@ def export_case(run_dir: Path, case: int, out: Path) -> str:
     ``force`` the simulated true force (a perfect load cell). Returns a
     ``[replay]`` table that maps them, for an experiment file.
     """
-    from .store import write_parquet
+    from ehcli.store import write_parquet
 
     part = Path(run_dir) / "timeseries" / f"case-{case:06d}.parquet"
     if not part.is_file():

@@ -25,12 +25,12 @@ from pydantic import (
     model_validator,
 )
 
-from .errors import UserError
-from .estimator import EstimatorTable
-from .plant import PLANT_PARAMETERS, PRESETS
-from .plugins import load_plugin
-from .replay import Recording, ReplayTable, read_recording
-from .signals import SignalParams
+from ehcli.errors import UserError
+from ehcli.engine.estimator import EstimatorTable
+from ehcli.engine.plant import PLANT_PARAMETERS, PRESETS
+from ehcli.plugin.registry import load_plugin
+from ehcli.engine.replay import Recording, ReplayTable, read_recording
+from ehcli.plugin.waveforms import SignalParams
 
 __all__ = [
     "Case",

@@ -13,10 +13,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .config import Case, resolved_plant
-from .contracts import ReferenceSample, stack_params
-from .estimator import build_estimator
-from .plant import (
+from ehcli.config import Case, resolved_plant
+from ehcli.plugin.contracts import ReferenceSample, stack_params
+from ehcli.engine.estimator import build_estimator
+from ehcli.engine.plant import (
     PARALLEL_MIN_CASES,
     PlantParams,
     advance,
@@ -24,8 +24,8 @@ from .plant import (
     bound_entry_point,
     equilibrium_state,
 )
-from .sensors import Sensors
-from .signals import evaluate
+from ehcli.engine.sensors import Sensors
+from ehcli.plugin.waveforms import evaluate
 
 __all__ = ["BatchResult", "StepError", "TIMESERIES_UNITS", "simulate_batch"]
 
@@ -215,7 +215,7 @@ def simulate_batch(cases: list[Case], recording=None, record_all: bool = True) -
                                      record_all)
             friction = source.friction
         else:
-            from .replay import ReplaySource
+            from ehcli.engine.replay import ReplaySource
 
             source = ReplaySource(recording, n)
             samples = source.samples

@@ -71,7 +71,7 @@ class RunWriter:
     """
 
     def __init__(self, run_dir: Path, config_hash: str, resume: bool = False):
-        from .errors import UserError
+        from ehcli.errors import UserError
 
         self.run_dir = Path(run_dir)
         self.run_dir.parent.mkdir(parents=True, exist_ok=True)

@@ -41,7 +41,7 @@ from filterpy.kalman import KalmanFilter
 from pydantic import BaseModel, ConfigDict, Field
 from scipy import signal
 
-from .filters import Differentiator, LowPass
+from ehcli.plugin.filters import Differentiator, LowPass
 
 __all__ = ["ButterworthEstimator", "EstimatorTable", "KalmanBank", "build_estimator",
            "kinematic_model"]
@@ -236,7 +236,7 @@ class KalmanBank:
             # s- = F s, s = s- + K (z - H s-), compiled (one call instead of a dozen)
             z = np.ascontiguousarray(z, dtype=np.float64)  # the bound entry point's layout
             if self._fast_step is None:
-                from .plant import bound_entry_point
+                from ehcli.engine.plant import bound_entry_point
 
                 self._fast_step = bound_entry_point(_shared_gain_step, self.s,
                                                     np.ascontiguousarray(self._gains(k)), z,

@@ -22,9 +22,9 @@ import copy
 import numpy as np
 from pydantic import ValidationError
 
-from . import API_VERSION
-from .contracts import Measurement, ReferenceSample, stack_params
-from .plant import PRESETS, PlantParams, equilibrium_state
+from ehcli import API_VERSION
+from ehcli.plugin.contracts import Measurement, ReferenceSample, stack_params
+from ehcli.engine.plant import PRESETS, PlantParams, equilibrium_state
 
 __all__ = ["check_controller", "check_friction_model", "nominal_inputs"]
 
@@ -129,7 +129,7 @@ def check_controller(plugin, params: dict | None = None, friction=None) -> None:
         A FrictionModel class for feedforward (default: the built-in ``none``
         when installed, else a zero-friction stand-in).
     """
-    from .contracts import FrictionModel
+    from ehcli.plugin.contracts import FrictionModel
 
     params = _check_params(plugin, params or {})
     friction_cls = friction or FrictionModel
@@ -160,7 +160,7 @@ def check_friction_model(plugin, params: dict | None = None) -> None:
     finite force, determinism, batch equal to per-case runs), its internal
     states, ``stick_band`` and ``estimate``.
     """
-    from .friction_rig import run_rig
+    from ehcli.testing.friction_rig import run_rig
 
     params = params or {}
     model = _check_params(plugin, params)
@@ -198,7 +198,7 @@ def check_friction_model(plugin, params: dict | None = None) -> None:
 
 
 def _entry_point_name(plugin) -> str:
-    from .plugins import discover
+    from ehcli.plugin.registry import discover
 
     for info in discover():
         if info.kind == "friction" and info.cls is plugin:

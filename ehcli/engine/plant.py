@@ -24,7 +24,7 @@ from numba import types
 from numba.core import cgutils
 from numba.extending import intrinsic
 
-from .contracts import FRICTION_KERNEL_SIGNATURE
+from ehcli.plugin.contracts import FRICTION_KERNEL_SIGNATURE
 
 __all__ = [
     "PLANT_PARAMETERS",

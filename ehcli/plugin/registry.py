@@ -15,8 +15,8 @@ from importlib.metadata import entry_points
 
 from pydantic import BaseModel
 
-from . import API_VERSION
-from .errors import UserError
+from ehcli import API_VERSION
+from ehcli.errors import UserError
 
 __all__ = ["GROUPS", "PluginInfo", "discover", "load_plugin"]
 

@@ -16,8 +16,8 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import pyarrow.parquet as pq  # noqa: E402
 
-from .compare import read_run  # noqa: E402
-from .errors import UserError  # noqa: E402
+from ehcli.analysis.compare import read_run  # noqa: E402
+from ehcli.errors import UserError  # noqa: E402
 
 __all__ = ["default_panels", "make_figure", "parse_window", "save_figure"]
 

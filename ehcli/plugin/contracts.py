@@ -23,7 +23,7 @@ import numpy as np
 from numba import types
 from pydantic import BaseModel, ConfigDict
 
-from . import API_VERSION
+from ehcli import API_VERSION
 
 __all__ = [
     "FRICTION_KERNEL_SIGNATURE",
@@ -129,7 +129,7 @@ class Controller:
     ----------
     params : SimpleNamespace
         The ``[controller]`` table stacked over the batch (:func:`stack_params`).
-    plant : ehcli.plant.PlantParams
+    plant : ehcli.engine.plant.PlantParams
         The plant model the controller may use (the true one in simulation).
     friction : FrictionModel
         The friction model of the experiment, for feedforward (eq. 23).

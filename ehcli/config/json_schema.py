@@ -9,8 +9,8 @@ from __future__ import annotations
 
 import copy
 
-from .config import ExperimentFile
-from .plugins import discover
+from ehcli.config import ExperimentFile
+from ehcli.plugin.registry import discover
 
 __all__ = ["experiment_schema"]
 

@@ -18,7 +18,7 @@ from pathlib import Path
 import pandas as pd
 import pyarrow.parquet as pq
 
-from .errors import UserError
+from ehcli.errors import UserError
 
 __all__ = ["RunTable", "compare", "format_rows", "read_run"]
 

@@ -14,8 +14,8 @@ from typing import Literal
 
 import numpy as np
 
-from .contracts import Measurement
-from .filters import Differentiator, LowPass
+from ehcli.plugin.contracts import Measurement
+from ehcli.plugin.filters import Differentiator, LowPass
 
 __all__ = ["VELOCITY_SOURCES", "DesiredMotion", "FilteredForceEstimate", "SwitchedEstimate",
            "VelocityName", "VelocitySource"]
