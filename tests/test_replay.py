@@ -10,8 +10,8 @@ import tomli_w
 
 from tests.conftest import REPO
 
-SHARED = REPO.parent / "shared" / "data" / "vtnsi-rotary-actuator"
-VTNSI = sorted(SHARED.glob("vtnsi_Act_*.txt")) if SHARED.is_dir() else []
+DATA = REPO / "data" / "vtnsi-rotary-actuator"
+VTNSI = sorted(DATA.glob("vtnsi_Act_*.txt"))
 
 
 def fig14(duration=3.0):
@@ -102,8 +102,13 @@ def test_bad_recordings_give_one_line(write_experiment, cli, tmp_path, name, tex
     assert not (tmp_path / "results").exists()
 
 
-@pytest.mark.skipif(not VTNSI, reason=f"the real recordings are not there ({SHARED}); "
-                                      "they come with the project's shared/ folder")
+def test_the_real_recordings_are_in_the_repo():
+    # data/vtnsi-rotary-actuator/ holds four recordings (see its PROVENANCE.md); none may go missing
+    assert len(VTNSI) == 4, VTNSI
+    assert (DATA / "vtnsi_actuator_dataset_LICENSE.txt").is_file()
+    assert (DATA / "PROVENANCE.md").is_file()
+
+
 @pytest.mark.parametrize("path", VTNSI, ids=[p.name[:12] for p in VTNSI])
 def test_vtnsi_recordings_replay_with_finite_estimates(cli, tmp_path, path):
     doc = tomllib.loads((REPO / "experiments/replay/vtnsi-act5.toml").read_text())
@@ -125,4 +130,5 @@ def test_vtnsi_recordings_replay_with_finite_estimates(cli, tmp_path, path):
 def test_replay_file_path_is_relative_to_the_experiment():
     doc = tomllib.loads((REPO / "experiments/replay/vtnsi-act5.toml").read_text())
     target = (REPO / "experiments/replay" / doc["replay"]["file"]).resolve()
-    assert target == (SHARED / Path(doc["replay"]["file"]).name).resolve()
+    assert target == (DATA / Path(doc["replay"]["file"]).name).resolve()
+    assert target.is_file()
