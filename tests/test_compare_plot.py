@@ -59,9 +59,27 @@ def test_compare_table_and_markdown(runs, cli):
     grid, c1 = runs
     table = cli("compare", grid, c1).output.splitlines()
     assert table[0].split()[:4] == ["run", "case", "controller.K3", "controller.model"]
-    assert len(table) == 4 and len({len(line) for line in table[:1]}) == 1
-    first_rms = f"{stored(grid)['rms_error'][0]:.6g}"
-    assert first_rms in table[1]
+    # every cell of the table sits in its header's column, six significant digits:
+    # text left-aligned under its header, numbers right-aligned to its header's end
+    rows = list(csv.DictReader(io.StringIO(cli("compare", grid, c1, "--format", "csv").output)))
+    headers = list(rows[0])
+    assert len(table) == 1 + len(rows) == 4
+    starts, at = [], 0
+    for name in headers:
+        at = table[0].index(name, at)
+        starts.append(at)
+        at += len(name)
+    text = {"run", "controller.model"}
+    for line, row in zip(table[1:], rows, strict=True):
+        for name, start in zip(headers, starts, strict=True):
+            cell = row[name] if name in text else f"{float(row[name]):.6g}"
+            if name in text:
+                begin, end = start, start + len(cell)
+            else:
+                begin, end = start + len(name) - len(cell), start + len(name)
+            assert line[begin:end] == cell, (name, line)
+            assert line[begin - 1: begin] in ("", " ") and line[end: end + 1] in ("", " ")
+    assert f"{stored(grid)['rms_error'][0]:.6g}" == table[1].split()[4]
     markdown = cli("compare", grid, "--format", "markdown", "--metrics",
                    "rms_error,u_rms").output.splitlines()
     assert markdown[0] == "| run | case | controller.K3 | rms_error [N] | u_rms [V] |"
