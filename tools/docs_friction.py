@@ -96,7 +96,7 @@ a compiled force kernel that the plant integrates inside its RK4 loop, and an
 | `none` | F = 0 |
 | `coulomb` | F = sgn(v) Fc |
 | `coulomb-viscous` | F = sgn(v) Fc + viscous v |
-| `karnopp-stribeck` | F = sgn(v) max(Fc, Fs − sigma_s \\|v\\|) for \\|v\\| ≤ v_s, sgn(v) Fc beyond (MODEL.md §2, the paper's) |
+| `karnopp-stribeck` | F = sgn(v) max(Fc, Fs − sigma_s \\|v\\|) for \\|v\\| ≤ v_s, sgn(v) Fc beyond (docs/model.md §2, the paper's) |
 | `exp-stribeck` | F = sgn(v) (Fc + (Fs − Fc) exp(−(v/v_s)²)) + sigma v (Armstrong-Hélouvry et al. 1994) |
 | `lugre` | z' = v − sigma0 \\|v\\| z / g(v), F = sigma0 z + sigma1 z' + sigma2 v, g the curve above (Canudas de Wit et al. 1995) |
 

@@ -150,7 +150,7 @@ replicates (one batch each), over the metrics window of the file (from 5 s for t
 sines: three periods after the sine starts, past the adaptation transient). The tests in
 `tests/test_paper_claims.py` assert the same claims on the same files.
 
-| claim (MODEL.md §8) | figures | verdict |
+| claim (docs/model.md §8) | figures | verdict |
 |---|---|---|
 | the full controller tracks the 1 Hz sine (Fig. 10) | Karnopp: rms {fmt(full['full_rms'])} N, lag {fmt(full['full_lag'], 3)} deg, gain {fmt(full['full_gain'], 3)}; no friction: rms {fmt(full_nf['full_rms'])} N | {verdict(full['full_rms'] < 0.35 * 131)} |
 | C1 is nearly as good (rms within 1.5x of the full controller's) | Karnopp: {fmt(full['c1_rms'])} N against {fmt(full['full_rms'])} N (x{fmt(full['ratio'], 3)}); no friction: {fmt(full_nf['c1_rms'])} against {fmt(full_nf['full_rms'])} N (x{fmt(full_nf['ratio'], 3)}) | {verdict(full['holds'] and full_nf['holds'])} |

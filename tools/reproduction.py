@@ -1,4 +1,4 @@
-"""The paper's claims (MODEL.md section 8), checked by simulation.
+"""The paper's claims (docs/model.md section 8), checked by simulation.
 
 Each ``claim_*`` function runs experiments from ``experiments/paper`` (with
 overrides), averages over independent noise replicates where a single
