@@ -6,9 +6,9 @@ phase lag), with the tuned gains of experiments/paper/fig14-c2.toml.
 
 import numpy as np
 
+from ehcli.analysis.metrics import tracking_metrics
 from ehcli.config import load_experiment
 from ehcli.engine.loop import simulate_batch
-from ehcli.analysis.metrics import tracking_metrics
 from tests.conftest import REPO
 
 

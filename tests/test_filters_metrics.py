@@ -4,9 +4,9 @@ import numpy as np
 import pytest
 from scipy import signal
 
-from ehcli.plugin.filters import Differentiator, LowPass
 from ehcli.analysis.metrics import tracking_metrics
-from ehcli.plugin.waveforms import SignalParams, evaluate
+from ehcli.plugin.filters import Differentiator, LowPass
+from ehcli.plugin.waveforms import WaveformParams, evaluate_waveform
 
 
 def test_lowpass_matches_scipy_lfilter_with_steady_state_start():
@@ -31,8 +31,8 @@ def test_differentiator_of_a_ramp_settles_on_its_slope():
 
 def test_sine_metrics_recover_known_lag_and_gain():
     t = np.arange(0, 5, 1e-3)
-    ref = SignalParams(kind="sine", offset=1000.0, amplitude=131.0, frequency=1.0)
-    force_ref, _ = evaluate("sine", 1000.0, 131.0, 1.0, 0.0, t)
+    ref = WaveformParams(kind="sine", offset=1000.0, amplitude=131.0, frequency=1.0)
+    force_ref, _ = evaluate_waveform("sine", 1000.0, 131.0, 1.0, 0.0, t)
     force = 1000.0 + 0.8 * 131.0 * np.sin(2 * np.pi * t - np.radians(30.0))
     u = np.where(t > 4.0, 10.0, 1.0)
     m = tracking_metrics(t, force, force_ref, u, 10.0, 1.0, ref)
@@ -44,7 +44,7 @@ def test_sine_metrics_recover_known_lag_and_gain():
 
 def test_metrics_without_a_sine_have_nan_phase_and_gain():
     t = np.arange(0, 1, 1e-3)
-    ref = SignalParams(kind="step", offset=0.0, amplitude=100.0, start=0.5)
+    ref = WaveformParams(kind="step", offset=0.0, amplitude=100.0, start=0.5)
     m = tracking_metrics(t, np.zeros_like(t), np.ones_like(t), np.zeros_like(t), 10.0, 0.0, ref)
     assert np.isnan(m["phase_lag_deg"]) and np.isnan(m["gain_ratio"])
     assert m["rms_error"] == 1.0

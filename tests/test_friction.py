@@ -11,8 +11,8 @@ import numpy as np
 import pytest
 
 from ehcli.config import load_experiment
-from ehcli.testing.friction_rig import friction_law, run_rig, steady_friction
 from ehcli.engine.loop import simulate_batch
+from ehcli.testing.friction_rig import friction_law, run_rig, steady_friction
 
 MODELS = {
     "coulomb": {"Fc": 131.0},

@@ -1,4 +1,4 @@
-"""The paper's claims (MODEL.md section 8), checked in simulation.
+"""The paper's claims (docs/model.md section 8), checked in simulation.
 
 Each test names the claim it checks; the figures come from
 ehcli.reproduction, averaged over independent sensor-noise replicates (the
@@ -8,8 +8,8 @@ same figures, written by `make paper`.
 """
 
 import pytest
-
 import reproduction as claims
+
 from tests.conftest import REPO
 
 PAPER = REPO / "experiments" / "paper"

@@ -12,9 +12,41 @@ from scipy.integrate import solve_ivp
 
 from ehcli.config import load_experiment, resolved_plant
 from ehcli.engine.loop import simulate_batch
-from ehcli.engine.plant import rhs_reference
 
 DURATION = 0.3  # s: 4.5 periods of the command, several spool sign changes
+
+
+# The plant's equations written out again in plain Python, independent of the
+# compiled loop (docs/model.md eq. 3), for solve_ivp.
+def rhs_reference(t, y, u, plant_row, friction=lambda v, f_other: 0.0):
+    """Plain-Python right-hand side for one case, for cross-checks with solve_ivp.
+
+    Parameters
+    ----------
+    t : float
+        Time [s] (unused: the plant is time-invariant).
+    y : sequence of 4 floats
+        ``[x, v, p_load, x_spool]``.
+    u : float
+        Valve command [V] (saturated here).
+    plant_row : dict
+        Parameter values by name.
+    friction : callable
+        ``friction(v, f_other) -> F_f`` [N]; no stick mode.
+    """
+    p = plant_row
+    x1, x2, x3, x4 = y
+    u = min(max(u, -p["u_max"]), p["u_max"])
+    f_other = -p["k"] * x1 - p["b"] * x2 + p["A"] * x3
+    drop = max(p["Ps"] - np.sign(x4) * x3, p["eps"])
+    c = p["c_pos"] if x4 >= 0 else p["c_neg"]
+    return [
+        x2,
+        (f_other - friction(x2, f_other)) / p["m"],
+        -p["a"] * x2 - p["lam"] * x3 + c * np.sqrt(drop) * x4,
+        (-x4 + p["K"] * u) / p["tau"],
+    ]
+
 
 
 def open_loop_doc(substeps):

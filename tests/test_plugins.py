@@ -7,8 +7,9 @@ import sys
 
 from tests.conftest import EHCLI, base_experiment
 
-BUILTIN = {("alleyne-c2", "controller"), ("open-loop", "controller"), ("pi", "controller"),
-           ("none", "friction"), ("karnopp-stribeck", "friction")}
+BUILTIN = {("alleyne-c2", "controller"), ("pi", "controller"), ("karnopp-stribeck", "friction")}
+#: What ehcli itself ships, so that a bare install runs (ehcli/core_plugins.py).
+CORE = {("open-loop", "controller"), ("none", "friction")}
 
 
 def test_plugins_lists_builtins_with_distribution_and_version(cli):
@@ -17,6 +18,7 @@ def test_plugins_lists_builtins_with_distribution_and_version(cli):
     listed = json.loads(result.output)
     found = {(p["name"], p["kind"]) for p in listed if p["distribution"] == "ehcli-builtin"}
     assert BUILTIN <= found
+    assert CORE <= {(p["name"], p["kind"]) for p in listed if p["distribution"] == "ehcli"}
     assert all(p["status"] == "ok" and p["version"] == "0.1.0" for p in listed
                if p["distribution"] == "ehcli-builtin")
     table = cli("plugins").output.splitlines()

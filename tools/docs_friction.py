@@ -19,8 +19,8 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from ehcli.config import load_experiment, read_toml  # noqa: E402
-from ehcli.testing.friction_rig import friction_law, steady_friction  # noqa: E402
 from ehcli.run.runner import run_experiment  # noqa: E402
+from ehcli.testing.friction_rig import friction_law, steady_friction  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
 EXPERIMENT = REPO / "experiments/friction/compare-models.toml"

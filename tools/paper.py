@@ -14,11 +14,11 @@ import time
 from pathlib import Path
 
 import numpy as np
-
 import reproduction as claims
+
 from ehcli.analysis.compare import compare, format_rows
-from ehcli.config import load_experiment
 from ehcli.analysis.plot import make_figure, save_figure
+from ehcli.config import load_experiment
 from ehcli.run.runner import run_experiment
 from ehcli.store import read_timeseries
 

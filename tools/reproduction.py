@@ -13,9 +13,9 @@ from pathlib import Path
 
 import numpy as np
 
-from ehcli.run.batch import case_rows
 from ehcli.config import load_experiment
 from ehcli.engine.loop import simulate_batch
+from ehcli.run.batch import case_rows
 
 __all__ = [
     "REPLICATES",

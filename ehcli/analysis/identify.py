@@ -19,12 +19,14 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
+from types import SimpleNamespace
 
 import numpy as np
 from scipy.optimize import least_squares
 
-from ehcli.errors import UserError
 from ehcli.engine.estimator import EstimatorTable, KalmanBank
+from ehcli.errors import UserError
+from ehcli.plugin.motion import force_from_motion
 
 __all__ = ["FrictionFit", "eq4_friction", "fit_karnopp_stribeck", "karnopp_curve"]
 
@@ -60,8 +62,8 @@ def eq4_friction(t, x, p_load, plant: dict, position_noise: float, bandwidth: fl
         bank.step(np.array([x[k]]))
     s = bank.smooth()[:, 0]
     # eq. 4: F_f = A p_load - m x'' - k x - b x'
-    friction = (plant["A"] * p_load - plant["m"] * s[:, 2] - plant["k"] * s[:, 0]
-                - plant["b"] * s[:, 1])
+    environment = SimpleNamespace(m=plant["m"], k=plant["k"], b=plant["b"])
+    friction = plant["A"] * p_load - force_from_motion(environment, s[:, 0], s[:, 1], s[:, 2])
     return s[:, 1], friction
 
 

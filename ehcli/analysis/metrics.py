@@ -64,7 +64,7 @@ def tracking_metrics(t, force, force_ref, u, u_max, start, reference,
         Command limit [V].
     start : float
         Start of the metrics window [s].
-    reference : ehcli.signals.SignalParams
+    reference : ehcli.signals.WaveformParams
         The reference, for the frequency of the sine fit.
     settle : float
         Seconds after each jump of a square or step reference left out of

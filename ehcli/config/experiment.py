@@ -25,12 +25,12 @@ from pydantic import (
     model_validator,
 )
 
-from ehcli.errors import UserError
 from ehcli.engine.estimator import EstimatorTable
-from ehcli.engine.plant import PLANT_PARAMETERS, PRESETS
-from ehcli.plugin.registry import load_plugin
 from ehcli.engine.replay import Recording, ReplayTable, read_recording
-from ehcli.plugin.waveforms import SignalParams
+from ehcli.errors import UserError
+from ehcli.plugin.plant_params import PLANT_PARAMETERS, PRESETS
+from ehcli.plugin.registry import load_plugin
+from ehcli.plugin.waveforms import WaveformParams
 
 __all__ = [
     "Case",
@@ -66,7 +66,7 @@ class ExperimentTable(_Table):
 
 
 class PlantTable(_Table):
-    """``[plant]``: a preset and any parameter overridden by its MODEL.md name."""
+    """``[plant]``: a preset and any parameter overridden by its docs/model.md name."""
 
     preset: Literal["alleyne2000"] = "alleyne2000"
     m: Positive | None = None
@@ -303,7 +303,7 @@ class ExperimentFile(_Table):
     friction: FrictionTable = Field(default_factory=FrictionTable)
     sensors: SensorsTable = Field(default_factory=SensorsTable)
     estimator: EstimatorTable = Field(default_factory=EstimatorTable)
-    reference: SignalParams = Field(default_factory=SignalParams)
+    reference: WaveformParams = Field(default_factory=WaveformParams)
     controller: PluginTable
     metrics: MetricsTable = Field(default_factory=MetricsTable)
     output: OutputTable = Field(default_factory=OutputTable)
@@ -361,7 +361,7 @@ class Experiment:
 
 
 def resolved_plant(plant: PlantTable) -> dict[str, float]:
-    """The preset's parameters with the table's overrides, by MODEL.md name."""
+    """The preset's parameters with the table's overrides, by docs/model.md name."""
     values = dict(PRESETS[plant.preset])
     for name in PLANT_PARAMETERS:
         override = getattr(plant, name)

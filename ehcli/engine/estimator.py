@@ -41,7 +41,7 @@ from filterpy.kalman import KalmanFilter
 from pydantic import BaseModel, ConfigDict, Field
 from scipy import signal
 
-from ehcli.plugin.filters import Differentiator, LowPass
+from ehcli.plugin.filters import ButterworthDerivatives
 
 __all__ = ["ButterworthEstimator", "EstimatorTable", "KalmanBank", "build_estimator",
            "kinematic_model"]
@@ -236,7 +236,7 @@ class KalmanBank:
             # s- = F s, s = s- + K (z - H s-), compiled (one call instead of a dozen)
             z = np.ascontiguousarray(z, dtype=np.float64)  # the bound entry point's layout
             if self._fast_step is None:
-                from ehcli.engine.plant import bound_entry_point
+                from ehcli.engine.kernels import bound_entry_point
 
                 self._fast_step = bound_entry_point(_shared_gain_step, self.s,
                                                     np.ascontiguousarray(self._gains(k)), z,
@@ -334,9 +334,7 @@ class ButterworthEstimator:
         rate = 1.0 / dt
         self.dt = dt
         self.cutoff = cutoff
-        self.position = LowPass(cutoff, rate, n)
-        self.velocity = Differentiator(cutoff, rate, n)
-        self.acceleration = Differentiator(cutoff, rate, n)
+        self.motion = ButterworthDerivatives(cutoff, rate, n)
         self.history_z = np.empty((samples, n)) if keep_history else None
         self.k = 0
 
@@ -345,8 +343,7 @@ class ButterworthEstimator:
         if self.history_z is not None:
             self.history_z[self.k] = z
         self.k += 1
-        v = self.velocity(z)
-        return np.stack([self.position(z), v, self.acceleration(v)], axis=1)
+        return np.stack(self.motion(z), axis=1)
 
     def smooth(self) -> np.ndarray:
         """Zero-phase [x, x', x''] over the run, shape (samples, n, 3)."""

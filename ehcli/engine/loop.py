@@ -14,18 +14,14 @@ from dataclasses import dataclass
 import numpy as np
 
 from ehcli.config import Case, resolved_plant
-from ehcli.plugin.contracts import ReferenceSample, stack_params
 from ehcli.engine.estimator import build_estimator
-from ehcli.engine.plant import (
-    PARALLEL_MIN_CASES,
-    PlantParams,
-    advance,
-    advance_parallel,
-    bound_entry_point,
-    equilibrium_state,
-)
+from ehcli.engine.kernels import bound_entry_point
+from ehcli.engine.plant import PARALLEL_MIN_CASES, advance, advance_parallel
 from ehcli.engine.sensors import Sensors
-from ehcli.plugin.waveforms import evaluate
+from ehcli.plugin.contracts import ReferenceSample, stack_params
+from ehcli.plugin.motion import force_from_motion
+from ehcli.plugin.plant_params import PlantParams, equilibrium_state
+from ehcli.plugin.waveforms import evaluate_waveform
 
 __all__ = ["BatchResult", "StepError", "TIMESERIES_UNITS", "simulate_batch"]
 
@@ -69,7 +65,7 @@ class ReferenceBlocks:
         if self.values is None or not self.start <= k < self.start + self.BLOCK:
             self.start = k
             t = self.t_axis[k:k + self.BLOCK, None]
-            self.values, self.derivatives = evaluate(self.kind, *self.keys, t)
+            self.values, self.derivatives = evaluate_waveform(self.kind, *self.keys, t)
         return self.values[k - self.start], self.derivatives[k - self.start]
 
 
@@ -77,7 +73,7 @@ def _estimate_columns(estimates: np.ndarray, plant: PlantParams) -> dict[str, np
     """x_hat, v_hat, a_hat and force_hat = m a_hat + k x_hat + b v_hat from (samples, n, 3)."""
     x, v, a = estimates[:, :, 0], estimates[:, :, 1], estimates[:, :, 2]
     return {"x_hat": x, "v_hat": v, "a_hat": a,
-            "force_hat": plant.m * a + plant.k * x + plant.b * v}
+            "force_hat": force_from_motion(plant, x, v, a)}
 
 
 def _initial_state(cases: list[Case], plant: PlantParams, force0: np.ndarray) -> np.ndarray:
@@ -211,7 +207,8 @@ def simulate_batch(cases: list[Case], recording=None, record_all: bool = True) -
     try:
         if recording is None:
             samples = int(round(first.experiment.duration * rate))
-            source = SimulatedSource(cases, plant, dt, samples, evaluate(*ref_args, 0.0)[0],
+            force0 = evaluate_waveform(*ref_args, 0.0)[0]
+            source = SimulatedSource(cases, plant, dt, samples, force0,
                                      record_all)
             friction = source.friction
         else:
@@ -252,8 +249,7 @@ def simulate_batch(cases: list[Case], recording=None, record_all: bool = True) -
         if estimator is not None:
             s = estimator.step(meas.x)[:, :3]
             meas.x_hat, meas.v_hat, meas.a_hat = s[:, 0], s[:, 1], s[:, 2]
-            # F̂ = m x'' + k x + b x'  (paper section 4: no load cell)
-            meas.force_hat = plant.m * s[:, 2] + plant.k * s[:, 0] + plant.b * s[:, 1]
+            meas.force_hat = force_from_motion(plant, s[:, 0], s[:, 1], s[:, 2])
             estimates[k] = s if record_all else meas.force_hat
         try:
             u = controller.step(t, meas, ReferenceSample(F_d, dF_d))

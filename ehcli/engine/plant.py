@@ -1,4 +1,4 @@
-"""The valve-controlled cylinder on a mass-spring-damper (MODEL.md section 1).
+"""The valve-controlled cylinder on a mass-spring-damper (docs/model.md section 1).
 
 States, one row per case, shape ``(n, 4)``: ``x1`` piston position [m],
 ``x2`` velocity [m/s], ``x3`` load pressure P_L = P1 - P2 [Pa], ``x4`` spool
@@ -12,137 +12,25 @@ period (zero-order hold).
 
 The substep loop (fixed-step RK4, friction inside it) is compiled with numba
 and called once per controller period: numpy's per-call overhead would
-otherwise be paid 40 times a period in a 10-substep RK4 (DESIGN.md).
+otherwise be paid 40 times a period in a 10-substep RK4 (docs/design.md section 5).
 """
 
 from __future__ import annotations
 
 import numba as nb
 import numpy as np
-from llvmlite import ir
-from numba import types
-from numba.core import cgutils
-from numba.extending import intrinsic
 
-from ehcli.plugin.contracts import FRICTION_KERNEL_SIGNATURE
+from ehcli.engine.kernels import kernel_from_address
 
-__all__ = [
-    "PLANT_PARAMETERS",
-    "PRESETS",
-    "PlantParams",
-    "PARALLEL_MIN_CASES",
-    "advance",
-    "advance_parallel",
-    "bound_entry_point",
-    "kernel_from_address",
-    "equilibrium_state",
-    "rhs_reference",
-]
+__all__ = ["PARALLEL_MIN_CASES", "advance", "advance_parallel"]
 
-#: Plant parameter names, in the column order of :attr:`PlantParams.matrix`.
-PLANT_PARAMETERS: tuple[str, ...] = (
-    "m", "k", "b", "A", "Ps", "a", "lam", "c_pos", "c_neg",
-    "tau", "K", "u_max", "x4_max", "eps",
-)
+# column indices of PlantParams.matrix (ehcli.plugin.plant_params.PLANT_PARAMETERS)
 _M, _K, _B, _A, _PS, _AH, _LAM, _CP, _CN, _TAU, _KV, _UMAX, _X4MAX, _EPS = range(14)
-
-#: Parameter sets by name. ``alleyne2000``: the paper's Table 1 as restated in
-#: MODEL.md section 7 (a and c with their reconstructed exponents), with a
-#: D633-class valve: tau = 3 ms, K = 5e-5 m/V so that +-10 V commands +-0.5 mm.
-PRESETS: dict[str, dict[str, float]] = {
-    "alleyne2000": {
-        "m": 24.0, "k": 16010.0, "b": 310.0, "A": 3.2673e-4, "Ps": 1.0344e7,
-        "a": 1.513e10, "lam": 1.0, "c_pos": 8.0e9, "c_neg": 8.0e9,
-        "tau": 3.0e-3, "K": 5.0e-5, "u_max": 10.0, "x4_max": 5.0e-4,
-        # floor under the square root's argument, as the paper does when
-        # Ps - sgn(x4) x3 is not positive (noise, transients)
-        "eps": 10.0,
-    },
-}
-
-
-class PlantParams:
-    """Plant parameters of a batch of cases, each an array of shape ``(n,)``.
-
-    Attributes are the names of :data:`PLANT_PARAMETERS` (SI units, see
-    :data:`PLANT_UNITS`); ``matrix`` holds them as columns, shape ``(n, 14)``,
-    for the compiled loop.
-    """
-
-    def __init__(self, matrix: np.ndarray):
-        self.matrix = np.ascontiguousarray(matrix, dtype=np.float64)
-        for column, name in enumerate(PLANT_PARAMETERS):
-            setattr(self, name, self.matrix[:, column])
-
-    @classmethod
-    def from_cases(cls, cases: list[dict[str, float]]) -> PlantParams:
-        """Stack one resolved parameter dict per case into a batch."""
-        return cls(np.array([[case[name] for name in PLANT_PARAMETERS] for case in cases]))
-
-    @property
-    def n(self) -> int:
-        """Number of cases."""
-        return self.matrix.shape[0]
-
-
-def equilibrium_state(plant: PlantParams, force: np.ndarray) -> np.ndarray:
-    """State at rest in equilibrium with a constant force on the environment.
-
-    With v = 0 and no friction load: ``A x3 = F``, ``k x1 = F`` (x1 = 0 when
-    k = 0), and the spool open just enough to make up the leakage,
-    ``lam x3 = c(x4) sqrt(Ps - sgn(x4) x3) x4``.
-
-    Parameters
-    ----------
-    plant : PlantParams
-        Batch of ``n`` cases.
-    force : ndarray, shape (n,)
-        Force on the environment [N].
-
-    Returns
-    -------
-    ndarray, shape (n, 4)
-        ``[x, v, p_load, x_spool]`` per case (SI units).
-    """
-    force = np.broadcast_to(np.asarray(force, dtype=float), (plant.n,))
-    p_load = force / plant.A
-    safe_k = np.where(plant.k > 0.0, plant.k, 1.0)
-    position = np.where(plant.k > 0.0, force / safe_k, 0.0)
-    c = np.where(p_load >= 0.0, plant.c_pos, plant.c_neg)
-    root = np.sqrt(np.maximum(plant.Ps - np.abs(p_load), plant.eps))
-    x_spool = plant.lam * p_load / (c * root)
-    state = np.stack([position, np.zeros(plant.n), p_load, x_spool], axis=1)
-    return np.ascontiguousarray(state)
-
-
-_KERNEL_TYPE = types.FunctionType(FRICTION_KERNEL_SIGNATURE)
-
-
-@intrinsic
-def kernel_from_address(typingctx, address):
-    """The friction kernel at ``address`` (a cfunc's ``.address``) as a callable.
-
-    The loop takes the kernel as a plain integer: numba then neither types nor
-    unboxes a function object on each call (about 10 µs a call, more than a
-    period of the plant for one case), and the loop compiles, and caches, once
-    for every friction model. The address must be a cfunc of
-    :data:`~ehcli.contracts.FRICTION_KERNEL_SIGNATURE`.
-    """
-
-    def codegen(context, builder, signature, args):
-        function = cgutils.create_struct_proxy(_KERNEL_TYPE)(context, builder)
-        voidptr = context.get_value_type(types.voidptr)
-        function.c_addr = builder.inttoptr(args[0], voidptr)
-        function.py_addr = ir.Constant(voidptr, None)
-        function.jit_addr = ir.Constant(voidptr, None)
-        return function._getvalue()
-
-    return _KERNEL_TYPE(types.intp), codegen
 
 
 @nb.njit(cache=True, inline="always")
 def _rhs(x1, x2, x3, x4, u, p, kernel, z_ptr, fp_ptr, work, work_ptr):
-    """Right-hand side of MODEL.md eq. 3 for one case (scalar code).
+    """Right-hand side of the paper's eq. 3 (docs/model.md section 1) for one case (scalar code).
 
     Returns the derivatives of ``x1..x4``; the friction kernel leaves the
     friction force in ``work[0]``, its stick flag in ``work[1]`` and the
@@ -308,46 +196,3 @@ advance_parallel = _make_advance(parallel=True)
 #: Batches at least this large use the multi-threaded loop (below it, starting
 #: threads costs more than it saves).
 PARALLEL_MIN_CASES = 16
-
-
-def bound_entry_point(dispatcher, *args):
-    """Call a numba dispatcher once and return its compiled entry point for these types.
-
-    Calling the entry point directly skips numba's per-call type resolution,
-    which for a cfunc argument costs about 10 µs: more than one period of the
-    plant itself for a single case. Later calls must pass arguments of the
-    same types.
-    """
-    dispatcher(*args)
-    signature = tuple(dispatcher.typeof_pyval(arg) for arg in args)
-    return dispatcher.overloads[signature].entry_point
-
-
-def rhs_reference(t, y, u, plant_row, friction=lambda v, f_other: 0.0):
-    """Plain-Python right-hand side for one case, for cross-checks with solve_ivp.
-
-    Parameters
-    ----------
-    t : float
-        Time [s] (unused: the plant is time-invariant).
-    y : sequence of 4 floats
-        ``[x, v, p_load, x_spool]``.
-    u : float
-        Valve command [V] (saturated here).
-    plant_row : dict
-        Parameter values by name.
-    friction : callable
-        ``friction(v, f_other) -> F_f`` [N]; no stick mode.
-    """
-    p = plant_row
-    x1, x2, x3, x4 = y
-    u = min(max(u, -p["u_max"]), p["u_max"])
-    f_other = -p["k"] * x1 - p["b"] * x2 + p["A"] * x3
-    drop = max(p["Ps"] - np.sign(x4) * x3, p["eps"])
-    c = p["c_pos"] if x4 >= 0 else p["c_neg"]
-    return [
-        x2,
-        (f_other - friction(x2, f_other)) / p["m"],
-        -p["a"] * x2 - p["lam"] * x3 + c * np.sqrt(drop) * x4,
-        (-x4 + p["K"] * u) / p["tau"],
-    ]

@@ -26,8 +26,8 @@ import numpy as np
 import pandas as pd
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
-from ehcli.plugin.contracts import Measurement
 from ehcli.errors import UserError
+from ehcli.plugin.contracts import Measurement
 
 __all__ = ["ColumnMap", "Recording", "ReplaySource", "ReplayTable", "SIGNALS", "export_case",
            "read_recording"]

@@ -10,12 +10,14 @@
 
 from __future__ import annotations
 
+from types import SimpleNamespace
 from typing import Literal
 
 import numpy as np
 
 from ehcli.plugin.contracts import Measurement
-from ehcli.plugin.filters import Differentiator, LowPass
+from ehcli.plugin.filters import ButterworthDerivatives, Differentiator
+from ehcli.plugin.motion import force_from_motion
 
 __all__ = ["VELOCITY_SOURCES", "DesiredMotion", "FilteredForceEstimate", "SwitchedEstimate",
            "VelocityName", "VelocitySource"]
@@ -164,12 +166,9 @@ class FilteredForceEstimate:
     """
 
     def __init__(self, m, k, b, cutoff, sample_rate: float, n: int):
-        self.m, self.k, self.b = m, k, b
-        self.position = LowPass(cutoff, sample_rate, n)
-        self.velocity = Differentiator(cutoff, sample_rate, n)
-        self.acceleration = Differentiator(cutoff, sample_rate, n)
+        self.environment = SimpleNamespace(m=m, k=k, b=b)
+        self.motion = ButterworthDerivatives(cutoff, sample_rate, n)
 
     def __call__(self, x: np.ndarray) -> np.ndarray:
         """Force estimate [N] from the measured position [m] at this sample."""
-        v = self.velocity(x)
-        return self.m * self.acceleration(v) + self.k * self.position(x) + self.b * v
+        return force_from_motion(self.environment, *self.motion(x))

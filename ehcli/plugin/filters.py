@@ -11,7 +11,7 @@ from __future__ import annotations
 import numpy as np
 from scipy import signal
 
-__all__ = ["Differentiator", "LowPass"]
+__all__ = ["ButterworthDerivatives", "Differentiator", "LowPass"]
 
 
 class LowPass:
@@ -85,3 +85,31 @@ class Differentiator:
         difference = (x - self.previous) * self.rate
         self.previous = x
         return self.lowpass(difference)
+
+
+class ButterworthDerivatives:
+    """Position and its two derivatives through one Butterworth cut-off (paper section 4).
+
+    ``x_f = LPF(x)``, ``x' = LPF(Δx / dt)``, ``x'' = LPF(Δx' / dt)``: the
+    chain by which the paper's rig estimates motion without a velocity or
+    acceleration sensor.
+
+    Parameters
+    ----------
+    cutoff : float or ndarray, shape (n,)
+        Cut-off [Hz], below ``sample_rate / 2``.
+    sample_rate : float
+        [Hz]
+    n : int
+        Number of cases.
+    """
+
+    def __init__(self, cutoff, sample_rate: float, n: int):
+        self.position = LowPass(cutoff, sample_rate, n)
+        self.velocity = Differentiator(cutoff, sample_rate, n)
+        self.acceleration = Differentiator(cutoff, sample_rate, n)
+
+    def __call__(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Filtered position [m], velocity [m/s], acceleration [m/s^2], each shape (n,)."""
+        v = self.velocity(x)
+        return self.position(x), v, self.acceleration(v)

@@ -18,12 +18,12 @@ from typing import Literal
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
-__all__ = ["SignalParams", "evaluate"]
+__all__ = ["WaveformParams", "evaluate_waveform"]
 
 SignalKind = Literal["constant", "sine", "square", "step"]
 
 
-class SignalParams(BaseModel):
+class WaveformParams(BaseModel):
     """A test signal's keys; the unit is the signal's own (N for a force, V for a command)."""
 
     model_config = ConfigDict(extra="forbid")
@@ -35,7 +35,7 @@ class SignalParams(BaseModel):
     start: float = Field(0.0, ge=0.0, description="s")
 
 
-def evaluate(kind: str, offset, amplitude, frequency, start, t: float):
+def evaluate_waveform(kind: str, offset, amplitude, frequency, start, t: float):
     """Value and time derivative of a signal at time ``t``.
 
     Parameters

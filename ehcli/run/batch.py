@@ -12,9 +12,9 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from ehcli.analysis.metrics import METRIC_UNITS, estimate_metrics, tracking_metrics
 from ehcli.config import Case, resolved_plant
 from ehcli.engine.loop import TIMESERIES_UNITS, BatchResult, StepError, simulate_batch
-from ehcli.analysis.metrics import METRIC_UNITS, estimate_metrics, tracking_metrics
 from ehcli.store import write_parquet
 
 __all__ = ["BatchJob", "case_rows", "execute"]

@@ -25,11 +25,11 @@ from pathlib import Path
 import pandas as pd
 
 from ehcli import __version__
-from ehcli.run.batch import BatchJob, case_rows, execute
+from ehcli.analysis.metrics import ESTIMATE_METRIC_UNITS, METRIC_UNITS
 from ehcli.config import Case, Experiment
 from ehcli.errors import UserError
-from ehcli.analysis.metrics import ESTIMATE_METRIC_UNITS, METRIC_UNITS
 from ehcli.plugin.registry import discover
+from ehcli.run.batch import BatchJob, case_rows, execute
 from ehcli.store import RunWriter
 
 __all__ = ["Interrupted", "RunSummary", "analysis_notes", "batch_key", "config_hash",

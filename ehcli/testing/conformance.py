@@ -24,7 +24,7 @@ from pydantic import ValidationError
 
 from ehcli import API_VERSION
 from ehcli.plugin.contracts import Measurement, ReferenceSample, stack_params
-from ehcli.engine.plant import PRESETS, PlantParams, equilibrium_state
+from ehcli.plugin.plant_params import PRESETS, PlantParams, equilibrium_state
 
 __all__ = ["check_controller", "check_friction_model", "nominal_inputs"]
 

@@ -12,9 +12,9 @@ from __future__ import annotations
 import numpy as np
 
 from ehcli.config import Case, ExperimentFile, PlantTable
-from ehcli.plugin.contracts import stack_params
 from ehcli.engine.loop import BatchResult, simulate_batch
-from ehcli.engine.plant import PRESETS
+from ehcli.plugin.contracts import stack_params
+from ehcli.plugin.plant_params import PRESETS
 from ehcli.plugin.registry import load_plugin
 
 __all__ = ["friction_law", "run_rig", "steady_friction"]

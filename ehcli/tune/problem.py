@@ -18,6 +18,7 @@ from typing import Any
 
 from pydantic import BaseModel, ValidationError
 
+from ehcli.analysis.metrics import ESTIMATE_METRIC_UNITS, METRIC_UNITS
 from ehcli.config import (
     ExperimentFile,
     apply_overrides,
@@ -26,7 +27,6 @@ from ehcli.config import (
     validate_base,
 )
 from ehcli.errors import UserError
-from ehcli.analysis.metrics import ESTIMATE_METRIC_UNITS, METRIC_UNITS
 from ehcli.tune.spec import TuneTable, describe_error
 
 __all__ = ["OBJECTIVE_UNITS", "TuneProblem", "load_problem"]

@@ -20,8 +20,8 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from ehcli.run.batch import BatchJob
 from ehcli.errors import UserError
+from ehcli.run.batch import BatchJob
 from ehcli.run.runner import open_executor, plan_batches
 from ehcli.tune.problem import TuneProblem
 

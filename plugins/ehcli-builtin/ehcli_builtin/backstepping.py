@@ -27,8 +27,7 @@ from typing import Literal
 import numpy as np
 from pydantic import Field
 
-from ehcli.plugin.blocks import SwitchedEstimate
-from ehcli.plugin.filters import Differentiator
+from ehcli.api import Differentiator, SwitchedEstimate
 
 from .common import ForceController, ForceControllerParams
 

@@ -35,9 +35,15 @@ from typing import Literal
 import numpy as np
 from pydantic import Field
 
-from ehcli.plugin.contracts import Controller, PluginParams
-from ehcli.plugin.blocks import DesiredMotion, FilteredForceEstimate, VelocityName, VelocitySource
-from ehcli.plugin.filters import LowPass
+from ehcli.api import (
+    Controller,
+    DesiredMotion,
+    FilteredForceEstimate,
+    LowPass,
+    PluginParams,
+    VelocityName,
+    VelocitySource,
+)
 
 __all__ = ["ForceController", "ForceControllerParams"]
 

@@ -10,8 +10,7 @@ mass neither chatters about zero velocity nor creeps.
 import numpy as np
 from pydantic import Field
 
-from ehcli.plugin.contracts import FrictionModel, PluginParams, friction_kernel
-from ehcli.plugin.friction_law import karnopp_stick
+from ehcli.api import PluginParams, StickSlipFriction, friction_kernel, karnopp_stick
 
 __all__ = ["Coulomb", "CoulombViscous"]
 
@@ -25,7 +24,7 @@ def _coulomb_viscous(v, f_other, z, params, out):
     out[1] = 0.0
 
 
-class CoulombViscous(FrictionModel):
+class CoulombViscous(StickSlipFriction):
     """Coulomb plus viscous friction, ``sgn(v) Fc + viscous v``."""
 
     class Params(PluginParams):
@@ -34,9 +33,6 @@ class CoulombViscous(FrictionModel):
         v_stick: float = Field(1.0e-3, gt=0.0, description="stick band, m/s")
 
     kernel = _coulomb_viscous
-
-    def stick_band(self):
-        return np.broadcast_to(self.params.v_stick, (self.n,)).astype(float)
 
     def _viscous(self):
         return self.params.viscous

@@ -1,6 +1,6 @@
 """``exp-stribeck``: the exponential Stribeck curve (Armstrong-Hélouvry et al. 1994).
 
-    F = sgn(v) (Fc + (Fs - Fc) exp(-(v / v_s)^2)) + sigma v
+    F = sgn(v) g(v) + sigma v,    g(v) = Fc + (Fs - Fc) exp(-(v / v_s)^2)
 
 At rest the friction holds the mass up to Fs (Karnopp's stick band).
 """
@@ -8,17 +8,11 @@ At rest the friction holds the mass up to Fs (Karnopp's stick band).
 import numpy as np
 from pydantic import Field
 
-from ehcli.plugin.contracts import FrictionModel, friction_kernel
-from ehcli.plugin.friction_law import karnopp_stick
+from ehcli.api import StickSlipFriction, friction_kernel, karnopp_stick, stribeck_magnitude
 
 from .stribeck import BreakawayParams
 
-__all__ = ["ExpStribeck", "stribeck_curve"]
-
-
-def stribeck_curve(v, Fs, Fc, v_s):
-    """``Fc + (Fs - Fc) exp(-(v / v_s)^2)`` [N]: the magnitude of the Stribeck curve."""
-    return Fc + (Fs - Fc) * np.exp(-((v / v_s) ** 2))
+__all__ = ["ExpStribeck"]
 
 
 @friction_kernel
@@ -26,13 +20,12 @@ def _exp_stribeck(v, f_other, z, params, out):
     Fs, Fc, v_s, sigma, v_stick = params[0], params[1], params[2], params[3], params[4]
     if karnopp_stick(v, f_other, Fs, v_stick, out):
         return
-    ratio = v / v_s
-    magnitude = Fc + (Fs - Fc) * np.exp(-ratio * ratio)
+    magnitude = stribeck_magnitude(v, Fs, Fc, v_s)
     out[0] = (magnitude if v > 0.0 else -magnitude) + sigma * v
     out[1] = 0.0
 
 
-class ExpStribeck(FrictionModel):
+class ExpStribeck(StickSlipFriction):
     """Static exponential Stribeck friction with viscous friction and stiction."""
 
     class Params(BreakawayParams):
@@ -42,13 +35,10 @@ class ExpStribeck(FrictionModel):
 
     kernel = _exp_stribeck
 
-    def stick_band(self):
-        return np.broadcast_to(self.params.v_stick, (self.n,)).astype(float)
-
     def kernel_params(self):
         p = self.params
         return np.column_stack([p.Fs, p.Fc, p.v_s, p.sigma, p.v_stick])
 
     def estimate(self, v):
         p = self.params
-        return np.sign(v) * stribeck_curve(v, p.Fs, p.Fc, p.v_s) + p.sigma * v
+        return np.sign(v) * stribeck_magnitude(v, p.Fs, p.Fc, p.v_s) + p.sigma * v

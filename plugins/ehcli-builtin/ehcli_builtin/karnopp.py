@@ -1,10 +1,9 @@
-"""``karnopp-stribeck``: Karnopp stick-slip with a linear Stribeck drop (MODEL.md section 2)."""
+"""``karnopp-stribeck``: Karnopp stick-slip with a linear Stribeck drop (docs/model.md section 2)."""
 
 import numpy as np
 from pydantic import Field
 
-from ehcli.plugin.contracts import FrictionModel, friction_kernel
-from ehcli.plugin.friction_law import karnopp_stick
+from ehcli.api import StickSlipFriction, friction_kernel, karnopp_stick
 
 from .stribeck import BreakawayParams
 
@@ -24,7 +23,7 @@ def _karnopp(v, f_other, z, params, out):
     out[1] = 0.0
 
 
-class KarnoppStribeck(FrictionModel):
+class KarnoppStribeck(StickSlipFriction):
     """Karnopp (1985) stick-slip friction with a linear Stribeck effect.
 
     Stick while ``|v| < v_stick`` and the other forces stay within ``Fs``
@@ -40,9 +39,6 @@ class KarnoppStribeck(FrictionModel):
         viscous: float = Field(0.0, ge=0.0, description="viscous coefficient, N s/m")
 
     kernel = _karnopp
-
-    def stick_band(self):
-        return np.broadcast_to(self.params.v_stick, (self.n,)).astype(float)
 
     def kernel_params(self):
         p = self.params

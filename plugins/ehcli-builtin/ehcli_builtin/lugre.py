@@ -15,9 +15,8 @@ needed: sticking is the bristles' own dynamics.
 import numpy as np
 from pydantic import Field, field_validator
 
-from ehcli.plugin.contracts import FrictionModel, friction_kernel
+from ehcli.api import FrictionModel, friction_kernel, stribeck_magnitude
 
-from .exp_stribeck import stribeck_curve
 from .stribeck import BreakawayParams
 
 __all__ = ["LuGre"]
@@ -27,8 +26,7 @@ __all__ = ["LuGre"]
 def _lugre(v, f_other, z, params, out):
     Fs, Fc, v_s, sigma0, sigma1, sigma2 = (params[0], params[1], params[2], params[3],
                                            params[4], params[5])
-    ratio = v / v_s
-    g = Fc + (Fs - Fc) * np.exp(-ratio * ratio)
+    g = stribeck_magnitude(v, Fs, Fc, v_s)
     dz = v - sigma0 * abs(v) * z[0] / g
     out[0] = sigma0 * z[0] + sigma1 * dz + sigma2 * v
     out[1] = 0.0
@@ -61,4 +59,4 @@ class LuGre(FrictionModel):
     def estimate(self, v):
         """Steady-state friction at ``v``: ``sgn(v) g(v) + sigma2 v``."""
         p = self.params
-        return np.sign(v) * stribeck_curve(v, p.Fs, p.Fc, p.v_s) + p.sigma2 * v
+        return np.sign(v) * stribeck_magnitude(v, p.Fs, p.Fc, p.v_s) + p.sigma2 * v

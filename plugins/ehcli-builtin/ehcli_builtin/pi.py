@@ -9,8 +9,7 @@ that would wind it up further (conditional integration).
 import numpy as np
 from pydantic import Field
 
-from ehcli.plugin.contracts import Controller, PluginParams
-from ehcli.plugin.filters import LowPass
+from ehcli.api import Controller, LowPass, PluginParams
 
 __all__ = ["PIForce"]
 

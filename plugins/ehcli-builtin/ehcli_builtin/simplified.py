@@ -22,8 +22,7 @@ cancellation into positive velocity feedback.
 import numpy as np
 from pydantic import Field
 
-from ehcli.plugin.blocks import DesiredMotion, SwitchedEstimate
-from ehcli.plugin.filters import Differentiator
+from ehcli.api import DesiredMotion, Differentiator, SwitchedEstimate
 
 from .common import ForceController, ForceControllerParams
 

@@ -2,7 +2,7 @@
 
 from pydantic import Field, model_validator
 
-from ehcli.plugin.contracts import PluginParams
+from ehcli.api import PluginParams
 
 __all__ = ["BreakawayParams"]
 

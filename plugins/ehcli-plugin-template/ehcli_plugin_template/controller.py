@@ -10,7 +10,7 @@ current pressure; the second closes the pressure loop.
 import numpy as np
 from pydantic import Field
 
-from ehcli.plugin.contracts import Controller, PluginParams
+from ehcli.api import Controller, PluginParams
 
 __all__ = ["PressureFeedback"]
 

@@ -6,7 +6,7 @@ No stick mode and no internal state: the simplest kernel the plant can take.
 import numpy as np
 from pydantic import Field
 
-from ehcli.plugin.contracts import FrictionModel, PluginParams, friction_kernel
+from ehcli.api import FrictionModel, PluginParams, friction_kernel
 
 __all__ = ["TanhFriction"]
 

@@ -4,8 +4,8 @@ import json
 import subprocess
 import sys
 
+from ehcli.api import check_controller, check_friction_model
 from ehcli.plugin.registry import load_plugin
-from ehcli.testing import check_controller, check_friction_model
 
 
 def test_installed_and_listed_by_ehcli_plugins():

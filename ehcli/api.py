@@ -1,0 +1,85 @@
+"""The plugin API: everything a controller or friction model plugin imports.
+
+Plugin authors import from this module only; the rest of the package is
+private and may change without notice. ``API_VERSION`` is the contract's
+version (CHANGELOG.md, section "Plugin API"); a plugin declares the version
+it is written for as ``api_version`` on its class.
+
+Contracts
+    :class:`Controller`, :class:`FrictionModel`, :class:`PluginParams`,
+    :class:`Measurement`, :class:`ReferenceSample`, :func:`stack_params`.
+Friction kernels
+    :func:`friction_kernel`, :data:`FRICTION_KERNEL_SIGNATURE`,
+    :func:`karnopp_stick`, :func:`stribeck_magnitude`,
+    :class:`StickSlipFriction`.
+Control blocks and filters
+    :class:`VelocitySource`, :class:`SwitchedEstimate`, :class:`DesiredMotion`,
+    :class:`FilteredForceEstimate`, :class:`LowPass`, :class:`Differentiator`,
+    :func:`force_from_motion`.
+Waveforms
+    :class:`WaveformParams`, :func:`evaluate_waveform`.
+The plant a controller is given
+    :class:`PlantParams`, :data:`PLANT_PARAMETERS`, :data:`PRESETS`,
+    :func:`equilibrium_state`.
+Conformance suite (for a plugin's tests)
+    :func:`check_controller`, :func:`check_friction_model`, :func:`nominal_inputs`.
+"""
+
+from ehcli import API_VERSION
+from ehcli.plugin.blocks import (
+    VELOCITY_SOURCES,
+    DesiredMotion,
+    FilteredForceEstimate,
+    SwitchedEstimate,
+    VelocityName,
+    VelocitySource,
+)
+from ehcli.plugin.contracts import (
+    FRICTION_KERNEL_SIGNATURE,
+    Controller,
+    FrictionModel,
+    Measurement,
+    PluginParams,
+    ReferenceSample,
+    friction_kernel,
+    stack_params,
+)
+from ehcli.plugin.filters import Differentiator, LowPass
+from ehcli.plugin.friction_laws import StickSlipFriction, karnopp_stick, stribeck_magnitude
+from ehcli.plugin.motion import force_from_motion
+from ehcli.plugin.plant_params import PLANT_PARAMETERS, PRESETS, PlantParams, equilibrium_state
+from ehcli.plugin.waveforms import WaveformParams, evaluate_waveform
+from ehcli.testing.conformance import check_controller, check_friction_model, nominal_inputs
+
+__all__ = [
+    "API_VERSION",
+    "FRICTION_KERNEL_SIGNATURE",
+    "PLANT_PARAMETERS",
+    "PRESETS",
+    "VELOCITY_SOURCES",
+    "Controller",
+    "DesiredMotion",
+    "Differentiator",
+    "FilteredForceEstimate",
+    "FrictionModel",
+    "LowPass",
+    "Measurement",
+    "PlantParams",
+    "PluginParams",
+    "ReferenceSample",
+    "StickSlipFriction",
+    "SwitchedEstimate",
+    "VelocityName",
+    "VelocitySource",
+    "WaveformParams",
+    "check_controller",
+    "check_friction_model",
+    "equilibrium_state",
+    "evaluate_waveform",
+    "force_from_motion",
+    "friction_kernel",
+    "karnopp_stick",
+    "nominal_inputs",
+    "stack_params",
+    "stribeck_magnitude",
+]

@@ -1,0 +1,45 @@
+"""The ``ehcli`` command line.
+
+Exit status: 0 when every case ran, 1 when a case failed, 2 on bad input
+(one line on stderr, no traceback, nothing written).
+"""
+
+from __future__ import annotations
+
+import click
+
+from ehcli import __version__
+from ehcli.cli import identify, results, running
+from ehcli.cli import plugins as plugins_command
+from ehcli.errors import UserError
+
+__all__ = ["main"]
+
+
+class _Group(click.Group):
+    """Turns a UserError anywhere below into one line on stderr and exit 2."""
+
+    def invoke(self, ctx):
+        try:
+            return super().invoke(ctx)
+        except UserError as exc:
+            click.echo(f"error: {exc}", err=True)
+            ctx.exit(2)
+        except KeyboardInterrupt:
+            click.echo("interrupted; earlier results are untouched", err=True)
+            ctx.exit(130)
+
+
+@click.group(cls=_Group)
+@click.version_option(__version__, prog_name="ehcli")
+def main():
+    """Force-control experiments on a simulated electro-hydraulic actuator.
+
+    Reproduces Alleyne & Liu (2000). Start with `ehcli run experiments/paper/fig14-c2.toml`.
+    """
+
+
+for _command in (running.run, running.tune, running.validate, plugins_command.plugins,
+                 results.compare, results.plot, results.export, identify.identify,
+                 running.schema):
+    main.add_command(_command)

@@ -1,0 +1,70 @@
+"""``ehcli identify friction``: friction fitted from a run or an experiment."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import click
+
+from ehcli.errors import UserError
+
+__all__ = ["identify"]
+
+@click.group()
+def identify():
+    """Identify model parameters from a run or an experiment."""
+
+
+@identify.command("friction")
+@click.argument("target", metavar="RUN_OR_EXPERIMENT", type=click.Path(path_type=Path))
+@click.option("--case", type=int, default=0, show_default=True)
+@click.option("--min-speed", type=float, default=2e-3, show_default=True,
+              help="Fit only samples sliding faster than this [m/s].")
+@click.option("-o", "--output", type=click.Path(dir_okay=False, path_type=Path),
+              help="Scatter plot (default: friction-identification.png in the run's folder, "
+                   "results/<name> for an experiment file).")
+@click.option("--write-toml", is_flag=True, help="Also print a [friction] table.")
+def identify_friction(target, case, min_speed, output, write_toml):
+    """Fit Karnopp-Stribeck friction by eq. 4 to a stored run or an experiment file.
+
+    F_f = A p_load - m x'' - k x - b x', the derivatives RTS-smoothed from the
+    measured position; prints the fit with 95% confidence intervals.
+    """
+    from ehcli.analysis.identify import eq4_friction, fit_karnopp_stribeck, scatter_figure
+
+    t, x, p, plant, sigma, folder = _measurements(target, case)
+    velocity, friction = eq4_friction(t, x, p, plant, sigma)
+    fit = fit_karnopp_stribeck(velocity, friction, min_speed)
+    click.echo(fit.table())
+    path = scatter_figure(velocity, friction, fit,
+                          output or folder / "friction-identification.png", min_speed)
+    click.echo(f"plot: {path}")
+    if write_toml:
+        click.echo(fit.toml(), nl=False)
+
+
+def _measurements(target: Path, case: int):
+    """t, measured position and pressure, plant parameters and position noise of a case."""
+    import pandas as pd
+
+    from ehcli.config import ExperimentFile, load_experiment, read_toml, resolved_plant
+    from ehcli.engine.loop import simulate_batch
+
+    if target.is_dir():
+        part = target / "timeseries" / f"case-{case:06d}.parquet"
+        if not part.is_file():
+            raise UserError(f"{target}: no time series stored for case {case} (is it a run?)")
+        frame = pd.read_parquet(part)
+        config = ExperimentFile.model_validate(read_toml(target / "experiment.toml"))
+        return (frame["t"].to_numpy(), frame["meas.x"].to_numpy(),
+                frame["meas.p_load"].to_numpy(), resolved_plant(config.plant),
+                config.sensors.position_noise or 1e-9, target)
+    experiment = load_experiment(target)
+    chosen = [c for c in experiment.cases if c.index == case]
+    if not chosen:
+        raise UserError(f"{target}: no case {case} (it has {len(experiment.cases)})")
+    result = simulate_batch(chosen, experiment.recording)
+    config = chosen[0].config
+    return (result.t, result.columns["meas.x"][:, 0], result.columns["meas.p_load"][:, 0],
+            resolved_plant(config.plant), config.sensors.position_noise or 1e-9,
+            Path("results") / config.experiment.name)

@@ -1,0 +1,71 @@
+"""``ehcli compare``, ``plot`` and ``export``: read stored runs."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import click
+
+__all__ = ["compare", "export", "plot"]
+
+@click.command()
+@click.argument("runs", nargs=-1, required=True,
+                type=click.Path(path_type=Path))
+@click.option("--baseline", type=click.Path(path_type=Path),
+              help="Run to compare against: ratio and difference of each metric.")
+@click.option("--metrics", help="Comma-separated metrics to show (default: all).")
+@click.option("--format", "fmt", type=click.Choice(["table", "markdown", "csv", "json"]),
+              default="table", show_default=True)
+@click.option("--sort", help="Sort rows by this metric, ascending.")
+def compare(runs, baseline, metrics, fmt, sort):
+    """Compare stored RUNS case by case (reads the store only).
+
+    One row per (run, case): the parameters that differ between rows and the
+    metrics, units in the headers. With --baseline, each row is matched to
+    the baseline case that agrees on every parameter the two runs share;
+    where none does, its ratio and difference are NaN and a warning says so.
+    """
+    from ehcli.analysis.compare import compare as build
+    from ehcli.analysis.compare import format_rows
+
+    chosen = [m.strip() for m in metrics.split(",") if m.strip()] if metrics else None
+    frame, warnings = build(list(runs), baseline, chosen, sort)
+    for warning in warnings:
+        click.echo(f"warning: {warning}", err=True)
+    click.echo(format_rows(frame, fmt), nl=False)
+
+
+@click.command()
+@click.argument("runs", nargs=-1, required=True, type=click.Path(path_type=Path))
+@click.option("--case", "cases", type=int, multiple=True,
+              help="Case to draw (repeatable; default: every stored case, at most 8).")
+@click.option("--signals", help="Comma-separated columns, one panel each "
+                                "(default: the paper's layout).")
+@click.option("--window", help="Time window T0:T1 in seconds.")
+@click.option("-o", "--output", type=click.Path(dir_okay=False, path_type=Path),
+              help="Figure file, .png, .svg or .pdf (default: <first run>/plot.png).")
+def plot(runs, cases, signals, window, output):
+    """Plot stored RUNS: desired and actual force, error, command, adapted parameters."""
+    from ehcli.analysis.plot import make_figure, parse_window, save_figure
+
+    chosen = [s.strip() for s in signals.split(",") if s.strip()] if signals else None
+    figure = make_figure(list(runs), list(cases) or None, chosen, parse_window(window))
+    path = save_figure(figure, output or Path(runs[0]) / "plot.png")
+    click.echo(f"plot: {path}")
+
+
+@click.command()
+@click.argument("run_dir", metavar="RUN", type=click.Path(path_type=Path))
+@click.option("--case", type=int, default=0, show_default=True, help="Case to export.")
+@click.option("-o", "--output", type=click.Path(dir_okay=False, path_type=Path), required=True,
+              help="Parquet file to write.")
+def export(run_dir, case, output):
+    """Write a simulated case's sensor signals (with their noise) in the replay format.
+
+    Prints a [replay] table that replays the file.
+    """
+    from ehcli.engine.replay import export_case
+
+    table = export_case(run_dir, case, output)
+    click.echo(f"wrote {output}; replay it with [experiment] source = \"replay\" and:\n{table}",
+               nl=False)

@@ -1,0 +1,52 @@
+"""The plugins ehcli itself ships, so that a bare install runs: friction ``none``
+and controller ``open-loop``.
+
+They are registered through ehcli's own entry points, like any other
+distribution's, and written against the same contracts.
+"""
+
+import numpy as np
+
+from ehcli import API_VERSION
+from ehcli.plugin.contracts import Controller, FrictionModel, PluginParams, friction_kernel
+from ehcli.plugin.waveforms import WaveformParams, evaluate_waveform
+
+__all__ = ["NoFriction", "OpenLoop"]
+
+
+@friction_kernel
+def _no_friction(v, f_other, z, params, out):
+    out[0] = 0.0
+    out[1] = 0.0
+
+
+class NoFriction(FrictionModel):
+    """``none``: no friction, F_f = 0."""
+
+    api_version = API_VERSION
+
+    class Params(PluginParams):
+        pass
+
+    kernel = _no_friction
+
+    def estimate(self, v):
+        """Zero [N], the shape of ``v``."""
+        return np.zeros(np.shape(v))
+
+
+class OpenLoop(Controller):
+    """``open-loop``: plays a valve command u(t) [V], for model validation (paper Fig. 7).
+
+    Keys of a reference: ``kind, offset, amplitude, frequency, start`` (kinds
+    constant, sine, square, step).
+    """
+
+    api_version = API_VERSION
+    Params = WaveformParams
+
+    def step(self, t, meas, ref):
+        """The command u(t) [V], shape ``(n,)``."""
+        p = self.params
+        value, _ = evaluate_waveform(p.kind, p.offset, p.amplitude, p.frequency, p.start, t)
+        return value

@@ -1,0 +1,52 @@
+"""Numba plumbing: a friction kernel called through its address, entry points bound once."""
+
+from __future__ import annotations
+
+from llvmlite import ir
+from numba import types
+from numba.core import cgutils
+from numba.extending import intrinsic
+
+from ehcli.plugin.contracts import FRICTION_KERNEL_SIGNATURE
+
+__all__ = ["bound_entry_point", "kernel_from_address"]
+
+_KERNEL_TYPE = types.FunctionType(FRICTION_KERNEL_SIGNATURE)
+
+
+@intrinsic
+def kernel_from_address(typingctx, address):
+    """The friction kernel at ``address`` (a cfunc's ``.address``) as a callable.
+
+    The loop takes the kernel as a plain integer: numba then neither types nor
+    unboxes a function object on each call (about 10 µs a call, more than a
+    period of the plant for one case), and the loop compiles, and caches, once
+    for every friction model. The address must be a cfunc of
+    :data:`~ehcli.contracts.FRICTION_KERNEL_SIGNATURE`.
+    """
+
+    def codegen(context, builder, signature, args):
+        function = cgutils.create_struct_proxy(_KERNEL_TYPE)(context, builder)
+        voidptr = context.get_value_type(types.voidptr)
+        function.c_addr = builder.inttoptr(args[0], voidptr)
+        function.py_addr = ir.Constant(voidptr, None)
+        function.jit_addr = ir.Constant(voidptr, None)
+        return function._getvalue()
+
+    return _KERNEL_TYPE(types.intp), codegen
+
+
+
+
+def bound_entry_point(dispatcher, *args):
+    """Call a numba dispatcher once and return its compiled entry point for these types.
+
+    Calling the entry point directly skips numba's per-call type resolution,
+    which for a cfunc argument costs about 10 µs: more than one period of the
+    plant itself for a single case. Later calls must pass arguments of the
+    same types.
+    """
+    dispatcher(*args)
+    signature = tuple(dispatcher.typeof_pyval(arg) for arg in args)
+    return dispatcher.overloads[signature].entry_point
+
