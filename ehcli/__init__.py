@@ -5,11 +5,16 @@ control for electro-hydraulic systems". See README.md for the user guide and
 ``ehcli.api`` for the plugin contracts.
 """
 
+from importlib import metadata as _metadata
+
 __all__ = ["API_VERSION", "__version__"]
 
 
-__version__ = "0.1.0"
+try:
+    __version__ = _metadata.version("ehcli")
+except _metadata.PackageNotFoundError:  # a source tree that was never installed
+    __version__ = "0+unknown"
 
-#: Version of the plugin contract (``ehcli.api``). A plugin class may
-#: declare ``api_version``; the loader refuses one whose major part differs.
-API_VERSION = "1.0"
+#: Version of the plugin contract (``ehcli.api``; CHANGELOG.md). Every plugin
+#: class declares ``api_version``; the loader refuses one whose major part differs.
+API_VERSION = "2.0"

@@ -19,7 +19,7 @@ def test_plugins_lists_builtins_with_distribution_and_version(cli):
     found = {(p["name"], p["kind"]) for p in listed if p["distribution"] == "ehcli-builtin"}
     assert BUILTIN <= found
     assert CORE <= {(p["name"], p["kind"]) for p in listed if p["distribution"] == "ehcli"}
-    assert all(p["status"] == "ok" and p["version"] == "0.1.0" for p in listed
+    assert all(p["status"] == "ok" and p["version"] == "0.2.0" for p in listed
                if p["distribution"] == "ehcli-builtin")
     table = cli("plugins").output.splitlines()
     assert table[0].split() == ["name", "kind", "distribution", "version", "status"]

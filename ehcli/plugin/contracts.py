@@ -23,18 +23,81 @@ import numpy as np
 from numba import types
 from pydantic import BaseModel, ConfigDict
 
-from ehcli import API_VERSION
 
 __all__ = [
     "FRICTION_KERNEL_SIGNATURE",
+    "NEEDS",
     "Controller",
+    "ExperimentContext",
     "FrictionModel",
     "Measurement",
     "PluginParams",
     "ReferenceSample",
+    "Signal",
     "friction_kernel",
     "stack_params",
 ]
+
+#: What a controller may need beyond the measured x, p_load and x_spool, for
+#: :meth:`Controller.needs`: name -> what it is.
+NEEDS: dict[str, str] = {
+    "estimator": "the estimator's x_hat, v_hat, a_hat and force_hat ([estimator] model not none)",
+    "true_state": "the simulated true velocity v_true (a simulation, not a replay)",
+    "friction_estimate": "the friction model's estimate(v), for feedforward",
+}
+
+
+@dataclass(frozen=True)
+class Signal:
+    """How a recorded signal is shown: its unit, the plot axis it shares, its symbol.
+
+    Parameters
+    ----------
+    unit : str
+        SI unit, e.g. ``"s"`` or ``"N"`` ("" for a pure number).
+    group : str
+        Signals of one group share an axis in ``ehcli plot`` (default: the
+        signal's own axis).
+    label : str
+        Symbol for axes and legends, e.g. ``"K̂a+"`` (default: the name).
+    """
+
+    unit: str = ""
+    group: str = ""
+    label: str = ""
+
+
+@dataclass(frozen=True)
+class ExperimentContext:
+    """What a plugin may check its parameters against, at ``ehcli validate``.
+
+    Attributes
+    ----------
+    sample_rate : float
+        Controller rate [Hz]; a filter cut-off must stay below half of it.
+    duration : float
+        Run length [s] (a replay: the recording's).
+    source : {"simulation", "replay"}
+        Whether the plant is simulated or a recording is replayed.
+    plant : dict of str to float
+        The plant's parameters by name (SI), as resolved for the case.
+    estimator : str
+        The ``[estimator]`` model (``"none"`` when off).
+    friction : str
+        The ``[friction]`` model's name.
+    """
+
+    sample_rate: float
+    duration: float
+    source: str
+    plant: dict[str, float]
+    estimator: str
+    friction: str
+
+    @property
+    def nyquist(self) -> float:
+        """Half the sample rate [Hz]."""
+        return self.sample_rate / 2.0
 
 #: Signature of a friction model's compiled force kernel:
 #: ``kernel(v, f_other, z, params, out)`` with ``v`` the velocity [m/s],
@@ -141,8 +204,12 @@ class Controller:
 
     #: pydantic model of the ``[controller]`` table, less ``model``.
     Params: ClassVar[type[BaseModel]] = PluginParams
-    #: Plugin contract version this plugin is written against.
-    api_version: ClassVar[str] = API_VERSION
+    #: The plugin API version the plugin is written for, e.g. ``"2.0"``. Every
+    #: plugin declares it (there is no default): the loader refuses another major.
+    api_version: ClassVar[str]
+    #: The names :meth:`signals` returns, each with its unit, plot group and
+    #: symbol; they are recorded as ``ctrl.<name>``.
+    SIGNALS: ClassVar[dict[str, Signal]] = {}
 
     def __init__(self, params, plant, friction, n: int, dt: float):
         self.params = params
@@ -156,7 +223,29 @@ class Controller:
         raise NotImplementedError
 
     def signals(self) -> dict[str, np.ndarray]:
-        """Internal signals to record as ``ctrl.<name>``, each shape ``(n,)``."""
+        """Internal signals to record as ``ctrl.<name>``, each shape ``(n,)``.
+
+        Declare each name in :attr:`SIGNALS` for its unit and plot axis.
+        """
+        return {}
+
+    @classmethod
+    def needs(cls, params: BaseModel) -> frozenset[str]:
+        """What the controller reads beyond x, p_load and x_spool (keys of :data:`NEEDS`).
+
+        Called once per case with its validated ``Params``; ``ehcli validate``
+        refuses an experiment that cannot provide one (say ``"estimator"``
+        with ``[estimator] model = "none"``, or ``"true_state"`` in a replay).
+        """
+        return frozenset()
+
+    @classmethod
+    def check_context(cls, params: BaseModel, context: ExperimentContext) -> dict[str, str]:
+        """Problems of ``params`` in this experiment: key -> message (empty: none).
+
+        For what the ``Params`` model cannot see alone, such as a cut-off
+        at or above ``context.nyquist``. ``ehcli validate`` exits 2 with the key.
+        """
         return {}
 
 
@@ -175,11 +264,15 @@ class FrictionModel:
     """
 
     Params: ClassVar[type[BaseModel]] = PluginParams
-    api_version: ClassVar[str] = API_VERSION
+    #: The plugin API version the plugin is written for (no default; see Controller).
+    api_version: ClassVar[str]
     #: Compiled force kernel (see :func:`friction_kernel`).
     kernel: ClassVar[Any] = None
     #: Number of internal states the plant integrates with its own (LuGre's z).
     n_states: ClassVar[int] = 0
+    #: The internal states by name, in order (``n_states`` of them), with their
+    #: units; the loop records them as ``friction.<name>``.
+    STATES: ClassVar[dict[str, Signal]] = {}
 
     def __init__(self, params, n: int):
         self.params = params
@@ -203,5 +296,15 @@ class FrictionModel:
         return np.zeros(self.n)
 
     def estimate(self, v: np.ndarray) -> np.ndarray:
-        """Friction force [N] expected at velocity ``v`` [m/s], for feedforward."""
+        """Friction force [N] expected at velocity ``v`` [m/s], for feedforward.
+
+        ``v`` has shape ``(n,)`` (one per case) or ``(samples, n)``; the result
+        has its shape. ``ehcli identify friction`` fits the model's parameters
+        through this method.
+        """
         return np.zeros(np.shape(v))
+
+    @classmethod
+    def check_context(cls, params: BaseModel, context: ExperimentContext) -> dict[str, str]:
+        """Problems of ``params`` in this experiment: key -> message (see Controller)."""
+        return {}

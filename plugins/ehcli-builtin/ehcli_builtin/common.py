@@ -70,6 +70,8 @@ class ForceControllerParams(PluginParams):
 class ForceController(Controller):
     """Base of the paper's controllers: velocity, filtered pressure, desired pressure."""
 
+    api_version = "2.0"
+
     Params = ForceControllerParams
 
     def __init__(self, params, plant, friction, n, dt):

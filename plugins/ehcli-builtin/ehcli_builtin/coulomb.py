@@ -27,6 +27,8 @@ def _coulomb_viscous(v, f_other, z, params, out):
 class CoulombViscous(StickSlipFriction):
     """Coulomb plus viscous friction, ``sgn(v) Fc + viscous v``."""
 
+    api_version = "2.0"
+
     class Params(PluginParams):
         Fc: float = Field(131.0, ge=0.0, description="Coulomb force, N")
         viscous: float = Field(300.0, ge=0.0, description="viscous coefficient, N s/m")

@@ -28,6 +28,8 @@ def _exp_stribeck(v, f_other, z, params, out):
 class ExpStribeck(StickSlipFriction):
     """Static exponential Stribeck friction with viscous friction and stiction."""
 
+    api_version = "2.0"
+
     class Params(BreakawayParams):
         v_s: float = Field(0.03, gt=0.0, description="Stribeck velocity, m/s")
         sigma: float = Field(0.0, ge=0.0, description="viscous coefficient, N s/m")

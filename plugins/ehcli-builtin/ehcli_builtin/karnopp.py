@@ -1,4 +1,4 @@
-"""``karnopp-stribeck``: Karnopp stick-slip with a linear Stribeck drop (docs/model.md section 2)."""
+"""``karnopp-stribeck``: Karnopp stick-slip, a linear Stribeck drop (docs/model.md section 2)."""
 
 import numpy as np
 from pydantic import Field
@@ -31,6 +31,8 @@ class KarnoppStribeck(StickSlipFriction):
     for ``|v| <= v_s`` and ``sgn(v) Fc`` beyond, plus ``viscous v``.
     Defaults: the paper's Table 1 III.
     """
+
+    api_version = "2.0"
 
     class Params(BreakawayParams):
         sigma_s: float = Field(1144.0, ge=0.0, description="Stribeck slope, N s/m")

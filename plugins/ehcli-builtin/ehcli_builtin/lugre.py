@@ -36,6 +36,8 @@ def _lugre(v, f_other, z, params, out):
 class LuGre(FrictionModel):
     """LuGre friction: bristle stiffness sigma0, bristle damping sigma1, viscous sigma2."""
 
+    api_version = "2.0"
+
     class Params(BreakawayParams):
         v_s: float = Field(0.03, gt=0.0, description="Stribeck velocity, m/s")
         sigma0: float = Field(1.0e6, gt=0.0, description="bristle stiffness, N/m")

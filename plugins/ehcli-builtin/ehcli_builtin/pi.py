@@ -17,6 +17,8 @@ __all__ = ["PIForce"]
 class PIForce(Controller):
     """Linear PI force controller on the pressure-derived force."""
 
+    api_version = "2.0"
+
     class Params(PluginParams):
         Kp: float = Field(2.0e-3, ge=0.0, description="proportional gain, V/N")
         Ki: float = Field(0.5, ge=0.0, description="integral gain, V/(N s)")

@@ -18,6 +18,8 @@ __all__ = ["PressureFeedback"]
 class PressureFeedback(Controller):
     """Proportional pressure feedback with leakage feedforward."""
 
+    api_version = "2.0"
+
     # every key of the [controller] table but `model`; unknown keys are refused
     class Params(PluginParams):
         Kp: float = Field(1.0e-11, gt=0.0, description="pressure-error gain, m/Pa")

@@ -21,6 +21,8 @@ def _tanh_kernel(v, f_other, z, params, out):
 class TanhFriction(FrictionModel):
     """Smooth Coulomb plus viscous friction."""
 
+    api_version = "2.0"
+
     class Params(PluginParams):
         Fc: float = Field(100.0, ge=0.0, description="Coulomb force, N")
         v_s: float = Field(0.005, gt=0.0, description="smoothing velocity, m/s")
