@@ -8,8 +8,11 @@ TOML value. The outcomes are tallied and printed at the end (pytest -s).
 import atexit
 import collections
 import string
+import tempfile
 import tomllib
+from pathlib import Path
 
+import pytest
 import tomli_w
 from click.testing import CliRunner
 from hypothesis import HealthCheck, given, settings
@@ -143,23 +146,166 @@ def test_names_cannot_leave_the_results_folder(tmp_path, monkeypatch, name):
 
 CSV_CELLS = st.one_of(st.floats(allow_nan=True, allow_infinity=False, width=32),
                       st.text(alphabet="0123456789.-eNa ", max_size=5), st.just(""))
+#: Cells that no reader takes for a number, nor for a missing value.
+NON_NUMERIC = ["abc", "1.2.3", "12mm", "?", "--", "x1", "0x1F"]
+#: The defects of an invalid recording, and what the one line of the error must say.
+DEFECTS = ["time backwards", "time missing", "non-numeric", "no column", "too few rows",
+           "empty file", "time too long", "time not finite"]
 
 
-@SETTINGS
-@given(rows=st.lists(st.tuples(CSV_CELLS, CSV_CELLS, CSV_CELLS), max_size=30),
-       header=st.sampled_from(["t,x,p", "t,x", "time,x,p", ""]))
-def test_generated_replay_files_never_give_a_traceback(tmp_path, monkeypatch, rows, header):
-    monkeypatch.chdir(tmp_path)
-    lines = [header] + [",".join(map(str, r)) for r in rows]
-    (tmp_path / "rec.csv").write_text("\n".join(lines))
+@st.composite
+def recordings(draw, kinds=("valid", "invalid", "junk"), defects=tuple(DEFECTS)):
+    """A replay file, its ``[replay]`` table, and what ``ehcli run`` must do with it.
+
+    Returns ``(kind, defect, name, text, replay, expect)``: kind ``valid`` (exit 0;
+    ``expect`` is the number of controller samples, 1000 Hz over the recording's
+    span), ``invalid`` (one of ``defects``; exit 2, ``expect`` the fragments its one
+    line must hold) or ``junk`` (arbitrary cells: never a traceback).
+    """
+    kind = draw(st.sampled_from(kinds))
+    delimiter, name = draw(st.sampled_from([(",", "rec.csv"), ("\t", "rec.tsv")]))
+    if kind == "junk":
+        rows = draw(st.lists(st.tuples(CSV_CELLS, CSV_CELLS, CSV_CELLS), max_size=30))
+        header = draw(st.sampled_from(["t,x,p", "t,x", "time,x,p", ""]))
+        text = "\n".join([header] + [",".join(map(str, r)) for r in rows])
+        replay = {"time": {"column": "t"}, "position": {"column": "x"},
+                  "p_load": {"column": "p"}}
+        return kind, None, "rec.csv", text, {"file": "rec.csv", **replay}, None
+    defect = draw(st.sampled_from(defects)) if kind == "invalid" else None
+    clock = draw(st.sampled_from(["s", "ms", "index"] if kind == "valid" else ["s", "ms"]))
+    rate = draw(st.sampled_from([250, 500, 1000, 2000])) if clock == "index" else None
+    # at least two rows, spanning at least one controller period (1 ms): a shorter
+    # recording is a run of one sample, refused by [metrics] start
+    n = draw(st.integers(3 if rate == 2000 else 2, 25))
+    # time on a 0.1 ms tick, strictly increasing; in s, in ms, or from the row index
+    ticks = [draw(st.integers(0, 10_000))]
+    for _ in range(n - 1):
+        ticks.append(ticks[-1] + draw(st.integers(1, 50)))
+    ticks[-1] = max(ticks[-1], ticks[0] + 10)
+    columns, replay = {}, {}
+    if clock == "index":
+        replay["sample_rate"] = float(rate)
+        samples = (n - 1) * 1000 // rate + 1
+    else:
+        per_second = 1.0 if clock == "s" else 1e3       # the column's units in a second
+        unit = 1e-4 * per_second                          # one tick in the column's units
+        columns["t"] = [repr(k * unit) for k in ticks]
+        replay["time"] = {"column": "t"} if clock == "s" else {"column": "t", "scale": 1e-3}
+        samples = (ticks[-1] - ticks[0]) // 10 + 1
+    cell = st.floats(-0.05, 0.05).map(repr) | st.just("")   # an empty cell is a missing value
+    columns["x"] = [draw(cell) for _ in range(n)]
+    replay["position"] = {"column": "x"}
+    if draw(st.booleans()):
+        columns["p"] = [repr(draw(st.floats(-1e7, 1e7))) for _ in range(n)]
+        replay["p_load"] = {"column": "p"}
+    else:
+        for side in ("pa", "pb"):
+            columns[side] = [repr(draw(st.floats(0.0, 2e7))) for _ in range(n)]
+        replay["p1"], replay["p2"] = {"column": "pa"}, {"column": "pb"}
+    if draw(st.booleans()):  # a column the table does not map: never read
+        columns["note"] = [draw(st.text(string.ascii_letters, max_size=6)) for _ in range(n)]
+    order = draw(st.permutations(sorted(columns)))
+    expect = samples
+    if kind == "invalid":
+        row = draw(st.integers(1, n))                     # 1-based data row
+        if defect == "time backwards":
+            row = max(row, 2)
+            back = draw(st.integers(0, 20))
+            columns["t"][row - 1] = repr((ticks[row - 2] - back) * unit)
+            expect = [f"column 't' ([replay] time): time "
+                      f"{'repeats' if back == 0 else 'goes backwards'} at data row {row}"]
+        elif defect == "time missing":
+            columns["t"][row - 1] = ""
+            expect = ["column 't' ([replay] time): missing times"]
+        elif defect == "non-numeric":
+            mapped = {m["column"]: key for key, m in replay.items() if isinstance(m, dict)}
+            column = draw(st.sampled_from(sorted(mapped)))
+            token = draw(st.sampled_from(NON_NUMERIC))
+            columns[column][row - 1] = token
+            expect = [f"column '{column}' ([replay] {mapped[column]}): non-numeric value "
+                      f"'{token}' in data row {row}"]
+        elif defect == "no column":
+            mapped = {m["column"]: key for key, m in replay.items() if isinstance(m, dict)}
+            column = draw(st.sampled_from(sorted(mapped)))
+            columns[column.upper()] = columns.pop(column)
+            order = [c.upper() if c == column else c for c in order]
+            expect = [f"[replay] {mapped[column]}: no column '{column}'"]
+        elif defect == "too few rows":
+            keep = draw(st.integers(0, 1))
+            columns = {c: v[:keep] for c, v in columns.items()}
+            expect = [f"{keep} data row(s); a replay needs at least two"]
+        elif defect == "time too long":                 # a corrupt last timestamp
+            columns["t"][-1] = repr((ticks[-2] * 1e-4 + 1e6) * per_second)
+            expect = ["[replay] time (t): the recording spans"]
+        elif defect == "time not finite":
+            first = draw(st.booleans())
+            columns["t"][0 if first else -1] = "-inf" if first else "inf"
+            expect = ["[replay] time: non-finite times"]
+        if defect == "empty file":
+            text = ""
+            expect = ["the file is empty"]
+        else:
+            text = "\n".join([delimiter.join(order)]
+                             + [delimiter.join(columns[c][i] for c in order)
+                                for i in range(len(columns[order[0]]))])
+    else:
+        text = "\n".join([delimiter.join(order)]
+                         + [delimiter.join(columns[c][i] for c in order) for i in range(n)])
+    return kind, defect, name, text, {"file": name, **replay}, expect
+
+
+def run_recording(tmp_path, recording):
+    """``ehcli run`` on a generated recording, in a fresh folder; checks its outcome."""
+    kind, defect, name, text, replay, expect = recording
+    folder = Path(tempfile.mkdtemp(dir=tmp_path))
+    (folder / name).write_text(text)
     doc = {"experiment": {"name": "rp", "source": "replay", "sample_rate": 1000.0},
-           "replay": {"file": "rec.csv", "time": {"column": "t"}, "position": {"column": "x"},
-                      "p_load": {"column": "p"}},
-           "controller": {"model": "alleyne-c2"}, "metrics": {"start": 0.0}}
-    path = tmp_path / "rp.toml"
+           "replay": replay, "controller": {"model": "alleyne-c2"}, "metrics": {"start": 0.0}}
+    path = folder / "rp.toml"
     path.write_text(tomli_w.dumps(doc))
-    result = invoke(tmp_path, "run", path, "--out", tmp_path / "out")
+    result = invoke(tmp_path, "run", path, "--out", folder / "out")
     assert_clean(result)
-    OUTCOMES[f"replay file -> exit {result.exit_code}"] += 1
+    OUTCOMES[f"replay file ({defect or kind}) -> exit {result.exit_code}"] += 1
+    recording_file = str((folder / name).resolve())
+    if kind == "valid":
+        assert result.exit_code == 0, (text, result.stderr)
+        assert f"({expect} samples at 1000 Hz" in result.output, result.output
+        assert (folder / "out" / "cases.parquet").is_file()
+    elif kind == "invalid":
+        assert result.exit_code == 2, (text, result.output)
+        line = result.stderr.strip()
+        assert line.startswith(f"error: {recording_file}: "), line
+        assert all(fragment in line for fragment in expect), (expect, line)
     if result.exit_code == 2:
-        assert not (tmp_path / "out").exists()
+        assert recording_file in result.stderr, result.stderr
+        assert not (folder / "out").exists()
+    return kind
+
+
+def test_generated_replay_files_run_or_name_the_file_and_column(tmp_path, monkeypatch):
+    """Valid recordings run to exit 0; a recording with one defect exits 2 with one line
+    naming the file and the column; arbitrary cells never give a traceback. Both the
+    valid and the invalid path must be taken over the run."""
+    monkeypatch.chdir(tmp_path)
+    seen = collections.Counter()
+
+    @settings(SETTINGS, max_examples=100)
+    @given(recording=recordings())
+    def check(recording):
+        seen[run_recording(tmp_path, recording)] += 1
+
+    check()
+    assert seen["valid"] > 0 and seen["invalid"] > 0, seen
+
+
+@pytest.mark.parametrize("defect", DEFECTS)
+def test_each_replay_defect_names_the_file_and_column(tmp_path, monkeypatch, defect):
+    """Every defect, every run (the mixed generator above may leave one out)."""
+    monkeypatch.chdir(tmp_path)
+
+    @settings(SETTINGS, max_examples=8)
+    @given(recording=recordings(kinds=("invalid",), defects=(defect,)))
+    def check(recording):
+        assert run_recording(tmp_path, recording) == "invalid"
+
+    check()
