@@ -7,7 +7,9 @@ it is written for as ``api_version`` on its class.
 
 Contracts
     :class:`Controller`, :class:`FrictionModel`, :class:`PluginParams`,
-    :class:`Measurement`, :class:`ReferenceSample`, :func:`stack_params`.
+    :class:`Measurement`, :class:`ReferenceSample`, :func:`stack_params`,
+    :class:`Signal` (units and plot groups of recorded signals),
+    :class:`ExperimentContext` and :data:`NEEDS` (what a plugin checks against).
 Friction kernels
     :func:`friction_kernel`, :data:`FRICTION_KERNEL_SIGNATURE`,
     :func:`karnopp_stick`, :func:`stribeck_magnitude`,
@@ -36,11 +38,14 @@ from ehcli.plugin.blocks import (
 )
 from ehcli.plugin.contracts import (
     FRICTION_KERNEL_SIGNATURE,
+    NEEDS,
     Controller,
+    ExperimentContext,
     FrictionModel,
     Measurement,
     PluginParams,
     ReferenceSample,
+    Signal,
     friction_kernel,
     stack_params,
 )
@@ -54,11 +59,13 @@ from ehcli.testing.conformance import check_controller, check_friction_model, no
 __all__ = [
     "API_VERSION",
     "FRICTION_KERNEL_SIGNATURE",
+    "NEEDS",
     "PLANT_PARAMETERS",
     "PRESETS",
     "VELOCITY_SOURCES",
     "Controller",
     "DesiredMotion",
+    "ExperimentContext",
     "Differentiator",
     "FilteredForceEstimate",
     "FrictionModel",
@@ -67,6 +74,7 @@ __all__ = [
     "PlantParams",
     "PluginParams",
     "ReferenceSample",
+    "Signal",
     "StickSlipFriction",
     "SwitchedEstimate",
     "VelocityName",

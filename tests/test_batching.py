@@ -5,8 +5,12 @@ import pandas as pd
 
 from ehcli.config import load_experiment
 from ehcli.run.runner import plan_batches
-from ehcli.store import read_timeseries
+from ehcli.store import RunFolder
 from tests.conftest import REPO, base_experiment
+
+
+def read_timeseries(run, case):
+    return RunFolder(run).read_case(case)[0]
 
 K3_VALUES = [1.0e-11, 1.5e-11, 2.0e-11]
 

@@ -20,7 +20,7 @@ from ehcli.analysis.compare import compare, format_rows
 from ehcli.analysis.plot import make_figure, save_figure
 from ehcli.config import load_experiment
 from ehcli.run.runner import run_experiment
-from ehcli.store import read_timeseries
+from ehcli.store import RunFolder
 
 REPO = Path(__file__).resolve().parents[1]
 PAPER = REPO / "experiments" / "paper"
@@ -64,7 +64,7 @@ def run_one(path: Path, overrides, name: str):
         values = cases[metric].to_numpy(dtype=float)
         row[metric] = float(np.mean(values))
         row[f"{metric}_sd"] = float(np.std(values, ddof=1))
-    series = read_timeseries(summary.run_dir)
+    series = RunFolder(summary.run_dir).read_timeseries()
     last = series.groupby("case").tail(1)
     finals = {k: float(last[f"ctrl.{k}"].mean()) for k in ADAPTED if f"ctrl.{k}" in last}
     return summary.run_dir, row, finals

@@ -16,9 +16,9 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import pandas as pd
-import pyarrow.parquet as pq
 
 from ehcli.errors import UserError
+from ehcli.store import RunFolder
 
 __all__ = ["RunTable", "compare", "format_rows", "read_run"]
 
@@ -41,21 +41,10 @@ class RunTable:
 
 
 def read_run(path: str | Path) -> RunTable:
-    """Read a run folder's ``cases.parquet`` and ``experiment.toml``; UserError if not a run."""
-    import tomllib
-
-    path = Path(path)
-    cases_file = path / "cases.parquet"
-    if not path.is_dir() or not cases_file.is_file():
-        raise UserError(f"{path}: not an ehcli run (no cases.parquet); give a folder such as "
-                        "results/fig14-c2")
-    try:
-        table = pq.read_table(cases_file)
-        as_run = tomllib.loads((path / "experiment.toml").read_text())
-    except Exception as exc:  # a torn or foreign file: say so in one line
-        raise UserError(f"{path}: cannot read the run: {exc}") from None
-    units = {f.name: (f.metadata or {}).get(b"unit", b"").decode() for f in table.schema}
-    cases = table.to_pandas()
+    """A run's cases with their units and parameter columns; UserError if not a run."""
+    folder = RunFolder(path)
+    cases, units = folder.read_cases()
+    as_run = folder.experiment()
     metric_names = [c for c in cases.columns if c not in _NON_PARAMETERS and "." not in c]
     parameters = [c for c in cases.columns if "." in c]
     varied = list(parameters)
@@ -64,7 +53,7 @@ def read_run(path: str | Path) -> RunTable:
             table_name, leaf = key.split(".")
             cases[key] = as_run.get(table_name, {}).get(leaf, "none")
             parameters.append(key)
-    return RunTable(path.name, path, cases, units, parameters, metric_names, varied)
+    return RunTable(folder.name, folder.path, cases, units, parameters, metric_names, varied)
 
 
 def _header(name: str, units: dict[str, str]) -> str:

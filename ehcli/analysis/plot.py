@@ -14,10 +14,10 @@ import matplotlib
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
-import pyarrow.parquet as pq  # noqa: E402
 
 from ehcli.analysis.compare import read_run  # noqa: E402
 from ehcli.errors import UserError  # noqa: E402
+from ehcli.store import RunFolder  # noqa: E402
 
 __all__ = ["default_panels", "make_figure", "parse_window", "save_figure"]
 
@@ -38,20 +38,24 @@ def parse_window(text: str | None):
         raise UserError(f"--window {text!r}: expected T0:T1 in seconds, e.g. 2:5") from None
 
 
-def _load(run, case, columns_wanted=None):
-    part = run.path / "timeseries" / f"case-{case:06d}.parquet"
-    if not part.is_file():
-        stored = sorted(int(p.stem.split("-")[1]) for p in (run.path / "timeseries").glob(
-            "case-*.parquet")) if (run.path / "timeseries").is_dir() else []
-        raise UserError(f"{run.path}: no time series stored for case {case} (stored: "
-                        f"{', '.join(map(str, stored[:20])) or 'none'})")
-    table = pq.read_table(part)
-    units = {f.name: (f.metadata or {}).get(b"unit", b"").decode() for f in table.schema}
-    return table.to_pandas(), units
+def default_panels(columns, info=None) -> list[list[str]]:
+    """The paper's layout for the columns a run has.
 
+    Parameters
+    ----------
+    columns : list of str
+        The stored columns.
+    info : dict, optional
+        Column -> field metadata: the plugins' signals (``ctrl.*``,
+        ``friction.*``) of one ``group`` share a panel; a signal without one
+        gets its own.
 
-def default_panels(columns) -> list[list[str]]:
-    """The paper's layout for the columns a run has."""
+    Returns
+    -------
+    list of list of str
+        The columns of each panel, top to bottom.
+    """
+    info = info or {}
     panels = []
     force = [c for c in ("force_ref", "force", *_ESTIMATES) if c in columns]
     if force:
@@ -60,9 +64,11 @@ def default_panels(columns) -> list[list[str]]:
         panels.append(["force error"])
     if "u" in columns:
         panels.append(["u"])
-    signals = [c for c in columns if c.startswith("ctrl.") and c not in _SKIP_SIGNALS]
-    if signals:
-        panels.append(signals)
+    groups: dict[str, list[str]] = {}
+    for c in columns:
+        if c.startswith(("ctrl.", "friction.")) and c not in _SKIP_SIGNALS:
+            groups.setdefault(info.get(c, {}).get("group") or c, []).append(c)
+    panels.extend(groups.values())
     return panels
 
 
@@ -88,21 +94,22 @@ def make_figure(runs, cases=None, signals=None, window=(None, None), panels=None
     tables = [read_run(r) for r in runs]
     series = []
     for run in tables:
-        stored = sorted(int(p.stem.split("-")[1])
-                        for p in (run.path / "timeseries").glob("case-*.parquet"))
+        folder = RunFolder(run.path)
+        stored = folder.stored_cases()
         wanted = cases if cases is not None else stored[:8]
         if not wanted:
             raise UserError(f"{run.path}: the run stored no time series "
                             "([output] timeseries = \"none\")")
         for case in wanted:
-            frame, units = _load(run, case)
+            frame, _ = folder.read_case(case)
+            described = folder.signal_info(case)
             if window[0] is not None:
                 frame = frame[frame["t"] >= window[0]]
             if window[1] is not None:
                 frame = frame[frame["t"] <= window[1]]
             if frame.empty:
                 raise UserError(f"--window: no samples of {run.name} case {case} in it")
-            series.append((_label(run, case, len(wanted) > 1), frame, units))
+            series.append((_label(run, case, len(wanted) > 1), frame, described))
     columns = list(dict.fromkeys(c for _, f, _ in series for c in f.columns))
     if panels is not None:
         pass
@@ -113,7 +120,7 @@ def make_figure(runs, cases=None, signals=None, window=(None, None), panels=None
                             f"{', '.join(c for c in columns if c not in ('case', 't'))}")
         panels = [[s] for s in signals]
     else:
-        panels = default_panels(columns)
+        panels = default_panels(columns, {k: v for _, _, d in series for k, v in d.items()})
     fig, axes = plt.subplots(len(panels), 1, sharex=True, squeeze=False,
                              figsize=(8.0, 2.2 * len(panels) + 0.6), layout="constrained")
     for ax, panel in zip(axes[:, 0], panels, strict=True):
@@ -136,13 +143,15 @@ def _draw_panel(ax, panel, series):
     """One panel: a colour per series; a line style per signal when the panel has several."""
     styles = ["-", "--", ":", "-."]
     units = ""
-    for j, (label, frame, unit_map) in enumerate(series):
+    symbols: dict[str, str] = {}
+    for j, (label, frame, described) in enumerate(series):
         color = f"C{j % 10}"
         for name in panel:
             if name == "force error":
                 values, units = frame["force_ref"] - frame["force"], "N"
             elif name in frame:
-                values, units = frame[name], unit_map.get(name, "")
+                values, units = frame[name], described.get(name, {}).get("unit", "")
+                symbols[name] = described.get(name, {}).get("label") or name
             else:
                 continue
             if name == "force_ref":
@@ -153,8 +162,13 @@ def _draw_panel(ax, panel, series):
             drawn = [n for n in panel if n != "force_ref"]
             style = styles[drawn.index(name) % len(styles)]
             ax.plot(frame["t"], values, style, lw=0.9, color=color,
-                    label=f"{label}: {name}" if len(drawn) > 1 else label)
-    name = panel[0] if len(panel) == 1 else ("force" if "force" in panel else "controller")
+                    label=f"{label}: {symbols.get(name, name)}" if len(drawn) > 1 else label)
+    if len(panel) == 1:
+        name = symbols.get(panel[0], panel[0])
+    elif "force" in panel:
+        name = "force"
+    else:  # a group of plugin signals: their symbols
+        name = ", ".join(symbols.get(n, n) for n in panel)
     ax.set_ylabel(f"{name} [{units}]" if units else name)
     ax.grid(True, lw=0.3)
     if len(ax.get_lines()) > 1:

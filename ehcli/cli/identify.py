@@ -24,17 +24,26 @@ def identify():
               help="Scatter plot (default: friction-identification.png in the run's folder, "
                    "results/<name> for an experiment file).")
 @click.option("--write-toml", is_flag=True, help="Also print a [friction] table.")
-def identify_friction(target, case, min_speed, output, write_toml):
-    """Fit Karnopp-Stribeck friction by eq. 4 to a stored run or an experiment file.
+@click.option("--model", help="Friction model to fit (default: the run's, else "
+                              "karnopp-stribeck).")
+@click.option("--fit", "keys", help="Comma-separated parameters to fit (default: every number "
+                                    "parameter but v_stick).")
+def identify_friction(target, case, min_speed, output, write_toml, model, keys):
+    """Fit a friction model by eq. 4 to a stored run or an experiment file.
 
     F_f = A p_load - m x'' - k x - b x', the derivatives RTS-smoothed from the
-    measured position; prints the fit with 95% confidence intervals.
+    measured position, fitted through the friction plugin's own estimate(v);
+    prints the fit with 95% confidence intervals.
     """
-    from ehcli.analysis.identify import eq4_friction, fit_karnopp_stribeck, scatter_figure
+    from ehcli.analysis.identify import eq4_friction, fit_friction, scatter_figure
+    from ehcli.plugin.registry import load_plugin
 
-    t, x, p, plant, sigma, folder = _measurements(target, case)
+    t, x, p, plant, sigma, folder, ran = _measurements(target, case)
+    model = model or (ran if ran != "none" else "karnopp-stribeck")
+    friction_cls = load_plugin("friction", model, "--model")
     velocity, friction = eq4_friction(t, x, p, plant, sigma)
-    fit = fit_karnopp_stribeck(velocity, friction, min_speed)
+    chosen = [k.strip() for k in keys.split(",") if k.strip()] if keys else None
+    fit = fit_friction(model, friction_cls, velocity, friction, min_speed, chosen)
     click.echo(fit.table())
     path = scatter_figure(velocity, friction, fit,
                           output or folder / "friction-identification.png", min_speed)
@@ -44,21 +53,18 @@ def identify_friction(target, case, min_speed, output, write_toml):
 
 
 def _measurements(target: Path, case: int):
-    """t, measured position and pressure, plant parameters and position noise of a case."""
-    import pandas as pd
-
-    from ehcli.config import ExperimentFile, load_experiment, read_toml, resolved_plant
+    """t, measured position and pressure, plant, position noise, folder, friction model."""
+    from ehcli.config import ExperimentFile, load_experiment, resolved_plant
     from ehcli.engine.loop import simulate_batch
+    from ehcli.store import RunFolder
 
     if target.is_dir():
-        part = target / "timeseries" / f"case-{case:06d}.parquet"
-        if not part.is_file():
-            raise UserError(f"{target}: no time series stored for case {case} (is it a run?)")
-        frame = pd.read_parquet(part)
-        config = ExperimentFile.model_validate(read_toml(target / "experiment.toml"))
+        folder = RunFolder(target)
+        frame, _ = folder.read_case(case, ["t", "meas.x", "meas.p_load"])
+        config = ExperimentFile.model_validate(folder.experiment())
         return (frame["t"].to_numpy(), frame["meas.x"].to_numpy(),
                 frame["meas.p_load"].to_numpy(), resolved_plant(config.plant),
-                config.sensors.position_noise or 1e-9, target)
+                config.sensors.position_noise or 1e-9, target, config.friction.model)
     experiment = load_experiment(target)
     chosen = [c for c in experiment.cases if c.index == case]
     if not chosen:
@@ -67,4 +73,4 @@ def _measurements(target: Path, case: int):
     config = chosen[0].config
     return (result.t, result.columns["meas.x"][:, 0], result.columns["meas.p_load"][:, 0],
             resolved_plant(config.plant), config.sensors.position_noise or 1e-9,
-            Path("results") / config.experiment.name)
+            Path("results") / config.experiment.name, config.friction.model)

@@ -64,7 +64,7 @@ def export(run_dir, case, output):
 
     Prints a [replay] table that replays the file.
     """
-    from ehcli.engine.replay import export_case
+    from ehcli.analysis.export import export_case
 
     table = export_case(run_dir, case, output)
     click.echo(f"wrote {output}; replay it with [experiment] source = \"replay\" and:\n{table}",

@@ -112,8 +112,9 @@ def run(file, out, overrides, batch_size, jobs, executor, scheduler, resume, wit
     click.echo(f"results: {summary.run_dir}/  (cases.parquet, timeseries/, experiment.toml, "
                "run.json)")
     if with_plot:
-        stored = list((summary.run_dir / "timeseries").glob("case-*.parquet"))
-        if not stored:
+        from ehcli.store import RunFolder
+
+        if not RunFolder(summary.run_dir).stored_cases():
             click.echo("plot: skipped, the run stored no time series", err=True)
         else:
             from ehcli.analysis.plot import make_figure, save_figure

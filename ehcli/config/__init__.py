@@ -1,4 +1,4 @@
-"""The experiment file: its schema, sweeps expanded into cases, overrides.
+"""The experiment file: its tables, sweeps expanded into cases, overrides, recordings.
 
 Layer: config imports only :mod:`ehcli.plugin` (to validate a plugin's
 table) and :mod:`ehcli.errors`; the engine, the store and the analysis build
@@ -6,19 +6,16 @@ on it. See the README's design section.
 """
 
 from ehcli.config.experiment import (
-    AUTO_TIMESERIES_CASES,
     Case,
     Experiment,
-    ExperimentFile,
-    PlantTable,
-    apply_overrides,
     build_case,
+    experiment_context,
     load_experiment,
-    parse_override,
-    read_toml,
     resolved_plant,
     validate_base,
 )
+from ehcli.config.overrides import apply_overrides, parse_override, read_toml
+from ehcli.config.tables import AUTO_TIMESERIES_CASES, ExperimentFile, PlantTable
 
 __all__ = [
     "AUTO_TIMESERIES_CASES",
@@ -28,6 +25,7 @@ __all__ = [
     "PlantTable",
     "apply_overrides",
     "build_case",
+    "experiment_context",
     "load_experiment",
     "parse_override",
     "read_toml",

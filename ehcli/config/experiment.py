@@ -9,321 +9,33 @@ line names the file, the table and the key. Plugin tables (``[controller]``,
 from __future__ import annotations
 
 import copy
-import itertools
-import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Annotated, Any, Literal
+from typing import Any
 
-import numpy as np
-from pydantic import (
-    BaseModel,
-    ConfigDict,
-    Field,
-    ValidationError,
-    field_validator,
-    model_validator,
+from pydantic import BaseModel, ValidationError
+
+from ehcli.config.messages import describe
+from ehcli.config.overrides import apply_overrides, read_toml, set_dotted
+from ehcli.config.plugin_tables import (
+    check_needs,
+    check_plugin_context,
+    plugin_params,
 )
-
-from ehcli.engine.estimator import EstimatorTable
-from ehcli.engine.replay import Recording, ReplayTable, read_recording
+from ehcli.config.recording import Recording, read_recording
+from ehcli.config.tables import ExperimentFile, PlantTable
 from ehcli.errors import UserError
+from ehcli.plugin.contracts import ExperimentContext
 from ehcli.plugin.plant_params import PLANT_PARAMETERS, PRESETS
-from ehcli.plugin.registry import load_plugin
-from ehcli.plugin.waveforms import WaveformParams
 
 __all__ = [
     "Case",
     "Experiment",
-    "apply_overrides",
     "build_case",
-    "ExperimentFile",
     "load_experiment",
-    "parse_override",
     "resolved_plant",
     "validate_base",
 ]
-
-Positive = Annotated[float, Field(gt=0.0)]
-NonNegative = Annotated[float, Field(ge=0.0)]
-
-
-class _Table(BaseModel):
-    model_config = ConfigDict(extra="forbid")
-
-
-class ExperimentTable(_Table):
-    """``[experiment]``: what is run and how finely."""
-
-    name: str = Field(pattern=r"^[A-Za-z0-9][A-Za-z0-9._-]*$", max_length=120,
-                      description="run name; the store is results/<name>")
-    duration: float | None = Field(None, gt=0.0, le=1.0e5, description=(
-        "s; required for a simulation, optional for a replay (default: the whole recording)"))
-    sample_rate: float = Field(1000.0, gt=0.0, le=1.0e6, description="controller rate, Hz")
-    substeps: int = Field(10, ge=1, le=10_000, description="plant RK4 steps per period")
-    seed: int = Field(0, ge=0, description="seed of every case's random streams")
-    source: Literal["simulation", "replay"] = "simulation"
-
-
-class PlantTable(_Table):
-    """``[plant]``: a preset and any parameter overridden by its docs/model.md name."""
-
-    preset: Literal["alleyne2000"] = "alleyne2000"
-    m: Positive | None = None
-    k: NonNegative | None = None
-    b: NonNegative | None = None
-    A: Positive | None = None
-    Ps: Positive | None = None
-    a: NonNegative | None = None
-    lam: NonNegative | None = None
-    c_pos: Positive | None = None
-    c_neg: Positive | None = None
-    tau: Positive | None = None
-    K: Positive | None = None
-    u_max: Positive | None = None
-    x4_max: Positive | None = None
-    eps: Positive | None = None
-    x0: str | list[float] = Field("equilibrium", description=(
-        "initial state: 'equilibrium' (at rest with the reference at t = 0), 'zero', "
-        "or [x, v, p_load, x_spool] in m, m/s, Pa, m"))
-
-    @field_validator("x0", mode="before")
-    @classmethod
-    def _check_x0(cls, value):
-        if value in ("equilibrium", "zero"):
-            return value
-        if (isinstance(value, list) and len(value) == 4
-                and all(isinstance(v, int | float) and not isinstance(v, bool) for v in value)):
-            return [float(v) for v in value]
-        raise ValueError("must be 'equilibrium', 'zero' or a list of 4 numbers "
-                         "[x, v, p_load, x_spool]")
-
-
-class PluginTable(BaseModel):
-    """``[controller]`` or ``[friction]``: ``model`` plus the plugin's own keys."""
-
-    model_config = ConfigDict(extra="allow")
-    model: str
-
-
-class FrictionTable(PluginTable):
-    model: str = "none"
-
-
-class SensorsTable(_Table):
-    """``[sensors]``: Gaussian noise (standard deviations) and quantization steps."""
-
-    position_noise: NonNegative = 0.0   # m
-    pressure_noise: NonNegative = 0.0   # Pa
-    spool_noise: NonNegative = 0.0      # m
-    position_quantum: NonNegative = 0.0  # m, 0 = none
-    pressure_quantum: NonNegative = 0.0  # Pa
-    spool_quantum: NonNegative = 0.0     # m
-
-
-class MetricsTable(_Table):
-    """``[metrics]``: the window the metrics are taken over."""
-
-    start: NonNegative = 0.0  # s
-    settle: NonNegative = Field(0.0, description=(
-        "s after each jump of a square or step reference left out of settled_rms_error"))
-
-
-class OutputTable(_Table):
-    """``[output]``: what the store keeps.
-
-    ``timeseries``: ``"auto"`` (every case's when the experiment has at most
-    100 cases, none beyond), ``"all"``, ``"none"``, ``"first N"``, or a list
-    of case ids; ``every``: keep every k-th sample of a stored time series.
-    """
-
-    timeseries: str | list[int] = "auto"
-    every: int = Field(1, ge=1, description="decimation of the stored time series")
-
-    @field_validator("timeseries")
-    @classmethod
-    def _check_timeseries(cls, value):
-        if isinstance(value, list):
-            if any(not isinstance(v, int) or v < 0 for v in value):
-                raise ValueError("a list of case ids must hold non-negative integers")
-            return value
-        if value in ("auto", "all", "none"):
-            return value
-        words = value.split()
-        if len(words) == 2 and words[0] == "first" and words[1].isdigit():
-            return value
-        raise ValueError('must be "auto", "all", "none", "first N" or a list of case ids')
-
-    def stores(self, case: int, total: int) -> bool:
-        """Whether case ``case`` of ``total`` keeps its time series."""
-        choice = self.timeseries
-        if isinstance(choice, list):
-            return case in choice
-        if choice == "auto":
-            return total <= AUTO_TIMESERIES_CASES
-        if choice == "all":
-            return True
-        if choice == "none":
-            return False
-        return case < int(choice.split()[1])
-
-
-#: Up to this many cases, ``[output] timeseries = "auto"`` keeps every time series.
-AUTO_TIMESERIES_CASES = 100
-
-
-def _check_sweep_key(key: str) -> None:
-    if "." not in key:
-        raise ValueError(f"key {key!r} must be dotted, like \"controller.K3\"")
-    if key.split(".")[0] in ("experiment", "sweep", "output", "replay"):
-        raise ValueError(f"key {key!r}: [{key.split('.')[0]}] cannot be swept")
-
-
-class Distribution(_Table):
-    """One key of ``[sweep.random]``: a distribution around ``mean``.
-
-    ``normal``: N(mean, s^2); ``uniform``: U(mean - s, mean + s); ``lognormal``:
-    mean * exp(N(0, (s/mean)^2)); s is ``spread`` (absolute) or
-    ``relative`` * |mean|.
-    """
-
-    dist: Literal["normal", "uniform", "lognormal"]
-    mean: float
-    spread: float | None = Field(None, ge=0.0)
-    relative: float | None = Field(None, ge=0.0)
-
-    @model_validator(mode="after")
-    def _one_spread(self):
-        if (self.spread is None) == (self.relative is None):
-            raise ValueError("give exactly one of spread (absolute) and relative (a fraction "
-                             "of the mean)")
-        if self.dist == "lognormal" and self.mean <= 0.0:
-            raise ValueError("a lognormal needs a positive mean")
-        return self
-
-    def draw(self, rng: np.random.Generator, n: int) -> np.ndarray:
-        """n values from the distribution."""
-        s = self.spread if self.spread is not None else self.relative * abs(self.mean)
-        if self.dist == "normal":
-            return rng.normal(self.mean, s, n)
-        if self.dist == "uniform":
-            return rng.uniform(self.mean - s, self.mean + s, n)
-        return self.mean * np.exp(rng.normal(0.0, s / self.mean, n))
-
-
-class RandomTable(BaseModel):
-    """``[sweep.random]``: ``n`` Monte Carlo draws with their own ``seed``."""
-
-    model_config = ConfigDict(extra="allow")
-
-    n: int = Field(ge=1, le=10_000_000)
-    seed: int = Field(0, ge=0)
-
-    def distributions(self) -> dict[str, Distribution]:
-        """The keys to draw, validated."""
-        out = {}
-        for key, spec in (self.model_extra or {}).items():
-            _check_sweep_key(key)
-            if not isinstance(spec, dict):
-                raise ValueError(f"key {key!r}: expected a table such as "
-                                 "{ dist = \"normal\", mean = 1.0, relative = 0.1 }")
-            out[key] = Distribution.model_validate(spec)
-        if not out:
-            raise ValueError("name at least one key to draw")
-        return out
-
-    @model_validator(mode="after")
-    def _check(self):
-        self.distributions()
-        return self
-
-
-class SweepTable(_Table):
-    """``[sweep]``: the cases of an experiment.
-
-    ``grid`` is a cartesian product over dotted keys; ``zip`` advances lists
-    of equal length together; ``random`` draws ``n`` Monte Carlo samples;
-    they combine as grid x zip x random. ``repeat`` runs every point that many
-    times, each with its own random streams (a Monte Carlo over the sensor
-    noise; column ``sweep.replicate``). ``batch_size`` caps a batch.
-    """
-
-    grid: dict[str, list[Any]] = Field(default_factory=dict)
-    zip: dict[str, list[Any]] = Field(default_factory=dict)
-    random: RandomTable | None = None
-    repeat: int = Field(1, ge=1, le=100_000)
-    batch_size: int = Field(512, ge=1, le=100_000, description=(
-        "cases per batch; memory is about 1.5 MB per case per 10 s at 1 kHz"))
-
-    @field_validator("grid", "zip")
-    @classmethod
-    def _check_lists(cls, table):
-        for key, values in table.items():
-            _check_sweep_key(key)
-            if not values:
-                raise ValueError(f"key {key!r} has an empty list")
-        return table
-
-    @model_validator(mode="after")
-    def _check_zip(self):
-        lengths = {len(v) for v in self.zip.values()}
-        if len(lengths) > 1:
-            raise ValueError(f"[sweep] zip: the lists must be equally long (got {sorted(lengths)})")
-        keys = list(self.grid) + list(self.zip) + (
-            list(self.random.distributions()) if self.random else [])
-        if len(keys) != len(set(keys)):
-            raise ValueError("a key appears in more than one of grid, zip and random")
-        return self
-
-    def points(self):
-        """Every case's assignment {dotted key: value}, in case order, and its replicate."""
-        grid = list(itertools.product(*self.grid.values())) if self.grid else [()]
-        zipped = list(zip(*self.zip.values(), strict=True)) if self.zip else [()]
-        draws = [{}]
-        if self.random is not None:
-            rng = np.random.default_rng(np.random.SeedSequence(self.random.seed))
-            columns = {k: d.draw(rng, self.random.n)
-                       for k, d in self.random.distributions().items()}
-            draws = [{k: float(v[i]) for k, v in columns.items()}
-                     for i in range(self.random.n)]
-        for g in grid:
-            for z in zipped:
-                for d in draws:
-                    assignment = {**dict(zip(self.grid, g, strict=True)),
-                                  **dict(zip(self.zip, z, strict=True)), **d}
-                    for replicate in range(self.repeat):
-                        yield assignment, replicate
-
-
-class ExperimentFile(_Table):
-    """The whole experiment file."""
-
-    experiment: ExperimentTable
-    plant: PlantTable = Field(default_factory=PlantTable)
-    friction: FrictionTable = Field(default_factory=FrictionTable)
-    sensors: SensorsTable = Field(default_factory=SensorsTable)
-    estimator: EstimatorTable = Field(default_factory=EstimatorTable)
-    reference: WaveformParams = Field(default_factory=WaveformParams)
-    controller: PluginTable
-    metrics: MetricsTable = Field(default_factory=MetricsTable)
-    output: OutputTable = Field(default_factory=OutputTable)
-    sweep: SweepTable = Field(default_factory=SweepTable)
-    replay: ReplayTable | None = None
-    tune: dict[str, Any] | None = Field(None, description=(
-        "what `ehcli tune` optimizes (validated by ehcli.tune.spec); `ehcli run` ignores it"))
-
-    @model_validator(mode="after")
-    def _check_source(self):
-        source = self.experiment.source
-        if source == "simulation" and self.experiment.duration is None:
-            raise ValueError("[experiment] duration: missing required key (a simulation "
-                             "needs one)")
-        if source == "replay" and self.replay is None:
-            raise ValueError("[experiment] source = \"replay\" needs a [replay] table")
-        if source == "simulation" and self.replay is not None:
-            raise ValueError("[replay] is given but [experiment] source is \"simulation\"; "
-                             "set source = \"replay\"")
-        return self
 
 
 @dataclass
@@ -370,133 +82,11 @@ def resolved_plant(plant: PlantTable) -> dict[str, float]:
     return values
 
 
-def parse_override(text: str) -> tuple[str, Any]:
-    """Parse ``--set dotted.key=value``: the value as TOML, else as a string."""
-    key, sep, value = text.partition("=")
-    key = key.strip()
-    if not sep or not key:
-        raise UserError(f"--set {text!r}: expected dotted.key=value, e.g. --set plant.c_neg=6e9")
-    if "." not in key:
-        raise UserError(f"--set {text!r}: the key must name its table, e.g. controller.{key}")
-    try:
-        parsed = tomllib.loads(f"v = {value.strip()}")["v"]
-    except tomllib.TOMLDecodeError:
-        parsed = value.strip()
-    return key, parsed
-
-
-def _set_dotted(raw: dict, key: str, value: Any, where: str) -> None:
-    node = raw
-    parts = key.split(".")
-    for part in parts[:-1]:
-        child = node.setdefault(part, {})
-        if not isinstance(child, dict):
-            raise UserError(f"{where}: {key}: {part!r} is not a table")
-        node = child
-    node[parts[-1]] = value
-
-
-def _allowed_keys(model: type[BaseModel], loc: tuple) -> list[str]:
-    for part in loc:
-        info = model.model_fields.get(part)
-        annotation = getattr(info, "annotation", None)
-        if isinstance(annotation, type) and issubclass(annotation, BaseModel):
-            model = annotation
-        else:
-            break
-    return list(model.model_fields)
-
-
-def _describe(error: ValidationError, model: type[BaseModel], prefix: tuple = ()) -> str:
-    """One line for the first error: ``[table] key: what is wrong``."""
-    # an unknown or missing key says more than a bad value: report it first
-    errors = sorted(error.errors(), key=lambda e: e["type"] not in ("extra_forbidden", "missing"))
-    first = errors[0]
-    # union members add tags such as "list[float]" to the location: drop them
-    loc = prefix + tuple(p for p in first["loc"] if not (isinstance(p, str) and "[" in p))
-    kind = first["type"]
-    if len(loc) == 1:
-        if kind == "extra_forbidden":
-            return f"unknown table [{loc[0]}]; allowed: {', '.join(model.model_fields)}"
-        if kind == "missing":
-            return f"missing table [{loc[0]}]"
-    key = ".".join(str(p) for p in loc[1:])
-    if not loc:  # a check across tables: its message names them
-        return first["msg"].removeprefix("Value error, ")
-    where = f"[{loc[0]}] {key}" if key else f"[{loc[0]}]"
-    if kind == "extra_forbidden":
-        allowed = ", ".join(_allowed_keys(model, loc[:-1])) or "none"
-        return f"{where}: unknown key; allowed: {allowed}"
-    if kind == "missing":
-        return f"{where}: missing required key"
-    message = first["msg"].removeprefix("Value error, ")
-    return f"{where}: {message} (got {first['input']!r})"
-
-
 def _validate(raw: dict, where: str) -> ExperimentFile:
     try:
         return ExperimentFile.model_validate(raw)
     except ValidationError as exc:
-        raise UserError(f"{where}: {_describe(exc, ExperimentFile)}") from None
-
-
-def _plugin_params(kind: str, table: PluginTable, where: str):
-    """The plugin class and its validated parameters.
-
-    Keys of the table apply to the chosen model. A subtable named after a
-    model (``[friction.lugre]``) holds keys for that model only: used when it
-    is chosen, validated against it either way, so that a sweep over
-    ``friction.model`` can carry every model's parameters in one file.
-    """
-    cls = load_plugin(kind, table.model, f"{where}: [{kind}] model")
-    extras = dict(table.model_extra or {})
-    keys = {key: value for key, value in extras.items() if not isinstance(value, dict)}
-    for name, subtable in extras.items():
-        if not isinstance(subtable, dict):
-            continue
-        sub_cls = load_plugin(kind, name, f"{where}: [{kind}.{name}] (a subtable must name a "
-                                          f"{kind} model)")
-        try:
-            sub_cls.Params.model_validate({**keys, **subtable} if name == table.model
-                                          else subtable)
-        except ValidationError as exc:
-            raise UserError(f"{where}: {_describe(exc, sub_cls.Params, (f'{kind}.{name}',))}"
-                            ) from None
-        if name == table.model:
-            keys.update(subtable)
-    try:
-        return cls, cls.Params.model_validate(keys)
-    except ValidationError as exc:
-        raise UserError(f"{where}: {_describe(exc, cls.Params, (kind,))}") from None
-
-
-def read_toml(path: Path) -> dict[str, Any]:
-    """Read a TOML file, or a UserError naming it and the problem."""
-    try:
-        text = path.read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise UserError(f"{path}: no such file") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise UserError(f"{path}: cannot read: {exc}") from None
-    try:
-        return tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise UserError(f"{path}: invalid TOML: {exc}") from None
-
-
-def apply_overrides(raw: dict[str, Any], overrides, where: str) -> dict[str, Any]:
-    """Apply ``--set dotted.key=value`` strings to ``raw`` in place.
-
-    Returns the overridden keys and values, less the sweep's own keys (which
-    shape the cases instead of being recorded as a case's value).
-    """
-    values: dict[str, Any] = {}
-    for text in overrides:
-        key, value = parse_override(text)
-        _set_dotted(raw, key, value, f"{where}: --set")
-        if not key.startswith("sweep."):
-            values[key] = value
-    return values
+        raise UserError(f"{where}: {describe(exc, ExperimentFile)}") from None
 
 
 def validate_base(raw: dict[str, Any], path: Path):
@@ -517,13 +107,43 @@ def validate_base(raw: dict[str, Any], path: Path):
     base.pop("sweep", None)
     base.pop("tune", None)
     config = _validate(raw, where)
-    _validate(base, where)
+    base_config = _validate(base, where)
     recording = None
     if config.experiment.source == "replay":
         recording = read_recording(config.replay, path.resolve().parent,
                                    config.experiment.sample_rate, config.experiment.duration)
     duration = recording.duration if recording is not None else config.experiment.duration
+    # the file's own values, before a sweep replaces any: a wrong one is an error even then
+    _plugins(base_config, duration, where)
     return config, base, recording, duration
+
+
+def experiment_context(config: ExperimentFile, duration: float) -> ExperimentContext:
+    """What a plugin may check its parameters against (see ``check_context``)."""
+    return ExperimentContext(sample_rate=config.experiment.sample_rate, duration=duration,
+                             source=config.experiment.source, plant=resolved_plant(config.plant),
+                             estimator=config.estimator.model, friction=config.friction.model)
+
+
+def _plugins(config: ExperimentFile, duration: float, where: str):
+    """Both plugins' classes and parameters, checked against the experiment."""
+    context = experiment_context(config, duration)
+    _check_estimator_context(config, context, where)
+    controller_cls, controller_params = plugin_params("controller", config.controller, where)
+    friction_cls, friction_params = plugin_params("friction", config.friction, where)
+    check_plugin_context("controller", controller_cls, controller_params, context, where)
+    check_plugin_context("friction", friction_cls, friction_params, context, where)
+    check_needs(config.controller.model, controller_cls, controller_params, context, where)
+    return controller_cls, controller_params, friction_cls, friction_params
+
+
+def _check_estimator_context(config: ExperimentFile, context: ExperimentContext,
+                             where: str) -> None:
+    estimator = config.estimator
+    if estimator.model == "butterworth" and estimator.cutoff >= context.nyquist:
+        raise UserError(f"{where}: [estimator] cutoff: must be below the Nyquist frequency, "
+                        f"{context.nyquist:g} Hz at sample_rate {context.sample_rate:g} Hz "
+                        f"(got {estimator.cutoff!r})")
 
 
 def build_case(base: dict[str, Any], index: int, assignment: dict[str, Any], label: str,
@@ -555,21 +175,30 @@ def build_case(base: dict[str, Any], index: int, assignment: dict[str, Any], lab
     """
     case_raw = copy.deepcopy(base)
     for key, value in assignment.items():
-        _set_dotted(case_raw, key, value, f"{label}: [sweep] grid")
+        set_dotted(case_raw, key, value, f"{label}: [sweep] grid")
     case_config = _validate(case_raw, label)
     if case_config.metrics.start >= duration:
         raise UserError(f"{label}: [metrics] start: must be below the duration, {duration:g} s "
                         f"(got {case_config.metrics.start!r})")
-    controller_cls, controller_params = _plugin_params("controller", case_config.controller,
-                                                       label)
-    friction_cls, friction_params = _plugin_params("friction", case_config.friction, label)
-    if (getattr(controller_params, "velocity", None) == "kalman"
-            and case_config.estimator.model == "none"):
-        raise UserError(f"{label}: [controller] velocity: 'kalman' takes the estimator's "
-                        "velocity, but [estimator] model is \"none\"; set it to "
-                        "\"constant-acceleration\"")
+    controller_cls, controller_params, friction_cls, friction_params = _plugins(
+        case_config, duration, label)
     return Case(index, dict(assignment) if values is None else values, case_config,
                 controller_cls, controller_params, friction_cls, friction_params, stream)
+
+
+def _check_model_keys(config: ExperimentFile, keys: list[str], where: str) -> None:
+    """A swept or set ``kind.<model>.key`` must be for a model that some case selects."""
+    for kind in ("controller", "friction"):
+        table = getattr(config, kind)
+        chosen = {table.model}
+        for source in (config.sweep.grid, config.sweep.zip):
+            chosen.update(source.get(f"{kind}.model", []))
+        for key in keys:
+            parts = key.split(".")
+            if len(parts) == 3 and parts[0] == kind and parts[1] not in chosen:
+                raise UserError(f"{where}: {key}: sets a key of {kind} {parts[1]!r}, which no "
+                                f"case selects ([{kind}] model is {table.model!r}); every case "
+                                "would run the same")
 
 
 def load_experiment(path: str | Path, overrides: list[str] = ()) -> Experiment:
@@ -605,6 +234,7 @@ def load_experiment(path: str | Path, overrides: list[str] = ()) -> Experiment:
                             varied_keys=list(override_values) + [k for k in keys
                                                                  if k not in override_values]
                             + (["sweep.replicate"] if repeat > 1 else []))
+    _check_model_keys(config, keys + list(override_values), where)
     for index, (assignment, replicate) in enumerate(sweep.points()):
         label = where if not assignment else (
             f"{where}: case {index} (" + ", ".join(f"{k}={v!r}" for k, v in assignment.items())

@@ -32,39 +32,20 @@ propagated in numpy with the same (Joseph-form) equations as filterpy.
 
 from __future__ import annotations
 
-from typing import Literal
-
 import numba as nb
 import numpy as np
 from filterpy.common import Q_discrete_white_noise
 from filterpy.kalman import KalmanFilter
-from pydantic import BaseModel, ConfigDict, Field
 from scipy import signal
 
+from ehcli.config.tables import EstimatorTable
 from ehcli.plugin.filters import ButterworthDerivatives
 
-__all__ = ["ButterworthEstimator", "EstimatorTable", "KalmanBank", "build_estimator",
+__all__ = ["ButterworthEstimator", "KalmanBank", "build_estimator",
            "kinematic_model"]
 
 _ORDER = {"constant-acceleration": 3, "constant-jerk": 4}
 _CONVERGED = 1e-13   # relative change of the gain below which it counts as steady
-
-
-class EstimatorTable(BaseModel):
-    """``[estimator]``: how x, x', x'' and the force are estimated from the position."""
-
-    model_config = ConfigDict(extra="forbid")
-
-    model: Literal["constant-acceleration", "constant-jerk", "butterworth", "none"] = (
-        "constant-acceleration")
-    bandwidth: float = Field(8.0, gt=0.0, description="Hz, sets the process noise")
-    process_noise: float | None = Field(None, gt=0.0, description=(
-        "variance of the highest derivative's increment per step (filterpy's var); "
-        "overrides bandwidth"))
-    measurement_noise: float | None = Field(None, gt=0.0, description=(
-        "m, standard deviation; default [sensors] position_noise"))
-    cutoff: float = Field(70.0, gt=0.0, description="Hz, for model = butterworth")
-    smooth: bool = Field(False, description="also compute force_hat_smooth offline")
 
 
 def kinematic_model(order: int, dt: float):

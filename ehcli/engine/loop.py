@@ -17,6 +17,7 @@ from ehcli.config import Case, resolved_plant
 from ehcli.engine.estimator import build_estimator
 from ehcli.engine.kernels import bound_entry_point
 from ehcli.engine.plant import PARALLEL_MIN_CASES, advance, advance_parallel
+from ehcli.engine.replay import ReplaySource
 from ehcli.engine.sensors import Sensors
 from ehcli.plugin.contracts import ReferenceSample, stack_params
 from ehcli.plugin.motion import force_from_motion
@@ -136,6 +137,9 @@ class SimulatedSource:
         else:
             self.pressures = np.empty((samples, n))
         self.frictions = np.empty((samples, n))
+        #: the friction model's declared states, recorded as friction.<name>
+        self.state_names = list(friction_cls.STATES)[:friction_cls.n_states] if record_all else []
+        self.fstates = np.empty((samples, n, len(self.state_names)))
 
     def measure(self, k: int, t: float):
         """The sensors' readings of the plant at sample k (and the true velocity)."""
@@ -148,6 +152,8 @@ class SimulatedSource:
         else:
             self.pressures[k] = self.state[:, 2]
         self.frictions[k] = self.friction_now
+        if self.state_names:
+            self.fstates[k] = self.fstate[:, :len(self.state_names)]
         return meas
 
     def apply(self, k: int, u: np.ndarray, t: float) -> None:
@@ -170,7 +176,129 @@ class SimulatedSource:
         out["friction"] = self.frictions
         for j, name in enumerate(("meas.x", "meas.p_load", "meas.x_spool")):
             out[name] = self.readings[:, j]
+        for j, name in enumerate(self.state_names):
+            out[f"friction.{name}"] = self.fstates[:, :, j]
         return out
+
+
+@dataclass
+class _Loop:
+    """Everything one batch's loop runs with (built by :func:`_build_loop`)."""
+
+    cases: list[Case]
+    n: int
+    dt: float
+    samples: int
+    plant: PlantParams
+    ref_args: tuple
+    source: SimulatedSource | ReplaySource
+    estimator: object | None
+    controller: object
+    record_all: bool
+
+
+def _build_loop(cases: list[Case], recording, record_all: bool) -> _Loop:
+    """Plant, source, friction, estimator and controller for a batch."""
+    first = cases[0].config
+    n = len(cases)
+    rate = first.experiment.sample_rate
+    dt = 1.0 / rate
+    plant = PlantParams.from_cases([resolved_plant(case.config.plant) for case in cases])
+    reference = stack_params([case.config.reference for case in cases])
+    ref_args = (reference.kind, reference.offset, reference.amplitude, reference.frequency,
+                reference.start)
+    try:
+        if recording is None:
+            samples = int(round(first.experiment.duration * rate))
+            force0 = evaluate_waveform(*ref_args, 0.0)[0]
+            source = SimulatedSource(cases, plant, dt, samples, force0, record_all)
+        else:
+            source = ReplaySource(recording, n, cases)
+            samples = source.samples
+    except Exception as exc:  # a friction plugin that breaks fails its batch, not the run
+        raise StepError(f"friction model {first.friction.model!r} failed to start: "
+                        f"{type(exc).__name__}: {exc}") from exc
+    estimator = build_estimator([case.config.estimator for case in cases],
+                                [case.config.sensors.position_noise for case in cases], dt,
+                                samples)
+    try:
+        controller = cases[0].controller_cls(
+            stack_params([case.controller_params for case in cases]), plant, source.friction,
+            n, dt)
+    except Exception as exc:
+        raise StepError(f"controller {first.controller.model!r} failed to start: "
+                        f"{type(exc).__name__}: {exc}") from exc
+    return _Loop(cases, n, dt, samples, plant, ref_args, source, estimator, controller,
+                 record_all)
+
+
+def _run_loop(loop: _Loop) -> dict[str, np.ndarray]:
+    """The sampled loop; returns the command, reference, estimates and controller signals."""
+    n, samples, source, estimator = loop.n, loop.samples, loop.source, loop.estimator
+    model = loop.cases[0].config.controller.model
+    t_axis = np.arange(samples) * loop.dt
+    commands = np.empty((samples, n))
+    references = np.empty((samples, n))
+    estimates = None
+    if estimator is not None:
+        estimates = np.empty((samples, n, 3)) if loop.record_all else np.empty((samples, n))
+    signal_columns: dict[str, np.ndarray] = {}
+    reference_blocks = ReferenceBlocks(loop.ref_args, t_axis)
+    for k in range(samples):
+        t = t_axis[k]
+        F_d, dF_d = reference_blocks.at(k)
+        meas = source.measure(k, t)
+        if estimator is not None:
+            s = estimator.step(meas.x)[:, :3]
+            meas.x_hat, meas.v_hat, meas.a_hat = s[:, 0], s[:, 1], s[:, 2]
+            meas.force_hat = force_from_motion(loop.plant, s[:, 0], s[:, 1], s[:, 2])
+            estimates[k] = s if loop.record_all else meas.force_hat
+        try:
+            u = loop.controller.step(t, meas, ReferenceSample(F_d, dF_d))
+            u = np.asarray(u, dtype=np.float64)
+            if u.shape != (n,):
+                raise ValueError(f"returned a command of shape {u.shape}, expected ({n},)")
+            signals = loop.controller.signals() if loop.record_all else {}
+        except Exception as exc:
+            raise StepError(f"controller {model!r} raised at t={t:.4g} s: "
+                            f"{type(exc).__name__}: {exc}") from exc
+        commands[k] = u
+        references[k] = F_d
+        for name, value in signals.items():
+            buffer = signal_columns.get(name)
+            if buffer is None:
+                buffer = signal_columns[name] = np.full((samples, n), np.nan)
+            buffer[k] = value
+        source.apply(k, u, t)
+    return {"t": t_axis, "u": commands, "force_ref": references, "estimates": estimates,
+            "signals": signal_columns}
+
+
+def _assemble(loop: _Loop, run: dict) -> BatchResult:
+    """The recorded columns in their stored order."""
+    recorded = loop.source.columns()
+    ordered = {name: recorded[name] for name in _STATE_COLUMNS if name in recorded}
+    ordered["u"] = run["u"]
+    if "u_recorded" in recorded:
+        ordered["u_recorded"] = recorded["u_recorded"]
+    ordered["force"] = recorded["force"]
+    ordered["force_ref"] = run["force_ref"]
+    for name in ("friction", "meas.x", "meas.p_load", "meas.x_spool"):
+        if name in recorded:
+            ordered[name] = recorded[name]
+    if loop.estimator is not None:
+        estimates = run["estimates"]
+        ordered.update(_estimate_columns(estimates, loop.plant) if loop.record_all
+                       else {"force_hat": estimates})
+        if any(case.config.estimator.smooth for case in loop.cases):
+            smoothed = loop.estimator.smooth()
+            ordered["force_hat_smooth"] = _estimate_columns(smoothed[:, :, :3], loop.plant)[
+                "force_hat"]
+    ordered.update({f"ctrl.{name}": buffer for name, buffer in run["signals"].items()})
+    ordered.update({name: values for name, values in recorded.items()
+                    if name.startswith("friction.")})
+    return BatchResult([case.index for case in loop.cases], run["t"], ordered,
+                       loop.source.diverged_at)
 
 
 def simulate_batch(cases: list[Case], recording=None, record_all: bool = True) -> BatchResult:
@@ -179,8 +307,8 @@ def simulate_batch(cases: list[Case], recording=None, record_all: bool = True) -
     Parameters
     ----------
     cases : list of Case
-        Grouped by :func:`ehcli.runner.batch_key`.
-    recording : ehcli.replay.Recording, optional
+        Grouped by :func:`ehcli.run.runner.batch_key`.
+    recording : ehcli.config.recording.Recording, optional
         Replay this recording (open loop) instead of simulating the plant.
     record_all : bool
         Record every column; else only what the metrics need (``u``,
@@ -194,99 +322,8 @@ def simulate_batch(cases: list[Case], recording=None, record_all: bool = True) -
     Raises
     ------
     StepError
-        When the controller raises or returns a command of the wrong shape.
+        When a plugin fails to start, or the controller raises or returns a
+        command of the wrong shape.
     """
-    first = cases[0].config
-    n = len(cases)
-    rate = first.experiment.sample_rate
-    dt = 1.0 / rate
-    plant = PlantParams.from_cases([resolved_plant(case.config.plant) for case in cases])
-    reference = stack_params([case.config.reference for case in cases])
-    ref_args = (reference.kind, reference.offset, reference.amplitude, reference.frequency,
-                reference.start)
-    try:
-        if recording is None:
-            samples = int(round(first.experiment.duration * rate))
-            force0 = evaluate_waveform(*ref_args, 0.0)[0]
-            source = SimulatedSource(cases, plant, dt, samples, force0,
-                                     record_all)
-            friction = source.friction
-        else:
-            from ehcli.engine.replay import ReplaySource
-
-            source = ReplaySource(recording, n)
-            samples = source.samples
-            friction_cls = cases[0].friction_cls
-            friction = friction_cls(stack_params([case.friction_params for case in cases]), n)
-    except Exception as exc:  # a friction plugin that breaks fails its batch, not the run
-        raise StepError(f"friction model {first.friction.model!r} failed to start: "
-                        f"{type(exc).__name__}: {exc}") from exc
-    estimator = build_estimator([case.config.estimator for case in cases],
-                                [case.config.sensors.position_noise for case in cases], dt,
-                                samples)
-    estimates = None
-    if estimator is not None:
-        estimates = np.empty((samples, n, 3)) if record_all else np.empty((samples, n))
-
-    controller_cls = cases[0].controller_cls
-    try:
-        controller = controller_cls(stack_params([case.controller_params for case in cases]),
-                                    plant, friction, n, dt)
-    except Exception as exc:
-        raise StepError(f"controller {first.controller.model!r} failed to start: "
-                        f"{type(exc).__name__}: {exc}") from exc
-
-    t_axis = np.arange(samples) * dt
-    commands = np.empty((samples, n))
-    references = np.empty((samples, n))
-    signal_columns: dict[str, np.ndarray] = {}
-    reference_blocks = ReferenceBlocks(ref_args, t_axis)
-
-    for k in range(samples):
-        t = t_axis[k]
-        F_d, dF_d = reference_blocks.at(k)
-        meas = source.measure(k, t)
-        if estimator is not None:
-            s = estimator.step(meas.x)[:, :3]
-            meas.x_hat, meas.v_hat, meas.a_hat = s[:, 0], s[:, 1], s[:, 2]
-            meas.force_hat = force_from_motion(plant, s[:, 0], s[:, 1], s[:, 2])
-            estimates[k] = s if record_all else meas.force_hat
-        try:
-            u = controller.step(t, meas, ReferenceSample(F_d, dF_d))
-            u = np.asarray(u, dtype=np.float64)
-            if u.shape != (n,):
-                raise ValueError(f"returned a command of shape {u.shape}, expected ({n},)")
-            signals = controller.signals()
-        except Exception as exc:
-            raise StepError(f"controller {first.controller.model!r} raised at t={t:.4g} s: "
-                            f"{type(exc).__name__}: {exc}") from exc
-        commands[k] = u
-        references[k] = F_d
-        for name, value in signals.items() if record_all else ():
-            buffer = signal_columns.get(name)
-            if buffer is None:
-                buffer = signal_columns[name] = np.full((samples, n), np.nan)
-            buffer[k] = value
-        source.apply(k, u, t)
-
-    recorded = source.columns()
-    ordered = {name: recorded[name] for name in _STATE_COLUMNS if name in recorded}
-    ordered["u"] = commands
-    if "u_recorded" in recorded:
-        ordered["u_recorded"] = recorded["u_recorded"]
-    ordered["force"] = recorded["force"]
-    ordered["force_ref"] = references
-    if "friction" in recorded:
-        ordered["friction"] = recorded["friction"]
-    for name in ("meas.x", "meas.p_load", "meas.x_spool"):
-        if name in recorded:
-            ordered[name] = recorded[name]
-    if estimator is not None:
-        ordered.update(_estimate_columns(estimates, plant) if record_all
-                       else {"force_hat": estimates})
-        if any(case.config.estimator.smooth for case in cases):
-            smoothed = estimator.smooth()
-            ordered["force_hat_smooth"] = _estimate_columns(smoothed[:, :, :3], plant)[
-                "force_hat"]
-    ordered.update({f"ctrl.{name}": buffer for name, buffer in signal_columns.items()})
-    return BatchResult([case.index for case in cases], t_axis, ordered, source.diverged_at)
+    loop = _build_loop(cases, recording, record_all)
+    return _assemble(loop, _run_loop(loop))

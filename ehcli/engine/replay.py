@@ -1,194 +1,16 @@
-"""Recorded data as the loop's source: read, map to SI, resample, replay.
+"""Recorded data as the loop's source: the same measurements for every case.
 
-A ``[replay]`` table names a file (CSV, TSV or Parquet) and maps its columns
-to the signals a rig records, each with a ``scale`` and ``offset`` to SI
-units (``SI = raw * scale + offset``):
-
-    position [m], p_load [Pa] or p1 and p2 [Pa] (p_load = p1 - p2),
-    x_spool [m], u [V] (the recorded valve command), force [N] (a load cell)
-
-All optional except that position or a pressure must be there. Time comes
-from a ``time`` column (scaled to s) or from the sample index and
-``sample_rate``. The recording is resampled onto the controller's grid
-``t_k = t_0 + k / sample_rate`` by linear interpolation between the two
-nearest recorded samples; a grid point next to a missing (NaN or empty)
-recorded value is missing too, and the estimator treats it as a
-predict-only step. Replay runs open loop: the controller's commands are
-recorded as ``u``, the recording's as ``u_recorded``.
+The recording is read and resampled by :mod:`ehcli.config.recording`.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
-from pathlib import Path
-
 import numpy as np
-import pandas as pd
-from pydantic import BaseModel, ConfigDict, Field, model_validator
 
-from ehcli.errors import UserError
-from ehcli.plugin.contracts import Measurement
+from ehcli.config.recording import Recording
+from ehcli.plugin.contracts import Measurement, stack_params
 
-__all__ = ["ColumnMap", "Recording", "ReplaySource", "ReplayTable", "SIGNALS", "export_case",
-           "read_recording"]
-
-#: Longest recording, in controller samples, that a replay accepts.
-MAX_SAMPLES = 1e8
-
-#: Signals a recording may carry, with their SI units.
-SIGNALS: dict[str, str] = {"position": "m", "p_load": "Pa", "p1": "Pa", "p2": "Pa",
-                           "x_spool": "m", "u": "V", "force": "N"}
-
-
-class ColumnMap(BaseModel):
-    """One recorded column and its conversion to SI: ``SI = raw * scale + offset``."""
-
-    model_config = ConfigDict(extra="forbid")
-
-    column: str = Field(min_length=1)
-    scale: float = 1.0
-    offset: float = 0.0
-
-
-class ReplayTable(BaseModel):
-    """``[replay]``: the recording and how its columns map to the rig's signals."""
-
-    model_config = ConfigDict(extra="forbid")
-
-    file: str = Field(min_length=1, description="path, relative to the experiment file")
-    delimiter: str | None = Field(None, description="for text files; default by the ending: "
-                                                    ".csv comma, .tsv/.txt tab")
-    time: ColumnMap | None = Field(None, description="time column, scaled to s")
-    sample_rate: float | None = Field(None, gt=0.0, description=(
-        "Hz of the recording, when time comes from the sample index"))
-    position: ColumnMap | None = None
-    p_load: ColumnMap | None = None
-    p1: ColumnMap | None = None
-    p2: ColumnMap | None = None
-    x_spool: ColumnMap | None = None
-    u: ColumnMap | None = None
-    force: ColumnMap | None = None
-
-    @model_validator(mode="after")
-    def _check(self):
-        if self.position is None and self.p_load is None and self.p1 is None:
-            raise ValueError("map position or a pressure (p_load, or p1 and p2)")
-        if (self.p1 is None) != (self.p2 is None):
-            raise ValueError("p1 and p2 go together (p_load = p1 - p2)")
-        if self.p_load is not None and self.p1 is not None:
-            raise ValueError("give p_load or p1 and p2, not both")
-        if (self.time is None) == (self.sample_rate is None):
-            raise ValueError("give exactly one of time (a column) and sample_rate (Hz)")
-        return self
-
-
-@dataclass
-class Recording:
-    """A recording resampled onto the controller's grid; arrays of shape (samples,)."""
-
-    path: Path
-    t: np.ndarray
-    signals: dict[str, np.ndarray]
-    missing: dict[str, int] = field(default_factory=dict)
-
-    @property
-    def duration(self) -> float:
-        """Span of the resampled grid [s]."""
-        return float(self.t[-1] - self.t[0]) if self.t.size else 0.0
-
-
-def _read_table(path: Path, delimiter: str | None) -> pd.DataFrame:
-    where = str(path)
-    if not path.is_file():
-        raise UserError(f"{where}: no such file ([replay] file)")
-    try:
-        if path.suffix.lower() == ".parquet":
-            return pd.read_parquet(path)
-        sep = delimiter or ("," if path.suffix.lower() == ".csv" else "\t")
-        return pd.read_csv(path, sep=sep)
-    except pd.errors.EmptyDataError:
-        raise UserError(f"{where}: the file is empty") from None
-    except Exception as exc:
-        raise UserError(f"{where}: cannot read it as a table: {exc}".splitlines()[0]) from None
-
-
-def _numeric(frame: pd.DataFrame, mapping: ColumnMap, where: str, key: str) -> np.ndarray:
-    if mapping.column not in frame.columns:
-        shown = ", ".join(map(str, list(frame.columns)[:20]))
-        raise UserError(f"{where}: [replay] {key}: no column {mapping.column!r}; the file has "
-                        f"{shown}")
-    raw = frame[mapping.column]
-    values = pd.to_numeric(raw, errors="coerce")
-    bad = values.isna() & raw.notna() & (raw.astype(str).str.strip() != "")
-    if bad.any():
-        row = int(np.argmax(bad.to_numpy()))
-        raise UserError(f"{where}: column {mapping.column!r} ([replay] {key}): non-numeric value "
-                        f"{raw.iloc[row]!r} in data row {row + 1}")
-    return values.to_numpy(dtype=float) * mapping.scale + mapping.offset
-
-
-def read_recording(table: ReplayTable, base: Path, sample_rate: float,
-                   duration: float | None = None) -> Recording:
-    """Read, map and resample a recording; a UserError names the file and column.
-
-    Parameters
-    ----------
-    table : ReplayTable
-    base : Path
-        Folder of the experiment file (``file`` is relative to it).
-    sample_rate : float
-        The controller's rate [Hz]: the grid to resample onto.
-    duration : float, optional
-        Use at most this much of the recording [s].
-    """
-    path = (base / table.file).resolve() if not Path(table.file).is_absolute() else Path(
-        table.file)
-    where = str(path)
-    frame = _read_table(path, table.delimiter)
-    if len(frame) < 2:
-        raise UserError(f"{where}: {len(frame)} data row(s); a replay needs at least two")
-    if table.time is not None:
-        t = _numeric(frame, table.time, where, "time")
-        if np.isnan(t).any():
-            raise UserError(f"{where}: column {table.time.column!r} ([replay] time): missing "
-                            "times; every row needs one")
-        steps = np.diff(t)
-        if np.any(steps <= 0):
-            row = int(np.argmax(steps <= 0)) + 2
-            kind = "repeats" if steps[row - 2] == 0 else "goes backwards"
-            raise UserError(f"{where}: column {table.time.column!r} ([replay] time): time "
-                            f"{kind} at data row {row}")
-    else:
-        t = np.arange(len(frame)) / table.sample_rate
-    raw = {}
-    for key in SIGNALS:
-        mapping = getattr(table, key)
-        if mapping is not None:
-            raw[key] = _numeric(frame, mapping, where, key)
-    if "p1" in raw:
-        raw["p_load"] = raw.pop("p1") - raw.pop("p2")
-    if not np.all(np.isfinite(t)):
-        raise UserError(f"{where}: [replay] time: non-finite times")
-    end = t[-1] if duration is None else min(t[-1], t[0] + duration)
-    samples = (end - t[0]) * sample_rate
-    if samples > MAX_SAMPLES:
-        name = table.time.column if table.time is not None else "the row index"
-        raise UserError(f"{where}: [replay] time ({name}): the recording spans {end - t[0]:.4g} s, "
-                        f"{samples:.3g} samples at {sample_rate:g} Hz (at most {MAX_SAMPLES:.0e}); "
-                        "check the time column's scale")
-    # the same arithmetic as the loop's own clock (k * dt), so that grid points hit exactly
-    grid = t[0] + np.arange(int(np.floor((end - t[0]) * sample_rate + 1e-9)) + 1) * (
-        1.0 / sample_rate)
-    signals, missing = {}, {}
-    for key, values in raw.items():
-        # linear interpolation; np.interp carries a NaN neighbour into the result
-        signals[key] = np.interp(grid, t, values)
-        exact = np.searchsorted(t, grid)
-        hit = (exact < t.size) & (t[np.minimum(exact, t.size - 1)] == grid)
-        signals[key][hit] = values[exact[hit]]
-        missing[key] = int(np.isnan(signals[key]).sum())
-    return Recording(path, grid - grid[0], signals, missing)
-
+__all__ = ["ReplaySource"]
 
 class ReplaySource:
     """The loop's source for a recording: the same measurements for every case.
@@ -198,11 +20,15 @@ class ReplaySource:
     recording : Recording
     n : int
         Number of cases (a sweep over controller parameters on one recording).
+    cases : list of Case
+        The batch: its friction model serves the controller's feedforward.
     """
 
-    def __init__(self, recording: Recording, n: int):
+    def __init__(self, recording: Recording, n: int, cases):
         self.recording = recording
         self.n = n
+        friction_cls = cases[0].friction_cls
+        self.friction = friction_cls(stack_params([case.friction_params for case in cases]), n)
         self.samples = recording.t.size
         nan = np.full(self.samples, np.nan)
         s = recording.signals
@@ -236,36 +62,3 @@ class ReplaySource:
         out["meas.x"], out["meas.p_load"], out["meas.x_spool"] = out["x"], out["p_load"], out[
             "x_spool"]
         return out
-
-
-#: Columns of an exported case (replay format) -> the stored column they come from.
-EXPORT_COLUMNS = {"t": "t", "position": "meas.x", "p_load": "meas.p_load",
-                  "x_spool": "meas.x_spool", "u": "u", "force": "force"}
-
-
-def export_case(run_dir: Path, case: int, out: Path) -> str:
-    """Write a stored case's sensor signals, with their noise, in the replay format.
-
-    Columns ``t, position, p_load, x_spool, u, force`` (SI units, in the
-    Parquet field metadata); ``u`` is the command the controller gave,
-    ``force`` the simulated true force (a perfect load cell). Returns a
-    ``[replay]`` table that maps them, for an experiment file.
-    """
-    from ehcli.store import write_parquet
-
-    part = Path(run_dir) / "timeseries" / f"case-{case:06d}.parquet"
-    if not part.is_file():
-        raise UserError(f"{run_dir}: no time series stored for case {case}")
-    frame = pd.read_parquet(part)
-    missing = [c for c in EXPORT_COLUMNS.values() if c not in frame.columns]
-    if missing:
-        raise UserError(f"{part}: no column {', '.join(missing)}: not a simulated case")
-    exported = pd.DataFrame({name: frame[column] for name, column in EXPORT_COLUMNS.items()})
-    if out.suffix.lower() != ".parquet":
-        raise UserError(f"-o {out}: the export is Parquet; name the file *.parquet")
-    out.parent.mkdir(parents=True, exist_ok=True)
-    units = {"t": "s", **{k: v for k, v in SIGNALS.items()}}
-    write_parquet(exported, out, units)
-    lines = ["[replay]", f'file = "{out.resolve()}"', 'time = { column = "t" }']
-    lines += [f'{name} = {{ column = "{name}" }}' for name in EXPORT_COLUMNS if name != "t"]
-    return "\n".join(lines) + "\n"

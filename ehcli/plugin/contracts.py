@@ -23,7 +23,6 @@ import numpy as np
 from numba import types
 from pydantic import BaseModel, ConfigDict
 
-
 __all__ = [
     "FRICTION_KERNEL_SIGNATURE",
     "NEEDS",
@@ -98,6 +97,20 @@ class ExperimentContext:
     def nyquist(self) -> float:
         """Half the sample rate [Hz]."""
         return self.sample_rate / 2.0
+
+    def cutoffs_below_nyquist(self, params: BaseModel, *names: str) -> dict[str, str]:
+        """Problems of the cut-off keys ``names`` [Hz] of ``params`` at or above Nyquist.
+
+        For a plugin's :meth:`Controller.check_context`; a cut-off of 0 (no
+        filter) passes.
+        """
+        problems = {}
+        for name in names:
+            value = getattr(params, name)
+            if value >= self.nyquist:
+                problems[name] = (f"must be below the Nyquist frequency, {self.nyquist:g} Hz at "
+                                  f"sample_rate {self.sample_rate:g} Hz (got {value!r})")
+        return problems
 
 #: Signature of a friction model's compiled force kernel:
 #: ``kernel(v, f_other, z, params, out)`` with ``v`` the velocity [m/s],
@@ -230,14 +243,17 @@ class Controller:
         return {}
 
     @classmethod
-    def needs(cls, params: BaseModel) -> frozenset[str]:
-        """What the controller reads beyond x, p_load and x_spool (keys of :data:`NEEDS`).
+    def needs(cls, params: BaseModel) -> dict[str, str]:
+        """What the controller reads beyond x, p_load and x_spool: need -> the key asking.
 
-        Called once per case with its validated ``Params``; ``ehcli validate``
-        refuses an experiment that cannot provide one (say ``"estimator"``
-        with ``[estimator] model = "none"``, or ``"true_state"`` in a replay).
+        Needs are keys of :data:`NEEDS`; the value names the parameter that
+        makes the controller need it, for the message (e.g. ``{"estimator":
+        "velocity"}``). Called once per case with its validated ``Params``;
+        ``ehcli validate`` refuses an experiment that cannot provide one (the
+        estimator with ``[estimator] model = "none"``, the true state in a
+        replay).
         """
-        return frozenset()
+        return {}
 
     @classmethod
     def check_context(cls, params: BaseModel, context: ExperimentContext) -> dict[str, str]:

@@ -15,7 +15,7 @@ import pandas as pd
 from ehcli.analysis.metrics import METRIC_UNITS, estimate_metrics, tracking_metrics
 from ehcli.config import Case, resolved_plant
 from ehcli.engine.loop import TIMESERIES_UNITS, BatchResult, StepError, simulate_batch
-from ehcli.store import write_parquet
+from ehcli.store import part_name, write_parquet
 
 __all__ = ["BatchJob", "case_rows", "execute"]
 
@@ -74,6 +74,27 @@ def _timeseries_frame(result: BatchResult, i: int, every: int) -> pd.DataFrame:
     return pd.DataFrame(frame)
 
 
+def signal_metadata(case: Case, columns) -> tuple[dict[str, str], dict[str, dict[str, str]]]:
+    """Units of the recorded columns, and the plot group and label of the plugins' signals.
+
+    ``ctrl.<name>`` takes the controller's :attr:`~ehcli.api.Controller.SIGNALS`,
+    ``friction.<name>`` the friction model's :attr:`~ehcli.api.FrictionModel.STATES`;
+    an undeclared signal has no unit.
+    """
+    declared = {**{f"ctrl.{k}": s for k, s in case.controller_cls.SIGNALS.items()},
+                **{f"friction.{k}": s for k, s in case.friction_cls.STATES.items()}}
+    units = dict(TIMESERIES_UNITS)
+    described = {}
+    for name in columns:
+        if name in declared:
+            signal = declared[name]
+            units[name] = signal.unit
+            described[name] = {"group": signal.group, "label": signal.label}
+        elif name.startswith(("ctrl.", "friction.")):
+            units[name] = ""
+    return units, described
+
+
 def execute(job: BatchJob) -> list[dict]:
     """Run a batch, write the time series it keeps, and return its rows."""
     try:
@@ -83,10 +104,9 @@ def execute(job: BatchJob) -> list[dict]:
         result, error = None, str(exc)
     rows = case_rows(job.cases, result, error, job.varied)
     if result is not None:
-        units = {**TIMESERIES_UNITS,
-                 **{name: "" for name in result.columns if name.startswith("ctrl.")}}
+        units, described = signal_metadata(job.cases[0], result.columns)
         for i, case in enumerate(job.cases):
             if job.stored[i]:
                 write_parquet(_timeseries_frame(result, i, job.every),
-                              job.timeseries_dir / f"case-{case.index:06d}.parquet", units)
+                              job.timeseries_dir / part_name(case.index), units, described)
     return rows

@@ -16,39 +16,116 @@ never leaves a torn run, nor harms the run that was there before; and
 from __future__ import annotations
 
 import json
-import os
 import shutil
+import tomllib
 from pathlib import Path
+from typing import Any
 
 import pandas as pd
-import pyarrow as pa
 import pyarrow.parquet as pq
 import tomli_w
 
-__all__ = ["RunWriter", "atomic_write_bytes", "move_into_place", "read_timeseries", "write_parquet"]
+from ehcli.errors import UserError
+from ehcli.store.files import atomic_write_bytes, move_into_place, read_units, write_parquet
+
+__all__ = ["CASES", "EXPERIMENT", "INFO", "TIMESERIES", "RunFolder", "RunWriter", "part_name"]
+
+#: The files of a run folder.
+CASES, TIMESERIES, EXPERIMENT, INFO = "cases.parquet", "timeseries", "experiment.toml", "run.json"
 
 
-def atomic_write_bytes(path: Path, data: bytes) -> None:
-    """Write ``data`` to ``path`` under a temporary name, then rename it into place."""
-    tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_bytes(data)
-    os.replace(tmp, path)
+def part_name(case: int) -> str:
+    """File name of case ``case``'s time series part: ``case-000042.parquet``."""
+    return f"case-{case:06d}.parquet"
 
 
-def write_parquet(frame: pd.DataFrame, path: Path, units: dict[str, str]) -> None:
-    """Write ``frame`` to ``path`` atomically, each column's unit in its field metadata.
+def _case_of(part: Path) -> int:
+    return int(part.stem.split("-")[1])
 
-    The unit map is also stored whole in the schema metadata (``ehcli.units``).
+
+class RunFolder:
+    """A finished run in the store, read-only: its cases, time series, units, provenance.
+
+    Parameters
+    ----------
+    path : str or Path
+        The run's folder, e.g. ``results/fig14-c2``.
+
+    Raises
+    ------
+    UserError
+        When ``path`` is not a run folder (no ``cases.parquet``).
     """
-    table = pa.Table.from_pandas(frame, preserve_index=False)
-    fields = [field.with_metadata({"unit": units.get(field.name, "")}) for field in table.schema]
-    metadata = dict(table.schema.metadata or {})
-    metadata[b"ehcli.units"] = json.dumps(
-        {name: units.get(name, "") for name in table.column_names}).encode()
-    table = table.cast(pa.schema(fields, metadata=metadata))
-    tmp = path.with_name(f".{path.name}.tmp")
-    pq.write_table(table, tmp)
-    os.replace(tmp, path)
+
+    def __init__(self, path: str | Path):
+        self.path = Path(path)
+        if not self.path.is_dir() or not (self.path / CASES).is_file():
+            raise UserError(f"{self.path}: not an ehcli run (no {CASES}); give a folder such "
+                            "as results/fig14-c2")
+
+    @property
+    def name(self) -> str:
+        """The folder's name."""
+        return self.path.name
+
+    def part(self, case: int) -> Path:
+        """Path of case ``case``'s time series part (it may not exist)."""
+        return self.path / TIMESERIES / part_name(case)
+
+    def stored_cases(self) -> list[int]:
+        """Ids of the cases whose time series are stored, ascending."""
+        folder = self.path / TIMESERIES
+        return sorted(_case_of(p) for p in folder.glob("case-*.parquet")) if folder.is_dir() else []
+
+    def _checked_part(self, case: int) -> Path:
+        part = self.part(case)
+        if not part.is_file():
+            stored = self.stored_cases()
+            raise UserError(f"{self.path}: no time series stored for case {case} (stored: "
+                            f"{', '.join(map(str, stored[:20])) or 'none'})")
+        return part
+
+    def read_cases(self) -> tuple[pd.DataFrame, dict[str, str]]:
+        """``cases.parquet`` and the unit of each of its columns."""
+        try:
+            table = pq.read_table(self.path / CASES)
+        except Exception as exc:  # a torn or foreign file: say so in one line
+            raise UserError(f"{self.path}: cannot read {CASES}: {exc}") from None
+        units = {f.name: (f.metadata or {}).get(b"unit", b"").decode() for f in table.schema}
+        return table.to_pandas(), units
+
+    def read_case(self, case: int, columns: list[str] | None = None
+                  ) -> tuple[pd.DataFrame, dict[str, str]]:
+        """One case's time series and the unit of each column."""
+        part = self._checked_part(case)
+        return pd.read_parquet(part, columns=columns), read_units(part)
+
+    def signal_info(self, case: int) -> dict[str, dict[str, str]]:
+        """Column -> its field metadata (``unit``, and ``group``/``label`` when declared)."""
+        schema = pq.read_schema(self._checked_part(case))
+        return {f.name: {k.decode(): v.decode() for k, v in (f.metadata or {}).items()}
+                for f in schema}
+
+    def read_timeseries(self) -> pd.DataFrame:
+        """Every stored case's time series, sorted by case and time."""
+        parts = [self.part(case) for case in self.stored_cases()]
+        if not parts:
+            return pd.DataFrame()
+        return pd.concat([pd.read_parquet(p) for p in parts], ignore_index=True)
+
+    def experiment(self) -> dict[str, Any]:
+        """``experiment.toml``: the file as run, overrides applied."""
+        try:
+            return tomllib.loads((self.path / EXPERIMENT).read_text(encoding="utf-8"))
+        except (OSError, tomllib.TOMLDecodeError) as exc:
+            raise UserError(f"{self.path}: cannot read {EXPERIMENT}: {exc}") from None
+
+    def info(self) -> dict[str, Any]:
+        """``run.json``: versions, hashes, timings."""
+        try:
+            return json.loads((self.path / INFO).read_text(encoding="utf-8"))
+        except (OSError, ValueError) as exc:
+            raise UserError(f"{self.path}: cannot read {INFO}: {exc}") from None
 
 
 class RunWriter:
@@ -71,8 +148,6 @@ class RunWriter:
     """
 
     def __init__(self, run_dir: Path, config_hash: str, resume: bool = False):
-        from ehcli.errors import UserError
-
         self.run_dir = Path(run_dir)
         self.run_dir.parent.mkdir(parents=True, exist_ok=True)
         self.staging = self.run_dir.parent / f".{self.run_dir.name}.partial"
@@ -86,7 +161,7 @@ class RunWriter:
             if not resume:
                 shutil.rmtree(self.staging)
         self.resumed = self.staging.exists()
-        (self.staging / "timeseries").mkdir(parents=True, exist_ok=True)
+        (self.staging / TIMESERIES).mkdir(parents=True, exist_ok=True)
         (self.staging / "rows").mkdir(exist_ok=True)
         if not meta.is_file():
             atomic_write_bytes(meta, json.dumps({"config_hash": config_hash}).encode())
@@ -94,7 +169,7 @@ class RunWriter:
     @property
     def timeseries_dir(self) -> Path:
         """Where the time series parts go."""
-        return self.staging / "timeseries"
+        return self.staging / TIMESERIES
 
     def done_rows(self) -> list[dict]:
         """Rows of the batches already committed (on a resume)."""
@@ -112,31 +187,10 @@ class RunWriter:
     def finish(self, cases: pd.DataFrame, units: dict[str, str], experiment: dict,
                run_info: dict) -> Path:
         """Write the run's tables and move the folder into place; returns its path."""
-        write_parquet(cases, self.staging / "cases.parquet", units)
-        atomic_write_bytes(self.staging / "experiment.toml", tomli_w.dumps(experiment).encode())
-        atomic_write_bytes(self.staging / "run.json",
+        write_parquet(cases, self.staging / CASES, units)
+        atomic_write_bytes(self.staging / EXPERIMENT, tomli_w.dumps(experiment).encode())
+        atomic_write_bytes(self.staging / INFO,
                             (json.dumps(run_info, indent=2, default=str) + "\n").encode())
         shutil.rmtree(self.staging / "rows")
         (self.staging / "meta.json").unlink()
         return move_into_place(self.staging, self.run_dir)
-
-
-def move_into_place(staging: Path, destination: Path) -> Path:
-    """Replace ``destination`` by the finished ``staging`` folder (the old one removed after)."""
-    old = None
-    if destination.exists():
-        old = destination.parent / f".{destination.name}.old-{os.getpid()}"
-        os.replace(destination, old)
-    os.replace(staging, destination)
-    if old is not None:
-        shutil.rmtree(old, ignore_errors=True)
-    return destination
-
-
-def read_timeseries(run_dir: str | Path, case: int | None = None) -> pd.DataFrame:
-    """One case's time series, or every stored case's (sorted by case and time)."""
-    folder = Path(run_dir) / "timeseries"
-    if case is not None:
-        return pd.read_parquet(folder / f"case-{case:06d}.parquet")
-    parts = sorted(folder.glob("case-*.parquet"))
-    return pd.concat([pd.read_parquet(p) for p in parts], ignore_index=True)

@@ -27,7 +27,7 @@ from typing import Literal
 import numpy as np
 from pydantic import Field
 
-from ehcli.api import Differentiator, SwitchedEstimate
+from ehcli.api import Differentiator, Signal, SwitchedEstimate
 
 from .common import ForceController, ForceControllerParams
 
@@ -51,6 +51,13 @@ class AlleyneFull(ForceController):
         c0: float = Field(0.0, ge=0.0,
                           description="initial (or fixed) ĉ, Pa^0.5/(m s); 0 = the plant's c_pos")
         derivative_cutoff: float = Field(70.0, gt=0.0, description="Hz, filter of x4d'")
+
+    SIGNALS = {**ForceController.SIGNALS,
+               "a_hat_pos": Signal("N/m^3", "adaptation", "â+"),
+               "a_hat_neg": Signal("N/m^3", "adaptation", "â-"),
+               "c_hat": Signal("Pa^0.5/(m s)", "adaptation-c", "ĉ"),
+               "x4d": Signal("m", "spool", "x4d")}
+    CUTOFFS = (*ForceController.CUTOFFS, "derivative_cutoff")
 
     def __init__(self, params, plant, friction, n, dt):
         super().__init__(params, plant, friction, n, dt)

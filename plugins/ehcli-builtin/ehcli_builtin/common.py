@@ -41,6 +41,7 @@ from ehcli.api import (
     FilteredForceEstimate,
     LowPass,
     PluginParams,
+    Signal,
     VelocityName,
     VelocitySource,
 )
@@ -73,6 +74,26 @@ class ForceController(Controller):
     api_version = "2.0"
 
     Params = ForceControllerParams
+    SIGNALS = {
+        "x3d": Signal("Pa", "pressure", "x3d"),
+        "force_hat": Signal("N", "force", "F̂"),
+    }
+    #: Cut-off keys [Hz], each checked against the Nyquist frequency.
+    CUTOFFS: tuple[str, ...] = ("velocity_cutoff", "pressure_cutoff", "force_estimate_cutoff")
+
+    @classmethod
+    def needs(cls, params):
+        """The estimator for ``velocity = "kalman"``, the true state for ``"true"``."""
+        needs = {need: "velocity" for need in
+                 {"kalman": ["estimator"], "true": ["true_state"]}.get(params.velocity, [])}
+        if params.friction_feedforward:
+            needs["friction_estimate"] = "friction_feedforward"
+        return needs
+
+    @classmethod
+    def check_context(cls, params, context):
+        """Every cut-off below the Nyquist frequency."""
+        return context.cutoffs_below_nyquist(params, *cls.CUTOFFS)
 
     def __init__(self, params, plant, friction, n, dt):
         super().__init__(params, plant, friction, n, dt)

@@ -9,7 +9,7 @@ that would wind it up further (conditional integration).
 import numpy as np
 from pydantic import Field
 
-from ehcli.api import Controller, LowPass, PluginParams
+from ehcli.api import Controller, LowPass, PluginParams, Signal
 
 __all__ = ["PIForce"]
 
@@ -23,6 +23,13 @@ class PIForce(Controller):
         Kp: float = Field(2.0e-3, ge=0.0, description="proportional gain, V/N")
         Ki: float = Field(0.5, ge=0.0, description="integral gain, V/(N s)")
         pressure_cutoff: float = Field(0.0, ge=0.0, description="Hz, 0 = unfiltered")
+
+    SIGNALS = {"error": Signal("N", "force", "e"), "integral": Signal("N s", "integral", "∫e dt")}
+
+    @classmethod
+    def check_context(cls, params, context):
+        """The pressure filter's cut-off below the Nyquist frequency."""
+        return context.cutoffs_below_nyquist(params, "pressure_cutoff")
 
     def __init__(self, params, plant, friction, n, dt):
         super().__init__(params, plant, friction, n, dt)

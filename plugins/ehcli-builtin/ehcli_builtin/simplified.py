@@ -22,7 +22,7 @@ cancellation into positive velocity feedback.
 import numpy as np
 from pydantic import Field
 
-from ehcli.api import DesiredMotion, Differentiator, SwitchedEstimate
+from ehcli.api import DesiredMotion, Differentiator, Signal, SwitchedEstimate
 
 from .common import ForceController, ForceControllerParams
 
@@ -44,6 +44,9 @@ class VelocityCancellation(ForceController):
     """What C1 and C2 share: e3 and the switched K̂a."""
 
     Params = VelocityCancellationParams
+    SIGNALS = {**ForceController.SIGNALS,
+               "Ka_pos": Signal("s", "adaptation", "K̂a+"),
+               "Ka_neg": Signal("s", "adaptation", "K̂a-")}
 
     def __init__(self, params, plant, friction, n, dt):
         super().__init__(params, plant, friction, n, dt)
@@ -81,6 +84,8 @@ class AlleyneC2FF(AlleyneC2):
     """C2 with feedforward velocity cancellation (eq. 27): the desired velocity x2d,
     from the desired force through the known environment m, k, b, replaces x2."""
 
+    SIGNALS = {**AlleyneC2.SIGNALS, "x2d": Signal("m/s", "velocity", "x2d")}
+
     def __init__(self, params, plant, friction, n, dt):
         super().__init__(params, plant, friction, n, dt)
         self.desired_velocity = DesiredMotion(plant.m, plant.k, plant.b, dt)
@@ -100,6 +105,9 @@ class AlleyneC1(VelocityCancellation):
     class Params(VelocityCancellationParams):
         k4: float = Field(600.0, gt=0.0, description="spool-error gain, 1/s")
         derivative_cutoff: float = Field(70.0, gt=0.0, description="Hz, filter of x4d'")
+
+    SIGNALS = {**VelocityCancellation.SIGNALS, "x4d": Signal("m", "spool", "x4d")}
+    CUTOFFS = (*ForceController.CUTOFFS, "derivative_cutoff")
 
     def __init__(self, params, plant, friction, n, dt):
         super().__init__(params, plant, friction, n, dt)
