@@ -19,7 +19,7 @@ import sys
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
-from importlib.metadata import PackageNotFoundError, version
+from importlib.metadata import PackageNotFoundError, packages_distributions, version
 from pathlib import Path
 
 import pandas as pd
@@ -28,7 +28,6 @@ from ehcli import __version__
 from ehcli.analysis.metrics import ESTIMATE_METRIC_UNITS, METRIC_UNITS
 from ehcli.config import Case, Experiment
 from ehcli.errors import UserError
-from ehcli.plugin.registry import discover
 from ehcli.run.batch import BatchJob, case_rows, execute
 from ehcli.store import RunWriter
 
@@ -115,23 +114,45 @@ def _versions() -> dict[str, str]:
     return found
 
 
+def _distribution_of(cls: type) -> tuple[str, str]:
+    """Name and version of the installed distribution that holds class ``cls``."""
+    top = cls.__module__.split(".")[0]
+    names = packages_distributions().get(top, [])
+    if not names:
+        return "?", "?"
+    return names[0], version(names[0])
+
+
 def _plugin_versions(experiment: Experiment) -> dict[str, dict]:
-    used = {("controller", c.config.controller.model) for c in experiment.cases}
-    used |= {("friction", c.config.friction.model) for c in experiment.cases}
-    return {f"{info.kind}:{info.name}": {"distribution": info.distribution,
-                                         "version": info.version}
-            for info in discover() if (info.kind, info.name) in used}
+    """The plugins that ran: by the classes the cases hold, so a name two
+    distributions offer is recorded as the one that actually ran."""
+    used: dict[str, type] = {}
+    for case in experiment.cases:
+        used[f"controller:{case.config.controller.model}"] = case.controller_cls
+        used[f"friction:{case.config.friction.model}"] = case.friction_cls
+    found = {}
+    for key, cls in sorted(used.items()):
+        distribution, installed = _distribution_of(cls)
+        found[key] = {"distribution": distribution, "version": installed,
+                      "class": f"{cls.__module__}:{cls.__qualname__}",
+                      "api_version": getattr(cls, "api_version", None)}
+    return found
 
 
 def analysis_notes(experiment: Experiment) -> list[str]:
-    """Warnings that a run used what a real rig cannot have (the true velocity)."""
-    true_velocity = sorted(c.index for c in experiment.cases
-                           if getattr(c.controller_params, "velocity", None) == "true")
-    if not true_velocity:
-        return []
-    shown = ", ".join(map(str, true_velocity[:10])) + (" ..." if len(true_velocity) > 10 else "")
-    return [f"analysis only: case(s) {shown} feed back the simulated true velocity "
-            "(controller velocity = \"true\"), which no rig measures"]
+    """Warnings that a run used what a real rig cannot have (controllers' ``true_state`` need)."""
+    keys: dict[str, list[int]] = {}
+    for case in experiment.cases:
+        key = case.controller_cls.needs(case.controller_params).get("true_state")
+        if key is not None:
+            keys.setdefault(key, []).append(case.index)
+    notes = []
+    for key, indices in keys.items():
+        shown = ", ".join(map(str, indices[:10])) + (" ..." if len(indices) > 10 else "")
+        value = getattr(experiment.cases[indices[0]].controller_params, key)
+        notes.append(f"analysis only: case(s) {shown} feed back the simulated true state "
+                     f"(controller {key} = {value!r}), which no rig measures")
+    return notes
 
 
 def _worker_setup(threads: int) -> None:

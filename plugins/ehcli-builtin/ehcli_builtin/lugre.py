@@ -15,7 +15,7 @@ needed: sticking is the bristles' own dynamics.
 import numpy as np
 from pydantic import Field, field_validator
 
-from ehcli.api import FrictionModel, friction_kernel, stribeck_magnitude
+from ehcli.api import FrictionModel, Signal, friction_kernel, stribeck_magnitude
 
 from .stribeck import BreakawayParams
 
@@ -53,6 +53,7 @@ class LuGre(FrictionModel):
 
     kernel = _lugre
     n_states = 1
+    STATES = {"z": Signal("m", "bristle", "z")}
 
     def kernel_params(self):
         p = self.params
