@@ -1,10 +1,20 @@
-"""Plugins come from entry points; a broken one is listed and the others keep working."""
+"""Plugins come from entry points; a broken one is listed and the others keep working.
+
+`ehcli plugins show` and `check` on the installed ones; each load-time check
+against a fake distribution is in test_plugin_loading.py.
+"""
 
 import json
 import os
 import subprocess
 import sys
 
+import pytest
+from click.testing import CliRunner
+from pydantic.fields import FieldInfo
+
+from ehcli.cli import main
+from ehcli.cli.plugins import field_unit
 from tests.conftest import EHCLI, base_experiment
 
 BUILTIN = {("alleyne-c2", "controller"), ("pi", "controller"), ("karnopp-stribeck", "friction")}
@@ -36,7 +46,10 @@ def make_fake_distribution(root):
         "[ehcli.controllers]\nexploding = fakeplug_boom:Controller\n"
         "paramless = fakeplug_ok:NoParams\n")
     (root / "fakeplug_boom.py").write_text("raise ImportError('needs libfoo')\n")
-    (root / "fakeplug_ok.py").write_text("class NoParams:\n    def step(self): pass\n")
+    (root / "fakeplug_ok.py").write_text(
+        "from ehcli.api import Controller\n\n"
+        "class NoParams(Controller):\n    api_version = '2.0'\n    Params = None\n\n"
+        "    def step(self, t, meas, ref):\n        return 0.0\n")
 
 
 def run_with_fake(root, *args, cwd):
@@ -81,3 +94,90 @@ def test_strict_refuses_broken_plugins(tmp_path, write_experiment):
     assert refused.returncode == 2 and "--strict: broken plugin(s)" in refused.stderr
     assert "exploding" in refused.stderr and "Traceback" not in refused.stderr
     assert not (tmp_path / "results").exists()
+
+
+def test_listing_json_carries_status_conflicts_note_and_api_version(cli):
+    listed = json.loads(cli("plugins", "--json").output)
+    (c2,) = [p for p in listed if p["name"] == "alleyne-c2"]
+    assert c2["api_version"] == "2.0" and c2["conflicts"] == [] and c2["note"] is None
+    assert c2["entry_point"] == "ehcli_builtin.simplified:AlleyneC2"
+    assert {p["status"] for p in listed if p["distribution"] in ("ehcli", "ehcli-builtin")} == {
+        "ok"}
+
+
+def test_plugins_show_a_controller(cli):
+    result = cli("plugins", "show", "alleyne-c2", "--json")
+    assert result.exit_code == 0, result.output
+    shown = json.loads(result.output)
+    assert (shown["kind"], shown["distribution"], shown["api_version"]) == (
+        "controller", "ehcli-builtin", "2.0")
+    assert shown["summary"].startswith("C2 (eq. 26)")
+    params = {p["name"]: p for p in shown["parameters"]}
+    assert params["K3"] == {"name": "K3", "type": "float", "default": 2.0e-11, "unit": "m/Pa",
+                            "range": "> 0", "description": "pressure-error gain"}
+    assert params["velocity_cutoff"]["unit"] == "Hz"
+    assert (params["pressure_cutoff"]["unit"], params["pressure_cutoff"]["description"]) == (
+        "Hz", "0 = unfiltered")
+    assert params["feedforward_scale"]["range"] == ">= 0, <= 10"
+    assert "'butterworth'" in params["velocity"]["type"]
+    assert isinstance(shown["needs"], list)
+    text = cli("plugins", "show", "alleyne-c2").output
+    assert text.startswith("alleyne-c2  (controller)")
+    for part in ("parameters ([controller] keys besides model)", "m/Pa", "needs (with the "
+                 "default parameters)", "signals (recorded as ctrl.<name>)"):
+        assert part in text
+
+
+def test_plugins_show_a_friction_model_and_dist_name(cli):
+    shown = json.loads(cli("plugins", "show", "ehcli-builtin:lugre", "--json").output)
+    assert shown["kind"] == "friction" and shown["n_states"] == 1
+    assert {p["name"]: p["unit"] for p in shown["parameters"]}["sigma0"] == "N/m"
+    assert "states (n_states = 1" in cli("plugins", "show", "lugre").output
+
+
+def test_plugins_show_an_unknown_name_is_exit_2(cli):
+    result = CliRunner().invoke(main, ["plugins", "show", "nope"])
+    assert result.exit_code == 2
+    assert "no plugin 'nope'" in result.output
+
+
+def test_plugins_check_passes_a_builtin(cli):
+    result = CliRunner().invoke(main, ["plugins", "check", "coulomb"])
+    assert result.exit_code == 0, result.output
+    assert result.output.strip() == "pass friction 'coulomb' (ehcli-builtin 0.2.0): " \
+        "check_friction_model"
+    assert CliRunner().invoke(main, ["plugins", "check", "pi"]).exit_code == 0
+
+
+def test_plugins_check_reports_a_failure_with_exit_1(cli):
+    # the check's parameters are validated like a [controller] table's
+    result = CliRunner().invoke(main, ["plugins", "check", "pi", "--param", "Kp=-1"])
+    assert result.exit_code == 1
+    assert result.output.startswith("FAIL controller 'pi' (ehcli-builtin 0.2.0): ")
+    assert "Params refuses" in result.output
+    bad = CliRunner().invoke(main, ["plugins", "check", "pi", "--param", "Kp"])
+    assert bad.exit_code == 2 and "expected KEY=VALUE" in bad.output
+
+
+@pytest.mark.parametrize("description, unit, rest", [
+    ("pressure-error gain, m/Pa", "m/Pa", "pressure-error gain"),
+    ("Hz", "Hz", ""),
+    ("Hz, filter of x4d'", "Hz", "filter of x4d'"),
+    ("outer force loop gain, 1/s; 0 = off", "1/s", "outer force loop gain; 0 = off"),
+    ("initial (or fixed) ĉ, Pa^0.5/(m s); 0 = the plant's c_pos", "Pa^0.5/(m s)",
+     "initial (or fixed) ĉ; 0 = the plant's c_pos"),
+    ("s: the desired velocity taken this far ahead", "s", "the desired velocity taken this "
+     "far ahead"),
+    ("rho3/rho_a, N/m^3 per (m/s Pa s)", "N/m^3 per (m/s Pa s)", "rho3/rho_a"),
+    ("factor on the friction estimate, -", "-", "factor on the friction estimate"),
+    ("gradient gain on c", "", "gradient gain on c"),
+    ("velocity source; 'true' is for analysis only", "", "velocity source; 'true' is for "
+     "analysis only"),
+])
+def test_units_are_read_from_the_description(description, unit, rest):
+    assert field_unit(FieldInfo(description=description)) == (unit, rest)
+
+
+def test_a_declared_unit_wins_over_the_description():
+    field = FieldInfo(description="gain, N", json_schema_extra={"unit": "kN"})
+    assert field_unit(field) == ("kN", "gain, N")

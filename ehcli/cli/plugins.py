@@ -1,28 +1,338 @@
-"""``ehcli plugins``: what is installed, and what is broken."""
+"""``ehcli plugins``: what is installed, what is broken, and what one plugin offers.
+
+    ehcli plugins                 # the table (or --json)
+    ehcli plugins show NAME       # parameters, signals, needs of one plugin
+    ehcli plugins check NAME      # the conformance suite on it
+"""
 
 from __future__ import annotations
 
+import inspect
 import json
+import re
+import tomllib
+import typing
+import warnings
 
 import click
 
-__all__ = ["plugins"]
+from ehcli.errors import UserError
 
-@click.command()
+__all__ = ["field_unit", "plugins"]
+
+
+def _listing(info) -> dict:
+    return {"name": info.name, "kind": info.kind, "distribution": info.distribution,
+            "version": info.version, "status": info.status, "error": info.error,
+            "conflicts": list(info.conflicts), "note": info.note,
+            "api_version": info.api_version, "entry_point": info.target}
+
+
+def _status_text(info) -> str:
+    if info.status == "broken":
+        return f"broken: {info.error}"
+    if info.status == "conflict":
+        return (f"conflict: {info.kind} {info.name!r} is also in {', '.join(info.conflicts)}; "
+                f"choose with \"{info.qualified_name}\"")
+    return "ok" if info.note is None else f"ok ({info.note})"
+
+
+@click.group(invoke_without_command=True)
 @click.option("--json", "as_json", is_flag=True, help="Print JSON instead of a table.")
-def plugins(as_json):
-    """List installed controllers and friction models, and broken plugins."""
+@click.pass_context
+def plugins(ctx, as_json):
+    """List installed controllers and friction models, and broken or conflicting plugins.
+
+    Each plugin is checked as it loads (contract, api_version, one smoke step
+    on two cases); a broken one is listed with its reason. A name offered by
+    two distributions is listed as a conflict: choose one as DIST:NAME.
+    """
+    if ctx.invoked_subcommand is not None:
+        return
     from ehcli.plugin.registry import discover
 
     infos = discover()
     if as_json:
-        click.echo(json.dumps([{"name": i.name, "kind": i.kind, "distribution": i.distribution,
-                                "version": i.version, "status": i.status, "error": i.error,
-                                "entry_point": i.target} for i in infos], indent=2))
+        click.echo(json.dumps([_listing(i) for i in infos], indent=2))
         return
     header = ("name", "kind", "distribution", "version", "status")
-    rows = [(i.name, i.kind, i.distribution, i.version,
-             i.status if i.error is None else f"broken: {i.error}") for i in infos]
+    rows = [(i.name, i.kind, i.distribution, i.version, _status_text(i)) for i in infos]
     widths = [max(len(str(r[j])) for r in [header, *rows]) for j in range(4)]
     for r in [header, *rows]:
         click.echo("  ".join(str(r[j]).ljust(widths[j]) for j in range(4)) + "  " + r[4])
+
+
+def _find(name: str, kind: str | None, single: bool):
+    """The registered plugins ``name`` (or ``dist:name``) means, or a UserError."""
+    from ehcli.plugin.registry import discover, normalize_distribution, split_name
+
+    distribution, bare = split_name(name)
+    wanted = None if distribution is None else normalize_distribution(distribution)
+    found = [i for i in discover() if i.name == bare and (kind is None or i.kind == kind)
+             and (wanted is None or normalize_distribution(i.distribution) == wanted)]
+    if not found:
+        names = ", ".join(sorted({i.name for i in discover()
+                                  if kind is None or i.kind == kind}))
+        raise UserError(f"no plugin {name!r}{f' of kind {kind}' if kind else ''}; installed: "
+                        f"{names} (see `ehcli plugins`)")
+    kinds = sorted({i.kind for i in found})
+    if len(kinds) > 1:
+        raise UserError(f"{name!r} is both a {' and a '.join(kinds)}: give --kind")
+    if single and len(found) > 1:
+        dists = ", ".join(i.distribution for i in found)
+        raise UserError(f"{found[0].kind} {bare!r} is offered by several distributions "
+                        f"({dists}); name one, e.g. `ehcli plugins check "
+                        f"{found[-1].qualified_name}`")
+    return found
+
+
+_UNIT_SYMBOL = re.compile(r"^(?:1|(?:m|s|N|Pa|V|Hz|kg|rad|W|J|bar|mm|um|ms|deg|A)"
+                          r"(?:\^-?\d+(?:\.\d+)?)?)$")
+
+
+def _unit_like(text: str) -> bool:
+    """Whether ``text`` reads as a unit: ``N s/m``, ``Pa^0.5/(m s)``, ``1/s``, ``-``."""
+    text = text.strip()
+    if text == "-":
+        return True
+    tokens = text.split()
+    if not tokens or tokens[0] == "per" or tokens[-1] == "per":
+        return False
+    for token in tokens:
+        if token == "per":
+            continue
+        factors = re.split(r"[/*]", token.replace("(", "").replace(")", ""))
+        if not all(_UNIT_SYMBOL.match(f) for f in factors):
+            return False
+    return True
+
+
+def field_unit(field) -> tuple[str, str]:
+    """A Params field's ``(unit, description)``.
+
+    The unit is ``json_schema_extra["unit"]`` when given, else read from the
+    description by the built-ins' conventions: ``"what, unit"``,
+    ``"what, unit; remark"``, ``"unit, remark"``, ``"unit: remark"`` or the
+    unit alone (``"Hz"``); ``"-"`` is a pure number.
+    """
+    text = (field.description or "").strip()
+    extra = field.json_schema_extra if isinstance(field.json_schema_extra, dict) else {}
+    if "unit" in extra:
+        return str(extra["unit"]), text
+    main, semicolon, remark = text.partition(";")
+    main, remark = main.strip(), remark.strip()
+
+    def joined(*parts):
+        return "; ".join(p for p in parts if p)
+
+    if ", " in main:
+        head, tail = main.rsplit(", ", 1)
+        if _unit_like(tail):
+            return tail, joined(head, remark)
+        first, rest = main.split(", ", 1)
+        if _unit_like(first):
+            return first, joined(rest, remark)
+    prefix, colon, rest = main.partition(": ")
+    if colon and _unit_like(prefix):
+        return prefix, joined(rest, remark)
+    if main and _unit_like(main):
+        return main, remark
+    return "", text
+
+
+def _type_name(annotation) -> str:
+    origin = typing.get_origin(annotation)
+    if origin is typing.Literal:
+        return " | ".join(repr(a) for a in typing.get_args(annotation))
+    if origin is not None:
+        args = ", ".join(_type_name(a) for a in typing.get_args(annotation))
+        name = getattr(origin, "__name__", str(origin))
+        return f"{name}[{args}]" if name != "UnionType" else args.replace(", ", " | ")
+    if annotation is type(None):
+        return "None"
+    return getattr(annotation, "__name__", str(annotation).replace("typing.", ""))
+
+
+_BOUNDS = (("gt", ">"), ("ge", ">="), ("lt", "<"), ("le", "<="))
+
+
+def _range(field) -> str:
+    parts = []
+    for constraint in field.metadata:
+        for attribute, symbol in _BOUNDS:
+            value = getattr(constraint, attribute, None)
+            if value is not None:
+                parts.append(f"{symbol} {value:g}" if isinstance(value, float)
+                             else f"{symbol} {value}")
+    return ", ".join(parts)
+
+
+def _default(field):
+    from pydantic_core import PydanticUndefined
+
+    if field.default_factory is not None:
+        return "(computed)"
+    return "required" if field.default is PydanticUndefined else field.default
+
+
+def _parameters(cls) -> list[dict]:
+    rows = []
+    for name, field in cls.Params.model_fields.items():
+        unit, description = field_unit(field)
+        default = _default(field)
+        rows.append({"name": name, "type": _type_name(field.annotation),
+                     "default": default if isinstance(default, int | float | str | bool |
+                                                      type(None) | list) else repr(default),
+                     "unit": unit, "range": _range(field), "description": description})
+    return rows
+
+
+def _declared(declared: dict) -> list[dict]:
+    return [{"name": name, "unit": s.unit, "group": s.group, "label": s.label}
+            for name, s in declared.items()]
+
+
+def _summary(cls) -> str:
+    doc = inspect.getdoc(cls) or ""
+    return doc.split("\n\n")[0].replace("\n", " ").replace("``", "").strip()
+
+
+def _details(info) -> dict:
+    out = _listing(info)
+    cls = info.cls
+    if cls is None:
+        return out
+    out["summary"] = _summary(cls)
+    out["parameters"] = _parameters(cls)
+    if info.kind == "controller":
+        out["signals"] = _declared(cls.SIGNALS)
+        try:
+            out["needs"] = sorted(cls.needs(cls.Params()))
+        except Exception as exc:  # required keys, or needs() itself raising
+            out["needs"] = None
+            out["needs_error"] = f"{type(exc).__name__}: {str(exc).splitlines()[0]}"
+    else:
+        out["n_states"] = cls.n_states
+        out["states"] = _declared(cls.STATES)
+    return out
+
+
+def _table(rows: list[dict], columns: list[str]) -> list[str]:
+    cells = [[str(r.get(c, "")) if r.get(c) is not None else "" for c in columns] for r in rows]
+    widths = [max(len(x) for x in col) for col in zip(columns, *cells, strict=True)]
+    return ["  " + "  ".join(v.ljust(w) for v, w in zip(line, widths, strict=True)).rstrip()
+            for line in [columns, *cells]]
+
+
+def _show_text(d: dict) -> list[str]:
+    table = "controller" if d["kind"] == "controller" else "friction"
+    lines = [f"{d['name']}  ({d['kind']})",
+             f"  distribution  {d['distribution']} {d['version']}",
+             f"  entry point   {d['entry_point']}",
+             f"  api_version   {d['api_version'] or '?'}",
+             f"  status        {d['status']}" + (f": {d['error']}" if d["error"] else "")
+             + (f" (also in {', '.join(d['conflicts'])})" if d["conflicts"] else "")]
+    if d.get("note"):
+        lines.append(f"  note          {d['note']}")
+    if "summary" not in d:
+        return lines
+    if d["summary"]:
+        lines += ["", f"  {d['summary']}"]
+    lines += ["", f"parameters ([{table}] keys besides model)"]
+    if d["parameters"]:
+        lines += _table(d["parameters"], ["name", "type", "default", "unit", "range",
+                                          "description"])
+    else:
+        lines.append("  (none)")
+    if d["kind"] == "controller":
+        lines += ["", "signals (recorded as ctrl.<name>)"]
+        lines += _table(d["signals"], ["name", "unit", "group", "label"]) if d["signals"] \
+            else ["  (none declared)"]
+        from ehcli.plugin.contracts import NEEDS
+
+        lines += ["", "needs (with the default parameters)"]
+        if d["needs"] is None:
+            lines.append(f"  (not known: {d['needs_error']})")
+        elif d["needs"]:
+            lines += [f"  {need}: {NEEDS.get(need, '?')}" for need in d["needs"]]
+        else:
+            lines.append("  nothing beyond the measured x, p_load and x_spool")
+    else:
+        lines += ["", f"states (n_states = {d['n_states']}, recorded as friction.<name>)"]
+        lines += _table(d["states"], ["name", "unit", "group", "label"]) if d["states"] \
+            else ["  (none declared)"]
+    return lines
+
+
+_KIND = click.Choice(["controller", "friction"])
+
+
+@plugins.command()
+@click.argument("name")
+@click.option("--kind", type=_KIND, help="Controller or friction, when NAME is both.")
+@click.option("--json", "as_json", is_flag=True, help="Print JSON instead of text.")
+def show(name, kind, as_json):
+    """What plugin NAME (or DIST:NAME) is: its parameters, signals or states, and needs.
+
+    Parameters come from the plugin's Params model: type, default, unit (the
+    description's trailing ", unit", or json_schema_extra={"unit": ...}),
+    range and description.
+    """
+    details = [_details(info) for info in _find(name, kind, single=False)]
+    if as_json:
+        click.echo(json.dumps(details if len(details) > 1 else details[0], indent=2,
+                              default=repr))
+        return
+    click.echo("\n\n".join("\n".join(_show_text(d)) for d in details))
+
+
+def _param_value(text: str):
+    try:
+        return tomllib.loads(f"v = {text}")["v"]
+    except tomllib.TOMLDecodeError:
+        return text
+
+
+@plugins.command()
+@click.argument("name")
+@click.option("--kind", type=_KIND, help="Controller or friction, when NAME is both.")
+@click.option("--param", "params", multiple=True, metavar="KEY=VALUE",
+              help="A parameter for the check (repeatable; TOML value, else string); "
+                   "default: the Params defaults.")
+def check(name, kind, params):
+    """Run the conformance suite on plugin NAME (or DIST:NAME): exit 0 pass, 1 fail.
+
+    The suite is ehcli.api's check_controller or check_friction_model, the one
+    a plugin's own tests run.
+    """
+    from ehcli.testing.conformance import check_controller, check_friction_model
+
+    (info,) = _find(name, kind, single=True)
+    values = {}
+    for item in params:
+        key, equals, value = item.partition("=")
+        if not equals or not key.strip():
+            raise UserError(f"--param {item!r}: expected KEY=VALUE")
+        values[key.strip()] = _param_value(value.strip())
+    label = f"{info.kind} {info.name!r} ({info.distribution} {info.version})"
+    if info.cls is None:
+        click.echo(f"FAIL {label}: broken: {info.error}")
+        click.get_current_context().exit(1)
+    suite = check_controller if info.kind == "controller" else check_friction_model
+    try:
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            suite(info.cls, values or None)
+    except AssertionError as exc:
+        failure = f"FAIL {label}: {str(exc).strip()}"
+    except Exception as exc:  # the plugin raised inside the suite
+        first = str(exc).strip().splitlines()
+        failure = (f"FAIL {label}: raised {type(exc).__name__}"
+                   + (f": {first[0]}" if first else ""))
+    else:
+        for warning in caught:
+            click.echo(f"warning: {warning.message}")
+        click.echo(f"pass {label}: {suite.__name__}")
+        return
+    click.echo(failure)
+    click.get_current_context().exit(1)

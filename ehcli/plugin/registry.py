@@ -1,32 +1,78 @@
-"""Controllers and friction models found through entry points.
+"""Controllers and friction models found through entry points, checked as they load.
 
 Groups ``ehcli.controllers`` and ``ehcli.friction``; the entry point's name is
 the name used in experiment files. Our own plugins are registered the same
-way as anyone else's (``plugins/ehcli-builtin``). A plugin that fails to
-import or does not meet its contract is listed as broken, with its error, and
-the others keep working.
+way as anyone else's (``plugins/ehcli-builtin``). Each plugin is checked when
+it is discovered, against the contract of ``ehcli.api`` (a subclass of
+Controller or FrictionModel, ``api_version`` of this major, ``Params`` a
+pydantic model, ``step`` overridden with the contract's arity, a friction
+``kernel`` compiled with the exact signature, a sane ``n_states``), then
+built with its default parameters for two cases and stepped once on nominal
+inputs. A plugin that fails to import or any check is listed as broken, with
+a one-line reason, and the others keep working.
+
+Two distributions offering one name of one kind are both listed as a
+conflict, and the bare name is refused until one is chosen: ``dist:name``
+(``friction.model = "my-dist:none"``) or a ``prefer`` list of distributions.
 """
 
 from __future__ import annotations
 
+import inspect
+import re
+from collections.abc import Sequence
 from dataclasses import dataclass
 from functools import cache
 from importlib.metadata import entry_points
 
-from pydantic import BaseModel
+import numpy as np
+from pydantic import BaseModel, ValidationError
 
 from ehcli import API_VERSION
 from ehcli.errors import UserError
+from ehcli.plugin.contracts import (
+    FRICTION_KERNEL_SIGNATURE,
+    Controller,
+    FrictionModel,
+    Signal,
+)
 
-__all__ = ["GROUPS", "PluginInfo", "discover", "load_plugin"]
+__all__ = ["GROUPS", "PluginInfo", "contract_problem", "discover", "load_plugin",
+           "normalize_distribution", "resolve_plugin", "smoke_problem", "split_name"]
 
 #: Kind of plugin -> entry-point group.
 GROUPS: dict[str, str] = {"controller": "ehcli.controllers", "friction": "ehcli.friction"}
 
+#: Kind of plugin -> the contract's base class.
+BASES: dict[str, type] = {"controller": Controller, "friction": FrictionModel}
+
+#: What a plugin written for API 1.x must change (CHANGELOG.md, "Plugin API").
+_CHANGED_IN_2 = ("declare api_version = \"2.0\", import ehcli.api only, stick_mode is "
+                 "stick_band(), check_velocity_source is gone, SIGNALS/STATES, needs() and "
+                 "check_context() are new; see CHANGELOG.md, Plugin API 2.0")
+
 
 @dataclass(frozen=True)
 class PluginInfo:
-    """One registered plugin, loaded or broken."""
+    """One registered plugin: loaded, broken, or in conflict with another distribution's.
+
+    Attributes
+    ----------
+    name, kind : str
+        Entry-point name (as in experiment files) and ``"controller"`` or ``"friction"``.
+    distribution, version : str
+        The distribution that registers it, and its version.
+    target : str
+        The entry point's ``module:attribute``.
+    cls : type or None
+        The plugin class (None when broken).
+    error : str or None
+        Why it is broken (one line), else None.
+    conflicts : tuple of str
+        The other distributions that offer the same name of the same kind.
+    note : str or None
+        Something worth knowing that does not break it (a smoke step skipped).
+    """
 
     name: str
     kind: str
@@ -35,69 +81,275 @@ class PluginInfo:
     target: str
     cls: type | None = None
     error: str | None = None
+    conflicts: tuple[str, ...] = ()
+    note: str | None = None
 
     @property
     def status(self) -> str:
-        """``"ok"`` or ``"broken"``."""
-        return "ok" if self.error is None else "broken"
+        """``"broken"`` (error), ``"conflict"`` (another distribution has the name) or ``"ok"``."""
+        if self.error is not None:
+            return "broken"
+        return "conflict" if self.conflicts else "ok"
+
+    @property
+    def qualified_name(self) -> str:
+        """``distribution:name``, the spelling that picks this one among conflicting ones."""
+        return f"{self.distribution}:{self.name}"
+
+    @property
+    def api_version(self) -> str | None:
+        """The ``api_version`` the class declares (None when broken or undeclared)."""
+        value = getattr(self.cls, "api_version", None)
+        return None if value is None else str(value)
 
 
-def _contract_problem(kind: str, cls) -> str | None:
-    """What is wrong with a loaded plugin class, or None."""
+def normalize_distribution(distribution: str) -> str:
+    """A distribution name as packaging compares them (PEP 503)."""
+    return re.sub(r"[-_.]+", "-", distribution).lower()
+
+
+def split_name(name: str) -> tuple[str | None, str]:
+    """``"dist:name"`` -> ``("dist", "name")``; a bare ``"name"`` -> ``(None, "name")``."""
+    distribution, colon, bare = name.partition(":")
+    return (distribution.strip(), bare.strip()) if colon else (None, name)
+
+
+def _api_version_problem(cls) -> str | None:
+    version = getattr(cls, "api_version", None)
+    if version is None:
+        return (f"declares no api_version: add api_version = \"{API_VERSION}\" to the class "
+                "(required since plugin API 2.0; CHANGELOG.md)")
+    if not isinstance(version, str):
+        return f"api_version must be a string such as \"{API_VERSION}\", not {version!r}"
+    major = version.split(".")[0]
+    if not major.isdigit():
+        return f"api_version {version!r} is not a version such as \"{API_VERSION}\""
+    ours = API_VERSION.split(".")[0]
+    if major == ours:
+        return None
+    if major == "1":
+        return (f"api_version {version!r}: written for plugin API 1.x, this ehcli has "
+                f"{API_VERSION}: {_CHANGED_IN_2}")
+    return (f"api_version {version!r}: written for plugin API {major}.x, this ehcli has "
+            f"{API_VERSION}")
+
+
+def _declared_signals_problem(cls, attribute: str) -> str | None:
+    declared = getattr(cls, attribute, None)
+    if not isinstance(declared, dict):
+        return f"{attribute} must be a dict of names to ehcli.api.Signal, not {declared!r}"
+    for name, signal in declared.items():
+        if not (isinstance(name, str) and name.isidentifier()):
+            return f"{attribute} has the name {name!r}; names must be identifiers"
+        if not isinstance(signal, Signal):
+            return (f"{attribute}[{name!r}] is {type(signal).__name__}, not an "
+                    "ehcli.api.Signal(unit, group, label)")
+    return None
+
+
+def _step_problem(cls) -> str | None:
+    if cls.step is Controller.step:
+        return ("does not override step(t, meas, ref): Controller.step only raises "
+                "NotImplementedError")
+    raw = inspect.getattr_static(cls, "step")
+    step = cls.step
+    if not callable(step):
+        return "step is not a method"
+    try:
+        signature = inspect.signature(step)
+    except (TypeError, ValueError):
+        return None  # a builtin or C method: nothing to inspect
+    args = (0.0, None, None) if isinstance(raw, staticmethod | classmethod) else (
+        None, 0.0, None, None)
+    try:
+        signature.bind(*args)
+    except TypeError:
+        shown = str(signature).replace("(self, ", "(", 1).replace("(self)", "()", 1)
+        return f"step{shown} does not take the contract's (t, meas, ref)"
+    return None
+
+
+def _kernel_problem(cls) -> str | None:
+    from numba.core.ccallback import CFunc
+
+    kernel = getattr(cls, "kernel", None)
+    if kernel is None:
+        return "has no kernel: set kernel to a function decorated with ehcli.api.friction_kernel"
+    if not isinstance(kernel, CFunc):
+        what = "a plain Python function" if inspect.isfunction(kernel) else type(kernel).__name__
+        return (f"kernel is {what}, not a numba cfunc: decorate it with "
+                "ehcli.api.friction_kernel")
+    if kernel._sig != FRICTION_KERNEL_SIGNATURE:
+        return (f"kernel is a cfunc of signature {kernel._sig}, not the contract's "
+                f"{FRICTION_KERNEL_SIGNATURE}: decorate it with ehcli.api.friction_kernel")
+    if not kernel.address:
+        return "kernel is a cfunc that was never compiled (no address)"
+    return None
+
+
+def _n_states_problem(cls) -> str | None:
+    n_states = cls.n_states
+    if isinstance(n_states, bool) or not isinstance(n_states, int | np.integer) or n_states < 0:
+        return f"n_states must be a non-negative int, not {n_states!r}"
+    declared = getattr(cls, "STATES", {})
+    if isinstance(declared, dict) and len(declared) not in (0, n_states):
+        return f"declares {len(declared)} STATES but n_states = {n_states}"
+    return None
+
+
+def contract_problem(kind: str, cls) -> str | None:
+    """What is wrong with a plugin class by its declarations alone, or None.
+
+    Parameters
+    ----------
+    kind : {"controller", "friction"}
+    cls : object
+        What the entry point gave.
+    """
     if not isinstance(cls, type):
         return f"entry point gives {type(cls).__name__}, not a class"
+    base = BASES[kind]
+    if not issubclass(cls, base):
+        return f"is not a subclass of ehcli.api.{base.__name__}"
+    problem = _api_version_problem(cls)
+    if problem:
+        return problem
     params = getattr(cls, "Params", None)
     if not (isinstance(params, type) and issubclass(params, BaseModel)):
-        return "has no Params (a pydantic model of its parameters)"
-    version = str(getattr(cls, "api_version", ""))
-    if version.split(".")[0] != API_VERSION.split(".")[0]:
-        return f"written for plugin API {version or '?'}, this ehcli has {API_VERSION}"
-    if kind == "controller" and not callable(getattr(cls, "step", None)):
-        return "has no step(t, meas, ref) method"
-    if kind == "friction":
-        if getattr(cls, "kernel", None) is None:
-            return "has no compiled kernel"
-        if not callable(getattr(cls, "estimate", None)):
-            return "has no estimate(v) method"
-    return None
+        return "has no Params (a pydantic model of its parameters, from ehcli.api.PluginParams)"
+    if kind == "controller":
+        return _step_problem(cls) or _declared_signals_problem(cls, "SIGNALS")
+    if not callable(getattr(cls, "estimate", None)):
+        return "has no estimate(v) method"
+    return (_kernel_problem(cls) or _n_states_problem(cls)
+            or _declared_signals_problem(cls, "STATES"))
+
+
+def smoke_problem(kind: str, cls) -> tuple[str | None, str | None]:
+    """Build ``cls`` with its default parameters for two cases and step it once.
+
+    Returns ``(error, note)``: ``error`` says what the smoke step found wrong
+    (None: nothing); ``note`` says why it was skipped (default parameters
+    that do not validate, say a required key).
+    """
+    from ehcli.testing.conformance import smoke_controller, smoke_friction_model
+
+    try:
+        params = cls.Params()
+    except ValidationError as exc:
+        missing = [".".join(map(str, e["loc"])) for e in exc.errors() if e["type"] == "missing"]
+        why = f"required key(s) {', '.join(missing)}" if missing else "invalid defaults"
+        return None, f"smoke step skipped at load: Params() has {why}"
+    except Exception as exc:
+        return f"Params() raised {_one_line(exc)}", None
+    smoke = smoke_controller if kind == "controller" else smoke_friction_model
+    try:
+        smoke(cls, params)
+    except AssertionError as exc:
+        return f"smoke step on 2 cases: {exc}", None
+    except Exception as exc:
+        return f"smoke step on 2 cases raised {_one_line(exc)}", None
+    return None, None
+
+
+def _one_line(exc: BaseException) -> str:
+    text = str(exc).strip().splitlines()
+    return f"{type(exc).__name__}: {text[0]}" if text else type(exc).__name__
+
+
+def _load(kind: str, ep) -> PluginInfo:
+    dist = ep.dist.name if ep.dist is not None else "?"
+    version = ep.dist.version if ep.dist is not None else "?"
+    cls, error, note = None, None, None
+    try:
+        cls = ep.load()
+        error = contract_problem(kind, cls)
+        if error is None:
+            error, note = smoke_problem(kind, cls)
+    except Exception as exc:  # a broken plugin must not break the others
+        error = _one_line(exc)
+    return PluginInfo(ep.name, kind, dist, version, ep.value,
+                      cls if error is None else None, error, (), note)
 
 
 @cache
 def discover() -> tuple[PluginInfo, ...]:
-    """Every registered plugin of both kinds, sorted by kind and name."""
-    found = []
-    for kind, group in GROUPS.items():
-        for ep in entry_points(group=group):
-            dist = ep.dist.name if ep.dist is not None else "?"
-            version = ep.dist.version if ep.dist is not None else "?"
-            cls, error = None, None
-            try:
-                cls = ep.load()
-                error = _contract_problem(kind, cls)
-            except Exception as exc:  # a broken plugin must not break the others
-                error = f"{type(exc).__name__}: {exc}".splitlines()[0]
-            found.append(PluginInfo(ep.name, kind, dist, version, ep.value,
-                                    cls if error is None else None, error))
-    return tuple(sorted(found, key=lambda info: (info.kind, info.name)))
+    """Every registered plugin of both kinds, checked, sorted by kind, name and distribution."""
+    found = [_load(kind, ep) for kind, group in GROUPS.items()
+             for ep in entry_points(group=group)]
+    offering: dict[tuple[str, str], list[str]] = {}
+    for info in found:
+        offering.setdefault((info.kind, info.name), []).append(info.distribution)
+    resolved = []
+    for info in found:
+        others = tuple(sorted(d for d in offering[(info.kind, info.name)]
+                              if d != info.distribution))
+        resolved.append(info if not others else PluginInfo(
+            info.name, info.kind, info.distribution, info.version, info.target, info.cls,
+            info.error, others, info.note))
+    return tuple(sorted(resolved, key=lambda i: (i.kind, i.name, i.distribution)))
 
 
-def load_plugin(kind: str, name: str, where: str) -> type:
-    """The class of plugin ``name`` of ``kind``, or a UserError naming the choices.
+def resolve_plugin(kind: str, name: str, where: str, prefer: Sequence[str] = ()) -> PluginInfo:
+    """The registered plugin that ``name`` means, or a UserError that says how to choose.
 
     Parameters
     ----------
     kind : {"controller", "friction"}
     name : str
-        Entry-point name, as written in the experiment file.
+        Entry-point name as written in the experiment file, or
+        ``"distribution:name"`` to pick one distribution's.
     where : str
         Where the name came from (file and key), for the message.
+    prefer : sequence of str
+        Distribution names, first wins, for a name that several distributions
+        offer (ignored when the name is qualified or unique).
+
+    Returns
+    -------
+    PluginInfo
+        With ``cls``, ``distribution``, ``version`` and ``name`` of the one to run.
     """
+    distribution, bare = split_name(name)
     infos = [info for info in discover() if info.kind == kind]
-    for info in infos:
-        if info.name == name:
-            if info.cls is None:
-                raise UserError(f"{where}: {kind} plugin {name!r} is broken: {info.error}")
-            return info.cls
-    working = ", ".join(info.name for info in infos if info.cls is not None) or "none"
-    raise UserError(f"{where}: unknown {kind} {name!r}; installed: {working} "
-                    "(see `ehcli plugins`)")
+    offered = [info for info in infos if info.name == bare]
+    if not offered:
+        working = ", ".join(sorted({i.name if i.status != "conflict" else i.qualified_name
+                                    for i in infos if i.cls is not None})) or "none"
+        raise UserError(f"{where}: unknown {kind} {bare!r}; installed: {working} "
+                        "(see `ehcli plugins`)")
+    if distribution is not None:
+        wanted = normalize_distribution(distribution)
+        chosen = [i for i in offered if normalize_distribution(i.distribution) == wanted]
+        if not chosen:
+            dists = ", ".join(i.distribution for i in offered)
+            raise UserError(f"{where}: distribution {distribution!r} offers no {kind} "
+                            f"{bare!r}; it is offered by {dists}")
+        info = chosen[0]
+    elif len(offered) > 1:
+        ranked = [i for p in prefer for i in offered
+                  if normalize_distribution(i.distribution) == normalize_distribution(p)]
+        if not ranked:
+            dists = ", ".join(i.distribution for i in offered)
+            example = next((i for i in offered if i.distribution != "ehcli"), offered[0])
+            raise UserError(
+                f"{where}: {kind} {bare!r} is offered by several distributions ({dists}); "
+                f"choose one by writing its distribution before the name, e.g. "
+                f"{kind}.model = \"{example.distribution}:{bare}\", or by a prefer list of "
+                "distributions (first wins)")
+        info = ranked[0]
+    else:
+        info = offered[0]
+    if info.cls is None:
+        raise UserError(f"{where}: {kind} plugin {name!r} ({info.distribution}) is broken: "
+                        f"{info.error}")
+    return info
+
+
+def load_plugin(kind: str, name: str, where: str, prefer: Sequence[str] = ()) -> type:
+    """The class of plugin ``name`` of ``kind``, or a UserError naming the choices.
+
+    ``name`` may be ``"distribution:name"``; ``prefer`` chooses among
+    distributions that offer the same name (see :func:`resolve_plugin`).
+    """
+    return resolve_plugin(kind, name, where, prefer).cls

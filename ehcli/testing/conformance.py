@@ -8,25 +8,41 @@
     def test_my_friction_conforms():
         check_friction_model(MyFriction)
 
-Each check builds the plugin for batches of n = 1 and n = 7 cases and
-asserts what the runner relies on: shapes, finite output on nominal inputs,
-determinism, unknown parameters refused, the batched result equal to a
-per-case loop, inputs not mutated, signals named and shaped right, and the
-declared plugin API version. A failure says which property broke.
+Each check first applies the contract checks the loader applies (a subclass
+of the contract's base, ``api_version`` of this major, ``Params`` a pydantic
+model, ``step`` overridden, a friction kernel compiled with the contract's
+signature, ``n_states`` and ``STATES``, ``SIGNALS``), then builds the plugin
+for batches of n = 1 and n = 7 cases and asserts what the runner relies on:
+shapes, finite output on nominal inputs, determinism, unknown parameters
+refused, the batched result equal to a per-case loop, inputs not mutated,
+signals named, shaped and declared, and ``needs`` / ``check_context``
+answering in kind. A failure says which property broke.
+
+:func:`smoke_controller` and :func:`smoke_friction_model` are the one cheap
+step the loader runs on every plugin as it is discovered.
 """
 
 from __future__ import annotations
 
 import copy
+import warnings
 
 import numpy as np
 from pydantic import ValidationError
 
-from ehcli import API_VERSION
-from ehcli.plugin.contracts import Measurement, ReferenceSample, stack_params
+from ehcli.plugin.contracts import (
+    NEEDS,
+    ExperimentContext,
+    FrictionModel,
+    Measurement,
+    PluginParams,
+    ReferenceSample,
+    stack_params,
+)
 from ehcli.plugin.plant_params import PRESETS, PlantParams, equilibrium_state
 
-__all__ = ["check_controller", "check_friction_model", "nominal_inputs"]
+__all__ = ["check_controller", "check_friction_model", "nominal_inputs", "smoke_controller",
+           "smoke_friction_model"]
 
 _SAMPLES = 200
 _DT = 1e-3
@@ -36,16 +52,18 @@ def _fail(plugin, what: str):
     raise AssertionError(f"{plugin.__name__}: {what}")
 
 
-def _check_params(plugin, params: dict):
-    if str(getattr(plugin, "api_version", "")).split(".")[0] != API_VERSION.split(".")[0]:
-        _fail(plugin, f"declares api_version {getattr(plugin, 'api_version', None)!r}; this ehcli "
-                      f"has {API_VERSION}")
+def _check_params(plugin, kind: str, params: dict):
+    from ehcli.plugin.registry import contract_problem
+
+    problem = contract_problem(kind, plugin)
+    if problem:
+        _fail(plugin, problem)
     try:
         plugin.Params.model_validate({**params, "no_such_key_ehcli_check": 1.0})
     except ValidationError:
         pass
     else:
-        _fail(plugin, "Params accepts an unknown key; give it ehcli.contracts.PluginParams as base")
+        _fail(plugin, "Params accepts an unknown key; give it ehcli.api.PluginParams as base")
     try:
         return plugin.Params.model_validate(params)
     except ValidationError as exc:
@@ -78,6 +96,98 @@ def nominal_inputs(n: int, samples: int = _SAMPLES, seed: int = 0):
     return plant, sequence
 
 
+def _floats(value, what: str) -> np.ndarray:
+    try:
+        return np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise AssertionError(f"{what} returned {type(value).__name__}, not an array of "
+                             "floats") from None
+
+
+def _check_signals(out, n: int) -> None:
+    if not isinstance(out, dict) or not all(isinstance(k, str) and k.isidentifier()
+                                            for k in out):
+        raise AssertionError("signals() must return a dict keyed by identifier-like names")
+    for name, value in out.items():
+        if np.shape(value) != (n,):
+            raise AssertionError(f"signal {name!r} has shape {np.shape(value)}; expected ({n},)")
+
+
+def _null_friction(n: int) -> FrictionModel:
+    """A zero-friction model for a controller's smoke step (the contract's base)."""
+    return FrictionModel(stack_params([PluginParams()] * n), n)
+
+
+def smoke_controller(plugin, params, n: int = 2) -> None:
+    """Build a controller for ``n`` cases and step it once on nominal inputs.
+
+    What the loader runs on every controller as it is discovered: the command
+    must be a float array of shape ``(n,)``, finite, and ``signals()`` a dict
+    of arrays of shape ``(n,)``. Raises AssertionError saying what is wrong.
+
+    Parameters
+    ----------
+    plugin : type
+        The controller class.
+    params : pydantic.BaseModel
+        One validated ``Params`` (used for every case).
+    n : int
+        Number of cases.
+    """
+    plant, sequence = nominal_inputs(n, samples=1)
+    controller = plugin(stack_params([params] * n), plant, _null_friction(n), n, _DT)
+    t, meas, ref = sequence[0]
+    u = _floats(controller.step(t, meas, ref), "step()")
+    if u.shape != (n,):
+        raise AssertionError(f"step() returned shape {u.shape} for n = {n}; expected ({n},)")
+    if not np.all(np.isfinite(u)):
+        raise AssertionError("step() returned a non-finite command on nominal inputs")
+    _check_signals(controller.signals(), n)
+
+
+def smoke_friction_model(plugin, params, n: int = 2) -> None:
+    """Build a friction model for ``n`` cases and ask it once for what the plant reads.
+
+    What the loader runs on every friction model as it is discovered:
+    ``kernel_params()`` of shape ``(n, q)`` and finite, ``initial_states()``
+    of shape ``(n, n_states)``, ``stick_band()`` of shape ``(n,)``, and
+    ``estimate(v)`` of shape ``(n,)``, finite, ``v`` left unchanged. The
+    kernel itself is not called (:func:`check_friction_model` runs it in the
+    plant's loop). Raises AssertionError saying what is wrong.
+    """
+    instance = plugin(stack_params([params] * n), n)
+    kp = _floats(instance.kernel_params(), "kernel_params()")
+    if kp.ndim != 2 or kp.shape[0] != n:
+        raise AssertionError(f"kernel_params() has shape {kp.shape}; expected ({n}, q)")
+    if not np.all(np.isfinite(kp)):
+        raise AssertionError("kernel_params() is not finite")
+    z0 = _floats(instance.initial_states(), "initial_states()")
+    if z0.shape != (n, plugin.n_states):
+        raise AssertionError(f"initial_states() has shape {z0.shape}; expected ({n}, "
+                             f"{plugin.n_states})")
+    if not np.all(np.isfinite(z0)):
+        raise AssertionError("initial_states() is not finite")
+    band = _floats(instance.stick_band(), "stick_band()")
+    if band.shape != (n,) or not np.all(np.isfinite(band)):
+        raise AssertionError(f"stick_band() must be {n} finite speeds, shape ({n},); got shape "
+                             f"{band.shape}")
+    v = np.linspace(-0.2, 0.2, n)
+    v_before = v.copy()
+    estimate = _floats(instance.estimate(v), "estimate(v)")
+    if estimate.shape != (n,) or not np.all(np.isfinite(estimate)):
+        raise AssertionError(f"estimate(v) must return {n} finite forces, shape ({n},); got "
+                             f"shape {estimate.shape}")
+    if not np.array_equal(v, v_before):
+        raise AssertionError("estimate(v) changed its input in place")
+
+
+def _smoke(plugin, smoke, params, n: int) -> None:
+    try:
+        smoke(plugin, params, n)
+    except AssertionError as exc:
+        _fail(plugin, str(exc))
+
+
 def _run_controller(plugin, params, friction, n, sequence, plant):
     controller = plugin(stack_params([params] * n), plant, friction, n, _DT)
     commands, signals = [], []
@@ -90,12 +200,10 @@ def _run_controller(plugin, params, friction, n, sequence, plant):
         if u.shape != (n,):
             _fail(plugin, f"step() returned shape {u.shape} for n = {n}; expected ({n},)")
         out = controller.signals()
-        if not isinstance(out, dict) or not all(isinstance(k, str) and k.isidentifier()
-                                                for k in out):
-            _fail(plugin, "signals() must return a dict keyed by identifier-like names")
-        for name, value in out.items():
-            if np.shape(value) != (n,):
-                _fail(plugin, f"signal {name!r} has shape {np.shape(value)}; expected ({n},)")
+        try:
+            _check_signals(out, n)
+        except AssertionError as exc:
+            _fail(plugin, str(exc))
         commands.append(u.astype(float).copy())
         signals.append({k: np.array(v, dtype=float) for k, v in out.items()})
     return np.array(commands), signals
@@ -116,6 +224,35 @@ def _split(sequence, i):
     return out
 
 
+def _nominal_context() -> ExperimentContext:
+    """The experiment the checks imagine: the paper's rig at 1 kHz, simulated, with an estimator."""
+    return ExperimentContext(sample_rate=1.0 / _DT, duration=_SAMPLES * _DT, source="simulation",
+                             plant=dict(PRESETS["alleyne2000"]),
+                             estimator="constant-acceleration", friction="none")
+
+
+def _check_context_answer(plugin, params) -> None:
+    problems = plugin.check_context(params, _nominal_context())
+    if not isinstance(problems, dict) or not all(isinstance(k, str) and isinstance(v, str)
+                                                 for k, v in problems.items()):
+        _fail(plugin, f"check_context() must return a dict of key -> message, not {problems!r}")
+
+
+def _check_declared_signals(plugin, signals: list[dict]) -> None:
+    returned = sorted({name for sample in signals for name in sample})
+    declared = plugin.SIGNALS
+    if not declared:
+        if returned:
+            warnings.warn(f"{plugin.__name__}: signals() returns {', '.join(returned)} but "
+                          "SIGNALS declares none: they are recorded without units",
+                          stacklevel=3)
+        return
+    undeclared = [name for name in returned if name not in declared]
+    if undeclared:
+        _fail(plugin, f"signals() returns {', '.join(undeclared)}, not declared in SIGNALS "
+                      "(declare each with its ehcli.api.Signal(unit, group, label))")
+
+
 def check_controller(plugin, params: dict | None = None, friction=None) -> None:
     """Assert that a controller class meets the Controller contract.
 
@@ -126,26 +263,36 @@ def check_controller(plugin, params: dict | None = None, friction=None) -> None:
     params : dict, optional
         ``[controller]`` keys for the check (default: the Params defaults).
     friction : type, optional
-        A FrictionModel class for feedforward (default: the built-in ``none``
-        when installed, else a zero-friction stand-in).
+        A FrictionModel class for feedforward (default: a zero-friction
+        stand-in, the contract's base).
     """
-    from ehcli.plugin.contracts import FrictionModel
-
-    params = _check_params(plugin, params or {})
+    params = _check_params(plugin, "controller", params or {})
+    needs = plugin.needs(params)
+    try:
+        unknown = sorted(set(needs) - set(NEEDS))
+    except TypeError:
+        _fail(plugin, f"needs() must return a set of names, not {needs!r}")
+    if unknown:
+        _fail(plugin, f"needs() returned {', '.join(map(repr, unknown))}; known: "
+                      f"{', '.join(NEEDS)}")
+    _check_context_answer(plugin, params)
+    _smoke(plugin, smoke_controller, params, 2)
     friction_cls = friction or FrictionModel
+    friction_params = friction_cls.Params()
     for n in (1, 7):
         plant, sequence = nominal_inputs(n)
-        fr = friction_cls(stack_params([friction_cls.Params()] * n), n)
+        fr = friction_cls(stack_params([friction_params] * n), n)
         first, signals = _run_controller(plugin, params, fr, n, copy.deepcopy(sequence), plant)
         if not np.all(np.isfinite(first)):
             _fail(plugin, f"non-finite command on nominal inputs (n = {n})")
+        _check_declared_signals(plugin, signals)
         again, _ = _run_controller(plugin, params, fr, n, copy.deepcopy(sequence), plant)
         if not np.array_equal(first, again):
             _fail(plugin, "not deterministic: the same inputs gave other commands")
         if n > 1:
             for i in (0, n - 1):
                 single_plant = PlantParams(plant.matrix[i:i + 1])
-                fr1 = friction_cls(stack_params([friction_cls.Params()]), 1)
+                fr1 = friction_cls(stack_params([friction_params]), 1)
                 alone, _ = _run_controller(plugin, params, fr1, 1, _split(sequence, i),
                                            single_plant)
                 if not np.allclose(alone[:, 0], first[:, i], rtol=1e-12, atol=1e-15):
@@ -156,32 +303,20 @@ def check_controller(plugin, params: dict | None = None, friction=None) -> None:
 def check_friction_model(plugin, params: dict | None = None) -> None:
     """Assert that a friction model class meets the FrictionModel contract.
 
-    Checks the Params, the kernel through the plant's compiled loop (shapes,
-    finite force, determinism, batch equal to per-case runs), its internal
-    states, ``stick_band`` and ``estimate``.
+    Checks the declarations (kernel compiled with the contract's signature,
+    ``n_states``, ``STATES``), the Params, ``kernel_params``,
+    ``initial_states``, ``stick_band`` and ``estimate`` for n = 1 and n = 7,
+    and the kernel through the plant's compiled loop (finite force,
+    determinism, batch equal to per-case runs). The model must be installed
+    (an ``ehcli.friction`` entry point).
     """
     from ehcli.testing.friction_rig import run_rig
 
     params = params or {}
-    model = _check_params(plugin, params)
+    model = _check_params(plugin, "friction", params)
+    _check_context_answer(plugin, model)
     for n in (1, 7):
-        instance = plugin(stack_params([model] * n), n)
-        kp = np.asarray(instance.kernel_params())
-        if kp.ndim != 2 or kp.shape[0] != n:
-            _fail(plugin, f"kernel_params() has shape {kp.shape}; expected ({n}, q)")
-        z0 = np.asarray(instance.initial_states())
-        if z0.shape != (n, plugin.n_states):
-            _fail(plugin, f"initial_states() has shape {z0.shape}; expected ({n}, "
-                          f"{plugin.n_states})")
-        if np.shape(instance.stick_band()) != (n,):
-            _fail(plugin, f"stick_band() must have shape ({n},)")
-        v = np.linspace(-0.2, 0.2, n)
-        v_before = v.copy()
-        estimate = np.asarray(instance.estimate(v))
-        if estimate.shape != (n,) or not np.all(np.isfinite(estimate)):
-            _fail(plugin, f"estimate(v) must return {n} finite forces")
-        if not np.array_equal(v, v_before):
-            _fail(plugin, "estimate(v) changed its input in place")
+        _smoke(plugin, smoke_friction_model, model, n)
     name = _entry_point_name(plugin)
     forces = np.linspace(-400.0, 400.0, 7)
     batch = run_rig(name, params, forces, damper=200.0, duration=0.2)
@@ -198,10 +333,11 @@ def check_friction_model(plugin, params: dict | None = None) -> None:
 
 
 def _entry_point_name(plugin) -> str:
+    """The name the plugin is installed under (``dist:name`` when another has it too)."""
     from ehcli.plugin.registry import discover
 
     for info in discover():
         if info.kind == "friction" and info.cls is plugin:
-            return info.name
+            return info.qualified_name if info.conflicts else info.name
     raise AssertionError(f"{plugin.__name__}: not installed as an ehcli.friction entry point "
                          "(pip install your package, then check `ehcli plugins`)")
