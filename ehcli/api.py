@@ -13,7 +13,7 @@ Contracts
 Friction kernels
     :func:`friction_kernel`, :data:`FRICTION_KERNEL_SIGNATURE`,
     :func:`karnopp_stick`, :func:`stribeck_magnitude`,
-    :class:`StickSlipFriction`.
+    :class:`StickSlipFriction` with :class:`StickBandParams`.
 Control blocks and filters
     :class:`VelocitySource`, :class:`SwitchedEstimate`, :class:`DesiredMotion`,
     :class:`FilteredForceEstimate`, :class:`LowPass`, :class:`Differentiator`,
@@ -50,7 +50,12 @@ from ehcli.plugin.contracts import (
     stack_params,
 )
 from ehcli.plugin.filters import Differentiator, LowPass
-from ehcli.plugin.friction_laws import StickSlipFriction, karnopp_stick, stribeck_magnitude
+from ehcli.plugin.friction_laws import (
+    StickBandParams,
+    StickSlipFriction,
+    karnopp_stick,
+    stribeck_magnitude,
+)
 from ehcli.plugin.motion import force_from_motion
 from ehcli.plugin.plant_params import PLANT_PARAMETERS, PRESETS, PlantParams, equilibrium_state
 from ehcli.plugin.waveforms import WaveformParams, evaluate_waveform
@@ -75,6 +80,7 @@ __all__ = [
     "PluginParams",
     "ReferenceSample",
     "Signal",
+    "StickBandParams",
     "StickSlipFriction",
     "SwitchedEstimate",
     "VelocityName",

@@ -209,7 +209,8 @@ def fit_friction(model: str, friction_cls, velocity, friction, min_speed: float 
         friction_cls.Params.model_validate({**defaults, **values})
     except ValueError as exc:
         problem = str(exc).splitlines()[-1].strip()
-    return FrictionFit(model, values, chosen, held, dict(zip(chosen, map(float, half), strict=True)),
+    half_widths = dict(zip(chosen, map(float, half), strict=True))
+    return FrictionFit(model, values, chosen, held, half_widths,
                        {k: _unit(friction_cls.Params.model_fields[k]) for k in bounds},
                        int(v.size), float(np.sqrt(np.mean(fit.fun**2))),
                        _model_estimate(friction_cls, {**defaults, **values}), problem)

@@ -78,31 +78,34 @@ def _advance_case(i, state, fstate, u, params, fparams, kernel, stick_band, subs
     for j in range(nz):
         z[j] = fstate[i, j]
     for _ in range(substeps):
-        # classical RK4: y += h/6 (k1 + 2 k2 + 2 k3 + k4)
-        a1, b1, c1, d1 = _rhs(x1, x2, x3, x4, ui, p, kernel, z_ptr, fp_ptr, work, work_ptr)
+        # classical RK4: y += h/6 (k1 + 2 k2 + 2 k3 + k4), stage s taken at
+        # y + w_s k_{s-1} with w = 0, h/2, h/2, h; kz[0] sums the friction
+        # states' weighted stages, kz[1] holds the last stage's derivatives
+        d1 = d2 = d3 = d4 = 0.0
+        s1 = s2 = s3 = s4 = 0.0
         for j in range(nz):
-            kz[0, j] = work[2 + j]
-            zt[j] = z[j] + 0.5 * h * kz[0, j]
-        a2, b2, c2, d2 = _rhs(x1 + 0.5 * h * a1, x2 + 0.5 * h * b1, x3 + 0.5 * h * c1,
-                              x4 + 0.5 * h * d1, ui, p, kernel, zt_ptr, fp_ptr, work,
-                              work_ptr)
+            kz[0, j] = 0.0
+            kz[1, j] = 0.0
+        for stage in range(4):
+            w = 0.0 if stage == 0 else (h if stage == 3 else 0.5 * h)
+            weight = 2.0 if stage == 1 or stage == 2 else 1.0
+            for j in range(nz):
+                zt[j] = z[j] + w * kz[1, j]
+            d1, d2, d3, d4 = _rhs(x1 + w * d1, x2 + w * d2, x3 + w * d3, x4 + w * d4, ui, p,
+                                  kernel, zt_ptr, fp_ptr, work, work_ptr)
+            s1 += weight * d1
+            s2 += weight * d2
+            s3 += weight * d3
+            s4 += weight * d4
+            for j in range(nz):
+                kz[1, j] = work[2 + j]
+                kz[0, j] += weight * work[2 + j]
         for j in range(nz):
-            kz[1, j] = work[2 + j]
-            zt[j] = z[j] + 0.5 * h * kz[1, j]
-        a3, b3, c3, d3 = _rhs(x1 + 0.5 * h * a2, x2 + 0.5 * h * b2, x3 + 0.5 * h * c2,
-                              x4 + 0.5 * h * d2, ui, p, kernel, zt_ptr, fp_ptr, work,
-                              work_ptr)
-        for j in range(nz):
-            kz[2, j] = work[2 + j]
-            zt[j] = z[j] + h * kz[2, j]
-        a4, b4, c4, d4 = _rhs(x1 + h * a3, x2 + h * b3, x3 + h * c3, x4 + h * d3, ui, p,
-                              kernel, zt_ptr, fp_ptr, work, work_ptr)
-        for j in range(nz):
-            z[j] += h / 6.0 * (kz[0, j] + 2.0 * kz[1, j] + 2.0 * kz[2, j] + work[2 + j])
-        x1 += h / 6.0 * (a1 + 2.0 * a2 + 2.0 * a3 + a4)
-        x2 += h / 6.0 * (b1 + 2.0 * b2 + 2.0 * b3 + b4)
-        x3 += h / 6.0 * (c1 + 2.0 * c2 + 2.0 * c3 + c4)
-        x4 += h / 6.0 * (d1 + 2.0 * d2 + 2.0 * d3 + d4)
+            z[j] += h / 6.0 * kz[0, j]
+        x1 += h / 6.0 * s1
+        x2 += h / 6.0 * s2
+        x3 += h / 6.0 * s3
+        x4 += h / 6.0 * s4
         # stroke limit of the spool
         if x4 > lim:
             x4 = lim

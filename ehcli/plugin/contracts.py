@@ -282,6 +282,10 @@ class FrictionModel:
     Params: ClassVar[type[BaseModel]] = PluginParams
     #: The plugin API version the plugin is written for (no default; see Controller).
     api_version: ClassVar[str]
+    #: Names of the ``Params`` fields the kernel reads, in the order of its
+    #: ``params`` pointer (``params[0]`` is the first); :meth:`kernel_params`
+    #: stacks them.
+    KERNEL_PARAMS: ClassVar[tuple[str, ...]] = ()
     #: Compiled force kernel (see :func:`friction_kernel`).
     kernel: ClassVar[Any] = None
     #: Number of internal states the plant integrates with its own (LuGre's z).
@@ -295,8 +299,16 @@ class FrictionModel:
         self.n = n
 
     def kernel_params(self) -> np.ndarray:
-        """Kernel parameters, shape ``(n, q)``, one row per case."""
-        return np.zeros((self.n, 1))
+        """Kernel parameters, shape ``(n, q)``, one row per case.
+
+        By default the fields named in :attr:`KERNEL_PARAMS`, as columns
+        (one column of zeros when there are none).
+        """
+        if not self.KERNEL_PARAMS:
+            return np.zeros((self.n, 1))
+        return np.column_stack([np.broadcast_to(np.asarray(getattr(self.params, name),
+                                                           dtype=float), (self.n,))
+                                for name in self.KERNEL_PARAMS])
 
     def initial_states(self) -> np.ndarray:
         """Initial internal states, shape ``(n, n_states)``."""

@@ -16,10 +16,11 @@ All are numba functions: callable from a kernel (scalars) and from Python
 
 import numba as nb
 import numpy as np
+from pydantic import Field
 
-from ehcli.plugin.contracts import FrictionModel
+from ehcli.plugin.contracts import FrictionModel, PluginParams
 
-__all__ = ["StickSlipFriction", "karnopp_stick", "stribeck_magnitude"]
+__all__ = ["StickBandParams", "StickSlipFriction", "karnopp_stick", "stribeck_magnitude"]
 
 
 @nb.njit(cache=True, inline="always")
@@ -80,8 +81,14 @@ def stribeck_magnitude(v, Fs, Fc, v_s):
     return Fc + (Fs - Fc) * np.exp(-ratio * ratio)
 
 
+class StickBandParams(PluginParams):
+    """``v_stick``: the half-width of Karnopp's stick band, for :class:`StickSlipFriction`."""
+
+    v_stick: float = Field(1.0e-3, gt=0.0, description="stick band, m/s")
+
+
 class StickSlipFriction(FrictionModel):
-    """Base of a friction model whose ``Params`` has ``v_stick`` [m/s].
+    """Base of a friction model whose ``Params`` has ``v_stick`` [m/s] (:class:`StickBandParams`).
 
     Its kernel applies :func:`karnopp_stick` with that band, so the plant
     may hold the velocity at zero while ``|v| < v_stick``.

@@ -10,7 +10,7 @@ mass neither chatters about zero velocity nor creeps.
 import numpy as np
 from pydantic import Field
 
-from ehcli.api import PluginParams, StickSlipFriction, friction_kernel, karnopp_stick
+from ehcli.api import StickBandParams, StickSlipFriction, friction_kernel, karnopp_stick
 
 __all__ = ["Coulomb", "CoulombViscous"]
 
@@ -29,10 +29,9 @@ class CoulombViscous(StickSlipFriction):
 
     api_version = "2.0"
 
-    class Params(PluginParams):
+    class Params(StickBandParams):
         Fc: float = Field(131.0, ge=0.0, description="Coulomb force, N")
         viscous: float = Field(300.0, ge=0.0, description="viscous coefficient, N s/m")
-        v_stick: float = Field(1.0e-3, gt=0.0, description="stick band, m/s")
 
     kernel = _coulomb_viscous
 
@@ -51,9 +50,8 @@ class CoulombViscous(StickSlipFriction):
 class Coulomb(CoulombViscous):
     """Coulomb friction, ``sgn(v) Fc``."""
 
-    class Params(PluginParams):
+    class Params(StickBandParams):
         Fc: float = Field(131.0, ge=0.0, description="Coulomb force, N")
-        v_stick: float = Field(1.0e-3, gt=0.0, description="stick band, m/s")
 
     def _viscous(self):
         return np.zeros(self.n)

@@ -8,7 +8,13 @@ At rest the friction holds the mass up to Fs (Karnopp's stick band).
 import numpy as np
 from pydantic import Field
 
-from ehcli.api import StickSlipFriction, friction_kernel, karnopp_stick, stribeck_magnitude
+from ehcli.api import (
+    StickBandParams,
+    StickSlipFriction,
+    friction_kernel,
+    karnopp_stick,
+    stribeck_magnitude,
+)
 
 from .stribeck import BreakawayParams
 
@@ -30,16 +36,12 @@ class ExpStribeck(StickSlipFriction):
 
     api_version = "2.0"
 
-    class Params(BreakawayParams):
+    class Params(StickBandParams, BreakawayParams):
         v_s: float = Field(0.03, gt=0.0, description="Stribeck velocity, m/s")
         sigma: float = Field(0.0, ge=0.0, description="viscous coefficient, N s/m")
-        v_stick: float = Field(1.0e-3, gt=0.0, description="stick band, m/s")
 
     kernel = _exp_stribeck
-
-    def kernel_params(self):
-        p = self.params
-        return np.column_stack([p.Fs, p.Fc, p.v_s, p.sigma, p.v_stick])
+    KERNEL_PARAMS = ("Fs", "Fc", "v_s", "sigma", "v_stick")
 
     def estimate(self, v):
         p = self.params

@@ -3,7 +3,7 @@
 import numpy as np
 from pydantic import Field
 
-from ehcli.api import StickSlipFriction, friction_kernel, karnopp_stick
+from ehcli.api import StickBandParams, StickSlipFriction, friction_kernel, karnopp_stick
 
 from .stribeck import BreakawayParams
 
@@ -34,17 +34,14 @@ class KarnoppStribeck(StickSlipFriction):
 
     api_version = "2.0"
 
-    class Params(BreakawayParams):
+    class Params(StickBandParams, BreakawayParams):
         sigma_s: float = Field(1144.0, ge=0.0, description="Stribeck slope, N s/m")
         v_s: float = Field(0.1, gt=0.0, description="Stribeck velocity range, m/s")
-        v_stick: float = Field(1.0e-3, gt=0.0, description="stick band, m/s")
         viscous: float = Field(0.0, ge=0.0, description="viscous coefficient, N s/m")
 
     kernel = _karnopp
+    KERNEL_PARAMS = ("Fs", "Fc", "sigma_s", "v_s", "v_stick", "viscous")
 
-    def kernel_params(self):
-        p = self.params
-        return np.column_stack([p.Fs, p.Fc, p.sigma_s, p.v_s, p.v_stick, p.viscous])
 
     def estimate(self, v):
         """Slip friction at ``v`` [m/s], no stick band: ``sgn(v) max(Fc, Fs - sigma_s |v|)``."""

@@ -52,12 +52,10 @@ class LuGre(FrictionModel):
             return value
 
     kernel = _lugre
+    KERNEL_PARAMS = ("Fs", "Fc", "v_s", "sigma0", "sigma1", "sigma2")
     n_states = 1
     STATES = {"z": Signal("m", "bristle", "z")}
 
-    def kernel_params(self):
-        p = self.params
-        return np.column_stack([p.Fs, p.Fc, p.v_s, p.sigma0, p.sigma1, p.sigma2])
 
     def estimate(self, v):
         """Steady-state friction at ``v``: ``sgn(v) g(v) + sigma2 v``."""
