@@ -4,6 +4,7 @@ signals, missing samples, and the fig14 comparison of estimators."""
 import numpy as np
 import pytest
 
+from ehcli.analysis.metrics import estimate_metrics
 from ehcli.config import load_experiment
 from ehcli.engine.estimator import (
     ButterworthEstimator,
@@ -13,7 +14,6 @@ from ehcli.engine.estimator import (
     reference_filter,
 )
 from ehcli.engine.loop import simulate_batch
-from ehcli.analysis.metrics import estimate_metrics
 from tests.conftest import REPO
 
 DT = 1e-3
@@ -24,6 +24,8 @@ def run_bank(bank, z):
 
 
 def test_batched_kalman_equals_filterpy_case_by_case():
+    # the batching (groups, shared gains, private covariances) against ehcli's own
+    # reference_filter; the model itself is checked on a written-out one further down.
     # two noise groups, two models' worth of bandwidths, and missing samples in one case
     N = 3000
     t = np.arange(N) * DT
@@ -50,6 +52,91 @@ def test_batched_kalman_equals_filterpy_case_by_case():
         np.testing.assert_allclose(ours[:, i], np.array(reference), rtol=0, atol=1e-10)
         np.testing.assert_allclose(bank.posterior_covariance(N - 1)[i], kf.P, rtol=1e-9,
                                    atol=1e-20)
+
+
+def documented_filter(order, dt, sigma, bandwidth=8.0, process_noise=None):
+    """filterpy's own KalmanFilter on the model the estimator documents, written out here
+    (no ehcli helper): state [x, x', x''] (constant-acceleration, order d = 3) or
+    [x, x', x'', x'''] (constant-jerk, d = 4), z = x + noise of variance R = sigma^2;
+    filterpy's discrete white-noise process model, Q = var G G' with G the effect on the
+    state of one step's increment of the highest derivative; var = process_noise, or from
+    the bandwidth f as var = R (2 pi f)^(2d) dt (README, estimator docstring); and
+    P0 = diag(R, 0.1^2, 10^2, 1000^2), x0 = [z0, 0, ...] (position from the first
+    measurement, generous spreads on the derivatives)."""
+    from filterpy.kalman import KalmanFilter
+
+    if order == 3:
+        F = np.array([[1.0, dt, dt**2 / 2],
+                      [0.0, 1.0, dt],
+                      [0.0, 0.0, 1.0]])
+        G = np.array([dt**2 / 2, dt, 1.0])
+    else:
+        F = np.array([[1.0, dt, dt**2 / 2, dt**3 / 6],
+                      [0.0, 1.0, dt, dt**2 / 2],
+                      [0.0, 0.0, 1.0, dt],
+                      [0.0, 0.0, 0.0, 1.0]])
+        G = np.array([dt**3 / 6, dt**2 / 2, dt, 1.0])
+    R = sigma**2
+    var = process_noise if process_noise is not None else (
+        R * (2 * np.pi * bandwidth) ** (2 * order) * dt)
+    kf = KalmanFilter(dim_x=order, dim_z=1)
+    kf.F = F
+    kf.H = np.array([[1.0] + [0.0] * (order - 1)])
+    kf.R = np.array([[R]])
+    kf.Q = var * np.outer(G, G)
+    kf.P = np.diag([R, 0.1**2, 10.0**2, 1000.0**2][:order])
+    return kf
+
+
+#: One bank's cases: (EstimatorTable keys, [sensors] position_noise); two share a group.
+DOCUMENTED_CASES = [({"bandwidth": 8.0}, 1e-6), ({"bandwidth": 20.0}, 1e-6),
+                    ({"bandwidth": 20.0}, 5e-6), ({"bandwidth": 3.0}, 2e-6),
+                    ({"process_noise": 50.0}, 1e-6),
+                    ({"bandwidth": 20.0, "measurement_noise": 3e-6}, 1e-6),
+                    ({"bandwidth": 20.0}, 1e-6)]
+
+
+@pytest.mark.parametrize("model, order", [("constant-acceleration", 3), ("constant-jerk", 4)])
+@pytest.mark.parametrize("missing", [False, True], ids=["shared-gains", "missing-samples"])
+def test_kalman_bank_equals_filterpy_on_the_documented_model(model, order, missing):
+    """The bank against filterpy's KalmanFilter on the written-out model, case by case, on
+    a noisy position: without missing samples on the compiled shared-gain path that the
+    loop uses, with them on the private-covariance path (and its covariances)."""
+    N = 2000
+    t = np.arange(N) * DT
+    x = 0.01 * np.sin(2 * np.pi * 1.5 * t) + 0.002 * np.sin(2 * np.pi * 7.0 * t + 0.3)
+    tables = [EstimatorTable(model=model, **keys) for keys, _ in DOCUMENTED_CASES]
+    sensors = [noise for _, noise in DOCUMENTED_CASES]
+    sigma = [keys.get("measurement_noise", noise) for keys, noise in DOCUMENTED_CASES]
+    rng = np.random.default_rng(7)
+    z = x[:, None] + np.array(sigma) * rng.standard_normal((N, len(tables)))
+    if missing:
+        z[500:540, 1] = np.nan
+        z[1200, 3] = np.nan
+        z[1700:1703, 4] = np.nan
+    bank = KalmanBank(tables, sensors, DT, N, keep_history=missing)
+    ours = run_bank(bank, z)
+    for i, (keys, _) in enumerate(DOCUMENTED_CASES):
+        kf = documented_filter(order, DT, sigma[i], keys.get("bandwidth", 8.0),
+                               keys.get("process_noise"))
+        kf.x = np.zeros((order, 1))
+        kf.x[0, 0] = z[0, i]
+        reference, covariance = [], []
+        for k in range(N):
+            if k > 0:
+                kf.predict()
+            kf.update(None if np.isnan(z[k, i]) else np.array([[z[k, i]]]))
+            reference.append(kf.x[:, 0].copy())
+            covariance.append(kf.P.copy())
+        reference = np.array(reference)
+        # each state to 1e-9 of its own range (x ~ 1e-2 m, x'' ~ 5 m/s^2, x''' ~ 1e3 m/s^3)
+        scale = np.max(np.abs(reference), axis=0)
+        np.testing.assert_allclose(ours[:, i] / scale, reference / scale, rtol=0, atol=1e-9,
+                                   err_msg=f"case {i} {keys}")
+        if missing:
+            for k in (0, 10, 520, 1201, 1702, N - 1):
+                np.testing.assert_allclose(bank.posterior_covariance(k)[i], covariance[k],
+                                           rtol=1e-8, atol=0, err_msg=f"case {i}, k={k}")
 
 
 def test_rts_smoother_equals_filterpy():
