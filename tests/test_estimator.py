@@ -139,6 +139,26 @@ def test_kalman_bank_equals_filterpy_on_the_documented_model(model, order, missi
                                            rtol=1e-8, atol=0, err_msg=f"case {i}, k={k}")
 
 
+@pytest.mark.xfail(strict=True, raises=AssertionError, reason=(
+    "ehcli.engine.estimator: bandwidth -> var = R (2 pi f)^(2d) dt puts the steady-state "
+    "poles at f dt^(-1/(2d)), not at f: 3.16 f at 1 kHz (d = 3), 4.64 f at 10 kHz, 2.37 f "
+    "for constant-jerk at 1 kHz; the docstring's own argument (poles at (q/r)^(1/(2d)), "
+    "q = var/dt, with the measurement's noise density r = R dt) gives "
+    "var = R (2 pi f)^(2d) dt^2, which puts them at f (to 1%) at every rate"))
+@pytest.mark.parametrize("model, order, dt", [("constant-acceleration", 3, 1e-3),
+                                              ("constant-acceleration", 3, 1e-4),
+                                              ("constant-jerk", 4, 1e-3)])
+def test_bandwidth_is_where_the_steady_state_poles_are(model, order, dt):
+    """The docstring: a bandwidth f gives a filter with steady-state poles of magnitude
+    about 2 pi f rad/s; measured on the bank's settled gain, as the poles of (I - K H) F."""
+    for f in (2.0, 8.0, 20.0):
+        bank = KalmanBank([EstimatorTable(model=model, bandwidth=f)], [1e-6], dt, 100_000)
+        K = bank.groups[0].gains[-1]
+        closed = (np.eye(order) - np.outer(K, bank.H[0])) @ bank.F
+        poles = np.abs(np.log(np.linalg.eigvals(closed).astype(complex))) / dt / (2 * np.pi)
+        np.testing.assert_allclose(poles, f, rtol=0.05, err_msg=f"bandwidth {f} Hz, dt {dt}")
+
+
 def test_rts_smoother_equals_filterpy():
     from filterpy.kalman import rts_smoother
 
