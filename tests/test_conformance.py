@@ -107,12 +107,27 @@ class Undeclared(Controller):
 class UnknownNeed(Controller):
     api_version = "2.0"
 
+    class Params(PluginParams):
+        oracle: bool = True
+
     @classmethod
     def needs(cls, params):
-        return frozenset({"a_crystal_ball"})
+        return {"a_crystal_ball": "oracle"}
 
     def step(self, t, meas, ref):
         return np.zeros(self.n)
+
+
+class NeedsASet(UnknownNeed):
+    @classmethod
+    def needs(cls, params):
+        return frozenset({"estimator"})
+
+
+class NeedsAStranger(UnknownNeed):
+    @classmethod
+    def needs(cls, params):
+        return {"estimator": "velocity"}
 
 
 class BadContextAnswer(Controller):
@@ -131,6 +146,7 @@ class BadContextAnswer(Controller):
     (LaxParams, "accepts an unknown key"), (OldApi, "api_version"), (NoApi, "no api_version"),
     (NoStep, "does not override step"), (NonFinite, "non-finite"),
     (Undeclared, "other, not declared in SIGNALS"), (UnknownNeed, "a_crystal_ball"),
+    (NeedsASet, "must return a dict"), (NeedsAStranger, "'velocity' .* not a key of Params"),
     (BadContextAnswer, "check_context")])
 def test_conformance_catches_broken_controllers(plugin, message):
     with pytest.raises(AssertionError, match=message):

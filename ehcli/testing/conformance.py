@@ -35,17 +35,23 @@ from ehcli.plugin.contracts import (
     ExperimentContext,
     FrictionModel,
     Measurement,
-    PluginParams,
     ReferenceSample,
     stack_params,
 )
-from ehcli.plugin.plant_params import PRESETS, PlantParams, equilibrium_state
+from ehcli.plugin.plant_params import PRESETS, PlantParams
+from ehcli.plugin.registry import (
+    NOMINAL_DT,
+    check_signal_shapes,
+    contract_problem,
+    nominal_inputs,
+    smoke_controller,
+    smoke_friction_model,
+)
 
 __all__ = ["check_controller", "check_friction_model", "nominal_inputs", "smoke_controller",
            "smoke_friction_model"]
 
 _SAMPLES = 200
-_DT = 1e-3
 
 
 def _fail(plugin, what: str):
@@ -53,8 +59,6 @@ def _fail(plugin, what: str):
 
 
 def _check_params(plugin, kind: str, params: dict):
-    from ehcli.plugin.registry import contract_problem
-
     problem = contract_problem(kind, plugin)
     if problem:
         _fail(plugin, problem)
@@ -70,117 +74,6 @@ def _check_params(plugin, kind: str, params: dict):
         _fail(plugin, f"Params refuses the parameters given to the check: {exc}")
 
 
-def nominal_inputs(n: int, samples: int = _SAMPLES, seed: int = 0):
-    """A plausible measurement and reference sequence for n cases (the paper's rig at 1000 N).
-
-    Returns a list of (t, Measurement, ReferenceSample), the cases differing
-    slightly so that a plugin mixing cases up shows it.
-    """
-    rng = np.random.default_rng(seed)
-    plant = PlantParams.from_cases([PRESETS["alleyne2000"]] * n)
-    state = equilibrium_state(plant, np.full(n, 1000.0))
-    offsets = np.linspace(0.0, 1.0, n)
-    sequence = []
-    for k in range(samples):
-        t = k * _DT
-        wobble = np.sin(2 * np.pi * 5.0 * t + offsets)
-        x = state[:, 0] + 1e-4 * wobble + 1e-7 * rng.standard_normal(n)
-        v = 1e-4 * 2 * np.pi * 5.0 * np.cos(2 * np.pi * 5.0 * t + offsets)
-        meas = Measurement(t=t, x=x, p_load=state[:, 2] * (1 + 0.01 * wobble),
-                           x_spool=state[:, 3] + 1e-6 * wobble, v_true=v,
-                           x_hat=x, v_hat=v, a_hat=-(2 * np.pi * 5.0) ** 2 * (x - state[:, 0]),
-                           force_hat=1000.0 + 10.0 * wobble)
-        ref = ReferenceSample(F_d=np.full(n, 1000.0) + 50.0 * np.sin(2 * np.pi * t),
-                              dF_d=np.full(n, 50.0 * 2 * np.pi) * np.cos(2 * np.pi * t))
-        sequence.append((t, meas, ref))
-    return plant, sequence
-
-
-def _floats(value, what: str) -> np.ndarray:
-    try:
-        return np.asarray(value, dtype=np.float64)
-    except (TypeError, ValueError):
-        raise AssertionError(f"{what} returned {type(value).__name__}, not an array of "
-                             "floats") from None
-
-
-def _check_signals(out, n: int) -> None:
-    if not isinstance(out, dict) or not all(isinstance(k, str) and k.isidentifier()
-                                            for k in out):
-        raise AssertionError("signals() must return a dict keyed by identifier-like names")
-    for name, value in out.items():
-        if np.shape(value) != (n,):
-            raise AssertionError(f"signal {name!r} has shape {np.shape(value)}; expected ({n},)")
-
-
-def _null_friction(n: int) -> FrictionModel:
-    """A zero-friction model for a controller's smoke step (the contract's base)."""
-    return FrictionModel(stack_params([PluginParams()] * n), n)
-
-
-def smoke_controller(plugin, params, n: int = 2) -> None:
-    """Build a controller for ``n`` cases and step it once on nominal inputs.
-
-    What the loader runs on every controller as it is discovered: the command
-    must be a float array of shape ``(n,)``, finite, and ``signals()`` a dict
-    of arrays of shape ``(n,)``. Raises AssertionError saying what is wrong.
-
-    Parameters
-    ----------
-    plugin : type
-        The controller class.
-    params : pydantic.BaseModel
-        One validated ``Params`` (used for every case).
-    n : int
-        Number of cases.
-    """
-    plant, sequence = nominal_inputs(n, samples=1)
-    controller = plugin(stack_params([params] * n), plant, _null_friction(n), n, _DT)
-    t, meas, ref = sequence[0]
-    u = _floats(controller.step(t, meas, ref), "step()")
-    if u.shape != (n,):
-        raise AssertionError(f"step() returned shape {u.shape} for n = {n}; expected ({n},)")
-    if not np.all(np.isfinite(u)):
-        raise AssertionError("step() returned a non-finite command on nominal inputs")
-    _check_signals(controller.signals(), n)
-
-
-def smoke_friction_model(plugin, params, n: int = 2) -> None:
-    """Build a friction model for ``n`` cases and ask it once for what the plant reads.
-
-    What the loader runs on every friction model as it is discovered:
-    ``kernel_params()`` of shape ``(n, q)`` and finite, ``initial_states()``
-    of shape ``(n, n_states)``, ``stick_band()`` of shape ``(n,)``, and
-    ``estimate(v)`` of shape ``(n,)``, finite, ``v`` left unchanged. The
-    kernel itself is not called (:func:`check_friction_model` runs it in the
-    plant's loop). Raises AssertionError saying what is wrong.
-    """
-    instance = plugin(stack_params([params] * n), n)
-    kp = _floats(instance.kernel_params(), "kernel_params()")
-    if kp.ndim != 2 or kp.shape[0] != n:
-        raise AssertionError(f"kernel_params() has shape {kp.shape}; expected ({n}, q)")
-    if not np.all(np.isfinite(kp)):
-        raise AssertionError("kernel_params() is not finite")
-    z0 = _floats(instance.initial_states(), "initial_states()")
-    if z0.shape != (n, plugin.n_states):
-        raise AssertionError(f"initial_states() has shape {z0.shape}; expected ({n}, "
-                             f"{plugin.n_states})")
-    if not np.all(np.isfinite(z0)):
-        raise AssertionError("initial_states() is not finite")
-    band = _floats(instance.stick_band(), "stick_band()")
-    if band.shape != (n,) or not np.all(np.isfinite(band)):
-        raise AssertionError(f"stick_band() must be {n} finite speeds, shape ({n},); got shape "
-                             f"{band.shape}")
-    v = np.linspace(-0.2, 0.2, n)
-    v_before = v.copy()
-    estimate = _floats(instance.estimate(v), "estimate(v)")
-    if estimate.shape != (n,) or not np.all(np.isfinite(estimate)):
-        raise AssertionError(f"estimate(v) must return {n} finite forces, shape ({n},); got "
-                             f"shape {estimate.shape}")
-    if not np.array_equal(v, v_before):
-        raise AssertionError("estimate(v) changed its input in place")
-
-
 def _smoke(plugin, smoke, params, n: int) -> None:
     try:
         smoke(plugin, params, n)
@@ -189,7 +82,7 @@ def _smoke(plugin, smoke, params, n: int) -> None:
 
 
 def _run_controller(plugin, params, friction, n, sequence, plant):
-    controller = plugin(stack_params([params] * n), plant, friction, n, _DT)
+    controller = plugin(stack_params([params] * n), plant, friction, n, NOMINAL_DT)
     commands, signals = [], []
     for t, meas, ref in sequence:
         before = (meas.x.copy(), meas.p_load.copy(), ref.F_d.copy())
@@ -201,7 +94,7 @@ def _run_controller(plugin, params, friction, n, sequence, plant):
             _fail(plugin, f"step() returned shape {u.shape} for n = {n}; expected ({n},)")
         out = controller.signals()
         try:
-            _check_signals(out, n)
+            check_signal_shapes(out, n)
         except AssertionError as exc:
             _fail(plugin, str(exc))
         commands.append(u.astype(float).copy())
@@ -226,8 +119,8 @@ def _split(sequence, i):
 
 def _nominal_context() -> ExperimentContext:
     """The experiment the checks imagine: the paper's rig at 1 kHz, simulated, with an estimator."""
-    return ExperimentContext(sample_rate=1.0 / _DT, duration=_SAMPLES * _DT, source="simulation",
-                             plant=dict(PRESETS["alleyne2000"]),
+    return ExperimentContext(sample_rate=1.0 / NOMINAL_DT, duration=_SAMPLES * NOMINAL_DT,
+                             source="simulation", plant=dict(PRESETS["alleyne2000"]),
                              estimator="constant-acceleration", friction="none")
 
 
@@ -253,6 +146,21 @@ def _check_declared_signals(plugin, signals: list[dict]) -> None:
                       "(declare each with its ehcli.api.Signal(unit, group, label))")
 
 
+def _check_needs(plugin, params) -> None:
+    needs = plugin.needs(params)
+    if not isinstance(needs, dict):
+        _fail(plugin, f"needs() must return a dict of need -> the Params key that asks for it, "
+                      f"not {needs!r}")
+    unknown = sorted(set(needs) - set(NEEDS))
+    if unknown:
+        _fail(plugin, f"needs() returned {', '.join(map(repr, unknown))}; known: "
+                      f"{', '.join(NEEDS)}")
+    for need, key in needs.items():
+        if key not in plugin.Params.model_fields:
+            _fail(plugin, f"needs() gives {key!r} as the key asking for {need!r}, not a key of "
+                          "Params (messages and run notes name it)")
+
+
 def check_controller(plugin, params: dict | None = None, friction=None) -> None:
     """Assert that a controller class meets the Controller contract.
 
@@ -267,14 +175,7 @@ def check_controller(plugin, params: dict | None = None, friction=None) -> None:
         stand-in, the contract's base).
     """
     params = _check_params(plugin, "controller", params or {})
-    needs = plugin.needs(params)
-    try:
-        unknown = sorted(set(needs) - set(NEEDS))
-    except TypeError:
-        _fail(plugin, f"needs() must return a set of names, not {needs!r}")
-    if unknown:
-        _fail(plugin, f"needs() returned {', '.join(map(repr, unknown))}; known: "
-                      f"{', '.join(NEEDS)}")
+    _check_needs(plugin, params)
     _check_context_answer(plugin, params)
     _smoke(plugin, smoke_controller, params, 2)
     friction_cls = friction or FrictionModel
