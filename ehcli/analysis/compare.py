@@ -85,42 +85,12 @@ def compare(paths, baseline=None, metrics=None, sort=None):
     """
     runs = [read_run(p) for p in paths]
     units = {k: v for run in runs for k, v in run.units.items()}
-    all_metrics = list(dict.fromkeys(m for run in runs for m in run.metrics))
-    chosen = metrics or all_metrics
-    unknown = [m for m in chosen if m not in all_metrics]
-    if unknown:
-        raise UserError(f"--metrics: unknown {', '.join(unknown)}; the runs have "
-                        f"{', '.join(all_metrics)}")
-    if sort is not None and sort not in all_metrics:
-        raise UserError(f"--sort: unknown metric {sort!r}; the runs have {', '.join(all_metrics)}")
-    rows = []
-    for run in runs:
-        for record in run.cases.to_dict("records"):
-            rows.append({"run": run.name, "case": int(record["case"]),
-                         **{p: record.get(p) for p in run.parameters},
-                         **{m: record.get(m, math.nan) for m in chosen}, "_run": run})
+    chosen = _chosen_metrics(runs, metrics, sort)
+    rows = _rows(runs, chosen)
     parameters = list(dict.fromkeys(p for run in runs for p in run.parameters))
     varying = [p for p in parameters
                if len({json.dumps(r.get(p), default=str) for r in rows}) > 1]
-    warnings = []
-    if baseline is not None:
-        base = read_run(baseline)
-        for row in rows:
-            shared = [p for p in row["_run"].varied if p in base.varied]
-            match = base.cases
-            for p in shared:
-                match = match[match[p] == row.get(p)]
-            if len(match) != 1:
-                warnings.append(f"{row['run']} case {row['case']}: "
-                                f"{'no' if len(match) == 0 else 'more than one'} matching "
-                                f"baseline case in {base.name} (matched on "
-                                f"{', '.join(shared) or 'no shared parameter'}); ratio and "
-                                "difference left NaN")
-            for m in chosen:
-                ref = float(match.iloc[0][m]) if len(match) == 1 and m in match else math.nan
-                value = row[m]
-                row[f"{m} ratio"] = value / ref if ref != 0.0 else math.nan
-                row[f"{m} diff"] = value - ref
+    warnings = [] if baseline is None else _against_baseline(rows, read_run(baseline), chosen)
     frame = pd.DataFrame(rows).drop(columns="_run")
     if sort is not None:
         frame = frame.sort_values(sort, na_position="last", kind="stable", ignore_index=True)
@@ -132,6 +102,52 @@ def compare(paths, baseline=None, metrics=None, sort=None):
     headers.update({f"{m} diff": _header(f"{m} diff", {f"{m} diff": units.get(m, "")})
                     for m in chosen})
     return frame.rename(columns=headers), warnings
+
+
+def _chosen_metrics(runs: list[RunTable], metrics, sort) -> list[str]:
+    """The metrics asked for (default: all the runs have); UserError for an unknown one."""
+    all_metrics = list(dict.fromkeys(m for run in runs for m in run.metrics))
+    chosen = metrics or all_metrics
+    unknown = [m for m in chosen if m not in all_metrics]
+    if unknown:
+        raise UserError(f"--metrics: unknown {', '.join(unknown)}; the runs have "
+                        f"{', '.join(all_metrics)}")
+    if sort is not None and sort not in all_metrics:
+        raise UserError(f"--sort: unknown metric {sort!r}; the runs have {', '.join(all_metrics)}")
+    return chosen
+
+
+def _rows(runs: list[RunTable], chosen: list[str]) -> list[dict]:
+    """One row per (run, case): parameters and the chosen metrics (``_run``: its run)."""
+    rows = []
+    for run in runs:
+        for record in run.cases.to_dict("records"):
+            rows.append({"run": run.name, "case": int(record["case"]),
+                         **{p: record.get(p) for p in run.parameters},
+                         **{m: record.get(m, math.nan) for m in chosen}, "_run": run})
+    return rows
+
+
+def _against_baseline(rows: list[dict], base: RunTable, chosen: list[str]) -> list[str]:
+    """Add ``<metric> ratio`` and ``<metric> diff`` to each row; warnings for unmatched rows."""
+    warnings = []
+    for row in rows:
+        shared = [p for p in row["_run"].varied if p in base.varied]
+        match = base.cases
+        for p in shared:
+            match = match[match[p] == row.get(p)]
+        if len(match) != 1:
+            warnings.append(f"{row['run']} case {row['case']}: "
+                            f"{'no' if len(match) == 0 else 'more than one'} matching "
+                            f"baseline case in {base.name} (matched on "
+                            f"{', '.join(shared) or 'no shared parameter'}); ratio and "
+                            "difference left NaN")
+        for m in chosen:
+            ref = float(match.iloc[0][m]) if len(match) == 1 and m in match else math.nan
+            value = row[m]
+            row[f"{m} ratio"] = value / ref if ref != 0.0 else math.nan
+            row[f"{m} diff"] = value - ref
+    return warnings
 
 
 def _cell(value) -> str:

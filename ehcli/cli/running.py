@@ -55,13 +55,11 @@ CASE_LINES = 20
                                              "broken (exit 2).")
 def run(file, out, overrides, batch_size, jobs, executor, scheduler, resume, with_plot, strict):
     """Run the experiment FILE and store its results."""
-    import os
-
     if strict:
         _refuse_broken_plugins()
     from ehcli.config import load_experiment
     from ehcli.run.progress import Progress
-    from ehcli.run.runner import Interrupted, analysis_notes, run_experiment
+    from ehcli.run.runner import Interrupted, run_experiment
 
     if scheduler and executor != "dask":
         raise UserError("--scheduler goes with --executor dask")
@@ -69,27 +67,12 @@ def run(file, out, overrides, batch_size, jobs, executor, scheduler, resume, wit
     run_dir = out or Path("results") / experiment.config.experiment.name
     if run_dir.exists() and not run_dir.is_dir():
         raise UserError(f"--out {run_dir}: exists and is not a folder")
+    _announce(experiment)
     total = len(experiment.cases)
-    click.echo(f"{experiment.config.experiment.name}: {total} case(s)")
-    if experiment.recording is not None:
-        rec = experiment.recording
-        missing = ", ".join(f"{k} {v}" for k, v in rec.missing.items() if v) or "none"
-        click.echo(f"replay: {os.path.relpath(rec.path)} ({rec.t.size} samples at "
-                   f"{experiment.config.experiment.sample_rate:g} Hz; missing: {missing})")
-    for note in analysis_notes(experiment):
-        click.echo(f"note: {note}")
 
     def report(row):
-        if total > CASE_LINES:
-            return
-        varied = " ".join(f"{key}={row[key]}" for key in experiment.varied_keys)
-        line = (f"case {row['case']:>4} {row['status']:<8} rms_error={_fmt(row['rms_error'], 'N')}"
-                f"  phase_lag={_fmt(row['phase_lag_deg'], 'deg', 3)}")
-        if varied:
-            line += f"  {varied}"
-        if row["error"]:
-            line += f"  ({row['error']})"
-        click.echo(line)
+        if total <= CASE_LINES:
+            click.echo(_case_line(row, experiment.varied_keys))
 
     progress = Progress(total) if total > CASE_LINES else None
     try:
@@ -104,6 +87,40 @@ def run(file, out, overrides, batch_size, jobs, executor, scheduler, resume, wit
         sys.exit(130)
     if progress is not None:
         progress.close()
+    _summarize(summary, total, with_plot)
+    sys.exit(1 if summary.failed else 0)
+
+
+def _announce(experiment) -> None:
+    """The run's first lines: its cases, the replayed recording, analysis notes."""
+    import os
+
+    from ehcli.run.runner import analysis_notes
+
+    click.echo(f"{experiment.config.experiment.name}: {len(experiment.cases)} case(s)")
+    if experiment.recording is not None:
+        rec = experiment.recording
+        missing = ", ".join(f"{k} {v}" for k, v in rec.missing.items() if v) or "none"
+        click.echo(f"replay: {os.path.relpath(rec.path)} ({rec.t.size} samples at "
+                   f"{experiment.config.experiment.sample_rate:g} Hz; missing: {missing})")
+    for note in analysis_notes(experiment):
+        click.echo(f"note: {note}")
+
+
+def _case_line(row: dict, varied_keys: list[str]) -> str:
+    """One finished case: status, rms error, phase lag, its varied values, its error."""
+    line = (f"case {row['case']:>4} {row['status']:<8} rms_error={_fmt(row['rms_error'], 'N')}"
+            f"  phase_lag={_fmt(row['phase_lag_deg'], 'deg', 3)}")
+    varied = " ".join(f"{key}={row[key]}" for key in varied_keys)
+    if varied:
+        line += f"  {varied}"
+    if row["error"]:
+        line += f"  ({row['error']})"
+    return line
+
+
+def _summarize(summary, total: int, with_plot: bool) -> None:
+    """The run's last lines: resumed and status counts, where the results (and plot) are."""
     if summary.resumed_cases:
         click.echo(f"resumed: {summary.resumed_cases} case(s) were already stored")
     if total > CASE_LINES:
@@ -121,7 +138,6 @@ def run(file, out, overrides, batch_size, jobs, executor, scheduler, resume, wit
 
             path = save_figure(make_figure([summary.run_dir]), summary.run_dir / "plot.png")
             click.echo(f"plot: {path}")
-    sys.exit(1 if summary.failed else 0)
 
 
 @click.command()

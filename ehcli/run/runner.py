@@ -297,34 +297,52 @@ def run_experiment(experiment: Experiment, run_dir: Path,
     identity = config_hash(experiment)
     writer = RunWriter(run_dir, identity, resume)
     rows = writer.done_rows()
+    resumed = len(rows)
     done = {row["case"] for row in rows}
-    todo = [case for case in experiment.cases if case.index not in done]
-    total = len(experiment.cases)
-    output = experiment.config.output
-    varied = experiment.varied_keys
-    row_units = {"case": "", "status": "", "error": "", "u_rms_difference": "V", **METRIC_UNITS,
-                 **ESTIMATE_METRIC_UNITS}
-    batches = plan_batches(todo, batch_size or experiment.config.sweep.batch_size)
-    jobs_list = [BatchJob(batch, experiment.recording, writer.timeseries_dir,
-                          [output.stores(case.index, total) for case in batch], output.every,
-                          varied) for batch in batches]
+    jobs_list = _batch_jobs(experiment, [c for c in experiment.cases if c.index not in done],
+                            writer.timeseries_dir, batch_size)
     runner = open_executor(executor, jobs, scheduler, len(jobs_list))
     t0 = time.perf_counter()
     try:
         for batch_rows in runner.run(jobs_list):
-            writer.commit_rows(batch_rows, row_units)
+            writer.commit_rows(batch_rows, ROW_UNITS)
             rows.extend(batch_rows)
             for row in batch_rows:
                 report(row)
             if progress is not None:
                 progress.update(len(batch_rows))
     except KeyboardInterrupt:
-        raise Interrupted(len(rows), total) from None
+        raise Interrupted(len(rows), len(experiment.cases)) from None
     finally:
         runner.close()
-    compute_seconds = time.perf_counter() - t0
+    timings = {"wall_seconds": time.time() - started,
+               "compute_seconds": time.perf_counter() - t0, "batches": len(jobs_list)}
     cases = pd.DataFrame(rows).sort_values("case", ignore_index=True)
-    run_info = {
+    info = run_info(experiment, identity, started, timings, resumed, executor, jobs)
+    path = writer.finish(cases, ROW_UNITS, experiment.raw, info)
+    return RunSummary(path, cases, resumed)
+
+
+#: Units of the columns of cases.parquet.
+ROW_UNITS: dict[str, str] = {"case": "", "status": "", "error": "", "u_rms_difference": "V",
+                             **METRIC_UNITS, **ESTIMATE_METRIC_UNITS}
+
+
+def _batch_jobs(experiment: Experiment, todo: list[Case], timeseries_dir: Path,
+                batch_size: int | None) -> list[BatchJob]:
+    """The cases still to run, as batch jobs that write into ``timeseries_dir``."""
+    output = experiment.config.output
+    total = len(experiment.cases)
+    batches = plan_batches(todo, batch_size or experiment.config.sweep.batch_size)
+    return [BatchJob(batch, experiment.recording, timeseries_dir,
+                     [output.stores(case.index, total) for case in batch], output.every,
+                     experiment.varied_keys) for batch in batches]
+
+
+def run_info(experiment: Experiment, identity: str, started: float, timings: dict,
+             resumed: int, executor: str, jobs: int) -> dict:
+    """run.json: what ran, where, with which versions and plugins, how long it took."""
+    info = {
         "ehcli_command": sys.argv,
         "versions": _versions(),
         "plugins": _plugin_versions(experiment),
@@ -332,19 +350,17 @@ def run_experiment(experiment: Experiment, run_dir: Path,
         "experiment_file": str(experiment.path),
         "git_commit": _git_commit(experiment.path.resolve().parent),
         "seed": experiment.config.experiment.seed,
-        "n_cases": total,
-        "resumed_cases": len(done),
+        "n_cases": len(experiment.cases),
+        "resumed_cases": resumed,
         "host": platform.node(),
         "executor": executor if executor == "dask" else ("processes" if jobs > 1 else "inline"),
         "jobs": jobs,
         "started_at": time.strftime("%Y-%m-%dT%H:%M:%S%z", time.localtime(started)),
-        "timings": {"wall_seconds": time.time() - started,
-                    "compute_seconds": compute_seconds, "batches": len(batches)},
+        "timings": timings,
         "notes": analysis_notes(experiment),
     }
     if experiment.recording is not None:
-        run_info["replay"] = {"file": str(experiment.recording.path),
-                              "samples": int(experiment.recording.t.size),
-                              "missing_samples": experiment.recording.missing}
-    path = writer.finish(cases, row_units, experiment.raw, run_info)
-    return RunSummary(path, cases, len(done))
+        info["replay"] = {"file": str(experiment.recording.path),
+                          "samples": int(experiment.recording.t.size),
+                          "missing_samples": experiment.recording.missing}
+    return info
