@@ -1,0 +1,235 @@
+"""Plugins are checked as they load: each broken contract is one line in `ehcli plugins`.
+
+Every fake here is a distribution of its own (tests/fakes), installed into a
+temporary folder on the PYTHONPATH of a real `ehcli` process, as pip would.
+"""
+
+import json
+import os
+import subprocess
+import sys
+import textwrap
+
+import pandas as pd
+import pytest
+
+from tests.conftest import base_experiment
+from tests.fakes import BROKEN, install, install_broken, run_ehcli
+
+#: What must stay ok whatever else is installed.
+SHIPPED = {("alleyne-c2", "controller"), ("pi", "controller"), ("karnopp-stribeck", "friction"),
+           ("lugre", "friction"), ("open-loop", "controller"), ("none", "friction")}
+
+
+@pytest.fixture(scope="module")
+def broken(tmp_path_factory):
+    """`ehcli plugins --json` and the table, with every fake of BROKEN installed."""
+    root = tmp_path_factory.mktemp("site")
+    install_broken(root)
+    listing = run_ehcli(root, "plugins", "--json", cwd=root)
+    assert listing.returncode == 0, listing.stderr
+    table = run_ehcli(root, "plugins", cwd=root)
+    assert table.returncode == 0, table.stderr
+    return json.loads(listing.stdout), table.stdout
+
+
+@pytest.mark.parametrize("name", list(BROKEN))
+def test_each_broken_contract_is_listed_with_its_reason(broken, name):
+    listed, table = broken
+    (info,) = [p for p in listed if p["name"] == name]
+    kind, _, reason = BROKEN[name]
+    assert (info["kind"], info["distribution"], info["status"]) == (kind, f"fake-{name}",
+                                                                    "broken")
+    assert reason in info["error"]
+    assert "\n" not in info["error"] and "Traceback" not in info["error"]
+    (row,) = [line for line in table.splitlines() if line.split()[:1] == [name]]
+    assert f"broken: {info['error']}" in row
+
+
+def test_the_others_stay_ok_beside_the_broken(broken):
+    listed, table = broken
+    status = {(p["name"], p["kind"]): p["status"] for p in listed}
+    assert all(status[key] == "ok" for key in SHIPPED)
+    assert "Traceback" not in table
+
+
+def test_a_plugin_for_api_1_is_told_what_changed(broken):
+    listed, _ = broken
+    (info,) = [p for p in listed if p["name"] == "api-1"]
+    for change in ("api_version = \"2.0\"", "ehcli.api", "stick_band()",
+                   "check_velocity_source", "CHANGELOG.md"):
+        assert change in info["error"]
+
+
+def test_a_non_subclass_is_not_called_an_old_api(broken):
+    listed, _ = broken
+    (info,) = [p for p in listed if p["name"] == "not-subclass"]
+    assert "plugin API" not in info["error"]
+
+
+def test_a_broken_plugin_is_refused_by_run_and_check(broken, tmp_path, write_experiment):
+    root = tmp_path / "site"
+    install_broken(root)
+    path = write_experiment(base_experiment(experiment={"duration": 0.05}))
+    run = run_ehcli(root, "run", str(path), "--set", "controller.model=wrong-shape",
+                    cwd=tmp_path)
+    assert run.returncode == 2 and "is broken" in run.stderr and "returned shape" in run.stderr
+    assert not (tmp_path / "results").exists()
+    check = run_ehcli(root, "plugins", "check", "kernel-signature", cwd=tmp_path)
+    assert check.returncode == 1 and check.stdout.startswith("FAIL friction 'kernel-signature'")
+
+
+VISCOUS = """
+import numpy as np
+from pydantic import Field
+from ehcli.api import FrictionModel, PluginParams, friction_kernel
+
+
+@friction_kernel
+def viscous(v, f_other, z, params, out):
+    out[0] = params[0] * v
+    out[1] = 0.0
+
+
+class Viscous(FrictionModel):
+    \"\"\"Another distribution's `none`: strong viscous friction, so a run shows which ran.\"\"\"
+
+    api_version = "2.0"
+
+    class Params(PluginParams):
+        b: float = Field(3000.0, ge=0.0, description="viscous coefficient, N s/m")
+
+    kernel = viscous
+
+    def kernel_params(self):
+        return np.column_stack([self.params.b])
+
+    def estimate(self, v):
+        return self.params.b * np.asarray(v)
+"""
+
+
+@pytest.fixture
+def conflict(tmp_path):
+    """A second distribution, `fake-none`, offering friction `none` as ehcli does."""
+    root = tmp_path / "site"
+    install(root, "fake-none", {("friction", "none"): "fake_none:Viscous"},
+            {"fake_none": VISCOUS})
+    return root
+
+
+def test_a_name_offered_twice_is_a_conflict_listed_on_both(conflict, tmp_path):
+    listing = run_ehcli(conflict, "plugins", "--json", cwd=tmp_path)
+    assert listing.returncode == 0, listing.stderr
+    listed = json.loads(listing.stdout)
+    nones = {p["distribution"]: p for p in listed if (p["name"], p["kind"]) == ("none",
+                                                                               "friction")}
+    assert set(nones) == {"ehcli", "fake-none"}
+    assert nones["ehcli"]["status"] == nones["fake-none"]["status"] == "conflict"
+    assert nones["ehcli"]["conflicts"] == ["fake-none"]
+    assert nones["fake-none"]["conflicts"] == ["ehcli"]
+    status = {(p["name"], p["kind"]): p["status"] for p in listed}
+    assert all(status[key] == "ok" for key in SHIPPED - {("none", "friction")})
+    table = run_ehcli(conflict, "plugins", cwd=tmp_path).stdout.splitlines()
+    rows = [line for line in table if line.split()[:2] == ["none", "friction"]]
+    assert len(rows) == 2
+    assert any("conflict: friction 'none' is also in fake-none; choose with \"ehcli:none\""
+               in row for row in rows)
+
+
+def test_the_bare_name_is_refused_and_dist_name_runs_the_one_named(conflict, tmp_path,
+                                                                   write_experiment):
+    path = write_experiment(base_experiment(experiment={"duration": 0.3}))
+    refused = run_ehcli(conflict, "run", str(path), cwd=tmp_path)
+    assert refused.returncode == 2, refused.stderr
+    assert "'none' is offered by several distributions (ehcli, fake-none)" in refused.stderr
+    assert 'friction.model = "fake-none:none"' in refused.stderr and "prefer" in refused.stderr
+    assert "Traceback" not in refused.stderr and not (tmp_path / "results").exists()
+
+    rms = {}
+    for dist in ("fake-none", "ehcli"):
+        out = tmp_path / f"run-{dist}"
+        ran = run_ehcli(conflict, "run", str(path), "--set", f"friction.model={dist}:none",
+                        "--out", str(out), cwd=tmp_path)
+        assert ran.returncode == 0, ran.stderr
+        rms[dist] = pd.read_parquet(out / "cases.parquet")["rms_error"].iloc[0]
+    # 3000 N s/m of viscous friction against none at all: the named one ran
+    assert rms["fake-none"] != pytest.approx(rms["ehcli"], rel=1e-3)
+
+    unknown = run_ehcli(conflict, "run", str(path), "--set", "friction.model=nope:none",
+                        cwd=tmp_path)
+    assert unknown.returncode == 2
+    assert "distribution 'nope' offers no friction 'none'" in unknown.stderr
+
+
+def test_resolve_plugin_takes_prefer_and_records_the_distribution(conflict, tmp_path):
+    script = textwrap.dedent("""
+        from ehcli.errors import UserError
+        from ehcli.plugin.registry import load_plugin, resolve_plugin
+        print(resolve_plugin("friction", "none", "t", prefer=["fake-none", "ehcli"]).distribution)
+        print(resolve_plugin("friction", "none", "t", prefer=["Fake_None"]).distribution)
+        print(resolve_plugin("friction", "none", "t", prefer=["other", "ehcli"]).distribution)
+        info = resolve_plugin("friction", "fake-none:none", "t", prefer=["ehcli"])
+        print(info.distribution, info.version, info.name, info.cls.__name__)
+        print(load_plugin("friction", "none", "t", prefer=["fake-none"]).__name__)
+        print(resolve_plugin("friction", "lugre", "t", prefer=["fake-none"]).distribution)
+        try:
+            load_plugin("friction", "none", "t", prefer=["other"])
+        except UserError as exc:
+            print("refused:", exc)
+    """)
+    proc = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True,
+                          env={**os.environ, "PYTHONPATH": str(conflict)}, timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    lines = proc.stdout.splitlines()
+    assert lines[:6] == ["fake-none", "fake-none", "ehcli", "fake-none 0.1 none Viscous",
+                         "Viscous", "ehcli-builtin"]
+    assert lines[6].startswith("refused: t: friction 'none' is offered by several")
+
+
+def test_plugins_show_and_check_with_a_conflict(conflict, tmp_path):
+    shown = run_ehcli(conflict, "plugins", "show", "none", "--json", cwd=tmp_path)
+    assert shown.returncode == 0, shown.stderr
+    assert {d["distribution"] for d in json.loads(shown.stdout)} == {"ehcli", "fake-none"}
+    ambiguous = run_ehcli(conflict, "plugins", "check", "none", cwd=tmp_path)
+    assert ambiguous.returncode == 2 and "ehcli plugins check fake-none:none" in ambiguous.stderr
+    checked = run_ehcli(conflict, "plugins", "check", "fake-none:none", cwd=tmp_path)
+    assert checked.returncode == 0, checked.stdout + checked.stderr
+    assert checked.stdout.startswith("pass friction 'none' (fake-none 0.1)")
+
+
+REQUIRED = """
+import numpy as np
+from pydantic import Field
+from ehcli.api import Controller, PluginParams
+
+
+class Gain(Controller):
+    \"\"\"A gain with no default.\"\"\"
+
+    api_version = "2.0"
+
+    class Params(PluginParams):
+        gain: float = Field(gt=0.0, description="pressure gain, m/Pa")
+
+    def step(self, t, meas, ref):
+        return -self.params.gain * (meas.p_load - ref.F_d / self.plant.A) / self.plant.K
+"""
+
+
+def test_required_params_skip_the_smoke_step_with_a_note(tmp_path):
+    root = tmp_path / "site"
+    install(root, "fake-required", {("controller", "needs-gain"): "fake_required:Gain"},
+            {"fake_required": REQUIRED})
+    listing = run_ehcli(root, "plugins", "--json", cwd=tmp_path)
+    (info,) = [p for p in json.loads(listing.stdout) if p["name"] == "needs-gain"]
+    assert info["status"] == "ok"
+    assert info["note"] == "smoke step skipped at load: Params() has required key(s) gain"
+    table = run_ehcli(root, "plugins", cwd=tmp_path).stdout
+    assert "ok (smoke step skipped at load" in table
+    failed = run_ehcli(root, "plugins", "check", "needs-gain", cwd=tmp_path)
+    assert failed.returncode == 1 and "Params refuses the parameters" in failed.stdout
+    passed = run_ehcli(root, "plugins", "check", "needs-gain", "--param", "gain=1e-11",
+                       cwd=tmp_path)
+    assert passed.returncode == 0, passed.stdout + passed.stderr
+    assert passed.stdout.startswith("pass controller 'needs-gain' (fake-required 0.1)")
