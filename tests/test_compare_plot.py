@@ -121,7 +121,8 @@ def test_default_plot_has_the_papers_panels(runs):
     grid, c1 = runs
     fig = make_figure([grid])
     labels = [ax.get_ylabel() for ax in fig.axes]
-    assert labels == ["force [N]", "force error [N]", "u [V]", "controller"]
+    # the controller's signals in one panel, labelled as the plugin declares them (unit s)
+    assert labels == ["force [N]", "force error [N]", "u [V]", "K̂a+, K̂a- [s]"]
     force_ax = fig.axes[0]
     # desired force once, then the force and its estimate for each case
     assert len(force_ax.get_lines()) == 5
@@ -137,7 +138,7 @@ def test_plot_overlays_runs_signals_and_window(runs, cli, tmp_path):
     grid, c1 = runs
     fig = make_figure([grid, c1], cases=[0], signals=["p_load", "ctrl.Ka_pos"],
                       window=(0.2, 0.4))
-    assert [ax.get_ylabel() for ax in fig.axes] == ["p_load [Pa]", "ctrl.Ka_pos"]
+    assert [ax.get_ylabel() for ax in fig.axes] == ["p_load [Pa]", "K̂a+ [s]"]
     lines = fig.axes[0].get_lines()
     assert [line.get_label() for line in lines] == ["grid", "c1"]
     t = lines[0].get_xdata()
