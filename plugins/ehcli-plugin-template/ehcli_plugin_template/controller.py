@@ -10,7 +10,7 @@ current pressure; the second closes the pressure loop.
 import numpy as np
 from pydantic import Field
 
-from ehcli.api import Controller, PluginParams
+from ehcli.api import Controller, PluginParams, Signal
 
 __all__ = ["PressureFeedback"]
 
@@ -18,11 +18,16 @@ __all__ = ["PressureFeedback"]
 class PressureFeedback(Controller):
     """Proportional pressure feedback with leakage feedforward."""
 
+    # the plugin API this class is written for: ehcli refuses another major version
     api_version = "2.0"
 
-    # every key of the [controller] table but `model`; unknown keys are refused
+    # every key of the [controller] table but `model`; unknown keys are refused.
+    # A description ending in ", unit" gives `ehcli plugins show` the unit.
     class Params(PluginParams):
         Kp: float = Field(1.0e-11, gt=0.0, description="pressure-error gain, m/Pa")
+
+    # what signals() returns, with units and plot axes: recorded as ctrl.e3
+    SIGNALS = {"e3": Signal("Pa", group="pressure error", label="e3")}
 
     def __init__(self, params, plant, friction, n, dt):
         super().__init__(params, plant, friction, n, dt)
@@ -37,5 +42,4 @@ class PressureFeedback(Controller):
         return (leakage - p.Kp * e3) / plant.K
 
     def signals(self):
-        # recorded as ctrl.e3 in the time series
         return {"e3": self._error}

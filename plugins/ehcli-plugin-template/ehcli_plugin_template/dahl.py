@@ -1,0 +1,56 @@
+"""``template-dahl``: Dahl's friction model, a friction model with an internal state.
+
+One state, the presliding deflection z [m], integrated by the plant's RK4
+with the mechanical states (Dahl 1968, with the exponent 1):
+
+    z' = v (1 - sigma z sgn(v) / Fc) = v - sigma |v| z / Fc
+    F  = sigma z + b v
+
+A small force deflects z like a spring of stiffness sigma (presliding); in
+steady sliding z = sgn(v) Fc / sigma, so F = sgn(v) Fc + b v. There is no
+stick mode: sticking is the state's own dynamics.
+
+What a stateful model declares: ``n_states`` (how many states the plant
+integrates), ``STATES`` (their names and units: recorded as
+``friction.<name>``), ``initial_states()`` (default zeros), and a kernel that
+writes each state's derivative to ``out[2 + j]``.
+"""
+
+import numpy as np
+from pydantic import Field
+
+from ehcli.api import FrictionModel, PluginParams, Signal, friction_kernel
+
+__all__ = ["DahlFriction"]
+
+
+@friction_kernel
+def _dahl_kernel(v, f_other, z, params, out):
+    # params: one row of kernel_params(), in KERNEL_PARAMS' order; z: this case's states
+    Fc, sigma, viscous = params[0], params[1], params[2]
+    dz = v - sigma * abs(v) * z[0] / Fc
+    out[0] = sigma * z[0] + viscous * v  # friction force [N], opposing motion
+    out[1] = 0.0                         # never "stick": the state does it
+    out[2] = dz                          # dz/dt, integrated by the plant
+
+
+class DahlFriction(FrictionModel):
+    """Dahl friction: presliding stiffness sigma, Coulomb force Fc, viscous b."""
+
+    api_version = "2.0"
+
+    class Params(PluginParams):
+        Fc: float = Field(100.0, gt=0.0, description="Coulomb force, N")
+        sigma: float = Field(2.0e5, gt=0.0, description="presliding stiffness, N/m")
+        viscous: float = Field(200.0, ge=0.0, description="viscous coefficient, N s/m")
+
+    kernel = _dahl_kernel
+    # the fields the kernel reads, as the columns of kernel_params() (params[0], ...)
+    KERNEL_PARAMS = ("Fc", "sigma", "viscous")
+    n_states = 1
+    STATES = {"z": Signal("m", group="presliding", label="z")}
+
+    def estimate(self, v):
+        """Steady sliding friction at ``v`` [m/s]: ``sgn(v) Fc + b v`` [N]."""
+        p = self.params
+        return np.sign(v) * p.Fc + p.viscous * v
