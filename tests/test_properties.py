@@ -289,7 +289,7 @@ def test_generated_replay_files_run_or_name_the_file_and_column(tmp_path, monkey
     monkeypatch.chdir(tmp_path)
     seen = collections.Counter()
 
-    @settings(SETTINGS, max_examples=100)
+    @SETTINGS
     @given(recording=recordings())
     def check(recording):
         seen[run_recording(tmp_path, recording)] += 1
