@@ -23,19 +23,19 @@ SHIPPED = {("alleyne-c2", "controller"), ("pi", "controller"), ("karnopp-stribec
 
 @pytest.fixture(scope="module")
 def broken(tmp_path_factory):
-    """`ehcli plugins --json` and the table, with every fake of BROKEN installed."""
+    """`ehcli plugins --json`, the table and the folder, with every fake of BROKEN installed."""
     root = tmp_path_factory.mktemp("site")
     install_broken(root)
     listing = run_ehcli(root, "plugins", "--json", cwd=root)
     assert listing.returncode == 0, listing.stderr
     table = run_ehcli(root, "plugins", cwd=root)
     assert table.returncode == 0, table.stderr
-    return json.loads(listing.stdout), table.stdout
+    return json.loads(listing.stdout), table.stdout, root
 
 
 @pytest.mark.parametrize("name", list(BROKEN))
 def test_each_broken_contract_is_listed_with_its_reason(broken, name):
-    listed, table = broken
+    listed, table, _ = broken
     (info,) = [p for p in listed if p["name"] == name]
     kind, _, reason = BROKEN[name]
     assert (info["kind"], info["distribution"], info["status"]) == (kind, f"fake-{name}",
@@ -47,14 +47,14 @@ def test_each_broken_contract_is_listed_with_its_reason(broken, name):
 
 
 def test_the_others_stay_ok_beside_the_broken(broken):
-    listed, table = broken
+    listed, table, _ = broken
     status = {(p["name"], p["kind"]): p["status"] for p in listed}
     assert all(status[key] == "ok" for key in SHIPPED)
     assert "Traceback" not in table
 
 
 def test_a_plugin_for_api_1_is_told_what_changed(broken):
-    listed, _ = broken
+    listed, _, _ = broken
     (info,) = [p for p in listed if p["name"] == "api-1"]
     for change in ("api_version = \"2.0\"", "ehcli.api", "stick_band()",
                    "check_velocity_source", "CHANGELOG.md"):
@@ -62,14 +62,13 @@ def test_a_plugin_for_api_1_is_told_what_changed(broken):
 
 
 def test_a_non_subclass_is_not_called_an_old_api(broken):
-    listed, _ = broken
+    listed, _, _ = broken
     (info,) = [p for p in listed if p["name"] == "not-subclass"]
     assert "plugin API" not in info["error"]
 
 
 def test_a_broken_plugin_is_refused_by_run_and_check(broken, tmp_path, write_experiment):
-    root = tmp_path / "site"
-    install_broken(root)
+    root = broken[2]
     path = write_experiment(base_experiment(experiment={"duration": 0.05}))
     run = run_ehcli(root, "run", str(path), "--set", "controller.model=wrong-shape",
                     cwd=tmp_path)
