@@ -38,8 +38,12 @@ docs: $(STAMP)
 paper: $(STAMP)
 	$(BIN)/python tools/paper.py
 
+# format check, lint, type check and the layers' import rules (CI runs it; so does pre-commit)
 lint: $(STAMP)
+	$(BIN)/ruff format --check ehcli plugins tests bench tools
 	$(BIN)/ruff check ehcli plugins tests bench tools
+	$(BIN)/mypy
+	$(BIN)/python -m pytest -q -p no:cacheprovider tests/test_layers.py
 
 clean:
 	rm -rf $(VENV) results .pytest_cache

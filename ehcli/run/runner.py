@@ -10,6 +10,7 @@ grows and an interrupted run can be resumed.
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import json
 import os
@@ -114,10 +115,16 @@ def _versions() -> dict[str, str]:
     return found
 
 
+@functools.cache
+def _distributions_by_package() -> dict[str, list[str]]:
+    # a scan of every installed distribution (~0.2 s): once per process
+    return packages_distributions()
+
+
 def _distribution_of(cls: type) -> tuple[str, str]:
     """Name and version of the installed distribution that holds class ``cls``."""
     top = cls.__module__.split(".")[0]
-    names = packages_distributions().get(top, [])
+    names = _distributions_by_package().get(top, [])
     if not names:
         return "?", "?"
     return names[0], version(names[0])
