@@ -28,6 +28,8 @@ def broken(tmp_path_factory):
     install_broken(root)
     listing = run_ehcli(root, "plugins", "--json", cwd=root)
     assert listing.returncode == 0, listing.stderr
+    # the smoke steps print nothing: not the chatty plugin's print, not numpy's warnings
+    assert "Warning" not in listing.stderr, listing.stderr
     table = run_ehcli(root, "plugins", cwd=root)
     assert table.returncode == 0, table.stderr
     return json.loads(listing.stdout), table.stdout, root
@@ -51,6 +53,18 @@ def test_the_others_stay_ok_beside_the_broken(broken):
     status = {(p["name"], p["kind"]): p["status"] for p in listed}
     assert all(status[key] == "ok" for key in SHIPPED)
     assert "Traceback" not in table
+
+
+def test_a_plugin_that_prints_does_not_spoil_the_json(broken):
+    listed, _, _ = broken  # the fixture parsed it
+    (info,) = [p for p in listed if p["name"] == "chatty"]
+    assert info["status"] == "ok" and info["api_version"] == "2.0"
+
+
+def test_a_broken_plugin_shows_its_declared_api_version(broken):
+    listed, _, _ = broken
+    (info,) = [p for p in listed if p["name"] == "api-1"]
+    assert info["api_version"] == "1.0"
 
 
 def test_a_plugin_for_api_1_is_told_what_changed(broken):

@@ -18,8 +18,12 @@ conflict, and the bare name is refused until one is chosen: ``dist:name``
 
 from __future__ import annotations
 
+import contextlib
+import dataclasses
 import inspect
+import io
 import re
+import warnings
 from collections.abc import Sequence
 from dataclasses import dataclass
 from functools import cache
@@ -79,6 +83,9 @@ class PluginInfo:
         The other distributions that offer the same name of the same kind.
     note : str or None
         Something worth knowing that does not break it (a smoke step skipped).
+    api_version : str or None
+        The ``api_version`` the class declares (also when broken; None: undeclared
+        or no class).
     """
 
     name: str
@@ -90,6 +97,7 @@ class PluginInfo:
     error: str | None = None
     conflicts: tuple[str, ...] = ()
     note: str | None = None
+    api_version: str | None = None
 
     @property
     def status(self) -> str:
@@ -102,12 +110,6 @@ class PluginInfo:
     def qualified_name(self) -> str:
         """``distribution:name``, the spelling that picks this one among conflicting ones."""
         return f"{self.distribution}:{self.name}"
-
-    @property
-    def api_version(self) -> str | None:
-        """The ``api_version`` the class declares (None when broken or undeclared)."""
-        value = getattr(self.cls, "api_version", None)
-        return None if value is None else str(value)
 
 
 def normalize_distribution(distribution: str) -> str:
@@ -368,7 +370,11 @@ def smoke_problem(kind: str, cls) -> tuple[str | None, str | None]:
         return f"Params() raised {_one_line(exc)}", None
     smoke = smoke_controller if kind == "controller" else smoke_friction_model
     try:
-        smoke(cls, params)
+        # quietly: a listing (--json) must not get a plugin's prints or numpy's warnings
+        with (warnings.catch_warnings(), np.errstate(all="ignore"),
+              contextlib.redirect_stdout(io.StringIO())):
+            warnings.simplefilter("ignore")
+            smoke(cls, params)
     except AssertionError as exc:
         return f"smoke step on 2 cases: {exc}", None
     except Exception as exc:
@@ -384,16 +390,18 @@ def _one_line(exc: BaseException) -> str:
 def _load(kind: str, ep) -> PluginInfo:
     dist = ep.dist.name if ep.dist is not None else "?"
     version = ep.dist.version if ep.dist is not None else "?"
-    cls, error, note = None, None, None
+    cls, error, note, api_version = None, None, None, None
     try:
         cls = ep.load()
+        declared = getattr(cls, "api_version", None)
+        api_version = None if declared is None else str(declared)
         error = contract_problem(kind, cls)
         if error is None:
             error, note = smoke_problem(kind, cls)
     except Exception as exc:  # a broken plugin must not break the others
         error = _one_line(exc)
     return PluginInfo(ep.name, kind, dist, version, ep.value,
-                      cls if error is None else None, error, (), note)
+                      cls if error is None else None, error, (), note, api_version)
 
 
 @cache
@@ -408,9 +416,7 @@ def discover() -> tuple[PluginInfo, ...]:
     for info in found:
         others = tuple(sorted(d for d in offering[(info.kind, info.name)]
                               if d != info.distribution))
-        resolved.append(info if not others else PluginInfo(
-            info.name, info.kind, info.distribution, info.version, info.target, info.cls,
-            info.error, others, info.note))
+        resolved.append(dataclasses.replace(info, conflicts=others) if others else info)
     return tuple(sorted(resolved, key=lambda i: (i.kind, i.name, i.distribution)))
 
 

@@ -209,9 +209,27 @@ BROKEN: dict[str, tuple[str, str, str]] = {
 }
 
 
+#: A working controller that prints and warns in its step: the smoke step keeps it quiet.
+CHATTY = """
+import warnings
+
+
+class Plugin(Controller):
+    api_version = "2.0"
+
+    def step(self, t, meas, ref):
+        print("stepping at", t)
+        warnings.warn("chatty plugin")
+        return np.zeros(self.n)
+"""
+
+
 def install_broken(root: Path) -> None:
-    """Every plugin of :data:`BROKEN`, each in a distribution of its own (``fake-<name>``)."""
+    """Every plugin of :data:`BROKEN`, each in a distribution of its own (``fake-<name>``),
+    and :data:`CHATTY` as ``fake-chatty``."""
     for name, (kind, source, _) in BROKEN.items():
         module = "fake_" + name.replace("-", "_")
         install(root, f"fake-{name}", {(kind, name): f"{module}:Plugin"},
                 {module: _HEADER + textwrap.dedent(source)})
+    install(root, "fake-chatty", {("controller", "chatty"): "fake_chatty:Plugin"},
+            {"fake_chatty": _HEADER + CHATTY})
