@@ -370,7 +370,7 @@ def smoke_problem(kind: str, cls) -> tuple[str | None, str | None]:
         return f"Params() raised {_one_line(exc)}", None
     smoke = smoke_controller if kind == "controller" else smoke_friction_model
     try:
-        # quietly: a listing (--json) must not get a plugin's prints or numpy's warnings
+        # quietly: a listing (--json) must not get a plugin's prints, nor numpy's warnings
         with (warnings.catch_warnings(), np.errstate(all="ignore"),
               contextlib.redirect_stdout(io.StringIO())):
             warnings.simplefilter("ignore")
@@ -392,7 +392,8 @@ def _load(kind: str, ep) -> PluginInfo:
     version = ep.dist.version if ep.dist is not None else "?"
     cls, error, note, api_version = None, None, None, None
     try:
-        cls = ep.load()
+        with contextlib.redirect_stdout(io.StringIO()):  # a print at import: not in --json
+            cls = ep.load()
         declared = getattr(cls, "api_version", None)
         api_version = None if declared is None else str(declared)
         error = contract_problem(kind, cls)

@@ -209,9 +209,12 @@ BROKEN: dict[str, tuple[str, str, str]] = {
 }
 
 
-#: A working controller that prints and warns in its step: the smoke step keeps it quiet.
+#: A working controller that prints (at import and in step) and warns: the loader keeps
+#: the listing clean.
 CHATTY = """
 import warnings
+
+print("chatty imported")
 
 
 class Plugin(Controller):
