@@ -141,13 +141,24 @@ class BadContextAnswer(Controller):
         return np.zeros(self.n)
 
 
-@pytest.mark.parametrize("plugin, message", [
-    (MixesCases, "mixes cases"), (WrongShape, "returned shape"), (Mutates, "changed its inputs"),
-    (LaxParams, "accepts an unknown key"), (OldApi, "api_version"), (NoApi, "no api_version"),
-    (NoStep, "does not override step"), (NonFinite, "non-finite"),
-    (Undeclared, "other, not declared in SIGNALS"), (UnknownNeed, "a_crystal_ball"),
-    (NeedsASet, "must return a dict"), (NeedsAStranger, "'velocity' .* not a key of Params"),
-    (BadContextAnswer, "check_context")])
+@pytest.mark.parametrize(
+    "plugin, message",
+    [
+        (MixesCases, "mixes cases"),
+        (WrongShape, "returned shape"),
+        (Mutates, "changed its inputs"),
+        (LaxParams, "accepts an unknown key"),
+        (OldApi, "api_version"),
+        (NoApi, "no api_version"),
+        (NoStep, "does not override step"),
+        (NonFinite, "non-finite"),
+        (Undeclared, "other, not declared in SIGNALS"),
+        (UnknownNeed, "a_crystal_ball"),
+        (NeedsASet, "must return a dict"),
+        (NeedsAStranger, "'velocity' .* not a key of Params"),
+        (BadContextAnswer, "check_context"),
+    ],
+)
 def test_conformance_catches_broken_controllers(plugin, message):
     with pytest.raises(AssertionError, match=message):
         check_controller(plugin)
@@ -203,9 +214,14 @@ class WrongStates(NanEstimate):
         return np.zeros((self.n, 2))
 
 
-@pytest.mark.parametrize("plugin, message", [
-    (BadKernelParams, r"kernel_params\(\) has shape \(\d,\)"),
-    (NanEstimate, "finite forces"), (WrongStates, r"initial_states\(\) has shape \(\d, 2\)")])
+@pytest.mark.parametrize(
+    "plugin, message",
+    [
+        (BadKernelParams, r"kernel_params\(\) has shape \(\d,\)"),
+        (NanEstimate, "finite forces"),
+        (WrongStates, r"initial_states\(\) has shape \(\d, 2\)"),
+    ],
+)
 def test_friction_smoke_step_catches(plugin, message):
     # the loader's smoke step (two cases) and the suite (n = 1 first) say the same
     with pytest.raises(AssertionError, match=message):

@@ -17,8 +17,14 @@ from tests.conftest import base_experiment
 from tests.fakes import BROKEN, install, install_broken, run_ehcli
 
 #: What must stay ok whatever else is installed.
-SHIPPED = {("alleyne-c2", "controller"), ("pi", "controller"), ("karnopp-stribeck", "friction"),
-           ("lugre", "friction"), ("open-loop", "controller"), ("none", "friction")}
+SHIPPED = {
+    ("alleyne-c2", "controller"),
+    ("pi", "controller"),
+    ("karnopp-stribeck", "friction"),
+    ("lugre", "friction"),
+    ("open-loop", "controller"),
+    ("none", "friction"),
+}
 
 
 @pytest.fixture(scope="module")
@@ -40,8 +46,7 @@ def test_each_broken_contract_is_listed_with_its_reason(broken, name):
     listed, table, _ = broken
     (info,) = [p for p in listed if p["name"] == name]
     kind, _, reason = BROKEN[name]
-    assert (info["kind"], info["distribution"], info["status"]) == (kind, f"fake-{name}",
-                                                                    "broken")
+    assert (info["kind"], info["distribution"], info["status"]) == (kind, f"fake-{name}", "broken")
     assert reason in info["error"]
     assert "\n" not in info["error"] and "Traceback" not in info["error"]
     (row,) = [line for line in table.splitlines() if line.split()[:1] == [name]]
@@ -70,8 +75,13 @@ def test_a_broken_plugin_shows_its_declared_api_version(broken):
 def test_a_plugin_for_api_1_is_told_what_changed(broken):
     listed, _, _ = broken
     (info,) = [p for p in listed if p["name"] == "api-1"]
-    for change in ("api_version = \"2.0\"", "ehcli.api", "stick_band()",
-                   "check_velocity_source", "CHANGELOG.md"):
+    for change in (
+        'api_version = "2.0"',
+        "ehcli.api",
+        "stick_band()",
+        "check_velocity_source",
+        "CHANGELOG.md",
+    ):
         assert change in info["error"]
 
 
@@ -84,8 +94,7 @@ def test_a_non_subclass_is_not_called_an_old_api(broken):
 def test_a_broken_plugin_is_refused_by_run_and_check(broken, tmp_path, write_experiment):
     root = broken[2]
     path = write_experiment(base_experiment(experiment={"duration": 0.05}))
-    run = run_ehcli(root, "run", str(path), "--set", "controller.model=wrong-shape",
-                    cwd=tmp_path)
+    run = run_ehcli(root, "run", str(path), "--set", "controller.model=wrong-shape", cwd=tmp_path)
     assert run.returncode == 2 and "is broken" in run.stderr and "returned shape" in run.stderr
     assert not (tmp_path / "results").exists()
     check = run_ehcli(root, "plugins", "check", "kernel-signature", cwd=tmp_path)
@@ -126,8 +135,7 @@ class Viscous(FrictionModel):
 def conflict(tmp_path):
     """A second distribution, `fake-none`, offering friction `none` as ehcli does."""
     root = tmp_path / "site"
-    install(root, "fake-none", {("friction", "none"): "fake_none:Viscous"},
-            {"fake_none": VISCOUS})
+    install(root, "fake-none", {("friction", "none"): "fake_none:Viscous"}, {"fake_none": VISCOUS})
     return root
 
 
@@ -135,8 +143,7 @@ def test_a_name_offered_twice_is_a_conflict_listed_on_both(conflict, tmp_path):
     listing = run_ehcli(conflict, "plugins", "--json", cwd=tmp_path)
     assert listing.returncode == 0, listing.stderr
     listed = json.loads(listing.stdout)
-    nones = {p["distribution"]: p for p in listed if (p["name"], p["kind"]) == ("none",
-                                                                               "friction")}
+    nones = {p["distribution"]: p for p in listed if (p["name"], p["kind"]) == ("none", "friction")}
     assert set(nones) == {"ehcli", "fake-none"}
     assert nones["ehcli"]["status"] == nones["fake-none"]["status"] == "conflict"
     assert nones["ehcli"]["conflicts"] == ["fake-none"]
@@ -146,12 +153,15 @@ def test_a_name_offered_twice_is_a_conflict_listed_on_both(conflict, tmp_path):
     table = run_ehcli(conflict, "plugins", cwd=tmp_path).stdout.splitlines()
     rows = [line for line in table if line.split()[:2] == ["none", "friction"]]
     assert len(rows) == 2
-    assert any("conflict: friction 'none' is also in fake-none; choose with \"ehcli:none\""
-               in row for row in rows)
+    assert any(
+        "conflict: friction 'none' is also in fake-none; choose with \"ehcli:none\"" in row
+        for row in rows
+    )
 
 
-def test_the_bare_name_is_refused_and_dist_name_runs_the_one_named(conflict, tmp_path,
-                                                                   write_experiment):
+def test_the_bare_name_is_refused_and_dist_name_runs_the_one_named(
+    conflict, tmp_path, write_experiment
+):
     path = write_experiment(base_experiment(experiment={"duration": 0.3}))
     refused = run_ehcli(conflict, "run", str(path), cwd=tmp_path)
     assert refused.returncode == 2, refused.stderr
@@ -162,15 +172,24 @@ def test_the_bare_name_is_refused_and_dist_name_runs_the_one_named(conflict, tmp
     rms = {}
     for dist in ("fake-none", "ehcli"):
         out = tmp_path / f"run-{dist}"
-        ran = run_ehcli(conflict, "run", str(path), "--set", f"friction.model={dist}:none",
-                        "--out", str(out), cwd=tmp_path)
+        ran = run_ehcli(
+            conflict,
+            "run",
+            str(path),
+            "--set",
+            f"friction.model={dist}:none",
+            "--out",
+            str(out),
+            cwd=tmp_path,
+        )
         assert ran.returncode == 0, ran.stderr
         rms[dist] = pd.read_parquet(out / "cases.parquet")["rms_error"].iloc[0]
     # 3000 N s/m of viscous friction against none at all: the named one ran
     assert rms["fake-none"] != pytest.approx(rms["ehcli"], rel=1e-3)
 
-    unknown = run_ehcli(conflict, "run", str(path), "--set", "friction.model=nope:none",
-                        cwd=tmp_path)
+    unknown = run_ehcli(
+        conflict, "run", str(path), "--set", "friction.model=nope:none", cwd=tmp_path
+    )
     assert unknown.returncode == 2
     assert "distribution 'nope' offers no friction 'none'" in unknown.stderr
 
@@ -191,12 +210,23 @@ def test_resolve_plugin_takes_prefer_and_records_the_distribution(conflict, tmp_
         except UserError as exc:
             print("refused:", exc)
     """)
-    proc = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True,
-                          env={**os.environ, "PYTHONPATH": str(conflict)}, timeout=300)
+    proc = subprocess.run(
+        [sys.executable, "-c", script],
+        capture_output=True,
+        text=True,
+        env={**os.environ, "PYTHONPATH": str(conflict)},
+        timeout=300,
+    )
     assert proc.returncode == 0, proc.stderr
     lines = proc.stdout.splitlines()
-    assert lines[:6] == ["fake-none", "fake-none", "ehcli", "fake-none 0.1 none Viscous",
-                         "Viscous", "ehcli-builtin"]
+    assert lines[:6] == [
+        "fake-none",
+        "fake-none",
+        "ehcli",
+        "fake-none 0.1 none Viscous",
+        "Viscous",
+        "ehcli-builtin",
+    ]
     assert lines[6].startswith("refused: t: friction 'none' is offered by several")
 
 
@@ -232,8 +262,12 @@ class Gain(Controller):
 
 def test_required_params_skip_the_smoke_step_with_a_note(tmp_path):
     root = tmp_path / "site"
-    install(root, "fake-required", {("controller", "needs-gain"): "fake_required:Gain"},
-            {"fake_required": REQUIRED})
+    install(
+        root,
+        "fake-required",
+        {("controller", "needs-gain"): "fake_required:Gain"},
+        {"fake_required": REQUIRED},
+    )
     listing = run_ehcli(root, "plugins", "--json", cwd=tmp_path)
     (info,) = [p for p in json.loads(listing.stdout) if p["name"] == "needs-gain"]
     assert info["status"] == "ok"
@@ -242,7 +276,8 @@ def test_required_params_skip_the_smoke_step_with_a_note(tmp_path):
     assert "ok (smoke step skipped at load" in table
     failed = run_ehcli(root, "plugins", "check", "needs-gain", cwd=tmp_path)
     assert failed.returncode == 1 and "Params refuses the parameters" in failed.stdout
-    passed = run_ehcli(root, "plugins", "check", "needs-gain", "--param", "gain=1e-11",
-                       cwd=tmp_path)
+    passed = run_ehcli(
+        root, "plugins", "check", "needs-gain", "--param", "gain=1e-11", cwd=tmp_path
+    )
     assert passed.returncode == 0, passed.stdout + passed.stderr
     assert passed.stdout.startswith("pass controller 'needs-gain' (fake-required 0.1)")

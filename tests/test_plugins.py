@@ -29,12 +29,14 @@ def test_plugins_lists_builtins_with_distribution_and_version(cli):
     found = {(p["name"], p["kind"]) for p in listed if p["distribution"] == "ehcli-builtin"}
     assert BUILTIN <= found
     assert CORE <= {(p["name"], p["kind"]) for p in listed if p["distribution"] == "ehcli"}
-    assert all(p["status"] == "ok" and p["version"] == "0.2.0" for p in listed
-               if p["distribution"] == "ehcli-builtin")
+    assert all(
+        p["status"] == "ok" and p["version"] == "0.2.0"
+        for p in listed
+        if p["distribution"] == "ehcli-builtin"
+    )
     table = cli("plugins").output.splitlines()
     assert table[0].split() == ["name", "kind", "distribution", "version", "status"]
-    assert any(line.split()[:3] == ["alleyne-c2", "controller", "ehcli-builtin"]
-               for line in table)
+    assert any(line.split()[:3] == ["alleyne-c2", "controller", "ehcli-builtin"] for line in table)
 
 
 def make_fake_distribution(root):
@@ -44,18 +46,21 @@ def make_fake_distribution(root):
     (dist / "METADATA").write_text("Metadata-Version: 2.1\nName: fakeplug\nVersion: 0.3\n")
     (dist / "entry_points.txt").write_text(
         "[ehcli.controllers]\nexploding = fakeplug_boom:Controller\n"
-        "paramless = fakeplug_ok:NoParams\n")
+        "paramless = fakeplug_ok:NoParams\n"
+    )
     (root / "fakeplug_boom.py").write_text("raise ImportError('needs libfoo')\n")
     (root / "fakeplug_ok.py").write_text(
         "from ehcli.api import Controller\n\n"
         "class NoParams(Controller):\n    api_version = '2.0'\n    Params = None\n\n"
-        "    def step(self, t, meas, ref):\n        return 0.0\n")
+        "    def step(self, t, meas, ref):\n        return 0.0\n"
+    )
 
 
 def run_with_fake(root, *args, cwd):
     env = {**os.environ, "PYTHONPATH": str(root)}
-    return subprocess.run([*EHCLI, *args], capture_output=True, text=True, env=env, cwd=cwd,
-                          timeout=300)
+    return subprocess.run(
+        [*EHCLI, *args], capture_output=True, text=True, env=env, cwd=cwd, timeout=300
+    )
 
 
 def test_broken_plugin_is_reported_and_others_work(tmp_path, write_experiment):
@@ -73,8 +78,9 @@ def test_broken_plugin_is_reported_and_others_work(tmp_path, write_experiment):
     path = write_experiment(base_experiment(experiment={"duration": 0.05}))
     ok = run_with_fake(tmp_path, "run", str(path), cwd=tmp_path)
     assert ok.returncode == 0, ok.stderr
-    refused = run_with_fake(tmp_path, "run", str(path), "--set", "controller.model=exploding",
-                            cwd=tmp_path)
+    refused = run_with_fake(
+        tmp_path, "run", str(path), "--set", "controller.model=exploding", cwd=tmp_path
+    )
     assert refused.returncode == 2
     assert "is broken" in refused.stderr and "needs libfoo" in refused.stderr
     assert "Traceback" not in refused.stderr
@@ -82,8 +88,9 @@ def test_broken_plugin_is_reported_and_others_work(tmp_path, write_experiment):
 
 def test_entry_point_module_is_importable_as_module():
     # python -m ehcli works (the tests use it to run the CLI as a process)
-    proc = subprocess.run([sys.executable, "-m", "ehcli", "--version"], capture_output=True,
-                          text=True, timeout=60)
+    proc = subprocess.run(
+        [sys.executable, "-m", "ehcli", "--version"], capture_output=True, text=True, timeout=60
+    )
     assert proc.returncode == 0 and "ehcli" in proc.stdout
 
 
@@ -102,7 +109,8 @@ def test_listing_json_carries_status_conflicts_note_and_api_version(cli):
     assert c2["api_version"] == "2.0" and c2["conflicts"] == [] and c2["note"] is None
     assert c2["entry_point"] == "ehcli_builtin.simplified:AlleyneC2"
     assert {p["status"] for p in listed if p["distribution"] in ("ehcli", "ehcli-builtin")} == {
-        "ok"}
+        "ok"
+    }
 
 
 def test_plugins_show_a_controller(cli):
@@ -110,21 +118,36 @@ def test_plugins_show_a_controller(cli):
     assert result.exit_code == 0, result.output
     shown = json.loads(result.output)
     assert (shown["kind"], shown["distribution"], shown["api_version"]) == (
-        "controller", "ehcli-builtin", "2.0")
+        "controller",
+        "ehcli-builtin",
+        "2.0",
+    )
     assert shown["summary"].startswith("C2 (eq. 26)")
     params = {p["name"]: p for p in shown["parameters"]}
-    assert params["K3"] == {"name": "K3", "type": "float", "default": 2.0e-11, "unit": "m/Pa",
-                            "range": "> 0", "description": "pressure-error gain"}
+    assert params["K3"] == {
+        "name": "K3",
+        "type": "float",
+        "default": 2.0e-11,
+        "unit": "m/Pa",
+        "range": "> 0",
+        "description": "pressure-error gain",
+    }
     assert params["velocity_cutoff"]["unit"] == "Hz"
     assert (params["pressure_cutoff"]["unit"], params["pressure_cutoff"]["description"]) == (
-        "Hz", "0 = unfiltered")
+        "Hz",
+        "0 = unfiltered",
+    )
     assert params["feedforward_scale"]["range"] == ">= 0, <= 10"
     assert "'butterworth'" in params["velocity"]["type"]
     assert isinstance(shown["needs"], list)
     text = cli("plugins", "show", "alleyne-c2").output
     assert text.startswith("alleyne-c2  (controller)")
-    for part in ("parameters ([controller] keys besides model)", "m/Pa", "needs (with the "
-                 "default parameters)", "signals (recorded as ctrl.<name>)"):
+    for part in (
+        "parameters ([controller] keys besides model)",
+        "m/Pa",
+        "needs (with the default parameters)",
+        "signals (recorded as ctrl.<name>)",
+    ):
         assert part in text
 
 
@@ -144,8 +167,10 @@ def test_plugins_show_an_unknown_name_is_exit_2(cli):
 def test_plugins_check_passes_a_builtin(cli):
     result = CliRunner().invoke(main, ["plugins", "check", "coulomb"])
     assert result.exit_code == 0, result.output
-    assert result.output.strip() == "pass friction 'coulomb' (ehcli-builtin 0.2.0): " \
+    assert (
+        result.output.strip() == "pass friction 'coulomb' (ehcli-builtin 0.2.0): "
         "check_friction_model"
+    )
     assert CliRunner().invoke(main, ["plugins", "check", "pi"]).exit_code == 0
 
 
@@ -159,21 +184,33 @@ def test_plugins_check_reports_a_failure_with_exit_1(cli):
     assert bad.exit_code == 2 and "expected KEY=VALUE" in bad.output
 
 
-@pytest.mark.parametrize("description, unit, rest", [
-    ("pressure-error gain, m/Pa", "m/Pa", "pressure-error gain"),
-    ("Hz", "Hz", ""),
-    ("Hz, filter of x4d'", "Hz", "filter of x4d'"),
-    ("outer force loop gain, 1/s; 0 = off", "1/s", "outer force loop gain; 0 = off"),
-    ("initial (or fixed) ĉ, Pa^0.5/(m s); 0 = the plant's c_pos", "Pa^0.5/(m s)",
-     "initial (or fixed) ĉ; 0 = the plant's c_pos"),
-    ("s: the desired velocity taken this far ahead", "s", "the desired velocity taken this "
-     "far ahead"),
-    ("rho3/rho_a, N/m^3 per (m/s Pa s)", "N/m^3 per (m/s Pa s)", "rho3/rho_a"),
-    ("factor on the friction estimate, -", "-", "factor on the friction estimate"),
-    ("gradient gain on c", "", "gradient gain on c"),
-    ("velocity source; 'true' is for analysis only", "", "velocity source; 'true' is for "
-     "analysis only"),
-])
+@pytest.mark.parametrize(
+    "description, unit, rest",
+    [
+        ("pressure-error gain, m/Pa", "m/Pa", "pressure-error gain"),
+        ("Hz", "Hz", ""),
+        ("Hz, filter of x4d'", "Hz", "filter of x4d'"),
+        ("outer force loop gain, 1/s; 0 = off", "1/s", "outer force loop gain; 0 = off"),
+        (
+            "initial (or fixed) ĉ, Pa^0.5/(m s); 0 = the plant's c_pos",
+            "Pa^0.5/(m s)",
+            "initial (or fixed) ĉ; 0 = the plant's c_pos",
+        ),
+        (
+            "s: the desired velocity taken this far ahead",
+            "s",
+            "the desired velocity taken this far ahead",
+        ),
+        ("rho3/rho_a, N/m^3 per (m/s Pa s)", "N/m^3 per (m/s Pa s)", "rho3/rho_a"),
+        ("factor on the friction estimate, -", "-", "factor on the friction estimate"),
+        ("gradient gain on c", "", "gradient gain on c"),
+        (
+            "velocity source; 'true' is for analysis only",
+            "",
+            "velocity source; 'true' is for analysis only",
+        ),
+    ],
+)
 def test_units_are_read_from_the_description(description, unit, rest):
     assert field_unit(FieldInfo(description=description)) == (unit, rest)
 

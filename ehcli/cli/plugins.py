@@ -1,8 +1,8 @@
 """``ehcli plugins``: what is installed, what is broken, and what one plugin offers.
 
-    ehcli plugins                 # the table (or --json)
-    ehcli plugins show NAME       # parameters, signals, needs of one plugin
-    ehcli plugins check NAME      # the conformance suite on it
+ehcli plugins                 # the table (or --json)
+ehcli plugins show NAME       # parameters, signals, needs of one plugin
+ehcli plugins check NAME      # the conformance suite on it
 """
 
 from __future__ import annotations
@@ -13,34 +13,51 @@ import re
 import tomllib
 import typing
 import warnings
+from typing import TYPE_CHECKING, Any
 
 import click
 
 from ehcli.errors import UserError
 
+if TYPE_CHECKING:  # the CLI imports the registry (numpy, numba) only when it runs
+    from pydantic.fields import FieldInfo
+
+    from ehcli.plugin.contracts import Signal
+    from ehcli.plugin.registry import PluginInfo
+
 __all__ = ["field_unit", "plugins"]
 
 
-def _listing(info) -> dict:
-    return {"name": info.name, "kind": info.kind, "distribution": info.distribution,
-            "version": info.version, "status": info.status, "error": info.error,
-            "conflicts": list(info.conflicts), "note": info.note,
-            "api_version": info.api_version, "entry_point": info.target}
+def _listing(info: PluginInfo) -> dict[str, Any]:
+    return {
+        "name": info.name,
+        "kind": info.kind,
+        "distribution": info.distribution,
+        "version": info.version,
+        "status": info.status,
+        "error": info.error,
+        "conflicts": list(info.conflicts),
+        "note": info.note,
+        "api_version": info.api_version,
+        "entry_point": info.target,
+    }
 
 
-def _status_text(info) -> str:
+def _status_text(info: PluginInfo) -> str:
     if info.status == "broken":
         return f"broken: {info.error}"
     if info.status == "conflict":
-        return (f"conflict: {info.kind} {info.name!r} is also in {', '.join(info.conflicts)}; "
-                f"choose with \"{info.qualified_name}\"")
+        return (
+            f"conflict: {info.kind} {info.name!r} is also in {', '.join(info.conflicts)}; "
+            f'choose with "{info.qualified_name}"'
+        )
     return "ok" if info.note is None else f"ok ({info.note})"
 
 
 @click.group(invoke_without_command=True)
 @click.option("--json", "as_json", is_flag=True, help="Print JSON instead of a table.")
 @click.pass_context
-def plugins(ctx, as_json):
+def plugins(ctx: click.Context, as_json: bool) -> None:
     """List installed controllers and friction models, and broken or conflicting plugins.
 
     Each plugin is checked as it loads (contract, api_version, one smoke step
@@ -62,32 +79,42 @@ def plugins(ctx, as_json):
         click.echo("  ".join(str(r[j]).ljust(widths[j]) for j in range(4)) + "  " + r[4])
 
 
-def _find(name: str, kind: str | None, single: bool):
+def _find(name: str, kind: str | None, single: bool) -> list[PluginInfo]:
     """The registered plugins ``name`` (or ``dist:name``) means, or a UserError."""
     from ehcli.plugin.registry import discover, normalize_distribution, split_name
 
     distribution, bare = split_name(name)
     wanted = None if distribution is None else normalize_distribution(distribution)
-    found = [i for i in discover() if i.name == bare and (kind is None or i.kind == kind)
-             and (wanted is None or normalize_distribution(i.distribution) == wanted)]
+    found = [
+        i
+        for i in discover()
+        if i.name == bare
+        and (kind is None or i.kind == kind)
+        and (wanted is None or normalize_distribution(i.distribution) == wanted)
+    ]
     if not found:
-        names = ", ".join(sorted({i.name for i in discover()
-                                  if kind is None or i.kind == kind}))
-        raise UserError(f"no plugin {name!r}{f' of kind {kind}' if kind else ''}; installed: "
-                        f"{names} (see `ehcli plugins`)")
+        names = ", ".join(sorted({i.name for i in discover() if kind is None or i.kind == kind}))
+        raise UserError(
+            f"no plugin {name!r}{f' of kind {kind}' if kind else ''}; installed: "
+            f"{names} (see `ehcli plugins`)"
+        )
     kinds = sorted({i.kind for i in found})
     if len(kinds) > 1:
         raise UserError(f"{name!r} is both a {' and a '.join(kinds)}: give --kind")
     if single and len(found) > 1:
         dists = ", ".join(i.distribution for i in found)
-        raise UserError(f"{found[0].kind} {bare!r} is offered by several distributions "
-                        f"({dists}); name one, e.g. `ehcli plugins check "
-                        f"{found[-1].qualified_name}`")
+        raise UserError(
+            f"{found[0].kind} {bare!r} is offered by several distributions "
+            f"({dists}); name one, e.g. `ehcli plugins check "
+            f"{found[-1].qualified_name}`"
+        )
     return found
 
 
-_UNIT_SYMBOL = re.compile(r"^(?:1|(?:m|s|N|Pa|V|Hz|kg|rad|W|J|bar|mm|um|ms|deg|A)"
-                          r"(?:\^-?\d+(?:\.\d+)?)?)$")
+_UNIT_SYMBOL = re.compile(
+    r"^(?:1|(?:m|s|N|Pa|V|Hz|kg|rad|W|J|bar|mm|um|ms|deg|A)"
+    r"(?:\^-?\d+(?:\.\d+)?)?)$"
+)
 
 
 def _unit_like(text: str) -> bool:
@@ -107,7 +134,7 @@ def _unit_like(text: str) -> bool:
     return True
 
 
-def field_unit(field) -> tuple[str, str]:
+def field_unit(field: FieldInfo) -> tuple[str, str]:
     """A Params field's ``(unit, description)``.
 
     The unit is ``json_schema_extra["unit"]`` when given, else read from the
@@ -122,7 +149,7 @@ def field_unit(field) -> tuple[str, str]:
     main, semicolon, remark = text.partition(";")
     main, remark = main.strip(), remark.strip()
 
-    def joined(*parts):
+    def joined(*parts: str) -> str:
         return "; ".join(p for p in parts if p)
 
     if ", " in main:
@@ -140,7 +167,7 @@ def field_unit(field) -> tuple[str, str]:
     return "", text
 
 
-def _type_name(annotation) -> str:
+def _type_name(annotation: Any) -> str:
     origin = typing.get_origin(annotation)
     if origin is typing.Literal:
         return " | ".join(repr(a) for a in typing.get_args(annotation))
@@ -156,18 +183,19 @@ def _type_name(annotation) -> str:
 _BOUNDS = (("gt", ">"), ("ge", ">="), ("lt", "<"), ("le", "<="))
 
 
-def _range(field) -> str:
+def _range(field: FieldInfo) -> str:
     parts = []
     for constraint in field.metadata:
         for attribute, symbol in _BOUNDS:
             value = getattr(constraint, attribute, None)
             if value is not None:
-                parts.append(f"{symbol} {value:g}" if isinstance(value, float)
-                             else f"{symbol} {value}")
+                parts.append(
+                    f"{symbol} {value:g}" if isinstance(value, float) else f"{symbol} {value}"
+                )
     return ", ".join(parts)
 
 
-def _default(field):
+def _default(field: FieldInfo) -> Any:
     from pydantic_core import PydanticUndefined
 
     if field.default_factory is not None:
@@ -175,31 +203,41 @@ def _default(field):
     return "required" if field.default is PydanticUndefined else field.default
 
 
-def _parameters(cls) -> list[dict]:
+def _parameters(cls: Any) -> list[dict[str, Any]]:
     rows = []
     for name, field in cls.Params.model_fields.items():
         unit, description = field_unit(field)
         default = _default(field)
-        rows.append({"name": name, "type": _type_name(field.annotation),
-                     "default": default if isinstance(default, int | float | str | bool |
-                                                      type(None) | list) else repr(default),
-                     "unit": unit, "range": _range(field), "description": description})
+        rows.append(
+            {
+                "name": name,
+                "type": _type_name(field.annotation),
+                "default": default
+                if isinstance(default, int | float | str | bool | type(None) | list)
+                else repr(default),
+                "unit": unit,
+                "range": _range(field),
+                "description": description,
+            }
+        )
     return rows
 
 
-def _declared(declared: dict) -> list[dict]:
-    return [{"name": name, "unit": s.unit, "group": s.group, "label": s.label}
-            for name, s in declared.items()]
+def _declared(declared: dict[str, Signal]) -> list[dict[str, str]]:
+    return [
+        {"name": name, "unit": s.unit, "group": s.group, "label": s.label}
+        for name, s in declared.items()
+    ]
 
 
-def _summary(cls) -> str:
+def _summary(cls: type) -> str:
     doc = inspect.getdoc(cls) or ""
     return doc.split("\n\n")[0].replace("\n", " ").replace("``", "").strip()
 
 
-def _details(info) -> dict:
+def _details(info: PluginInfo) -> dict[str, Any]:
     out = _listing(info)
-    cls = info.cls
+    cls: Any = info.cls
     if cls is None:
         return out
     out["summary"] = _summary(cls)
@@ -217,21 +255,26 @@ def _details(info) -> dict:
     return out
 
 
-def _table(rows: list[dict], columns: list[str]) -> list[str]:
+def _table(rows: list[dict[str, Any]], columns: list[str]) -> list[str]:
     cells = [[str(r.get(c, "")) if r.get(c) is not None else "" for c in columns] for r in rows]
     widths = [max(len(x) for x in col) for col in zip(columns, *cells, strict=True)]
-    return ["  " + "  ".join(v.ljust(w) for v, w in zip(line, widths, strict=True)).rstrip()
-            for line in [columns, *cells]]
+    return [
+        "  " + "  ".join(v.ljust(w) for v, w in zip(line, widths, strict=True)).rstrip()
+        for line in [columns, *cells]
+    ]
 
 
-def _show_text(d: dict) -> list[str]:
+def _show_text(d: dict[str, Any]) -> list[str]:
     table = "controller" if d["kind"] == "controller" else "friction"
-    lines = [f"{d['name']}  ({d['kind']})",
-             f"  distribution  {d['distribution']} {d['version']}",
-             f"  entry point   {d['entry_point']}",
-             f"  api_version   {d['api_version'] or '?'}",
-             f"  status        {d['status']}" + (f": {d['error']}" if d["error"] else "")
-             + (f" (also in {', '.join(d['conflicts'])})" if d["conflicts"] else "")]
+    lines = [
+        f"{d['name']}  ({d['kind']})",
+        f"  distribution  {d['distribution']} {d['version']}",
+        f"  entry point   {d['entry_point']}",
+        f"  api_version   {d['api_version'] or '?'}",
+        f"  status        {d['status']}"
+        + (f": {d['error']}" if d["error"] else "")
+        + (f" (also in {', '.join(d['conflicts'])})" if d["conflicts"] else ""),
+    ]
     if d.get("note"):
         lines.append(f"  note          {d['note']}")
     if "summary" not in d:
@@ -240,14 +283,18 @@ def _show_text(d: dict) -> list[str]:
         lines += ["", f"  {d['summary']}"]
     lines += ["", f"parameters ([{table}] keys besides model)"]
     if d["parameters"]:
-        lines += _table(d["parameters"], ["name", "type", "default", "unit", "range",
-                                          "description"])
+        lines += _table(
+            d["parameters"], ["name", "type", "default", "unit", "range", "description"]
+        )
     else:
         lines.append("  (none)")
     if d["kind"] == "controller":
         lines += ["", "signals (recorded as ctrl.<name>)"]
-        lines += _table(d["signals"], ["name", "unit", "group", "label"]) if d["signals"] \
+        lines += (
+            _table(d["signals"], ["name", "unit", "group", "label"])
+            if d["signals"]
             else ["  (none declared)"]
+        )
         from ehcli.plugin.contracts import NEEDS
 
         lines += ["", "needs (with the default parameters)"]
@@ -259,8 +306,11 @@ def _show_text(d: dict) -> list[str]:
             lines.append("  nothing beyond the measured x, p_load and x_spool")
     else:
         lines += ["", f"states (n_states = {d['n_states']}, recorded as friction.<name>)"]
-        lines += _table(d["states"], ["name", "unit", "group", "label"]) if d["states"] \
+        lines += (
+            _table(d["states"], ["name", "unit", "group", "label"])
+            if d["states"]
             else ["  (none declared)"]
+        )
     return lines
 
 
@@ -271,7 +321,7 @@ _KIND = click.Choice(["controller", "friction"])
 @click.argument("name")
 @click.option("--kind", type=_KIND, help="Controller or friction, when NAME is both.")
 @click.option("--json", "as_json", is_flag=True, help="Print JSON instead of text.")
-def show(name, kind, as_json):
+def show(name: str, kind: str | None, as_json: bool) -> None:
     """What plugin NAME (or DIST:NAME) is: its parameters, signals or states, and needs.
 
     Parameters come from the plugin's Params model: type, default, unit (the
@@ -280,13 +330,12 @@ def show(name, kind, as_json):
     """
     details = [_details(info) for info in _find(name, kind, single=False)]
     if as_json:
-        click.echo(json.dumps(details if len(details) > 1 else details[0], indent=2,
-                              default=repr))
+        click.echo(json.dumps(details if len(details) > 1 else details[0], indent=2, default=repr))
         return
     click.echo("\n\n".join("\n".join(_show_text(d)) for d in details))
 
 
-def _param_value(text: str):
+def _param_value(text: str) -> Any:
     try:
         return tomllib.loads(f"v = {text}")["v"]
     except tomllib.TOMLDecodeError:
@@ -296,10 +345,15 @@ def _param_value(text: str):
 @plugins.command()
 @click.argument("name")
 @click.option("--kind", type=_KIND, help="Controller or friction, when NAME is both.")
-@click.option("--param", "params", multiple=True, metavar="KEY=VALUE",
-              help="A parameter for the check (repeatable; TOML value, else string); "
-                   "default: the Params defaults.")
-def check(name, kind, params):
+@click.option(
+    "--param",
+    "params",
+    multiple=True,
+    metavar="KEY=VALUE",
+    help="A parameter for the check (repeatable; TOML value, else string); "
+    "default: the Params defaults.",
+)
+def check(name: str, kind: str | None, params: tuple[str, ...]) -> None:
     """Run the conformance suite on plugin NAME (or DIST:NAME): exit 0 pass, 1 fail.
 
     The suite is ehcli.api's check_controller or check_friction_model, the one
@@ -327,8 +381,7 @@ def check(name, kind, params):
         failure = f"FAIL {label}: {str(exc).strip()}"
     except Exception as exc:  # the plugin raised inside the suite
         first = str(exc).strip().splitlines()
-        failure = (f"FAIL {label}: raised {type(exc).__name__}"
-                   + (f": {first[0]}" if first else ""))
+        failure = f"FAIL {label}: raised {type(exc).__name__}" + (f": {first[0]}" if first else "")
     else:
         for warning in caught:
             click.echo(f"warning: {warning.message}")

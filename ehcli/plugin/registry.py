@@ -27,7 +27,8 @@ import warnings
 from collections.abc import Sequence
 from dataclasses import dataclass
 from functools import cache
-from importlib.metadata import entry_points
+from importlib.metadata import EntryPoint, entry_points
+from typing import Any, cast
 
 import numpy as np
 from pydantic import BaseModel, ValidationError
@@ -46,10 +47,22 @@ from ehcli.plugin.contracts import (
 )
 from ehcli.plugin.plant_params import PRESETS, PlantParams, equilibrium_state
 
-__all__ = ["GROUPS", "NOMINAL_DT", "PluginInfo", "check_signal_shapes", "contract_problem",
-           "discover", "load_plugin", "nominal_inputs", "normalize_distribution",
-           "resolve_plugin", "smoke_controller", "smoke_friction_model", "smoke_problem",
-           "split_name"]
+__all__ = [
+    "GROUPS",
+    "NOMINAL_DT",
+    "PluginInfo",
+    "check_signal_shapes",
+    "contract_problem",
+    "discover",
+    "load_plugin",
+    "nominal_inputs",
+    "normalize_distribution",
+    "resolve_plugin",
+    "smoke_controller",
+    "smoke_friction_model",
+    "smoke_problem",
+    "split_name",
+]
 
 #: Kind of plugin -> entry-point group.
 GROUPS: dict[str, str] = {"controller": "ehcli.controllers", "friction": "ehcli.friction"}
@@ -58,9 +71,11 @@ GROUPS: dict[str, str] = {"controller": "ehcli.controllers", "friction": "ehcli.
 BASES: dict[str, type] = {"controller": Controller, "friction": FrictionModel}
 
 #: What a plugin written for API 1.x must change (CHANGELOG.md, "Plugin API").
-_CHANGED_IN_2 = ("declare api_version = \"2.0\", import ehcli.api only, stick_mode is "
-                 "stick_band(), check_velocity_source is gone, SIGNALS/STATES, needs() and "
-                 "check_context() are new; see CHANGELOG.md, Plugin API 2.0")
+_CHANGED_IN_2 = (
+    'declare api_version = "2.0", import ehcli.api only, stick_mode is '
+    "stick_band(), check_velocity_source is gone, SIGNALS/STATES, needs() and "
+    "check_context() are new; see CHANGELOG.md, Plugin API 2.0"
+)
 
 
 @dataclass(frozen=True)
@@ -123,27 +138,32 @@ def split_name(name: str) -> tuple[str | None, str]:
     return (distribution.strip(), bare.strip()) if colon else (None, name)
 
 
-def _api_version_problem(cls) -> str | None:
+def _api_version_problem(cls: type) -> str | None:
     version = getattr(cls, "api_version", None)
     if version is None:
-        return (f"declares no api_version: add api_version = \"{API_VERSION}\" to the class "
-                "(required since plugin API 2.0; CHANGELOG.md)")
+        return (
+            f'declares no api_version: add api_version = "{API_VERSION}" to the class '
+            "(required since plugin API 2.0; CHANGELOG.md)"
+        )
     if not isinstance(version, str):
-        return f"api_version must be a string such as \"{API_VERSION}\", not {version!r}"
+        return f'api_version must be a string such as "{API_VERSION}", not {version!r}'
     major = version.split(".")[0]
     if not major.isdigit():
-        return f"api_version {version!r} is not a version such as \"{API_VERSION}\""
+        return f'api_version {version!r} is not a version such as "{API_VERSION}"'
     ours = API_VERSION.split(".")[0]
     if major == ours:
         return None
     if major == "1":
-        return (f"api_version {version!r}: written for plugin API 1.x, this ehcli has "
-                f"{API_VERSION}: {_CHANGED_IN_2}")
-    return (f"api_version {version!r}: written for plugin API {major}.x, this ehcli has "
-            f"{API_VERSION}")
+        return (
+            f"api_version {version!r}: written for plugin API 1.x, this ehcli has "
+            f"{API_VERSION}: {_CHANGED_IN_2}"
+        )
+    return (
+        f"api_version {version!r}: written for plugin API {major}.x, this ehcli has {API_VERSION}"
+    )
 
 
-def _declared_signals_problem(cls, attribute: str) -> str | None:
+def _declared_signals_problem(cls: type, attribute: str) -> str | None:
     declared = getattr(cls, attribute, None)
     if not isinstance(declared, dict):
         return f"{attribute} must be a dict of names to ehcli.api.Signal, not {declared!r}"
@@ -151,15 +171,18 @@ def _declared_signals_problem(cls, attribute: str) -> str | None:
         if not (isinstance(name, str) and name.isidentifier()):
             return f"{attribute} has the name {name!r}; names must be identifiers"
         if not isinstance(signal, Signal):
-            return (f"{attribute}[{name!r}] is {type(signal).__name__}, not an "
-                    "ehcli.api.Signal(unit, group, label)")
+            return (
+                f"{attribute}[{name!r}] is {type(signal).__name__}, not an "
+                "ehcli.api.Signal(unit, group, label)"
+            )
     return None
 
 
-def _step_problem(cls) -> str | None:
+def _step_problem(cls: type[Controller]) -> str | None:
     if cls.step is Controller.step:
-        return ("does not override step(t, meas, ref): Controller.step only raises "
-                "NotImplementedError")
+        return (
+            "does not override step(t, meas, ref): Controller.step only raises NotImplementedError"
+        )
     raw = inspect.getattr_static(cls, "step")
     step = cls.step
     if not callable(step):
@@ -168,8 +191,11 @@ def _step_problem(cls) -> str | None:
         signature = inspect.signature(step)
     except (TypeError, ValueError):
         return None  # a builtin or C method: nothing to inspect
-    args = (0.0, None, None) if isinstance(raw, staticmethod | classmethod) else (
-        None, 0.0, None, None)
+    args = (
+        (0.0, None, None)
+        if isinstance(raw, staticmethod | classmethod)
+        else (None, 0.0, None, None)
+    )
     try:
         signature.bind(*args)
     except TypeError:
@@ -178,7 +204,7 @@ def _step_problem(cls) -> str | None:
     return None
 
 
-def _kernel_problem(cls) -> str | None:
+def _kernel_problem(cls: type[FrictionModel]) -> str | None:
     from numba.core.ccallback import CFunc
 
     kernel = getattr(cls, "kernel", None)
@@ -186,17 +212,19 @@ def _kernel_problem(cls) -> str | None:
         return "has no kernel: set kernel to a function decorated with ehcli.api.friction_kernel"
     if not isinstance(kernel, CFunc):
         what = "a plain Python function" if inspect.isfunction(kernel) else type(kernel).__name__
-        return (f"kernel is {what}, not a numba cfunc: decorate it with "
-                "ehcli.api.friction_kernel")
-    if kernel._sig != FRICTION_KERNEL_SIGNATURE:
-        return (f"kernel is a cfunc of signature {kernel._sig}, not the contract's "
-                f"{FRICTION_KERNEL_SIGNATURE}: decorate it with ehcli.api.friction_kernel")
+        return f"kernel is {what}, not a numba cfunc: decorate it with ehcli.api.friction_kernel"
+    signature = getattr(kernel, "_sig", None)  # numba's CFunc keeps its signature there
+    if signature != FRICTION_KERNEL_SIGNATURE:
+        return (
+            f"kernel is a cfunc of signature {signature}, not the contract's "
+            f"{FRICTION_KERNEL_SIGNATURE}: decorate it with ehcli.api.friction_kernel"
+        )
     if not kernel.address:
         return "kernel is a cfunc that was never compiled (no address)"
     return None
 
 
-def _n_states_problem(cls) -> str | None:
+def _n_states_problem(cls: type[FrictionModel]) -> str | None:
     n_states = cls.n_states
     if isinstance(n_states, bool) or not isinstance(n_states, int | np.integer) or n_states < 0:
         return f"n_states must be a non-negative int, not {n_states!r}"
@@ -206,7 +234,7 @@ def _n_states_problem(cls) -> str | None:
     return None
 
 
-def contract_problem(kind: str, cls) -> str | None:
+def contract_problem(kind: str, cls: object) -> str | None:
     """What is wrong with a plugin class by its declarations alone, or None.
 
     Parameters
@@ -227,11 +255,16 @@ def contract_problem(kind: str, cls) -> str | None:
     if not (isinstance(params, type) and issubclass(params, BaseModel)):
         return "has no Params (a pydantic model of its parameters, from ehcli.api.PluginParams)"
     if kind == "controller":
-        return _step_problem(cls) or _declared_signals_problem(cls, "SIGNALS")
+        controller = cast(type[Controller], cls)
+        return _step_problem(controller) or _declared_signals_problem(cls, "SIGNALS")
     if not callable(getattr(cls, "estimate", None)):
         return "has no estimate(v) method"
-    return (_kernel_problem(cls) or _n_states_problem(cls)
-            or _declared_signals_problem(cls, "STATES"))
+    model = cast(type[FrictionModel], cls)
+    return (
+        _kernel_problem(model)
+        or _n_states_problem(model)
+        or _declared_signals_problem(cls, "STATES")
+    )
 
 
 # The smoke step: what the loader runs on every plugin (and the conformance
@@ -241,7 +274,9 @@ def contract_problem(kind: str, cls) -> str | None:
 NOMINAL_DT = 1e-3
 
 
-def nominal_inputs(n: int, samples: int = 200, seed: int = 0):
+def nominal_inputs(
+    n: int, samples: int = 200, seed: int = 0
+) -> tuple[PlantParams, list[tuple[float, Measurement, ReferenceSample]]]:
     """A plausible measurement and reference sequence for n cases (the paper's rig at 1000 N).
 
     Returns a list of (t, Measurement, ReferenceSample), the cases differing
@@ -257,28 +292,37 @@ def nominal_inputs(n: int, samples: int = 200, seed: int = 0):
         wobble = np.sin(2 * np.pi * 5.0 * t + offsets)
         x = state[:, 0] + 1e-4 * wobble + 1e-7 * rng.standard_normal(n)
         v = 1e-4 * 2 * np.pi * 5.0 * np.cos(2 * np.pi * 5.0 * t + offsets)
-        meas = Measurement(t=t, x=x, p_load=state[:, 2] * (1 + 0.01 * wobble),
-                           x_spool=state[:, 3] + 1e-6 * wobble, v_true=v,
-                           x_hat=x, v_hat=v, a_hat=-(2 * np.pi * 5.0) ** 2 * (x - state[:, 0]),
-                           force_hat=1000.0 + 10.0 * wobble)
-        ref = ReferenceSample(F_d=np.full(n, 1000.0) + 50.0 * np.sin(2 * np.pi * t),
-                              dF_d=np.full(n, 50.0 * 2 * np.pi) * np.cos(2 * np.pi * t))
+        meas = Measurement(
+            t=t,
+            x=x,
+            p_load=state[:, 2] * (1 + 0.01 * wobble),
+            x_spool=state[:, 3] + 1e-6 * wobble,
+            v_true=v,
+            x_hat=x,
+            v_hat=v,
+            a_hat=-((2 * np.pi * 5.0) ** 2) * (x - state[:, 0]),
+            force_hat=1000.0 + 10.0 * wobble,
+        )
+        ref = ReferenceSample(
+            F_d=np.full(n, 1000.0) + 50.0 * np.sin(2 * np.pi * t),
+            dF_d=np.full(n, 50.0 * 2 * np.pi) * np.cos(2 * np.pi * t),
+        )
         sequence.append((t, meas, ref))
     return plant, sequence
 
 
-def _floats(value, what: str) -> np.ndarray:
+def _floats(value: object, what: str) -> np.ndarray:
     try:
         return np.asarray(value, dtype=np.float64)
     except (TypeError, ValueError):
-        raise AssertionError(f"{what} returned {type(value).__name__}, not an array of "
-                             "floats") from None
+        raise AssertionError(
+            f"{what} returned {type(value).__name__}, not an array of floats"
+        ) from None
 
 
-def check_signal_shapes(out, n: int) -> None:
+def check_signal_shapes(out: object, n: int) -> None:
     """AssertionError unless ``out`` (what ``signals()`` gave) maps identifiers to arrays (n,)."""
-    if not isinstance(out, dict) or not all(isinstance(k, str) and k.isidentifier()
-                                            for k in out):
+    if not isinstance(out, dict) or not all(isinstance(k, str) and k.isidentifier() for k in out):
         raise AssertionError("signals() must return a dict keyed by identifier-like names")
     for name, value in out.items():
         if np.shape(value) != (n,):
@@ -290,7 +334,7 @@ def _null_friction(n: int) -> FrictionModel:
     return FrictionModel(stack_params([PluginParams()] * n), n)
 
 
-def smoke_controller(plugin, params, n: int = 2) -> None:
+def smoke_controller(plugin: type[Controller], params: BaseModel, n: int = 2) -> None:
     """Build a controller for ``n`` cases and step it once on nominal inputs.
 
     What the loader runs on every controller as it is discovered: the command
@@ -317,7 +361,7 @@ def smoke_controller(plugin, params, n: int = 2) -> None:
     check_signal_shapes(controller.signals(), n)
 
 
-def smoke_friction_model(plugin, params, n: int = 2) -> None:
+def smoke_friction_model(plugin: type[FrictionModel], params: BaseModel, n: int = 2) -> None:
     """Build a friction model for ``n`` cases and ask it once for what the plant reads.
 
     What the loader runs on every friction model as it is discovered:
@@ -335,25 +379,28 @@ def smoke_friction_model(plugin, params, n: int = 2) -> None:
         raise AssertionError("kernel_params() is not finite")
     z0 = _floats(instance.initial_states(), "initial_states()")
     if z0.shape != (n, plugin.n_states):
-        raise AssertionError(f"initial_states() has shape {z0.shape}; expected ({n}, "
-                             f"{plugin.n_states})")
+        raise AssertionError(
+            f"initial_states() has shape {z0.shape}; expected ({n}, {plugin.n_states})"
+        )
     if not np.all(np.isfinite(z0)):
         raise AssertionError("initial_states() is not finite")
     band = _floats(instance.stick_band(), "stick_band()")
     if band.shape != (n,) or not np.all(np.isfinite(band)):
-        raise AssertionError(f"stick_band() must be {n} finite speeds, shape ({n},); got shape "
-                             f"{band.shape}")
+        raise AssertionError(
+            f"stick_band() must be {n} finite speeds, shape ({n},); got shape {band.shape}"
+        )
     v = np.linspace(-0.2, 0.2, n)
     v_before = v.copy()
     estimate = _floats(instance.estimate(v), "estimate(v)")
     if estimate.shape != (n,) or not np.all(np.isfinite(estimate)):
-        raise AssertionError(f"estimate(v) must return {n} finite forces, shape ({n},); got "
-                             f"shape {estimate.shape}")
+        raise AssertionError(
+            f"estimate(v) must return {n} finite forces, shape ({n},); got shape {estimate.shape}"
+        )
     if not np.array_equal(v, v_before):
         raise AssertionError("estimate(v) changed its input in place")
 
 
-def smoke_problem(kind: str, cls) -> tuple[str | None, str | None]:
+def smoke_problem(kind: str, cls: Any) -> tuple[str | None, str | None]:
     """Build ``cls`` with its default parameters for two cases and step it once.
 
     Returns ``(error, note)``: ``error`` says what the smoke step found wrong
@@ -371,8 +418,11 @@ def smoke_problem(kind: str, cls) -> tuple[str | None, str | None]:
     smoke = smoke_controller if kind == "controller" else smoke_friction_model
     try:
         # quietly: a listing (--json) must not get a plugin's prints, nor numpy's warnings
-        with (warnings.catch_warnings(), np.errstate(all="ignore"),
-              contextlib.redirect_stdout(io.StringIO())):
+        with (
+            warnings.catch_warnings(),
+            np.errstate(all="ignore"),
+            contextlib.redirect_stdout(io.StringIO()),
+        ):
             warnings.simplefilter("ignore")
             smoke(cls, params)
     except AssertionError as exc:
@@ -387,7 +437,7 @@ def _one_line(exc: BaseException) -> str:
     return f"{type(exc).__name__}: {text[0]}" if text else type(exc).__name__
 
 
-def _load(kind: str, ep) -> PluginInfo:
+def _load(kind: str, ep: EntryPoint) -> PluginInfo:
     dist = ep.dist.name if ep.dist is not None else "?"
     version = ep.dist.version if ep.dist is not None else "?"
     cls, error, note, api_version = None, None, None, None
@@ -401,22 +451,32 @@ def _load(kind: str, ep) -> PluginInfo:
             error, note = smoke_problem(kind, cls)
     except Exception as exc:  # a broken plugin must not break the others
         error = _one_line(exc)
-    return PluginInfo(ep.name, kind, dist, version, ep.value,
-                      cls if error is None else None, error, (), note, api_version)
+    return PluginInfo(
+        ep.name,
+        kind,
+        dist,
+        version,
+        ep.value,
+        cls if error is None else None,
+        error,
+        (),
+        note,
+        api_version,
+    )
 
 
 @cache
 def discover() -> tuple[PluginInfo, ...]:
     """Every registered plugin of both kinds, checked, sorted by kind, name and distribution."""
-    found = [_load(kind, ep) for kind, group in GROUPS.items()
-             for ep in entry_points(group=group)]
+    found = [_load(kind, ep) for kind, group in GROUPS.items() for ep in entry_points(group=group)]
     offering: dict[tuple[str, str], list[str]] = {}
     for info in found:
         offering.setdefault((info.kind, info.name), []).append(info.distribution)
     resolved = []
     for info in found:
-        others = tuple(sorted(d for d in offering[(info.kind, info.name)]
-                              if d != info.distribution))
+        others = tuple(
+            sorted(d for d in offering[(info.kind, info.name)] if d != info.distribution)
+        )
         resolved.append(dataclasses.replace(info, conflicts=others) if others else info)
     return tuple(sorted(resolved, key=lambda i: (i.kind, i.name, i.distribution)))
 
@@ -445,35 +505,54 @@ def resolve_plugin(kind: str, name: str, where: str, prefer: Sequence[str] = ())
     infos = [info for info in discover() if info.kind == kind]
     offered = [info for info in infos if info.name == bare]
     if not offered:
-        working = ", ".join(sorted({i.name if i.status != "conflict" else i.qualified_name
-                                    for i in infos if i.cls is not None})) or "none"
-        raise UserError(f"{where}: unknown {kind} {bare!r}; installed: {working} "
-                        "(see `ehcli plugins`)")
+        working = (
+            ", ".join(
+                sorted(
+                    {
+                        i.name if i.status != "conflict" else i.qualified_name
+                        for i in infos
+                        if i.cls is not None
+                    }
+                )
+            )
+            or "none"
+        )
+        raise UserError(
+            f"{where}: unknown {kind} {bare!r}; installed: {working} (see `ehcli plugins`)"
+        )
     if distribution is not None:
         wanted = normalize_distribution(distribution)
         chosen = [i for i in offered if normalize_distribution(i.distribution) == wanted]
         if not chosen:
             dists = ", ".join(i.distribution for i in offered)
-            raise UserError(f"{where}: distribution {distribution!r} offers no {kind} "
-                            f"{bare!r}; it is offered by {dists}")
+            raise UserError(
+                f"{where}: distribution {distribution!r} offers no {kind} "
+                f"{bare!r}; it is offered by {dists}"
+            )
         info = chosen[0]
     elif len(offered) > 1:
-        ranked = [i for p in prefer for i in offered
-                  if normalize_distribution(i.distribution) == normalize_distribution(p)]
+        ranked = [
+            i
+            for p in prefer
+            for i in offered
+            if normalize_distribution(i.distribution) == normalize_distribution(p)
+        ]
         if not ranked:
             dists = ", ".join(i.distribution for i in offered)
             example = next((i for i in offered if i.distribution != "ehcli"), offered[0])
             raise UserError(
                 f"{where}: {kind} {bare!r} is offered by several distributions ({dists}); "
                 f"choose one by writing its distribution before the name, e.g. "
-                f"{kind}.model = \"{example.distribution}:{bare}\", or by a prefer list of "
-                "distributions (first wins)")
+                f'{kind}.model = "{example.distribution}:{bare}", or by a prefer list of '
+                "distributions (first wins)"
+            )
         info = ranked[0]
     else:
         info = offered[0]
     if info.cls is None:
-        raise UserError(f"{where}: {kind} plugin {name!r} ({info.distribution}) is broken: "
-                        f"{info.error}")
+        raise UserError(
+            f"{where}: {kind} plugin {name!r} ({info.distribution}) is broken: {info.error}"
+        )
     return info
 
 
@@ -483,4 +562,6 @@ def load_plugin(kind: str, name: str, where: str, prefer: Sequence[str] = ()) ->
     ``name`` may be ``"distribution:name"``; ``prefer`` chooses among
     distributions that offer the same name (see :func:`resolve_plugin`).
     """
-    return resolve_plugin(kind, name, where, prefer).cls
+    cls = resolve_plugin(kind, name, where, prefer).cls
+    assert cls is not None  # resolve_plugin refuses a broken plugin
+    return cls

@@ -26,12 +26,15 @@ from __future__ import annotations
 
 import copy
 import warnings
+from collections.abc import Callable, Sequence
+from typing import Any, NoReturn
 
 import numpy as np
-from pydantic import ValidationError
+from pydantic import BaseModel, ValidationError
 
 from ehcli.plugin.contracts import (
     NEEDS,
+    Controller,
     ExperimentContext,
     FrictionModel,
     Measurement,
@@ -48,17 +51,22 @@ from ehcli.plugin.registry import (
     smoke_friction_model,
 )
 
-__all__ = ["check_controller", "check_friction_model", "nominal_inputs", "smoke_controller",
-           "smoke_friction_model"]
+__all__ = [
+    "check_controller",
+    "check_friction_model",
+    "nominal_inputs",
+    "smoke_controller",
+    "smoke_friction_model",
+]
 
 _SAMPLES = 200
 
 
-def _fail(plugin, what: str):
+def _fail(plugin: type, what: str) -> NoReturn:
     raise AssertionError(f"{plugin.__name__}: {what}")
 
 
-def _check_params(plugin, kind: str, params: dict):
+def _check_params(plugin: Any, kind: str, params: dict[str, Any]) -> BaseModel:
     problem = contract_problem(kind, plugin)
     if problem:
         _fail(plugin, problem)
@@ -74,21 +82,33 @@ def _check_params(plugin, kind: str, params: dict):
         _fail(plugin, f"Params refuses the parameters given to the check: {exc}")
 
 
-def _smoke(plugin, smoke, params, n: int) -> None:
+def _smoke(
+    plugin: Any, smoke: Callable[[Any, BaseModel, int], None], params: BaseModel, n: int
+) -> None:
     try:
         smoke(plugin, params, n)
     except AssertionError as exc:
         _fail(plugin, str(exc))
 
 
-def _run_controller(plugin, params, friction, n, sequence, plant):
+def _run_controller(
+    plugin: type[Controller],
+    params: BaseModel,
+    friction: FrictionModel,
+    n: int,
+    sequence: Sequence,
+    plant: PlantParams,
+) -> tuple[np.ndarray, list[dict[str, np.ndarray]]]:
     controller = plugin(stack_params([params] * n), plant, friction, n, NOMINAL_DT)
     commands, signals = [], []
     for t, meas, ref in sequence:
         before = (meas.x.copy(), meas.p_load.copy(), ref.F_d.copy())
         u = np.asarray(controller.step(t, meas, ref))
-        if not (np.array_equal(before[0], meas.x) and np.array_equal(before[1], meas.p_load)
-                and np.array_equal(before[2], ref.F_d)):
+        if not (
+            np.array_equal(before[0], meas.x)
+            and np.array_equal(before[1], meas.p_load)
+            and np.array_equal(before[2], ref.F_d)
+        ):
             _fail(plugin, f"step() changed its inputs in place at t={t}")
         if u.shape != (n,):
             _fail(plugin, f"step() returned shape {u.shape} for n = {n}; expected ({n},)")
@@ -102,66 +122,103 @@ def _run_controller(plugin, params, friction, n, sequence, plant):
     return np.array(commands), signals
 
 
-def _split(sequence, i):
+def _split(sequence: Sequence, i: int) -> Sequence:
     """Case i of a batched input sequence, as a batch of one."""
-    def one(value):
-        return None if value is None else np.array(value[i:i + 1])
+
+    def one(value: np.ndarray) -> np.ndarray:
+        return np.array(value[i : i + 1])
+
+    def maybe(value: np.ndarray | None) -> np.ndarray | None:
+        return None if value is None else one(value)
 
     out = []
     for t, meas, ref in sequence:
-        out.append((t, Measurement(t=t, x=one(meas.x), p_load=one(meas.p_load),
-                                   x_spool=one(meas.x_spool), v_true=one(meas.v_true),
-                                   x_hat=one(meas.x_hat), v_hat=one(meas.v_hat),
-                                   a_hat=one(meas.a_hat), force_hat=one(meas.force_hat)),
-                    ReferenceSample(F_d=one(ref.F_d), dF_d=one(ref.dF_d))))
+        out.append(
+            (
+                t,
+                Measurement(
+                    t=t,
+                    x=one(meas.x),
+                    p_load=one(meas.p_load),
+                    x_spool=one(meas.x_spool),
+                    v_true=maybe(meas.v_true),
+                    x_hat=maybe(meas.x_hat),
+                    v_hat=maybe(meas.v_hat),
+                    a_hat=maybe(meas.a_hat),
+                    force_hat=maybe(meas.force_hat),
+                ),
+                ReferenceSample(F_d=one(ref.F_d), dF_d=one(ref.dF_d)),
+            )
+        )
     return out
 
 
 def _nominal_context() -> ExperimentContext:
     """The experiment the checks imagine: the paper's rig at 1 kHz, simulated, with an estimator."""
-    return ExperimentContext(sample_rate=1.0 / NOMINAL_DT, duration=_SAMPLES * NOMINAL_DT,
-                             source="simulation", plant=dict(PRESETS["alleyne2000"]),
-                             estimator="constant-acceleration", friction="none")
+    return ExperimentContext(
+        sample_rate=1.0 / NOMINAL_DT,
+        duration=_SAMPLES * NOMINAL_DT,
+        source="simulation",
+        plant=dict(PRESETS["alleyne2000"]),
+        estimator="constant-acceleration",
+        friction="none",
+    )
 
 
-def _check_context_answer(plugin, params) -> None:
+def _check_context_answer(plugin: Any, params: BaseModel) -> None:
     problems = plugin.check_context(params, _nominal_context())
-    if not isinstance(problems, dict) or not all(isinstance(k, str) and isinstance(v, str)
-                                                 for k, v in problems.items()):
+    if not isinstance(problems, dict) or not all(
+        isinstance(k, str) and isinstance(v, str) for k, v in problems.items()
+    ):
         _fail(plugin, f"check_context() must return a dict of key -> message, not {problems!r}")
 
 
-def _check_declared_signals(plugin, signals: list[dict]) -> None:
+def _check_declared_signals(plugin: type[Controller], signals: list[dict[str, np.ndarray]]) -> None:
     returned = sorted({name for sample in signals for name in sample})
     declared = plugin.SIGNALS
     if not declared:
         if returned:
-            warnings.warn(f"{plugin.__name__}: signals() returns {', '.join(returned)} but "
-                          "SIGNALS declares none: they are recorded without units",
-                          stacklevel=3)
+            warnings.warn(
+                f"{plugin.__name__}: signals() returns {', '.join(returned)} but "
+                "SIGNALS declares none: they are recorded without units",
+                stacklevel=3,
+            )
         return
     undeclared = [name for name in returned if name not in declared]
     if undeclared:
-        _fail(plugin, f"signals() returns {', '.join(undeclared)}, not declared in SIGNALS "
-                      "(declare each with its ehcli.api.Signal(unit, group, label))")
+        _fail(
+            plugin,
+            f"signals() returns {', '.join(undeclared)}, not declared in SIGNALS "
+            "(declare each with its ehcli.api.Signal(unit, group, label))",
+        )
 
 
-def _check_needs(plugin, params) -> None:
+def _check_needs(plugin: type[Controller], params: BaseModel) -> None:
     needs = plugin.needs(params)
     if not isinstance(needs, dict):
-        _fail(plugin, f"needs() must return a dict of need -> the Params key that asks for it, "
-                      f"not {needs!r}")
+        _fail(
+            plugin,
+            f"needs() must return a dict of need -> the Params key that asks for it, not {needs!r}",
+        )
     unknown = sorted(set(needs) - set(NEEDS))
     if unknown:
-        _fail(plugin, f"needs() returned {', '.join(map(repr, unknown))}; known: "
-                      f"{', '.join(NEEDS)}")
+        _fail(
+            plugin, f"needs() returned {', '.join(map(repr, unknown))}; known: {', '.join(NEEDS)}"
+        )
     for need, key in needs.items():
         if key not in plugin.Params.model_fields:
-            _fail(plugin, f"needs() gives {key!r} as the key asking for {need!r}, not a key of "
-                          "Params (messages and run notes name it)")
+            _fail(
+                plugin,
+                f"needs() gives {key!r} as the key asking for {need!r}, not a key of "
+                "Params (messages and run notes name it)",
+            )
 
 
-def check_controller(plugin, params: dict | None = None, friction=None) -> None:
+def check_controller(
+    plugin: type[Controller],
+    params: dict[str, Any] | None = None,
+    friction: type[FrictionModel] | None = None,
+) -> None:
     """Assert that a controller class meets the Controller contract.
 
     Parameters
@@ -174,34 +231,36 @@ def check_controller(plugin, params: dict | None = None, friction=None) -> None:
         A FrictionModel class for feedforward (default: a zero-friction
         stand-in, the contract's base).
     """
-    params = _check_params(plugin, "controller", params or {})
-    _check_needs(plugin, params)
-    _check_context_answer(plugin, params)
-    _smoke(plugin, smoke_controller, params, 2)
+    model = _check_params(plugin, "controller", params or {})
+    _check_needs(plugin, model)
+    _check_context_answer(plugin, model)
+    _smoke(plugin, smoke_controller, model, 2)
     friction_cls = friction or FrictionModel
     friction_params = friction_cls.Params()
     for n in (1, 7):
         plant, sequence = nominal_inputs(n)
         fr = friction_cls(stack_params([friction_params] * n), n)
-        first, signals = _run_controller(plugin, params, fr, n, copy.deepcopy(sequence), plant)
+        first, signals = _run_controller(plugin, model, fr, n, copy.deepcopy(sequence), plant)
         if not np.all(np.isfinite(first)):
             _fail(plugin, f"non-finite command on nominal inputs (n = {n})")
         _check_declared_signals(plugin, signals)
-        again, _ = _run_controller(plugin, params, fr, n, copy.deepcopy(sequence), plant)
+        again, _ = _run_controller(plugin, model, fr, n, copy.deepcopy(sequence), plant)
         if not np.array_equal(first, again):
             _fail(plugin, "not deterministic: the same inputs gave other commands")
         if n > 1:
             for i in (0, n - 1):
-                single_plant = PlantParams(plant.matrix[i:i + 1])
+                single_plant = PlantParams(plant.matrix[i : i + 1])
                 fr1 = friction_cls(stack_params([friction_params]), 1)
-                alone, _ = _run_controller(plugin, params, fr1, 1, _split(sequence, i),
-                                           single_plant)
+                alone, _ = _run_controller(plugin, model, fr1, 1, _split(sequence, i), single_plant)
                 if not np.allclose(alone[:, 0], first[:, i], rtol=1e-12, atol=1e-15):
-                    _fail(plugin, f"case {i} of a batch of {n} differs from the same case run "
-                                  "alone: the batch mixes cases")
+                    _fail(
+                        plugin,
+                        f"case {i} of a batch of {n} differs from the same case run "
+                        "alone: the batch mixes cases",
+                    )
 
 
-def check_friction_model(plugin, params: dict | None = None) -> None:
+def check_friction_model(plugin: type[FrictionModel], params: dict[str, Any] | None = None) -> None:
     """Assert that a friction model class meets the FrictionModel contract.
 
     Checks the declarations (kernel compiled with the contract's signature,
@@ -228,17 +287,19 @@ def check_friction_model(plugin, params: dict | None = None) -> None:
     if not np.array_equal(friction, again.columns["friction"]):
         _fail(plugin, "the kernel is not deterministic")
     for i in (0, 6):
-        alone = run_rig(name, params, forces[i:i + 1], damper=200.0, duration=0.2)
+        alone = run_rig(name, params, forces[i : i + 1], damper=200.0, duration=0.2)
         if not np.array_equal(alone.columns["friction"][:, 0], friction[:, i]):
             _fail(plugin, f"case {i} of a batch differs from the same case run alone")
 
 
-def _entry_point_name(plugin) -> str:
+def _entry_point_name(plugin: type) -> str:
     """The name the plugin is installed under (``dist:name`` when another has it too)."""
     from ehcli.plugin.registry import discover
 
     for info in discover():
         if info.kind == "friction" and info.cls is plugin:
             return info.qualified_name if info.conflicts else info.name
-    raise AssertionError(f"{plugin.__name__}: not installed as an ehcli.friction entry point "
-                         "(pip install your package, then check `ehcli plugins`)")
+    raise AssertionError(
+        f"{plugin.__name__}: not installed as an ehcli.friction entry point "
+        "(pip install your package, then check `ehcli plugins`)"
+    )

@@ -20,8 +20,13 @@ __all__ = ["BROKEN", "install", "install_broken", "run_ehcli"]
 GROUPS = {"controller": "ehcli.controllers", "friction": "ehcli.friction"}
 
 
-def install(root: Path, distribution: str, plugins: dict[tuple[str, str], str],
-            modules: dict[str, str], version: str = "0.1") -> None:
+def install(
+    root: Path,
+    distribution: str,
+    plugins: dict[tuple[str, str], str],
+    modules: dict[str, str],
+    version: str = "0.1",
+) -> None:
     """Write distribution ``distribution`` into ``root``.
 
     Parameters
@@ -34,7 +39,8 @@ def install(root: Path, distribution: str, plugins: dict[tuple[str, str], str],
     info = root / f"{distribution.replace('-', '_')}-{version}.dist-info"
     info.mkdir(parents=True)
     (info / "METADATA").write_text(
-        f"Metadata-Version: 2.1\nName: {distribution}\nVersion: {version}\n")
+        f"Metadata-Version: 2.1\nName: {distribution}\nVersion: {version}\n"
+    )
     lines = []
     for kind, group in GROUPS.items():
         entries = [f"{name} = {target}" for (k, name), target in plugins.items() if k == kind]
@@ -48,8 +54,9 @@ def install(root: Path, distribution: str, plugins: dict[tuple[str, str], str],
 def run_ehcli(root: Path, *args, cwd: Path) -> subprocess.CompletedProcess:
     """``ehcli ARGS`` as a process, with the fake distributions of ``root`` installed."""
     env = {**os.environ, "PYTHONPATH": str(root)}
-    return subprocess.run([*EHCLI, *map(str, args)], capture_output=True, text=True, env=env,
-                          cwd=cwd, timeout=300)
+    return subprocess.run(
+        [*EHCLI, *map(str, args)], capture_output=True, text=True, env=env, cwd=cwd, timeout=300
+    )
 
 
 _HEADER = """
@@ -65,15 +72,21 @@ def zero_kernel(v, f_other, z, params, out):
 
 #: One broken contract each: name -> (kind, class source, what ``ehcli plugins`` must say).
 BROKEN: dict[str, tuple[str, str, str]] = {
-    "kernel-plain": ("friction", """
+    "kernel-plain": (
+        "friction",
+        """
         def plain(v, f_other, z, params, out):
             out[0] = 0.0
 
         class Plugin(FrictionModel):
             api_version = "2.0"
             kernel = plain
-        """, "kernel is a plain Python function, not a numba cfunc"),
-    "kernel-signature": ("friction", """
+        """,
+        "kernel is a plain Python function, not a numba cfunc",
+    ),
+    "kernel-signature": (
+        "friction",
+        """
         from numba import cfunc, types
 
         @cfunc(types.float64(types.float64, types.float64))
@@ -83,64 +96,104 @@ BROKEN: dict[str, tuple[str, str, str]] = {
         class Plugin(FrictionModel):
             api_version = "2.0"
             kernel = other
-        """, "kernel is a cfunc of signature (float64, float64) -> float64, not the contract's"),
-    "no-step": ("controller", """
+        """,
+        "kernel is a cfunc of signature (float64, float64) -> float64, not the contract's",
+    ),
+    "no-step": (
+        "controller",
+        """
         class Plugin(Controller):
             api_version = "2.0"
-        """, "does not override step(t, meas, ref)"),
-    "step-arity": ("controller", """
+        """,
+        "does not override step(t, meas, ref)",
+    ),
+    "step-arity": (
+        "controller",
+        """
         class Plugin(Controller):
             api_version = "2.0"
 
             def step(self, t, meas):
                 return np.zeros(self.n)
-        """, "step(t, meas) does not take the contract's (t, meas, ref)"),
-    "wrong-shape": ("controller", """
+        """,
+        "step(t, meas) does not take the contract's (t, meas, ref)",
+    ),
+    "wrong-shape": (
+        "controller",
+        """
         class Plugin(Controller):
             api_version = "2.0"
 
             def step(self, t, meas, ref):
                 return np.zeros(self.n + 1)
-        """, "smoke step on 2 cases: step() returned shape (3,) for n = 2; expected (2,)"),
-    "not-float": ("controller", """
+        """,
+        "smoke step on 2 cases: step() returned shape (3,) for n = 2; expected (2,)",
+    ),
+    "not-float": (
+        "controller",
+        """
         class Plugin(Controller):
             api_version = "2.0"
 
             def step(self, t, meas, ref):
                 return ["open", "shut"]
-        """, "smoke step on 2 cases: step() returned list, not an array of floats"),
-    "non-finite": ("controller", """
+        """,
+        "smoke step on 2 cases: step() returned list, not an array of floats",
+    ),
+    "non-finite": (
+        "controller",
+        """
         class Plugin(Controller):
             api_version = "2.0"
 
             def step(self, t, meas, ref):
                 return meas.p_load / 0.0 * 0.0
-        """, "step() returned a non-finite command on nominal inputs"),
-    "raises": ("controller", """
+        """,
+        "step() returned a non-finite command on nominal inputs",
+    ),
+    "raises": (
+        "controller",
+        """
         class Plugin(Controller):
             api_version = "2.0"
 
             def step(self, t, meas, ref):
                 raise KeyError("gain")
-        """, "smoke step on 2 cases raised KeyError: 'gain'"),
-    "no-api-version": ("controller", """
+        """,
+        "smoke step on 2 cases raised KeyError: 'gain'",
+    ),
+    "no-api-version": (
+        "controller",
+        """
         class Plugin(Controller):
             def step(self, t, meas, ref):
                 return np.zeros(self.n)
-        """, "declares no api_version: add api_version = \"2.0\""),
-    "api-1": ("friction", """
+        """,
+        'declares no api_version: add api_version = "2.0"',
+    ),
+    "api-1": (
+        "friction",
+        """
         class Plugin(FrictionModel):
             api_version = "1.0"
             kernel = zero_kernel
-        """, "written for plugin API 1.x, this ehcli has 2.0"),
-    "api-number": ("controller", """
+        """,
+        "written for plugin API 1.x, this ehcli has 2.0",
+    ),
+    "api-number": (
+        "controller",
+        """
         class Plugin(Controller):
             api_version = 2.0
 
             def step(self, t, meas, ref):
                 return np.zeros(self.n)
-        """, "api_version must be a string such as \"2.0\", not 2.0"),
-    "not-subclass": ("controller", """
+        """,
+        'api_version must be a string such as "2.0", not 2.0',
+    ),
+    "not-subclass": (
+        "controller",
+        """
         class Plugin:
             api_version = "2.0"
 
@@ -149,63 +202,97 @@ BROKEN: dict[str, tuple[str, str, str]] = {
 
             def step(self, t, meas, ref):
                 return 0.0
-        """, "is not a subclass of ehcli.api.Controller"),
-    "friction-not-subclass": ("friction", """
+        """,
+        "is not a subclass of ehcli.api.Controller",
+    ),
+    "friction-not-subclass": (
+        "friction",
+        """
         class Plugin(Controller):
             api_version = "2.0"
 
             def step(self, t, meas, ref):
                 return np.zeros(self.n)
-        """, "is not a subclass of ehcli.api.FrictionModel"),
-    "states-negative": ("friction", """
+        """,
+        "is not a subclass of ehcli.api.FrictionModel",
+    ),
+    "states-negative": (
+        "friction",
+        """
         class Plugin(FrictionModel):
             api_version = "2.0"
             kernel = zero_kernel
             n_states = -1
-        """, "n_states must be a non-negative int, not -1"),
-    "states-fraction": ("friction", """
+        """,
+        "n_states must be a non-negative int, not -1",
+    ),
+    "states-fraction": (
+        "friction",
+        """
         class Plugin(FrictionModel):
             api_version = "2.0"
             kernel = zero_kernel
             n_states = 1.5
-        """, "n_states must be a non-negative int, not 1.5"),
-    "states-bool": ("friction", """
+        """,
+        "n_states must be a non-negative int, not 1.5",
+    ),
+    "states-bool": (
+        "friction",
+        """
         class Plugin(FrictionModel):
             api_version = "2.0"
             kernel = zero_kernel
             n_states = True
-        """, "n_states must be a non-negative int, not True"),
-    "states-undeclared-type": ("friction", """
+        """,
+        "n_states must be a non-negative int, not True",
+    ),
+    "states-undeclared-type": (
+        "friction",
+        """
         class Plugin(FrictionModel):
             api_version = "2.0"
             kernel = zero_kernel
             n_states = 1
             STATES = {"z": ("m", "", "z")}
-        """, "STATES['z'] is tuple, not an ehcli.api.Signal"),
-    "params-not-pydantic": ("controller", """
+        """,
+        "STATES['z'] is tuple, not an ehcli.api.Signal",
+    ),
+    "params-not-pydantic": (
+        "controller",
+        """
         class Plugin(Controller):
             api_version = "2.0"
             Params = dict
 
             def step(self, t, meas, ref):
                 return np.zeros(self.n)
-        """, "has no Params (a pydantic model"),
-    "bad-estimate": ("friction", """
+        """,
+        "has no Params (a pydantic model",
+    ),
+    "bad-estimate": (
+        "friction",
+        """
         class Plugin(FrictionModel):
             api_version = "2.0"
             kernel = zero_kernel
 
             def estimate(self, v):
                 return np.zeros(3)
-        """, "smoke step on 2 cases: estimate(v) must return 2 finite forces"),
-    "bad-kernel-params": ("friction", """
+        """,
+        "smoke step on 2 cases: estimate(v) must return 2 finite forces",
+    ),
+    "bad-kernel-params": (
+        "friction",
+        """
         class Plugin(FrictionModel):
             api_version = "2.0"
             kernel = zero_kernel
 
             def kernel_params(self):
                 return np.full((self.n, 2), np.inf)
-        """, "smoke step on 2 cases: kernel_params() is not finite"),
+        """,
+        "smoke step on 2 cases: kernel_params() is not finite",
+    ),
 }
 
 
@@ -232,7 +319,15 @@ def install_broken(root: Path) -> None:
     and :data:`CHATTY` as ``fake-chatty``."""
     for name, (kind, source, _) in BROKEN.items():
         module = "fake_" + name.replace("-", "_")
-        install(root, f"fake-{name}", {(kind, name): f"{module}:Plugin"},
-                {module: _HEADER + textwrap.dedent(source)})
-    install(root, "fake-chatty", {("controller", "chatty"): "fake_chatty:Plugin"},
-            {"fake_chatty": _HEADER + CHATTY})
+        install(
+            root,
+            f"fake-{name}",
+            {(kind, name): f"{module}:Plugin"},
+            {module: _HEADER + textwrap.dedent(source)},
+        )
+    install(
+        root,
+        "fake-chatty",
+        {("controller", "chatty"): "fake_chatty:Plugin"},
+        {"fake_chatty": _HEADER + CHATTY},
+    )

@@ -30,8 +30,8 @@ def _dahl_kernel(v, f_other, z, params, out):
     Fc, sigma, viscous = params[0], params[1], params[2]
     dz = v - sigma * abs(v) * z[0] / Fc
     out[0] = sigma * z[0] + viscous * v  # friction force [N], opposing motion
-    out[1] = 0.0                         # never "stick": the state does it
-    out[2] = dz                          # dz/dt, integrated by the plant
+    out[1] = 0.0  # never "stick": the state does it
+    out[2] = dz  # dz/dt, integrated by the plant
 
 
 class DahlFriction(FrictionModel):

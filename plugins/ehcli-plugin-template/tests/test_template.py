@@ -16,13 +16,20 @@ from ehcli_plugin_template.friction import TanhFriction
 
 from ehcli.api import API_VERSION, check_controller, check_friction_model
 
-PLUGINS = {("template-pressure", "controller"), ("template-tanh", "friction"),
-           ("template-dahl", "friction")}
+PLUGINS = {
+    ("template-pressure", "controller"),
+    ("template-tanh", "friction"),
+    ("template-dahl", "friction"),
+}
 
 
 def ehcli(*args, check=True):
-    return subprocess.run([sys.executable, "-m", "ehcli", *map(str, args)],
-                          capture_output=True, text=True, check=check)
+    return subprocess.run(
+        [sys.executable, "-m", "ehcli", *map(str, args)],
+        capture_output=True,
+        text=True,
+        check=check,
+    )
 
 
 def test_installed_and_listed_ok_by_ehcli_plugins():
