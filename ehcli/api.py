@@ -16,7 +16,8 @@ Friction kernels
     :class:`StickSlipFriction` with :class:`StickBandParams`.
 Control blocks and filters
     :class:`VelocitySource`, :class:`SwitchedEstimate`, :class:`DesiredMotion`,
-    :class:`FilteredForceEstimate`, :class:`LowPass`, :class:`Differentiator`,
+    :class:`FilteredForceEstimate`, :class:`ButterworthDerivatives`,
+    :class:`LowPass`, :class:`Differentiator`,
     :func:`force_from_motion`.
 Waveforms
     :class:`WaveformParams`, :func:`evaluate_waveform`.
@@ -49,7 +50,7 @@ from ehcli.plugin.contracts import (
     friction_kernel,
     stack_params,
 )
-from ehcli.plugin.filters import Differentiator, LowPass
+from ehcli.plugin.filters import ButterworthDerivatives, Differentiator, LowPass
 from ehcli.plugin.friction_laws import (
     StickBandParams,
     StickSlipFriction,
@@ -68,6 +69,7 @@ __all__ = [
     "PLANT_PARAMETERS",
     "PRESETS",
     "VELOCITY_SOURCES",
+    "ButterworthDerivatives",
     "Controller",
     "DesiredMotion",
     "ExperimentContext",

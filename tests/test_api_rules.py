@@ -135,3 +135,19 @@ def test_the_plot_labels_a_group_axis_with_symbols_and_unit(cli, write_experimen
     figure = make_figure([tmp_path / "run"])
     labels = [ax.get_ylabel() for ax in figure.axes]
     assert "K̂a+, K̂a- [s]" in labels, labels
+
+
+def test_a_dist_name_model_takes_its_subtable_and_prefer_is_a_key(cli, write_experiment,
+                                                                  tmp_path):
+    doc = base_experiment(friction={"model": "ehcli-builtin:lugre", "lugre": {"sigma0": 5.0e5}},
+                          plugins={"prefer": ["ehcli-builtin"]})
+    assert cli("run", write_experiment(doc), "--out", tmp_path / "run").exit_code == 0
+    ran = RunFolder(tmp_path / "run").experiment()
+    assert ran["friction"]["lugre"]["sigma0"] == 5.0e5
+    info = RunFolder(tmp_path / "run").info()
+    assert info["plugins"]["friction:ehcli-builtin:lugre"]["distribution"] == "ehcli-builtin"
+    # the subtable is the chosen model's: a key in both is refused
+    doc["friction"]["sigma0"] = 1.0e6
+    refused(cli, write_experiment(doc), "[friction] sigma0", "[friction.lugre] sigma0")
+    doc = base_experiment(plugins={"prefer": "ehcli"})
+    refused(cli, write_experiment(doc), "[plugins] prefer")

@@ -6,11 +6,11 @@ import pytest
 
 from ehcli.analysis.metrics import estimate_metrics
 from ehcli.config import load_experiment
+from ehcli.config.tables import EstimatorTable
 from ehcli.engine.estimator import (
     ButterworthEstimator,
-    EstimatorTable,
     KalmanBank,
-    _process_variance,
+    process_variance,
     reference_filter,
 )
 from ehcli.engine.loop import simulate_batch
@@ -41,7 +41,7 @@ def test_batched_kalman_equals_filterpy_case_by_case():
     assert len(bank.groups) == 3, "cases sharing model and noise share one gain sequence"
     for i in range(4):
         R = sigma[i] ** 2
-        kf = reference_filter(3, DT, R, _process_variance(tables[i], 3, R, DT))
+        kf = reference_filter(3, DT, R, process_variance(tables[i], 3, R, DT))
         kf.x = np.array([[z[0, i]], [0.0], [0.0]])
         reference = []
         for k in range(N):
@@ -173,7 +173,7 @@ def test_rts_smoother_equals_filterpy():
     filtered = run_bank(bank, z)[:, 0]
     smoothed = bank.smooth()[:, 0]
     Ps = np.array([bank.posterior_covariance(k)[0] for k in range(N)])
-    kf = reference_filter(3, DT, sigma**2, _process_variance(table, 3, sigma**2, DT))
+    kf = reference_filter(3, DT, sigma**2, process_variance(table, 3, sigma**2, DT))
     expected, *_ = rts_smoother(filtered, Ps, np.array([kf.F] * N), np.array([kf.Q] * N))
     np.testing.assert_allclose(smoothed, expected, rtol=0, atol=1e-10)
 

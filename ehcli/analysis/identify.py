@@ -31,7 +31,12 @@ from ehcli.errors import UserError
 from ehcli.plugin.contracts import stack_params
 from ehcli.plugin.motion import force_from_motion
 
-__all__ = ["FrictionFit", "eq4_friction", "fit_friction"]
+__all__ = [
+    "FrictionFit",
+    "eq4_friction",
+    "fit_friction",
+    "scatter_figure",
+]
 
 #: Parameters no static fit can see: the stick band decides only whether the plant sticks.
 NOT_IDENTIFIABLE = ("v_stick",)

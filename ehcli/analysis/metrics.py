@@ -18,7 +18,13 @@ from __future__ import annotations
 import numpy as np
 from scipy import signal
 
-__all__ = ["ESTIMATE_METRIC_UNITS", "METRIC_UNITS", "estimate_metrics", "tracking_metrics"]
+__all__ = [
+    "ESTIMATE_METRIC_UNITS",
+    "METRIC_UNITS",
+    "best_lag",
+    "estimate_metrics",
+    "tracking_metrics",
+]
 
 METRIC_UNITS: dict[str, str] = {
     "rms_error": "N", "max_error": "N", "phase_lag_deg": "deg", "gain_ratio": "",

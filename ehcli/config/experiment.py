@@ -27,11 +27,13 @@ from ehcli.config.tables import ExperimentFile, PlantTable
 from ehcli.errors import UserError
 from ehcli.plugin.contracts import ExperimentContext
 from ehcli.plugin.plant_params import PLANT_PARAMETERS, PRESETS
+from ehcli.plugin.registry import split_name
 
 __all__ = [
     "Case",
     "Experiment",
     "build_case",
+    "experiment_context",
     "load_experiment",
     "resolved_plant",
     "validate_base",
@@ -129,8 +131,10 @@ def _plugins(config: ExperimentFile, duration: float, where: str):
     """Both plugins' classes and parameters, checked against the experiment."""
     context = experiment_context(config, duration)
     _check_estimator_context(config, context, where)
-    controller_cls, controller_params = plugin_params("controller", config.controller, where)
-    friction_cls, friction_params = plugin_params("friction", config.friction, where)
+    prefer = config.plugins.prefer
+    controller_cls, controller_params = plugin_params("controller", config.controller, where,
+                                                      prefer)
+    friction_cls, friction_params = plugin_params("friction", config.friction, where, prefer)
     check_plugin_context("controller", controller_cls, controller_params, context, where)
     check_plugin_context("friction", friction_cls, friction_params, context, where)
     check_needs(config.controller.model, controller_cls, controller_params, context, where)
@@ -190,9 +194,9 @@ def _check_model_keys(config: ExperimentFile, keys: list[str], where: str) -> No
     """A swept or set ``kind.<model>.key`` must be for a model that some case selects."""
     for kind in ("controller", "friction"):
         table = getattr(config, kind)
-        chosen = {table.model}
+        chosen = {split_name(table.model)[1]}
         for source in (config.sweep.grid, config.sweep.zip):
-            chosen.update(source.get(f"{kind}.model", []))
+            chosen.update(split_name(str(m))[1] for m in source.get(f"{kind}.model", []))
         for key in keys:
             parts = key.split(".")
             if len(parts) == 3 and parts[0] == kind and parts[1] not in chosen:

@@ -13,13 +13,15 @@ After its ``Params``, a plugin checks its parameters against the experiment
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 from pydantic import BaseModel, ValidationError
 
 from ehcli.config.messages import describe
 from ehcli.config.tables import PluginTable
 from ehcli.errors import UserError
 from ehcli.plugin.contracts import ExperimentContext
-from ehcli.plugin.registry import load_plugin
+from ehcli.plugin.registry import load_plugin, split_name
 
 __all__ = ["check_needs", "check_plugin_context", "model_subtables", "plugin_params"]
 
@@ -30,7 +32,8 @@ def model_subtables(table: PluginTable) -> dict[str, dict]:
             if isinstance(value, dict)}
 
 
-def plugin_params(kind: str, table: PluginTable, where: str) -> tuple[type, BaseModel]:
+def plugin_params(kind: str, table: PluginTable, where: str,
+                  prefer: Sequence[str] = ()) -> tuple[type, BaseModel]:
     """The plugin class chosen by ``table.model`` and its validated parameters.
 
     Parameters
@@ -40,6 +43,9 @@ def plugin_params(kind: str, table: PluginTable, where: str) -> tuple[type, Base
         The validated table (``model`` and the plugin's keys, subtables).
     where : str
         File (and case) for messages.
+    prefer : sequence of str
+        ``[plugins] prefer``: distributions to take a name from, first wins,
+        when several offer it.
 
     Raises
     ------
@@ -48,24 +54,25 @@ def plugin_params(kind: str, table: PluginTable, where: str) -> tuple[type, Base
         ``Params`` that is wrong, or a key given both in ``[kind]`` and in
         ``[kind.<model>]``.
     """
-    cls = load_plugin(kind, table.model, f"{where}: [{kind}] model")
+    cls = load_plugin(kind, table.model, f"{where}: [{kind}] model", prefer)
+    chosen = split_name(table.model)[1]  # "dist:name" chooses a name's distribution
     extras = dict(table.model_extra or {})
     keys = {key: value for key, value in extras.items() if not isinstance(value, dict)}
     for name, subtable in model_subtables(table).items():
         sub_cls = load_plugin(kind, name, f"{where}: [{kind}.{name}] (a subtable must name a "
-                                          f"{kind} model)")
-        if name == table.model:
+                                          f"{kind} model)", prefer)
+        if name == chosen:
             twice = sorted(set(keys) & set(subtable))
             if twice:
                 raise UserError(f"{where}: [{kind}] {twice[0]} and [{kind}.{name}] {twice[0]}: "
                                 "the same key twice; keep one of them")
         try:
-            sub_cls.Params.model_validate({**keys, **subtable} if name == table.model
+            sub_cls.Params.model_validate({**keys, **subtable} if name == chosen
                                           else subtable)
         except ValidationError as exc:
             raise UserError(f"{where}: {describe(exc, sub_cls.Params, (f'{kind}.{name}',))}"
                             ) from None
-        if name == table.model:
+        if name == chosen:
             keys.update(subtable)
     try:
         return cls, cls.Params.model_validate(keys)

@@ -20,6 +20,7 @@ __all__ = [
     "OutputTable",
     "PlantTable",
     "PluginTable",
+    "PluginsTable",
     "SensorsTable",
 ]
 
@@ -87,6 +88,14 @@ class PluginTable(BaseModel):
 
 class FrictionTable(PluginTable):
     model: str = "none"
+
+
+class PluginsTable(_Table):
+    """``[plugins]``: which distribution to take a name from when several offer it."""
+
+    prefer: list[str] = Field(default_factory=list, description=(
+        "distributions, first wins, for a model name that several installed distributions "
+        "offer (or write the model as \"dist:name\")"))
 
 
 class SensorsTable(_Table):
@@ -180,6 +189,7 @@ class ExperimentFile(_Table):
     estimator: EstimatorTable = Field(default_factory=EstimatorTable)
     reference: WaveformParams = Field(default_factory=WaveformParams)
     controller: PluginTable
+    plugins: PluginsTable = Field(default_factory=PluginsTable)
     metrics: MetricsTable = Field(default_factory=MetricsTable)
     output: OutputTable = Field(default_factory=OutputTable)
     sweep: SweepTable = Field(default_factory=SweepTable)

@@ -41,8 +41,14 @@ from scipy import signal
 from ehcli.config.tables import EstimatorTable
 from ehcli.plugin.filters import ButterworthDerivatives
 
-__all__ = ["ButterworthEstimator", "KalmanBank", "build_estimator",
-           "kinematic_model"]
+__all__ = [
+    "ButterworthEstimator",
+    "KalmanBank",
+    "build_estimator",
+    "kinematic_model",
+    "process_variance",
+    "reference_filter",
+]
 
 _ORDER = {"constant-acceleration": 3, "constant-jerk": 4}
 _CONVERGED = 1e-13   # relative change of the gain below which it counts as steady
@@ -87,7 +93,7 @@ def _initial_covariance(order: int, R: float) -> np.ndarray:
     return np.diag([R, 0.1**2, 10.0**2, 1000.0**2][:order])
 
 
-def _process_variance(table: EstimatorTable, order: int, R: float, dt: float) -> float:
+def process_variance(table: EstimatorTable, order: int, R: float, dt: float) -> float:
     if table.process_noise is not None:
         return table.process_noise
     omega = 2.0 * np.pi * table.bandwidth
@@ -156,7 +162,7 @@ class KalmanBank:
         sigma = [t.measurement_noise if t.measurement_noise is not None else max(s, 1e-9)
                  for t, s in zip(tables, position_noise, strict=True)]
         R = [float(s) ** 2 for s in sigma]
-        var = [_process_variance(t, self.order, r, dt) for t, r in zip(tables, R, strict=True)]
+        var = [process_variance(t, self.order, r, dt) for t, r in zip(tables, R, strict=True)]
         keys = list(zip(R, var, strict=True))
         unique = list(dict.fromkeys(keys))
         self.groups = [_GainSequence(self.order, dt, r, q, samples) for r, q in unique]

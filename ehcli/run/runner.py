@@ -29,11 +29,24 @@ from ehcli import __version__
 from ehcli.analysis.metrics import ESTIMATE_METRIC_UNITS, METRIC_UNITS
 from ehcli.config import Case, Experiment
 from ehcli.errors import UserError
+from ehcli.plugin.registry import resolve_plugin
 from ehcli.run.batch import BatchJob, case_rows, execute
 from ehcli.store import RunWriter
 
-__all__ = ["Interrupted", "RunSummary", "analysis_notes", "batch_key", "config_hash",
-           "open_executor", "plan_batches", "run_experiment"]
+__all__ = [
+    "Interrupted",
+    "ROW_UNITS",
+    "RunSummary",
+    "analysis_notes",
+    "batch_key",
+    "config_hash",
+    "git_commit",
+    "library_versions",
+    "open_executor",
+    "plan_batches",
+    "run_experiment",
+    "run_info",
+]
 
 
 class Interrupted(Exception):
@@ -95,7 +108,7 @@ def config_hash(experiment: Experiment) -> str:
     return hashlib.sha256(canonical.encode()).hexdigest()
 
 
-def _git_commit(folder: Path) -> str | None:
+def git_commit(folder: Path) -> str | None:
     try:
         out = subprocess.run(["git", "-C", str(folder), "rev-parse", "HEAD"],
                              capture_output=True, text=True, timeout=5)
@@ -104,7 +117,7 @@ def _git_commit(folder: Path) -> str | None:
     return out.stdout.strip() or None if out.returncode == 0 else None
 
 
-def _versions() -> dict[str, str]:
+def library_versions() -> dict[str, str]:
     names = ["numpy", "scipy", "numba", "pandas", "pyarrow", "pydantic", "filterpy"]
     found = {"ehcli": __version__, "python": platform.python_version()}
     for name in names:
@@ -121,8 +134,11 @@ def _distributions_by_package() -> dict[str, list[str]]:
     return packages_distributions()
 
 
-def _distribution_of(cls: type) -> tuple[str, str]:
+def _distribution_of(kind: str, model: str, prefer, cls: type) -> tuple[str, str]:
     """Name and version of the installed distribution that holds class ``cls``."""
+    info = resolve_plugin(kind, model, "run.json", prefer)
+    if info.cls is cls:
+        return info.distribution, info.version
     top = cls.__module__.split(".")[0]
     names = _distributions_by_package().get(top, [])
     if not names:
@@ -133,13 +149,15 @@ def _distribution_of(cls: type) -> tuple[str, str]:
 def _plugin_versions(experiment: Experiment) -> dict[str, dict]:
     """The plugins that ran: by the classes the cases hold, so a name two
     distributions offer is recorded as the one that actually ran."""
-    used: dict[str, type] = {}
+    used: dict[tuple[str, str], type] = {}
     for case in experiment.cases:
-        used[f"controller:{case.config.controller.model}"] = case.controller_cls
-        used[f"friction:{case.config.friction.model}"] = case.friction_cls
+        used["controller", case.config.controller.model] = case.controller_cls
+        used["friction", case.config.friction.model] = case.friction_cls
     found = {}
-    for key, cls in sorted(used.items()):
-        distribution, installed = _distribution_of(cls)
+    prefer = experiment.config.plugins.prefer
+    for (kind, model), cls in sorted(used.items()):
+        key = f"{kind}:{model}"
+        distribution, installed = _distribution_of(kind, model, prefer, cls)
         found[key] = {"distribution": distribution, "version": installed,
                       "class": f"{cls.__module__}:{cls.__qualname__}",
                       "api_version": getattr(cls, "api_version", None)}
@@ -151,14 +169,15 @@ def analysis_notes(experiment: Experiment) -> list[str]:
     keys: dict[str, list[int]] = {}
     for case in experiment.cases:
         key = case.controller_cls.needs(case.controller_params).get("true_state")
-        if key is not None:
+        if key is not None:  # the key that asks for it ("" when the controller always does)
             keys.setdefault(key, []).append(case.index)
     notes = []
     for key, indices in keys.items():
         shown = ", ".join(map(str, indices[:10])) + (" ..." if len(indices) > 10 else "")
-        value = getattr(experiment.cases[indices[0]].controller_params, key)
+        value = getattr(experiment.cases[indices[0]].controller_params, key, None)
+        why = f"controller {key} = {value!r}" if value is not None else "the controller's design"
         notes.append(f"analysis only: case(s) {shown} feed back the simulated true state "
-                     f"(controller {key} = {value!r}), which no rig measures")
+                     f"({why}), which no rig measures")
     return notes
 
 
@@ -351,11 +370,11 @@ def run_info(experiment: Experiment, identity: str, started: float, timings: dic
     """run.json: what ran, where, with which versions and plugins, how long it took."""
     info = {
         "ehcli_command": sys.argv,
-        "versions": _versions(),
+        "versions": library_versions(),
         "plugins": _plugin_versions(experiment),
         "config_hash": identity,
         "experiment_file": str(experiment.path),
-        "git_commit": _git_commit(experiment.path.resolve().parent),
+        "git_commit": git_commit(experiment.path.resolve().parent),
         "seed": experiment.config.experiment.seed,
         "n_cases": len(experiment.cases),
         "resumed_cases": resumed,

@@ -42,10 +42,10 @@ from ehcli.plugin.contracts import (
     stack_params,
 )
 from ehcli.plugin.plant_params import PRESETS, PlantParams
-from ehcli.plugin.registry import (
+from ehcli.plugin.registry import contract_problem
+from ehcli.plugin.smoke import (
     NOMINAL_DT,
     check_signal_shapes,
-    contract_problem,
     nominal_inputs,
     smoke_controller,
     smoke_friction_model,

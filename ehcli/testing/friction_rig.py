@@ -38,7 +38,7 @@ def run_rig(model: str, params: dict, forces, velocities=None, damper: float = 0
     velocities = np.zeros_like(forces) if velocities is None else np.asarray(velocities, float)
     friction_cls = load_plugin("friction", model, "friction rig")
     friction_params = friction_cls.Params(**params)
-    controller_cls = load_plugin("controller", "open-loop", "friction rig")
+    controller_cls = load_plugin("controller", "ehcli:open-loop", "friction rig")
     cases = []
     for i, (force, velocity) in enumerate(zip(forces, velocities, strict=True)):
         plant = PlantTable(k=0.0, b=damper, a=0.0, lam=0.0,
@@ -46,7 +46,7 @@ def run_rig(model: str, params: dict, forces, velocities=None, damper: float = 0
         config = ExperimentFile(
             experiment={"name": "friction-rig", "duration": duration, "substeps": substeps},
             plant=plant, friction={"model": model, **params},
-            controller={"model": "open-loop"})
+            controller={"model": "ehcli:open-loop"})
         cases.append(Case(i, {}, config, controller_cls, controller_cls.Params(),
                            friction_cls, friction_params))
     return simulate_batch(cases)

@@ -26,7 +26,13 @@ from ehcli.errors import UserError
 from ehcli.store import atomic_write_bytes, move_into_place, write_parquet
 from ehcli.tune.problem import OBJECTIVE_UNITS, TuneProblem
 
-__all__ = ["TuneWriter", "best_document", "convergence_figure", "set_dotted_toml"]
+__all__ = [
+    "TuneWriter",
+    "best_document",
+    "convergence_figure",
+    "run_info",
+    "set_dotted_toml",
+]
 
 
 class TuneWriter:
@@ -152,16 +158,16 @@ def convergence_figure(trials: pd.DataFrame, objective: str, direction: str, tit
 
 def run_info(problem: TuneProblem, result, command: list[str], started: float) -> dict:
     """tune.json: what ran, on what, how it ended."""
-    from ehcli.run.runner import _git_commit, _versions
+    from ehcli.run.runner import git_commit, library_versions
 
     spec = problem.spec
     return {
         "ehcli_command": command,
-        "versions": _versions(),
+        "versions": library_versions(),
         "identity": problem.identity,
         "tune_file": str(problem.tune_path),
         "experiment_file": str(problem.experiment_path),
-        "git_commit": _git_commit(problem.experiment_path.resolve().parent),
+        "git_commit": git_commit(problem.experiment_path.resolve().parent),
         "tune": spec.model_dump(),
         "overrides": problem.overrides,
         "evaluations": int(len(result.trials)),
