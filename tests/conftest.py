@@ -14,22 +14,45 @@ from ehcli.cli import main
 
 REPO = Path(__file__).resolve().parents[1]
 #: The tracking metrics every run stores, in cases.parquet's order.
-METRICS = ["rms_error", "max_error", "phase_lag_deg", "gain_ratio", "settled_rms_error", "u_rms",
-           "saturation_fraction"]
+METRICS = [
+    "rms_error",
+    "max_error",
+    "phase_lag_deg",
+    "gain_ratio",
+    "settled_rms_error",
+    "u_rms",
+    "saturation_fraction",
+]
 EHCLI = [sys.executable, "-m", "ehcli"]
 
 
 def base_experiment(**tables) -> dict:
     """A short C2 experiment without friction or noise; tables override whole keys."""
     doc = {
-        "experiment": {"name": "t", "duration": 1.0, "sample_rate": 1000.0, "substeps": 10,
-                       "seed": 3},
+        "experiment": {
+            "name": "t",
+            "duration": 1.0,
+            "sample_rate": 1000.0,
+            "substeps": 10,
+            "seed": 3,
+        },
         "friction": {"model": "none"},
-        "reference": {"kind": "sine", "offset": 1000.0, "amplitude": 131.0,
-                      "frequency": 1.0, "start": 0.2},
-        "controller": {"model": "alleyne-c2", "K3": 2.0e-11, "rho_K": 5.0e-8,
-                       "Ka_pos0": 6.0e-4, "Ka_neg0": 4.5e-4, "velocity_cutoff": 70.0,
-                       "pressure_cutoff": 0.0},
+        "reference": {
+            "kind": "sine",
+            "offset": 1000.0,
+            "amplitude": 131.0,
+            "frequency": 1.0,
+            "start": 0.2,
+        },
+        "controller": {
+            "model": "alleyne-c2",
+            "K3": 2.0e-11,
+            "rho_K": 5.0e-8,
+            "Ka_pos0": 6.0e-4,
+            "Ka_neg0": 4.5e-4,
+            "velocity_cutoff": 70.0,
+            "pressure_cutoff": 0.0,
+        },
     }
     for name, table in tables.items():
         doc.setdefault(name, {}).update(table)
@@ -61,5 +84,6 @@ def cli(tmp_path, monkeypatch):
 
 def run_cli(*args, cwd=None) -> subprocess.CompletedProcess:
     """Run ehcli as a real subprocess."""
-    return subprocess.run([*EHCLI, *map(str, args)], capture_output=True, text=True,
-                          cwd=cwd, timeout=300)
+    return subprocess.run(
+        [*EHCLI, *map(str, args)], capture_output=True, text=True, cwd=cwd, timeout=300
+    )

@@ -28,14 +28,20 @@ def refused(cli, path, *fragments):
 def test_a_key_in_the_table_and_in_the_models_subtable_is_an_error(cli, write_experiment):
     doc = base_experiment()
     doc["controller"]["alleyne-c2"] = {"K3": 3.0e-11}
-    refused(cli, write_experiment(doc), "[controller] K3", "[controller.alleyne-c2] K3",
-            "the same key twice")
+    refused(
+        cli,
+        write_experiment(doc),
+        "[controller] K3",
+        "[controller.alleyne-c2] K3",
+        "the same key twice",
+    )
 
 
 def test_subtables_for_every_model_of_a_sweep_are_fine(cli, write_experiment):
-    doc = base_experiment(friction={"model": "coulomb", "coulomb": {"Fc": 50.0},
-                                    "lugre": {"Fc": 60.0, "Fs": 90.0}},
-                          sweep={"grid": {"friction.model": ["coulomb", "lugre"]}})
+    doc = base_experiment(
+        friction={"model": "coulomb", "coulomb": {"Fc": 50.0}, "lugre": {"Fc": 60.0, "Fs": 90.0}},
+        sweep={"grid": {"friction.model": ["coulomb", "lugre"]}},
+    )
     result = cli("validate", write_experiment(doc))
     assert result.exit_code == 0, result.output
     assert "2 case(s)" in result.output
@@ -61,11 +67,17 @@ def test_a_swept_key_still_has_its_file_value_validated(cli, write_experiment):
     refused(cli, write_experiment(doc), "[controller] K3", "greater than 0")
 
 
-@pytest.mark.parametrize("table, key", [
-    ("controller", "velocity_cutoff"), ("controller", "force_estimate_cutoff"),
-    ("controller", "pressure_cutoff")])
-def test_a_cutoff_at_or_above_nyquist_is_exit_2_at_validate(cli, write_experiment, tmp_path,
-                                                          table, key):
+@pytest.mark.parametrize(
+    "table, key",
+    [
+        ("controller", "velocity_cutoff"),
+        ("controller", "force_estimate_cutoff"),
+        ("controller", "pressure_cutoff"),
+    ],
+)
+def test_a_cutoff_at_or_above_nyquist_is_exit_2_at_validate(
+    cli, write_experiment, tmp_path, table, key
+):
     doc = base_experiment()
     doc[table][key] = 600.0  # sample rate 1 kHz: Nyquist 500 Hz
     refused(cli, write_experiment(doc), f"[{table}] {key}", "Nyquist", "500 Hz")
@@ -77,27 +89,37 @@ def test_the_pi_and_c1_cutoffs_and_the_butterworth_estimator_are_checked(cli, wr
     doc = base_experiment(experiment={"sample_rate": 250.0})
     doc["controller"] = {"model": "pi", "pressure_cutoff": 125.0}
     refused(cli, write_experiment(doc), "[controller] pressure_cutoff", "125 Hz")
-    doc["controller"] = {"model": "alleyne-c1", "velocity_cutoff": 50.0,
-                         "derivative_cutoff": 200.0}
+    doc["controller"] = {"model": "alleyne-c1", "velocity_cutoff": 50.0, "derivative_cutoff": 200.0}
     refused(cli, write_experiment(doc), "[controller] derivative_cutoff")
     doc = base_experiment(estimator={"model": "butterworth", "cutoff": 500.0})
     refused(cli, write_experiment(doc), "[estimator] cutoff", "Nyquist")
 
 
 def test_needs_the_estimator_and_the_true_state(cli, write_experiment):
-    refused(cli, write_experiment(base_experiment(controller={"velocity": "kalman"},
-                                                  estimator={"model": "none"})),
-            "[controller] velocity", "estimator", "[estimator] model is \"none\"")
+    refused(
+        cli,
+        write_experiment(
+            base_experiment(controller={"velocity": "kalman"}, estimator={"model": "none"})
+        ),
+        "[controller] velocity",
+        "estimator",
+        '[estimator] model is "none"',
+    )
     replay = REPO / "experiments/replay/vtnsi-act5.toml"
-    result = cli("validate", replay, "--set", "controller.velocity=\"true\"")
+    result = cli("validate", replay, "--set", 'controller.velocity="true"')
     assert result.exit_code == 2, result.output
     assert "[controller] velocity" in result.output and "replay has no true state" in (
-        result.output)
+        result.output
+    )
 
 
 def test_a_true_velocity_run_carries_the_note_from_needs(cli, write_experiment, tmp_path):
-    result = cli("run", write_experiment(base_experiment(controller={"velocity": "true"})),
-                 "--out", tmp_path / "run")
+    result = cli(
+        "run",
+        write_experiment(base_experiment(controller={"velocity": "true"})),
+        "--out",
+        tmp_path / "run",
+    )
     assert result.exit_code == 0, result.output
     assert "note: analysis only" in result.output and "velocity = 'true'" in result.output
     info = RunFolder(tmp_path / "run").info()
@@ -130,17 +152,25 @@ def test_signals_are_stored_with_units_groups_and_labels(cli, write_experiment, 
 def test_the_plot_labels_a_group_axis_with_symbols_and_unit(cli, write_experiment, tmp_path):
     from ehcli.analysis.plot import make_figure
 
-    assert cli("run", write_experiment(base_experiment()), "--out", tmp_path / "run",
-               ).exit_code == 0
+    assert (
+        cli(
+            "run",
+            write_experiment(base_experiment()),
+            "--out",
+            tmp_path / "run",
+        ).exit_code
+        == 0
+    )
     figure = make_figure([tmp_path / "run"])
     labels = [ax.get_ylabel() for ax in figure.axes]
     assert "K̂a+, K̂a- [s]" in labels, labels
 
 
-def test_a_dist_name_model_takes_its_subtable_and_prefer_is_a_key(cli, write_experiment,
-                                                                  tmp_path):
-    doc = base_experiment(friction={"model": "ehcli-builtin:lugre", "lugre": {"sigma0": 5.0e5}},
-                          plugins={"prefer": ["ehcli-builtin"]})
+def test_a_dist_name_model_takes_its_subtable_and_prefer_is_a_key(cli, write_experiment, tmp_path):
+    doc = base_experiment(
+        friction={"model": "ehcli-builtin:lugre", "lugre": {"sigma0": 5.0e5}},
+        plugins={"prefer": ["ehcli-builtin"]},
+    )
     assert cli("run", write_experiment(doc), "--out", tmp_path / "run").exit_code == 0
     ran = RunFolder(tmp_path / "run").experiment()
     assert ran["friction"]["lugre"]["sigma0"] == 5.0e5

@@ -14,8 +14,11 @@ REPO = Path(__file__).resolve().parents[1]
 
 
 def test_all_is_exactly_the_public_names():
-    public = {name for name, value in vars(api).items()
-              if not name.startswith("_") and not inspect.ismodule(value)}
+    public = {
+        name
+        for name, value in vars(api).items()
+        if not name.startswith("_") and not inspect.ismodule(value)
+    }
     assert set(api.__all__) == public, "ehcli.api's __all__ and its public names differ"
     assert len(api.__all__) == len(set(api.__all__))
 
@@ -36,8 +39,11 @@ def _from_imports():
     for root in ("ehcli", "plugins", "tests", "tools", "bench"):
         for path in sorted((REPO / root).rglob("*.py")):
             for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
-                if isinstance(node, ast.ImportFrom) and not node.level and (
-                        node.module or "").startswith("ehcli."):
+                if (
+                    isinstance(node, ast.ImportFrom)
+                    and not node.level
+                    and (node.module or "").startswith("ehcli.")
+                ):
                     for alias in node.names:
                         yield path.relative_to(REPO), node.lineno, node.module, alias.name
 

@@ -12,6 +12,7 @@ from tests.conftest import REPO, base_experiment
 def read_timeseries(run, case):
     return RunFolder(run).read_case(case)[0]
 
+
 K3_VALUES = [1.0e-11, 1.5e-11, 2.0e-11]
 
 
@@ -32,8 +33,10 @@ def test_grid_batch_equals_single_runs(write_experiment, cli, tmp_path):
 
 
 def test_noisy_case_is_the_same_in_any_batch(write_experiment, cli, tmp_path):
-    noisy = base_experiment(sensors={"position_noise": 1e-6, "pressure_noise": 2e4},
-                            sweep={"grid": {"controller.K3": K3_VALUES}})
+    noisy = base_experiment(
+        sensors={"position_noise": 1e-6, "pressure_noise": 2e4},
+        sweep={"grid": {"controller.K3": K3_VALUES}},
+    )
     path = write_experiment(noisy)
     assert cli("run", path, "--out", tmp_path / "one-batch").exit_code == 0
     assert cli("run", path, "--out", tmp_path / "singles", "--batch-size", 1).exit_code == 0
@@ -43,13 +46,16 @@ def test_noisy_case_is_the_same_in_any_batch(write_experiment, cli, tmp_path):
         pd.testing.assert_frame_equal(a, b, check_exact=True)
     # and the cases did get different noise
     first, second = (read_timeseries(tmp_path / "singles", c)["meas.p_load"] for c in (0, 1))
-    assert not np.array_equal(first - read_timeseries(tmp_path / "singles", 0)["p_load"],
-                              second - read_timeseries(tmp_path / "singles", 1)["p_load"])
+    assert not np.array_equal(
+        first - read_timeseries(tmp_path / "singles", 0)["p_load"],
+        second - read_timeseries(tmp_path / "singles", 1)["p_load"],
+    )
 
 
 def test_cases_with_different_plugins_go_to_different_batches(write_experiment):
-    doc = base_experiment(sweep={"grid": {"friction.model": ["none", "karnopp-stribeck"],
-                                          "controller.K3": K3_VALUES}})
+    doc = base_experiment(
+        sweep={"grid": {"friction.model": ["none", "karnopp-stribeck"], "controller.K3": K3_VALUES}}
+    )
     batches = plan_batches(load_experiment(write_experiment(doc)).cases)
     assert sorted(len(b) for b in batches) == [3, 3]
     for batch in batches:
@@ -69,13 +75,17 @@ def test_friction_model_sweep_uses_each_models_subtable():
 def test_threaded_batch_equals_serial_single_runs(write_experiment, cli, tmp_path):
     # 20 cases run on numba's threads (batches of 16 or more) against 20 serial singles
     k3 = [1.0e-11 + i * 5.0e-13 for i in range(20)]
-    doc = base_experiment(experiment={"duration": 0.3},
-                          sensors={"position_noise": 1e-6, "pressure_noise": 2e4},
-                          sweep={"grid": {"controller.K3": k3}})
+    doc = base_experiment(
+        experiment={"duration": 0.3},
+        sensors={"position_noise": 1e-6, "pressure_noise": 2e4},
+        sweep={"grid": {"controller.K3": k3}},
+    )
     path = write_experiment(doc)
     assert cli("run", path, "--out", tmp_path / "threads").exit_code == 0
     assert cli("run", path, "--out", tmp_path / "serial", "--batch-size", 1).exit_code == 0
     for case in (0, 7, 19):
-        pd.testing.assert_frame_equal(read_timeseries(tmp_path / "threads", case),
-                                      read_timeseries(tmp_path / "serial", case),
-                                      check_exact=True)
+        pd.testing.assert_frame_equal(
+            read_timeseries(tmp_path / "threads", case),
+            read_timeseries(tmp_path / "serial", case),
+            check_exact=True,
+        )

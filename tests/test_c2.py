@@ -13,13 +13,20 @@ from tests.conftest import REPO
 
 
 def test_c2_tracks_1hz_sine_without_friction():
-    experiment = load_experiment(REPO / "experiments/paper/fig14-c2.toml",
-                                 ["friction.model=none", "experiment.duration=6.0"])
+    experiment = load_experiment(
+        REPO / "experiments/paper/fig14-c2.toml", ["friction.model=none", "experiment.duration=6.0"]
+    )
     result = simulate_batch(experiment.cases)
     case = experiment.cases[0].config
-    m = tracking_metrics(result.t, result.columns["force"][:, 0],
-                         result.columns["force_ref"][:, 0], result.columns["u"][:, 0], 10.0,
-                         case.metrics.start, case.reference)
+    m = tracking_metrics(
+        result.t,
+        result.columns["force"][:, 0],
+        result.columns["force_ref"][:, 0],
+        result.columns["u"][:, 0],
+        10.0,
+        case.metrics.start,
+        case.reference,
+    )
     print(f"\nC2 without friction: {m}")
     # unstable or untuned loops give errors of thousands of newtons and lags of tens of degrees
     assert m["rms_error"] < 0.15 * 131.0
@@ -31,8 +38,9 @@ def test_c2_tracks_1hz_sine_without_friction():
 def test_adaptation_moves_towards_true_cancelling_gains():
     # true gains a / (c sqrt(Ps -+ P_L)) at P_L = 1000 N / A: 7.0e-4 s and 5.1e-4 s;
     # both start 15% low and must end closer to their true values
-    experiment = load_experiment(REPO / "experiments/paper/fig14-c2.toml",
-                                 ["friction.model=none", "experiment.duration=8.0"])
+    experiment = load_experiment(
+        REPO / "experiments/paper/fig14-c2.toml", ["friction.model=none", "experiment.duration=8.0"]
+    )
     result = simulate_batch(experiment.cases)
     p_load = 1000.0 / 3.2673e-4
     true_pos = 1.513e10 / (8.0e9 * np.sqrt(1.0344e7 - p_load))

@@ -25,32 +25,43 @@ def test_invalid_toml(cli, tmp_path):
     assert_clean_refusal(cli("run", "bad.toml"), tmp_path, "bad.toml", "invalid TOML", "line 1")
 
 
-@pytest.mark.parametrize("tables, fragments", [
-    ({"plant": {"mass": 24.0}}, ["[plant] mass", "unknown key", "allowed:", "c_neg"]),
-    ({"controller": {"K33": 1.0}}, ["[controller] K33", "unknown key", "rho_K"]),
-    ({"bogus": {"x": 1}}, ["unknown table [bogus]"]),
-    ({"experiment": {"duration": "long"}}, ["[experiment] duration", "valid number"]),
-    ({"experiment": {"substeps": 2.5}}, ["[experiment] substeps"]),
-    ({"plant": {"m": -1.0}}, ["[plant] m", "greater than 0", "-1.0"]),
-    ({"controller": {"K3": -1e-11}}, ["[controller] K3", "greater than 0"]),
-    ({"sensors": {"pressure_noise": -5.0}}, ["[sensors] pressure_noise"]),
-    ({"reference": {"kind": "triangle"}}, ["[reference] kind", "triangle"]),
-    ({"metrics": {"start": 5.0}}, ["[metrics] start", "duration"]),
-    ({"controller": {"velocity": "kalman"}, "estimator": {"model": "none"}},
-     ["[controller] velocity", "[estimator] model"]),
-    ({"estimator": {"model": "kalmanish"}}, ["[estimator] model", "kalmanish"]),
-    ({"estimator": {"bandwidth": 0.0}}, ["[estimator] bandwidth", "greater than 0"]),
-    ({"friction": {"model": "karnopp-stribeck", "Fc": 300.0}}, ["[friction]", "Fs"]),
-    ({"sweep": {"grid": {"controller.K3": []}}}, ["[sweep] grid", "empty list"]),
-    ({"friction": {"model": "none", "lugre": {"sigma9": 1.0}}},
-     ["[friction.lugre] sigma9", "unknown key", "sigma0"]),
-    ({"friction": {"model": "none", "stickum": {"Fs": 1.0}}},
-     ["[friction.stickum]", "unknown friction 'stickum'"]),
-    ({"sweep": {"grid": {"controller.K3": [1e-11, -1.0]}}},
-     ["case 1", "controller.K3=-1.0", "[controller] K3", "greater than 0"]),
-], ids=lambda v: str(v)[:40])
-def test_invalid_values_name_file_table_and_key(write_experiment, cli, tmp_path, tables,
-                                                fragments):
+@pytest.mark.parametrize(
+    "tables, fragments",
+    [
+        ({"plant": {"mass": 24.0}}, ["[plant] mass", "unknown key", "allowed:", "c_neg"]),
+        ({"controller": {"K33": 1.0}}, ["[controller] K33", "unknown key", "rho_K"]),
+        ({"bogus": {"x": 1}}, ["unknown table [bogus]"]),
+        ({"experiment": {"duration": "long"}}, ["[experiment] duration", "valid number"]),
+        ({"experiment": {"substeps": 2.5}}, ["[experiment] substeps"]),
+        ({"plant": {"m": -1.0}}, ["[plant] m", "greater than 0", "-1.0"]),
+        ({"controller": {"K3": -1e-11}}, ["[controller] K3", "greater than 0"]),
+        ({"sensors": {"pressure_noise": -5.0}}, ["[sensors] pressure_noise"]),
+        ({"reference": {"kind": "triangle"}}, ["[reference] kind", "triangle"]),
+        ({"metrics": {"start": 5.0}}, ["[metrics] start", "duration"]),
+        (
+            {"controller": {"velocity": "kalman"}, "estimator": {"model": "none"}},
+            ["[controller] velocity", "[estimator] model"],
+        ),
+        ({"estimator": {"model": "kalmanish"}}, ["[estimator] model", "kalmanish"]),
+        ({"estimator": {"bandwidth": 0.0}}, ["[estimator] bandwidth", "greater than 0"]),
+        ({"friction": {"model": "karnopp-stribeck", "Fc": 300.0}}, ["[friction]", "Fs"]),
+        ({"sweep": {"grid": {"controller.K3": []}}}, ["[sweep] grid", "empty list"]),
+        (
+            {"friction": {"model": "none", "lugre": {"sigma9": 1.0}}},
+            ["[friction.lugre] sigma9", "unknown key", "sigma0"],
+        ),
+        (
+            {"friction": {"model": "none", "stickum": {"Fs": 1.0}}},
+            ["[friction.stickum]", "unknown friction 'stickum'"],
+        ),
+        (
+            {"sweep": {"grid": {"controller.K3": [1e-11, -1.0]}}},
+            ["case 1", "controller.K3=-1.0", "[controller] K3", "greater than 0"],
+        ),
+    ],
+    ids=lambda v: str(v)[:40],
+)
+def test_invalid_values_name_file_table_and_key(write_experiment, cli, tmp_path, tables, fragments):
     path = write_experiment(base_experiment(**tables))
     assert_clean_refusal(cli("run", path), tmp_path, path.name, *fragments)
     assert cli("validate", path).exit_code == 2
@@ -66,16 +77,20 @@ def test_missing_table(write_experiment, cli, tmp_path):
 def test_unknown_plugin_lists_installed_ones(write_experiment, cli, tmp_path, kind, key):
     path = write_experiment(base_experiment(**{key: {"model": "nonesuch"}}))
     expected = "alleyne-c2" if kind == "controller" else "karnopp-stribeck"
-    assert_clean_refusal(cli("run", path), tmp_path, f"unknown {kind} 'nonesuch'", "installed:",
-                         expected)
+    assert_clean_refusal(
+        cli("run", path), tmp_path, f"unknown {kind} 'nonesuch'", "installed:", expected
+    )
 
 
-@pytest.mark.parametrize("override, fragments", [
-    ("plant.c_neg", ["expected dotted.key=value"]),
-    ("K3=1", ["must name its table"]),
-    ("plant.c_neg=fast", ["[plant] c_neg", "'fast'"]),
-    ("friction.model=nonesuch", ["unknown friction 'nonesuch'"]),
-])
+@pytest.mark.parametrize(
+    "override, fragments",
+    [
+        ("plant.c_neg", ["expected dotted.key=value"]),
+        ("K3=1", ["must name its table"]),
+        ("plant.c_neg=fast", ["[plant] c_neg", "'fast'"]),
+        ("friction.model=nonesuch", ["unknown friction 'nonesuch'"]),
+    ],
+)
 def test_bad_overrides(write_experiment, cli, tmp_path, override, fragments):
     path = write_experiment(base_experiment())
     assert_clean_refusal(cli("run", path, "--set", override), tmp_path, *fragments)

@@ -18,13 +18,29 @@ matplotlib.use("Agg")
 @pytest.fixture
 def runs(write_experiment, cli, tmp_path):
     """Two small runs: a K3 grid under C2, and C1 at one K3 value as a baseline."""
-    grid = base_experiment(experiment={"duration": 0.6},
-                           sweep={"grid": {"controller.K3": [1e-11, 2e-11]}})
-    assert cli("run", write_experiment(grid, "grid.toml"), "--out", tmp_path / "grid",
-               "--plot").exit_code == 0
+    grid = base_experiment(
+        experiment={"duration": 0.6}, sweep={"grid": {"controller.K3": [1e-11, 2e-11]}}
+    )
+    assert (
+        cli(
+            "run", write_experiment(grid, "grid.toml"), "--out", tmp_path / "grid", "--plot"
+        ).exit_code
+        == 0
+    )
     single = base_experiment(experiment={"duration": 0.6})
-    assert cli("run", write_experiment(single, "c1.toml"), "--out", tmp_path / "c1", "--set",
-               "controller.model=alleyne-c1", "--set", "controller.K3=2e-11").exit_code == 0
+    assert (
+        cli(
+            "run",
+            write_experiment(single, "c1.toml"),
+            "--out",
+            tmp_path / "c1",
+            "--set",
+            "controller.model=alleyne-c1",
+            "--set",
+            "controller.K3=2e-11",
+        ).exit_code
+        == 0
+    )
     return tmp_path / "grid", tmp_path / "c1"
 
 
@@ -39,7 +55,8 @@ def test_compare_csv_and_json_hold_the_stored_values_exactly(runs, cli):
     rows = list(csv.DictReader(io.StringIO(result.output)))
     assert [r["run"] for r in rows] == ["grid", "grid", "c1"]
     assert rows[0]["controller.model"] == "alleyne-c2" and rows[2]["controller.model"] == (
-        "alleyne-c1")
+        "alleyne-c1"
+    )
     assert float(rows[1]["controller.K3"]) == 2e-11
     expected = pd.concat([stored(grid), stored(c1)], ignore_index=True)
     for row, (_, want) in zip(rows, expected.iterrows(), strict=True):
@@ -48,11 +65,21 @@ def test_compare_csv_and_json_hold_the_stored_values_exactly(runs, cli):
         assert float(row["saturation_fraction"]) == want["saturation_fraction"]
     records = json.loads(cli("compare", grid, c1, "--format", "json").output)
     assert [r["u_rms [V]"] for r in records] == list(expected["u_rms"])
-    assert set(records[0]) == {"run", "case", "controller.K3", "controller.model",
-                               "rms_error [N]", "max_error [N]", "phase_lag_deg [deg]",
-                               "gain_ratio", "settled_rms_error [N]", "u_rms [V]",
-                               "saturation_fraction",
-                               "force_hat_rms_error [N]", "force_hat_lag_ms [ms]"}
+    assert set(records[0]) == {
+        "run",
+        "case",
+        "controller.K3",
+        "controller.model",
+        "rms_error [N]",
+        "max_error [N]",
+        "phase_lag_deg [deg]",
+        "gain_ratio",
+        "settled_rms_error [N]",
+        "u_rms [V]",
+        "saturation_fraction",
+        "force_hat_rms_error [N]",
+        "force_hat_lag_ms [ms]",
+    }
 
 
 def test_compare_table_and_markdown(runs, cli):
@@ -78,15 +105,21 @@ def test_compare_table_and_markdown(runs, cli):
             else:
                 begin, end = start + len(name) - len(cell), start + len(name)
             assert line[begin:end] == cell, (name, line)
-            assert line[begin - 1: begin] in ("", " ") and line[end: end + 1] in ("", " ")
+            assert line[begin - 1 : begin] in ("", " ") and line[end : end + 1] in ("", " ")
     assert f"{stored(grid)['rms_error'][0]:.6g}" == table[1].split()[4]
-    markdown = cli("compare", grid, "--format", "markdown", "--metrics",
-                   "rms_error,u_rms").output.splitlines()
+    markdown = cli(
+        "compare", grid, "--format", "markdown", "--metrics", "rms_error,u_rms"
+    ).output.splitlines()
     assert markdown[0] == "| run | case | controller.K3 | rms_error [N] | u_rms [V] |"
     assert markdown[1] == "|---|---:|---:|---:|---:|"
     cells = [c.strip() for c in markdown[3].strip("|").split("|")]
-    assert cells == ["grid", "1", "2e-11", f"{stored(grid)['rms_error'][1]:.6g}",
-                     f"{stored(grid)['u_rms'][1]:.6g}"]
+    assert cells == [
+        "grid",
+        "1",
+        "2e-11",
+        f"{stored(grid)['rms_error'][1]:.6g}",
+        f"{stored(grid)['u_rms'][1]:.6g}",
+    ]
 
 
 def test_compare_sort_and_baseline_ratios(runs, cli):
@@ -105,11 +138,14 @@ def test_compare_sort_and_baseline_ratios(runs, cli):
     assert result.exit_code == 0 and "warning:" in result.stderr
 
 
-@pytest.mark.parametrize("args, fragment", [
-    (["nowhere"], "not an ehcli run"),
-    (["{grid}", "--metrics", "speed"], "--metrics: unknown speed"),
-    (["{grid}", "--sort", "speed"], "--sort: unknown metric"),
-])
+@pytest.mark.parametrize(
+    "args, fragment",
+    [
+        (["nowhere"], "not an ehcli run"),
+        (["{grid}", "--metrics", "speed"], "--metrics: unknown speed"),
+        (["{grid}", "--sort", "speed"], "--sort: unknown metric"),
+    ],
+)
 def test_compare_refuses_bad_input(runs, cli, args, fragment):
     grid, _ = runs
     result = cli("compare", *[a.format(grid=grid) for a in args])
@@ -127,17 +163,20 @@ def test_default_plot_has_the_papers_panels(runs):
     # desired force once, then the force and its estimate for each case
     assert len(force_ax.get_lines()) == 5
     legend = [t.get_text() for t in force_ax.get_legend().get_texts()]
-    assert legend == ["desired force", "grid: controller.K3=1e-11: force",
-                      "grid: controller.K3=1e-11: force_hat", "grid: controller.K3=2e-11: force",
-                      "grid: controller.K3=2e-11: force_hat"]
+    assert legend == [
+        "desired force",
+        "grid: controller.K3=1e-11: force",
+        "grid: controller.K3=1e-11: force_hat",
+        "grid: controller.K3=2e-11: force",
+        "grid: controller.K3=2e-11: force_hat",
+    ]
     assert len(fig.axes[3].get_lines()) == 4  # Ka_pos and Ka_neg for both cases
     assert fig.axes[-1].get_xlabel() == "t [s]"
 
 
 def test_plot_overlays_runs_signals_and_window(runs, cli, tmp_path):
     grid, c1 = runs
-    fig = make_figure([grid, c1], cases=[0], signals=["p_load", "ctrl.Ka_pos"],
-                      window=(0.2, 0.4))
+    fig = make_figure([grid, c1], cases=[0], signals=["p_load", "ctrl.Ka_pos"], window=(0.2, 0.4))
     assert [ax.get_ylabel() for ax in fig.axes] == ["p_load [Pa]", "K̂a+ [s]"]
     lines = fig.axes[0].get_lines()
     assert [line.get_label() for line in lines] == ["grid", "c1"]
@@ -147,8 +186,11 @@ def test_plot_overlays_runs_signals_and_window(runs, cli, tmp_path):
     result = cli("plot", grid, c1, "--case", 0, "-o", out)
     assert result.exit_code == 0 and out.read_text().startswith("<?xml")
     assert (grid / "plot.png").stat().st_size > 10_000  # written by run --plot
-    for bad, fragment in [(["--window", "5"], "--window"), (["--signals", "nope"], "--signals"),
-                          (["-o", tmp_path / "x.gif"], ".png, .svg or .pdf"),
-                          (["--case", 7], "no time series stored for case 7")]:
+    for bad, fragment in [
+        (["--window", "5"], "--window"),
+        (["--signals", "nope"], "--signals"),
+        (["-o", tmp_path / "x.gif"], ".png, .svg or .pdf"),
+        (["--case", 7], "no time series stored for case 7"),
+    ]:
         result = cli("plot", grid, *bad)
         assert result.exit_code == 2 and fragment in result.stderr, result.stderr

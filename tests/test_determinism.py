@@ -11,9 +11,10 @@ def tables(run_dir):
 
 
 def test_same_seed_same_contents_other_seed_other_noise(write_experiment, cli, tmp_path):
-    doc = base_experiment(sensors={"position_noise": 1e-6, "pressure_noise": 2e4,
-                                   "spool_noise": 1e-7},
-                          friction={"model": "karnopp-stribeck"})
+    doc = base_experiment(
+        sensors={"position_noise": 1e-6, "pressure_noise": 2e4, "spool_noise": 1e-7},
+        friction={"model": "karnopp-stribeck"},
+    )
     path = write_experiment(doc)
     for out in ("a", "b"):
         assert cli("run", path, "--out", tmp_path / out).exit_code == 0

@@ -30,8 +30,12 @@ def test_batched_kalman_equals_filterpy_case_by_case():
     N = 3000
     t = np.arange(N) * DT
     rng = np.random.default_rng(1)
-    tables = [EstimatorTable(bandwidth=20.0), EstimatorTable(bandwidth=20.0),
-              EstimatorTable(bandwidth=5.0), EstimatorTable(bandwidth=40.0)]
+    tables = [
+        EstimatorTable(bandwidth=20.0),
+        EstimatorTable(bandwidth=20.0),
+        EstimatorTable(bandwidth=5.0),
+        EstimatorTable(bandwidth=40.0),
+    ]
     sigma = [1e-6, 1e-6, 3e-6, 2e-6]
     z = 0.01 * np.sin(2 * np.pi * t)[:, None] + np.array(sigma) * rng.standard_normal((N, 4))
     z[100:110, 1] = np.nan
@@ -50,8 +54,7 @@ def test_batched_kalman_equals_filterpy_case_by_case():
             kf.update(None if np.isnan(z[k, i]) else np.array([[z[k, i]]]))
             reference.append(kf.x[:, 0].copy())
         np.testing.assert_allclose(ours[:, i], np.array(reference), rtol=0, atol=1e-10)
-        np.testing.assert_allclose(bank.posterior_covariance(N - 1)[i], kf.P, rtol=1e-9,
-                                   atol=1e-20)
+        np.testing.assert_allclose(bank.posterior_covariance(N - 1)[i], kf.P, rtol=1e-9, atol=1e-20)
 
 
 def documented_filter(order, dt, sigma, bandwidth=8.0, process_noise=None):
@@ -66,19 +69,24 @@ def documented_filter(order, dt, sigma, bandwidth=8.0, process_noise=None):
     from filterpy.kalman import KalmanFilter
 
     if order == 3:
-        F = np.array([[1.0, dt, dt**2 / 2],
-                      [0.0, 1.0, dt],
-                      [0.0, 0.0, 1.0]])
+        F = np.array([[1.0, dt, dt**2 / 2], [0.0, 1.0, dt], [0.0, 0.0, 1.0]])
         G = np.array([dt**2 / 2, dt, 1.0])
     else:
-        F = np.array([[1.0, dt, dt**2 / 2, dt**3 / 6],
-                      [0.0, 1.0, dt, dt**2 / 2],
-                      [0.0, 0.0, 1.0, dt],
-                      [0.0, 0.0, 0.0, 1.0]])
+        F = np.array(
+            [
+                [1.0, dt, dt**2 / 2, dt**3 / 6],
+                [0.0, 1.0, dt, dt**2 / 2],
+                [0.0, 0.0, 1.0, dt],
+                [0.0, 0.0, 0.0, 1.0],
+            ]
+        )
         G = np.array([dt**3 / 6, dt**2 / 2, dt, 1.0])
     R = sigma**2
-    var = process_noise if process_noise is not None else (
-        R * (2 * np.pi * bandwidth) ** (2 * order) * dt)
+    var = (
+        process_noise
+        if process_noise is not None
+        else (R * (2 * np.pi * bandwidth) ** (2 * order) * dt)
+    )
     kf = KalmanFilter(dim_x=order, dim_z=1)
     kf.F = F
     kf.H = np.array([[1.0] + [0.0] * (order - 1)])
@@ -89,11 +97,15 @@ def documented_filter(order, dt, sigma, bandwidth=8.0, process_noise=None):
 
 
 #: One bank's cases: (EstimatorTable keys, [sensors] position_noise); two share a group.
-DOCUMENTED_CASES = [({"bandwidth": 8.0}, 1e-6), ({"bandwidth": 20.0}, 1e-6),
-                    ({"bandwidth": 20.0}, 5e-6), ({"bandwidth": 3.0}, 2e-6),
-                    ({"process_noise": 50.0}, 1e-6),
-                    ({"bandwidth": 20.0, "measurement_noise": 3e-6}, 1e-6),
-                    ({"bandwidth": 20.0}, 1e-6)]
+DOCUMENTED_CASES = [
+    ({"bandwidth": 8.0}, 1e-6),
+    ({"bandwidth": 20.0}, 1e-6),
+    ({"bandwidth": 20.0}, 5e-6),
+    ({"bandwidth": 3.0}, 2e-6),
+    ({"process_noise": 50.0}, 1e-6),
+    ({"bandwidth": 20.0, "measurement_noise": 3e-6}, 1e-6),
+    ({"bandwidth": 20.0}, 1e-6),
+]
 
 
 @pytest.mark.parametrize("model, order", [("constant-acceleration", 3), ("constant-jerk", 4)])
@@ -117,8 +129,9 @@ def test_kalman_bank_equals_filterpy_on_the_documented_model(model, order, missi
     bank = KalmanBank(tables, sensors, DT, N, keep_history=missing)
     ours = run_bank(bank, z)
     for i, (keys, _) in enumerate(DOCUMENTED_CASES):
-        kf = documented_filter(order, DT, sigma[i], keys.get("bandwidth", 8.0),
-                               keys.get("process_noise"))
+        kf = documented_filter(
+            order, DT, sigma[i], keys.get("bandwidth", 8.0), keys.get("process_noise")
+        )
         kf.x = np.zeros((order, 1))
         kf.x[0, 0] = z[0, i]
         reference, covariance = [], []
@@ -131,23 +144,39 @@ def test_kalman_bank_equals_filterpy_on_the_documented_model(model, order, missi
         reference = np.array(reference)
         # each state to 1e-9 of its own range (x ~ 1e-2 m, x'' ~ 5 m/s^2, x''' ~ 1e3 m/s^3)
         scale = np.max(np.abs(reference), axis=0)
-        np.testing.assert_allclose(ours[:, i] / scale, reference / scale, rtol=0, atol=1e-9,
-                                   err_msg=f"case {i} {keys}")
+        np.testing.assert_allclose(
+            ours[:, i] / scale, reference / scale, rtol=0, atol=1e-9, err_msg=f"case {i} {keys}"
+        )
         if missing:
             for k in (0, 10, 520, 1201, 1702, N - 1):
-                np.testing.assert_allclose(bank.posterior_covariance(k)[i], covariance[k],
-                                           rtol=1e-8, atol=0, err_msg=f"case {i}, k={k}")
+                np.testing.assert_allclose(
+                    bank.posterior_covariance(k)[i],
+                    covariance[k],
+                    rtol=1e-8,
+                    atol=0,
+                    err_msg=f"case {i}, k={k}",
+                )
 
 
-@pytest.mark.xfail(strict=True, raises=AssertionError, reason=(
-    "ehcli.engine.estimator: bandwidth -> var = R (2 pi f)^(2d) dt puts the steady-state "
-    "poles at f dt^(-1/(2d)), not at f: 3.16 f at 1 kHz (d = 3), 4.64 f at 10 kHz, 2.37 f "
-    "for constant-jerk at 1 kHz; the docstring's own argument (poles at (q/r)^(1/(2d)), "
-    "q = var/dt, with the measurement's noise density r = R dt) gives "
-    "var = R (2 pi f)^(2d) dt^2, which puts them at f (to 1%) at every rate"))
-@pytest.mark.parametrize("model, order, dt", [("constant-acceleration", 3, 1e-3),
-                                              ("constant-acceleration", 3, 1e-4),
-                                              ("constant-jerk", 4, 1e-3)])
+@pytest.mark.xfail(
+    strict=True,
+    raises=AssertionError,
+    reason=(
+        "ehcli.engine.estimator: bandwidth -> var = R (2 pi f)^(2d) dt puts the steady-state "
+        "poles at f dt^(-1/(2d)), not at f: 3.16 f at 1 kHz (d = 3), 4.64 f at 10 kHz, 2.37 f "
+        "for constant-jerk at 1 kHz; the docstring's own argument (poles at (q/r)^(1/(2d)), "
+        "q = var/dt, with the measurement's noise density r = R dt) gives "
+        "var = R (2 pi f)^(2d) dt^2, which puts them at f (to 1%) at every rate"
+    ),
+)
+@pytest.mark.parametrize(
+    "model, order, dt",
+    [
+        ("constant-acceleration", 3, 1e-3),
+        ("constant-acceleration", 3, 1e-4),
+        ("constant-jerk", 4, 1e-3),
+    ],
+)
 def test_bandwidth_is_where_the_steady_state_poles_are(model, order, dt):
     """The docstring: a bandwidth f gives a filter with steady-state poles of magnitude
     about 2 pi f rad/s; measured on the bank's settled gain, as the poles of (I - K H) F."""
@@ -186,8 +215,13 @@ def test_cubic_errors_are_covered_by_the_filters_own_deviation():
     x, v, a = 0.1 * t**3 - 0.2 * t**2 + 0.05 * t, 0.3 * t**2 - 0.4 * t + 0.05, 0.6 * t - 0.4
     rng = np.random.default_rng(0)
     z = x[:, None] + sigma * rng.standard_normal((N, n))
-    bank = KalmanBank([EstimatorTable(model="constant-jerk", process_noise=1e-14)] * n,
-                      [sigma] * n, DT, N, keep_history=True)
+    bank = KalmanBank(
+        [EstimatorTable(model="constant-jerk", process_noise=1e-14)] * n,
+        [sigma] * n,
+        DT,
+        N,
+        keep_history=True,
+    )
     states = run_bank(bank, z)
     cover_v, cover_a = [], []
     for k in range(500, N, 25):
@@ -228,8 +262,9 @@ def test_missing_samples_are_predict_only_steps(write_experiment):
     states = run_bank(bank, z)
     assert np.all(np.isfinite(states))
     # a predict-only step moves the position on by the estimated velocity
-    np.testing.assert_allclose(states[219, 1, 0], states[199, 1, 0] + 20 * DT * states[199, 1, 1],
-                               rtol=1e-6)
+    np.testing.assert_allclose(
+        states[219, 1, 0], states[199, 1, 0] + 20 * DT * states[199, 1, 1], rtol=1e-6
+    )
     butter = ButterworthEstimator([EstimatorTable(model="butterworth")], DT, N)
     assert np.all(np.isfinite([butter.step(z[k, :1]) for k in range(N)]))
 
@@ -248,18 +283,25 @@ def fig14_estimates(friction):
     sigma = experiment.cases[0].config.sensors.position_noise
     rows = {}
     for label, estimator in (
-            ("kalman", KalmanBank([EstimatorTable(smooth=True)] * n, [sigma] * n, DT, N, True)),
-            ("butterworth", ButterworthEstimator([EstimatorTable(model="butterworth",
-                                                                 smooth=True)] * n, DT, N,
-                                                 True))):
+        ("kalman", KalmanBank([EstimatorTable(smooth=True)] * n, [sigma] * n, DT, N, True)),
+        (
+            "butterworth",
+            ButterworthEstimator(
+                [EstimatorTable(model="butterworth", smooth=True)] * n, DT, N, True
+            ),
+        ),
+    ):
         causal = run_bank(estimator, z)[:, :, :3]
         offline = estimator.smooth()[:, :, :3]
         for mode, s in (("causal", causal), ("offline", offline)):
             f = m * s[:, :, 2] + k * s[:, :, 0] + b * s[:, :, 1]
-            metrics = [estimate_metrics(result.t, force[:, i], {"force_hat": f[:, i]}, 3.0)
-                       for i in range(n)]
-            rows[(label, mode)] = {key: float(np.mean([x[key] for x in metrics]))
-                                   for key in metrics[0]}
+            metrics = [
+                estimate_metrics(result.t, force[:, i], {"force_hat": f[:, i]}, 3.0)
+                for i in range(n)
+            ]
+            rows[(label, mode)] = {
+                key: float(np.mean([x[key] for x in metrics])) for key in metrics[0]
+            }
     return rows
 
 
@@ -284,14 +326,17 @@ def test_estimates_are_recorded_and_kalman_velocity_feeds_back(write_experiment,
 
     from tests.conftest import base_experiment
 
-    doc = base_experiment(sensors={"position_noise": 1e-6},
-                          estimator={"smooth": True},
-                          controller={"velocity": "kalman"})
+    doc = base_experiment(
+        sensors={"position_noise": 1e-6},
+        estimator={"smooth": True},
+        controller={"velocity": "kalman"},
+    )
     assert cli("run", write_experiment(doc), "--out", tmp_path / "k").exit_code == 0
     ts = pd.read_parquet(tmp_path / "k" / "timeseries")
     for column in ("x_hat", "v_hat", "a_hat", "force_hat", "force_hat_smooth"):
         assert column in ts and np.all(np.isfinite(ts[column]))
     cases = pd.read_parquet(tmp_path / "k" / "cases.parquet")
     assert {"force_hat_rms_error", "force_hat_lag_ms", "force_hat_smooth_rms_error"} <= set(
-        cases.columns)
+        cases.columns
+    )
     assert cases["force_hat_rms_error"][0] < 50.0

@@ -60,7 +60,7 @@ def test_best_lag_equals_a_direct_search():
         estimate = np.roll(truth, shift) + rng.normal(0, 3, t.size)
         direct = []
         for d in range(-50, 51):
-            a, b = (estimate[d:], truth[:t.size - d]) if d >= 0 else (estimate[:d], truth[-d:])
+            a, b = (estimate[d:], truth[: t.size - d]) if d >= 0 else (estimate[:d], truth[-d:])
             direct.append((np.sqrt(np.mean((a - b) ** 2)), d))
         rms, d = min(direct)
         lag, found_rms = best_lag(t, estimate, truth)

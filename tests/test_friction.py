@@ -61,8 +61,7 @@ def open_loop_position(write_experiment, model, params, *columns):
         "experiment": {"name": "open", "duration": 1.0},
         "plant": {"x0": "zero"},
         "friction": {"model": model, **params},
-        "controller": {"model": "open-loop", "kind": "sine", "amplitude": 2.0,
-                       "frequency": 3.0},
+        "controller": {"model": "open-loop", "kind": "sine", "amplitude": 2.0, "frequency": 3.0},
     }
     name = f"{model}-{abs(hash(tuple(sorted(params.items()))))}.toml"
     result = simulate_batch(load_experiment(write_experiment(doc, name)).cases)
@@ -84,14 +83,19 @@ def test_narrow_exp_stribeck_matches_coulomb_viscous(write_experiment):
     # what remains is the breakaway force during stick (Fs against Fc). Stated tolerance:
     # the trajectories agree within 1e-3 of the stroke for the paper's Fs = 200 N, and
     # the gap shrinks with v_s and with Fs - Fc.
-    (reference,) = open_loop_position(write_experiment, "coulomb-viscous",
-                                      {"Fc": 131.0, "viscous": 300.0}, "x")
+    (reference,) = open_loop_position(
+        write_experiment, "coulomb-viscous", {"Fc": 131.0, "viscous": 300.0}, "x"
+    )
     stroke = np.ptp(reference)
     assert stroke > 1e-3
 
     def gap(Fs, v_s):
-        (x,) = open_loop_position(write_experiment, "exp-stribeck",
-                                  {"Fs": Fs, "Fc": 131.0, "v_s": v_s, "sigma": 300.0}, "x")
+        (x,) = open_loop_position(
+            write_experiment,
+            "exp-stribeck",
+            {"Fs": Fs, "Fc": 131.0, "v_s": v_s, "sigma": 300.0},
+            "x",
+        )
         return np.abs(x - reference).max() / stroke
 
     assert gap(200.0, 1e-4) < 1e-3

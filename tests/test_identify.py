@@ -15,7 +15,7 @@ def test_identification_recovers_the_simulated_friction(cli, tmp_path, write_exp
     result = cli("identify", "friction", tmp_path / "run", "--write-toml")
     assert result.exit_code == 0, result.output
     print(result.output)
-    table = tomllib.loads(result.output[result.output.index("[friction]"):])["friction"]
+    table = tomllib.loads(result.output[result.output.index("[friction]") :])["friction"]
     assert table["model"] == "karnopp-stribeck"
     assert table["Fc"] == pytest.approx(131.0, rel=0.10)
     assert table["Fs"] == pytest.approx(200.0, rel=0.15)
@@ -28,8 +28,13 @@ def test_identification_from_an_experiment_file_and_bad_targets(cli, tmp_path, w
     doc["friction"] = {"model": "none"}
     doc["experiment"]["duration"] = 4.0
     doc["metrics"]["start"] = 1.0
-    result = cli("identify", "friction", write_experiment(doc, "nofriction.toml"), "-o",
-                 tmp_path / "scatter.png")
+    result = cli(
+        "identify",
+        "friction",
+        write_experiment(doc, "nofriction.toml"),
+        "-o",
+        tmp_path / "scatter.png",
+    )
     assert result.exit_code == 0, result.output
     fc = float(result.output.splitlines()[2].split()[1])
     assert abs(fc) < 20.0, "no friction in the plant: the fitted Coulomb force is near zero"

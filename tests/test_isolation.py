@@ -6,16 +6,18 @@ import pandas as pd
 from tests.conftest import base_experiment
 
 
-def test_friction_plugin_failing_at_construction_fails_only_its_batch(write_experiment, cli,
-                                                                     tmp_path, monkeypatch):
+def test_friction_plugin_failing_at_construction_fails_only_its_batch(
+    write_experiment, cli, tmp_path, monkeypatch
+):
     from ehcli_builtin.coulomb import Coulomb
 
     def broken(self):
         raise RuntimeError("table of coefficients missing")
 
     monkeypatch.setattr(Coulomb, "kernel_params", broken)
-    doc = base_experiment(experiment={"duration": 0.1},
-                          sweep={"grid": {"friction.model": ["none", "coulomb"]}})
+    doc = base_experiment(
+        experiment={"duration": 0.1}, sweep={"grid": {"friction.model": ["none", "coulomb"]}}
+    )
     result = cli("run", write_experiment(doc), "--out", tmp_path / "r")
     assert result.exit_code == 1
     cases = pd.read_parquet(tmp_path / "r" / "cases.parquet").set_index("friction.model")
@@ -28,8 +30,9 @@ def test_friction_plugin_failing_at_construction_fails_only_its_batch(write_expe
 def test_diverging_case_is_frozen_and_its_batch_mates_finish(write_experiment, cli, tmp_path):
     # a valve lag of 10 us under a single 1 ms RK4 step is far outside the integrator's
     # stability region: that case blows up, its batch-mate with the real valve does not
-    doc = base_experiment(experiment={"duration": 1.0, "substeps": 1},
-                          sweep={"grid": {"plant.tau": [3e-3, 1e-5]}})
+    doc = base_experiment(
+        experiment={"duration": 1.0, "substeps": 1}, sweep={"grid": {"plant.tau": [3e-3, 1e-5]}}
+    )
     result = cli("run", write_experiment(doc), "--out", tmp_path / "d")
     assert result.exit_code == 0, "a diverged case ran: it is a result, not a failure"
     cases = pd.read_parquet(tmp_path / "d" / "cases.parquet")

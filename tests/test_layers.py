@@ -23,11 +23,23 @@ REPO = Path(__file__).resolve().parents[1]
 UPPER = ("ehcli.cli", "ehcli.tune", "ehcli.testing", "ehcli.api", "ehcli.core_plugins")
 #: package -> what it must not import
 FORBIDDEN = {
-    "ehcli.plugin": ("ehcli.config", "ehcli.engine", "ehcli.store", "ehcli.analysis",
-                     "ehcli.run", *UPPER),
+    "ehcli.plugin": (
+        "ehcli.config",
+        "ehcli.engine",
+        "ehcli.store",
+        "ehcli.analysis",
+        "ehcli.run",
+        *UPPER,
+    ),
     "ehcli.config": ("ehcli.engine", "ehcli.store", "ehcli.analysis", "ehcli.run", *UPPER),
-    "ehcli.store": ("ehcli.plugin", "ehcli.config", "ehcli.engine", "ehcli.analysis",
-                    "ehcli.run", *UPPER),
+    "ehcli.store": (
+        "ehcli.plugin",
+        "ehcli.config",
+        "ehcli.engine",
+        "ehcli.analysis",
+        "ehcli.run",
+        *UPPER,
+    ),
     "ehcli.engine": ("ehcli.store", "ehcli.analysis", "ehcli.run", *UPPER),
     "ehcli.analysis": ("ehcli.run", *UPPER),
     "ehcli.run": UPPER,
@@ -76,8 +88,11 @@ def test_no_layer_imports_one_above_it():
 
 
 def _plugin_rule(path: Path, module: str) -> str | None:
-    if module.startswith("ehcli") and module != "ehcli.api" and not module.startswith(
-            ("ehcli_builtin", "ehcli_plugin_template")):
+    if (
+        module.startswith("ehcli")
+        and module != "ehcli.api"
+        and not module.startswith(("ehcli_builtin", "ehcli_plugin_template"))
+    ):
         return "plugins import ehcli.api only"
     return None
 
@@ -86,11 +101,16 @@ def test_plugins_import_only_the_api():
     assert _violations(REPO / "plugins", _plugin_rule) == []
 
 
-@pytest.mark.parametrize("source, forbidden", [
-    ("from ehcli.run.batch import BatchJob\n", "ehcli.engine must not import ehcli.run"),
-    ("def f():\n    from ehcli.analysis import metrics\n",
-     "ehcli.engine must not import ehcli.analysis"),
-])
+@pytest.mark.parametrize(
+    "source, forbidden",
+    [
+        ("from ehcli.run.batch import BatchJob\n", "ehcli.engine must not import ehcli.run"),
+        (
+            "def f():\n    from ehcli.analysis import metrics\n",
+            "ehcli.engine must not import ehcli.analysis",
+        ),
+    ],
+)
 def test_the_rule_sees_a_violation(tmp_path, monkeypatch, source, forbidden):
     """The check itself: an engine module that imports upwards is reported."""
     fake_repo = tmp_path

@@ -46,8 +46,7 @@ def test_full_controller_tracks_10hz_without_friction():
     assert out["gain"] >= 0.85
 
 
-@pytest.mark.parametrize(("file", "bound"), [("fig09-full-square", 8.0),
-                                              ("fig15-c2-step", 8.0)])
+@pytest.mark.parametrize(("file", "bound"), [("fig09-full-square", 8.0), ("fig15-c2-step", 8.0)])
 def test_square_wave_and_step_are_held_on_their_flat_parts(file, bound):
     """Paper Figs. 9 and 15: the square wave (full controller) and the slow step (C2) are
     tracked. Checked: rms over the flat parts (settled_rms_error) <= 8 N."""
@@ -108,10 +107,14 @@ def test_friction_feedforward(compensation):
     assert compensation["feedforward"] < compensation["no compensation"]
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "beyond the paper: with the tuned gains (full controller 3.5 N) the outer force loop "
-    "on the Kalman force estimate (Ki = 5) gives 3.7 N: the estimate's own error is larger "
-    "than what is left to correct. It helped with the earlier gains (39 -> 36 N). Strict, "
-    "so that it is noticed if it starts to hold."))
+@pytest.mark.xfail(
+    strict=True,
+    reason=(
+        "beyond the paper: with the tuned gains (full controller 3.5 N) the outer force loop "
+        "on the Kalman force estimate (Ki = 5) gives 3.7 N: the estimate's own error is larger "
+        "than what is left to correct. It helped with the earlier gains (39 -> 36 N). Strict, "
+        "so that it is noticed if it starts to hold."
+    ),
+)
 def test_outer_force_loop_lowers_the_error_further(compensation):
     assert compensation["feedforward + force loop"] < compensation["feedforward"]

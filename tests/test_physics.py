@@ -18,8 +18,12 @@ def open_loop(duration, plant, amplitude=0.0, frequency=0.0, friction="none"):
         "experiment": {"name": "phys", "duration": duration},
         "plant": plant,
         "friction": {"model": friction},
-        "controller": {"model": "open-loop", "kind": "sine" if amplitude else "constant",
-                       "amplitude": amplitude, "frequency": frequency},
+        "controller": {
+            "model": "open-loop",
+            "kind": "sine" if amplitude else "constant",
+            "amplitude": amplitude,
+            "frequency": frequency,
+        },
     }
 
 
@@ -38,8 +42,9 @@ def test_closed_valve_settles_where_spring_balances_pressure(write_experiment):
 def test_closed_valve_pressure_decays_at_leakage_rate(write_experiment):
     # a = 0 decouples the pressure from the piston: x3' = -lam x3, so p = p0 exp(-lam t)
     p0, lam = 2.0e6, 3.0
-    _, result = run(write_experiment, open_loop(1.0, {"x0": [0.0, 0.0, p0, 0.0], "a": 0.0,
-                                                     "lam": lam}))
+    _, result = run(
+        write_experiment, open_loop(1.0, {"x0": [0.0, 0.0, p0, 0.0], "a": 0.0, "lam": lam})
+    )
     t, p = result.t, result.columns["p_load"][:, 0]
     np.testing.assert_allclose(p, p0 * np.exp(-lam * t), rtol=1e-10)
 
@@ -50,8 +55,9 @@ def test_load_pressure_stays_below_supply(write_experiment, frequency):
     # orifice term sqrt(Ps - sgn(x4) x3) throttles the flow as |p_load| nears Ps.
     # (Out of scope: violent full-stroke steps, where the load's inertia can
     # compress the oil beyond Ps, as the model has no relief valve.)
-    _, result = run(write_experiment, open_loop(1.0, {"x0": "zero"}, amplitude=10.0,
-                                                frequency=frequency))
+    _, result = run(
+        write_experiment, open_loop(1.0, {"x0": "zero"}, amplitude=10.0, frequency=frequency)
+    )
     p = np.abs(result.columns["p_load"][:, 0])
     assert p.max() > 0.4 * 1.0344e7, "the test must push the pressure towards Ps"
     assert p.max() < 1.0344e7

@@ -48,14 +48,12 @@ def rhs_reference(t, y, u, plant_row, friction=lambda v, f_other: 0.0):
     ]
 
 
-
 def open_loop_doc(substeps):
     return {
         "experiment": {"name": "ol", "duration": DURATION, "substeps": substeps},
         "plant": {"x0": "zero"},
         "friction": {"model": "none"},
-        "controller": {"model": "open-loop", "kind": "sine", "amplitude": 1.0,
-                       "frequency": 15.0},
+        "controller": {"model": "open-loop", "kind": "sine", "amplitude": 1.0, "frequency": 15.0},
     }
 
 
@@ -77,8 +75,15 @@ def reference_solution(tmp_path_factory):
     y = np.zeros(4)
     p_load = [y[2]]
     for k in range(u.size - 1):
-        sol = solve_ivp(rhs_reference, (k * dt, (k + 1) * dt), y, method="Radau", rtol=1e-9,
-                        atol=[1e-12, 1e-10, 1e-3, 1e-13], args=(u[k], plant))
+        sol = solve_ivp(
+            rhs_reference,
+            (k * dt, (k + 1) * dt),
+            y,
+            method="Radau",
+            rtol=1e-9,
+            atol=[1e-12, 1e-10, 1e-3, 1e-13],
+            args=(u[k], plant),
+        )
         y = sol.y[:, -1]
         p_load.append(y[2])
     return np.array(p_load)

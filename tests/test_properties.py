@@ -22,34 +22,50 @@ from ehcli.cli import main
 
 OUTCOMES = collections.Counter()
 atexit.register(lambda: OUTCOMES and print(f"\nproperty-test outcomes: {dict(OUTCOMES)}"))
-SETTINGS = settings(max_examples=60, deadline=None,
-                    suppress_health_check=[HealthCheck.function_scoped_fixture])
+SETTINGS = settings(
+    max_examples=60, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture]
+)
 
 CONTROLLERS = ["alleyne-c2", "alleyne-c1", "alleyne-full", "pi", "open-loop"]
 FRICTION = ["none", "coulomb", "karnopp-stribeck", "lugre"]
 
 
 def valid_documents():
-    return st.fixed_dictionaries({
-        "experiment": st.fixed_dictionaries({
-            "name": st.from_regex(r"[A-Za-z0-9][A-Za-z0-9._-]{0,12}", fullmatch=True),
-            "duration": st.floats(0.005, 0.03),
-            "substeps": st.integers(1, 12),
-            "seed": st.integers(0, 2**31)}),
-        "friction": st.fixed_dictionaries({"model": st.sampled_from(FRICTION)}),
-        "sensors": st.fixed_dictionaries({"position_noise": st.floats(0, 1e-5),
-                                          "pressure_noise": st.floats(0, 1e5)}),
-        "reference": st.fixed_dictionaries({
-            "kind": st.sampled_from(["constant", "sine", "square", "step"]),
-            "offset": st.floats(-2000, 2000), "amplitude": st.floats(0, 500),
-            "frequency": st.floats(0, 20)}),
-        "controller": st.fixed_dictionaries({"model": st.sampled_from(CONTROLLERS)}),
-    })
+    return st.fixed_dictionaries(
+        {
+            "experiment": st.fixed_dictionaries(
+                {
+                    "name": st.from_regex(r"[A-Za-z0-9][A-Za-z0-9._-]{0,12}", fullmatch=True),
+                    "duration": st.floats(0.005, 0.03),
+                    "substeps": st.integers(1, 12),
+                    "seed": st.integers(0, 2**31),
+                }
+            ),
+            "friction": st.fixed_dictionaries({"model": st.sampled_from(FRICTION)}),
+            "sensors": st.fixed_dictionaries(
+                {"position_noise": st.floats(0, 1e-5), "pressure_noise": st.floats(0, 1e5)}
+            ),
+            "reference": st.fixed_dictionaries(
+                {
+                    "kind": st.sampled_from(["constant", "sine", "square", "step"]),
+                    "offset": st.floats(-2000, 2000),
+                    "amplitude": st.floats(0, 500),
+                    "frequency": st.floats(0, 20),
+                }
+            ),
+            "controller": st.fixed_dictionaries({"model": st.sampled_from(CONTROLLERS)}),
+        }
+    )
 
 
-JUNK = st.one_of(st.text(max_size=8), st.floats(allow_nan=False), st.integers(-10**6, 10**6),
-                 st.booleans(), st.lists(st.integers(), max_size=3),
-                 st.just("__import__('os').system('touch pwned')"))
+JUNK = st.one_of(
+    st.text(max_size=8),
+    st.floats(allow_nan=False),
+    st.integers(-(10**6), 10**6),
+    st.booleans(),
+    st.lists(st.integers(), max_size=3),
+    st.just("__import__('os').system('touch pwned')"),
+)
 
 
 @st.composite
@@ -58,8 +74,9 @@ def mutated_documents(draw):
     table = draw(st.sampled_from(sorted(doc)))
     action = draw(st.sampled_from(["unknown key", "wrong value", "drop table", "unknown table"]))
     if action == "unknown key":
-        doc[table][draw(st.text(string.ascii_lowercase, min_size=3, max_size=8)) + "_x"] = (
-            draw(JUNK))
+        doc[table][draw(st.text(string.ascii_lowercase, min_size=3, max_size=8)) + "_x"] = draw(
+            JUNK
+        )
     elif action == "wrong value":
         key = draw(st.sampled_from(sorted(doc[table])))
         doc[table][key] = draw(JUNK)
@@ -128,8 +145,12 @@ def test_arbitrary_text_is_never_a_traceback(tmp_path, monkeypatch, text):
 
 
 @SETTINGS
-@given(name=st.sampled_from(["../escape", "/abs/path", "a/b", ".hidden", "..", "~user",
-                             "a\\b", "ok/../../x", "C:evil"]) | st.text(max_size=20))
+@given(
+    name=st.sampled_from(
+        ["../escape", "/abs/path", "a/b", ".hidden", "..", "~user", "a\\b", "ok/../../x", "C:evil"]
+    )
+    | st.text(max_size=20)
+)
 def test_names_cannot_leave_the_results_folder(tmp_path, monkeypatch, name):
     monkeypatch.chdir(tmp_path)
     doc = {"experiment": {"name": name, "duration": 0.005}, "controller": {"model": "pi"}}
@@ -144,13 +165,24 @@ def test_names_cannot_leave_the_results_folder(tmp_path, monkeypatch, name):
         assert (tmp_path / "results" / name).is_dir()
 
 
-CSV_CELLS = st.one_of(st.floats(allow_nan=True, allow_infinity=False, width=32),
-                      st.text(alphabet="0123456789.-eNa ", max_size=5), st.just(""))
+CSV_CELLS = st.one_of(
+    st.floats(allow_nan=True, allow_infinity=False, width=32),
+    st.text(alphabet="0123456789.-eNa ", max_size=5),
+    st.just(""),
+)
 #: Cells that no reader takes for a number, nor for a missing value.
 NON_NUMERIC = ["abc", "1.2.3", "12mm", "?", "--", "x1", "0x1F"]
 #: The defects of an invalid recording, and what the one line of the error must say.
-DEFECTS = ["time backwards", "time missing", "non-numeric", "no column", "too few rows",
-           "empty file", "time too long", "time not finite"]
+DEFECTS = [
+    "time backwards",
+    "time missing",
+    "non-numeric",
+    "no column",
+    "too few rows",
+    "empty file",
+    "time too long",
+    "time not finite",
+]
 
 
 @st.composite
@@ -168,8 +200,7 @@ def recordings(draw, kinds=("valid", "invalid", "junk"), defects=tuple(DEFECTS))
         rows = draw(st.lists(st.tuples(CSV_CELLS, CSV_CELLS, CSV_CELLS), max_size=30))
         header = draw(st.sampled_from(["t,x,p", "t,x", "time,x,p", ""]))
         text = "\n".join([header] + [",".join(map(str, r)) for r in rows])
-        replay = {"time": {"column": "t"}, "position": {"column": "x"},
-                  "p_load": {"column": "p"}}
+        replay = {"time": {"column": "t"}, "position": {"column": "x"}, "p_load": {"column": "p"}}
         return kind, None, "rec.csv", text, {"file": "rec.csv", **replay}, None
     defect = draw(st.sampled_from(defects)) if kind == "invalid" else None
     clock = draw(st.sampled_from(["s", "ms", "index"] if kind == "valid" else ["s", "ms"]))
@@ -187,12 +218,12 @@ def recordings(draw, kinds=("valid", "invalid", "junk"), defects=tuple(DEFECTS))
         replay["sample_rate"] = float(rate)
         samples = (n - 1) * 1000 // rate + 1
     else:
-        per_second = 1.0 if clock == "s" else 1e3       # the column's units in a second
-        unit = 1e-4 * per_second                          # one tick in the column's units
+        per_second = 1.0 if clock == "s" else 1e3  # the column's units in a second
+        unit = 1e-4 * per_second  # one tick in the column's units
         columns["t"] = [repr(k * unit) for k in ticks]
         replay["time"] = {"column": "t"} if clock == "s" else {"column": "t", "scale": 1e-3}
         samples = (ticks[-1] - ticks[0]) // 10 + 1
-    cell = st.floats(-0.05, 0.05).map(repr) | st.just("")   # an empty cell is a missing value
+    cell = st.floats(-0.05, 0.05).map(repr) | st.just("")  # an empty cell is a missing value
     columns["x"] = [draw(cell) for _ in range(n)]
     replay["position"] = {"column": "x"}
     if draw(st.booleans()):
@@ -207,13 +238,15 @@ def recordings(draw, kinds=("valid", "invalid", "junk"), defects=tuple(DEFECTS))
     order = draw(st.permutations(sorted(columns)))
     expect = samples
     if kind == "invalid":
-        row = draw(st.integers(1, n))                     # 1-based data row
+        row = draw(st.integers(1, n))  # 1-based data row
         if defect == "time backwards":
             row = max(row, 2)
             back = draw(st.integers(0, 20))
             columns["t"][row - 1] = repr((ticks[row - 2] - back) * unit)
-            expect = [f"column 't' ([replay] time): time "
-                      f"{'repeats' if back == 0 else 'goes backwards'} at data row {row}"]
+            expect = [
+                f"column 't' ([replay] time): time "
+                f"{'repeats' if back == 0 else 'goes backwards'} at data row {row}"
+            ]
         elif defect == "time missing":
             columns["t"][row - 1] = ""
             expect = ["column 't' ([replay] time): missing times"]
@@ -222,8 +255,10 @@ def recordings(draw, kinds=("valid", "invalid", "junk"), defects=tuple(DEFECTS))
             column = draw(st.sampled_from(sorted(mapped)))
             token = draw(st.sampled_from(NON_NUMERIC))
             columns[column][row - 1] = token
-            expect = [f"column '{column}' ([replay] {mapped[column]}): non-numeric value "
-                      f"'{token}' in data row {row}"]
+            expect = [
+                f"column '{column}' ([replay] {mapped[column]}): non-numeric value "
+                f"'{token}' in data row {row}"
+            ]
         elif defect == "no column":
             mapped = {m["column"]: key for key, m in replay.items() if isinstance(m, dict)}
             column = draw(st.sampled_from(sorted(mapped)))
@@ -234,7 +269,7 @@ def recordings(draw, kinds=("valid", "invalid", "junk"), defects=tuple(DEFECTS))
             keep = draw(st.integers(0, 1))
             columns = {c: v[:keep] for c, v in columns.items()}
             expect = [f"{keep} data row(s); a replay needs at least two"]
-        elif defect == "time too long":                 # a corrupt last timestamp
+        elif defect == "time too long":  # a corrupt last timestamp
             columns["t"][-1] = repr((ticks[-2] * 1e-4 + 1e6) * per_second)
             expect = ["[replay] time (t): the recording spans"]
         elif defect == "time not finite":
@@ -245,12 +280,18 @@ def recordings(draw, kinds=("valid", "invalid", "junk"), defects=tuple(DEFECTS))
             text = ""
             expect = ["the file is empty"]
         else:
-            text = "\n".join([delimiter.join(order)]
-                             + [delimiter.join(columns[c][i] for c in order)
-                                for i in range(len(columns[order[0]]))])
+            text = "\n".join(
+                [delimiter.join(order)]
+                + [
+                    delimiter.join(columns[c][i] for c in order)
+                    for i in range(len(columns[order[0]]))
+                ]
+            )
     else:
-        text = "\n".join([delimiter.join(order)]
-                         + [delimiter.join(columns[c][i] for c in order) for i in range(n)])
+        text = "\n".join(
+            [delimiter.join(order)]
+            + [delimiter.join(columns[c][i] for c in order) for i in range(n)]
+        )
     return kind, defect, name, text, {"file": name, **replay}, expect
 
 
@@ -259,8 +300,12 @@ def run_recording(tmp_path, recording):
     kind, defect, name, text, replay, expect = recording
     folder = Path(tempfile.mkdtemp(dir=tmp_path))
     (folder / name).write_text(text)
-    doc = {"experiment": {"name": "rp", "source": "replay", "sample_rate": 1000.0},
-           "replay": replay, "controller": {"model": "alleyne-c2"}, "metrics": {"start": 0.0}}
+    doc = {
+        "experiment": {"name": "rp", "source": "replay", "sample_rate": 1000.0},
+        "replay": replay,
+        "controller": {"model": "alleyne-c2"},
+        "metrics": {"start": 0.0},
+    }
     path = folder / "rp.toml"
     path.write_text(tomli_w.dumps(doc))
     result = invoke(tmp_path, "run", path, "--out", folder / "out")

@@ -51,25 +51,34 @@ def test_round_trip_replay_reproduces_the_simulated_commands(write_experiment, c
 def test_a_sweep_over_controller_parameters_on_one_recording(write_experiment, cli, tmp_path):
     rng = np.random.default_rng(0)
     t = np.arange(0, 2.0, 1e-3)
-    frame = pd.DataFrame({"time_ms": t * 1e3, "x_um": 1e3 * np.sin(2 * np.pi * t),
-                          "p1_bar": 40 + 5 * np.sin(2 * np.pi * t) + rng.normal(0, 0.1, t.size),
-                          "p2_bar": np.full(t.size, 10.0)})
+    frame = pd.DataFrame(
+        {
+            "time_ms": t * 1e3,
+            "x_um": 1e3 * np.sin(2 * np.pi * t),
+            "p1_bar": 40 + 5 * np.sin(2 * np.pi * t) + rng.normal(0, 0.1, t.size),
+            "p2_bar": np.full(t.size, 10.0),
+        }
+    )
     frame.loc[500:505, "x_um"] = np.nan
     csv = tmp_path / "rig.csv"
     frame.to_csv(csv, index=False)
     doc = fig14(duration=2.0)
     doc["experiment"]["source"] = "replay"
-    doc["replay"] = {"file": "rig.csv", "time": {"column": "time_ms", "scale": 1e-3},
-                     "position": {"column": "x_um", "scale": 1e-6},
-                     "p1": {"column": "p1_bar", "scale": 1e5},
-                     "p2": {"column": "p2_bar", "scale": 1e5}}
+    doc["replay"] = {
+        "file": "rig.csv",
+        "time": {"column": "time_ms", "scale": 1e-3},
+        "position": {"column": "x_um", "scale": 1e-6},
+        "p1": {"column": "p1_bar", "scale": 1e5},
+        "p2": {"column": "p2_bar", "scale": 1e5},
+    }
     doc["sweep"] = {"grid": {"controller.K3": [1e-11, 2e-11]}}
     result = cli("run", write_experiment(doc, "sweep.toml"), "--out", tmp_path / "r")
     assert result.exit_code == 0, result.output
     assert "missing: position 6" in result.output
     ts = pd.read_parquet(tmp_path / "r" / "timeseries")
-    assert np.allclose(ts[ts.case == 0]["p_load"].to_numpy()[:3],
-                       (frame["p1_bar"][:3] - 10.0) * 1e5)
+    assert np.allclose(
+        ts[ts.case == 0]["p_load"].to_numpy()[:3], (frame["p1_bar"][:3] - 10.0) * 1e5
+    )
     assert np.all(np.isfinite(ts["x_hat"])), "missing samples are predict-only steps"
     u0, u1 = (ts[ts.case == c]["u"].to_numpy() for c in (0, 1))
     assert not np.allclose(u0, u1)
@@ -87,14 +96,14 @@ BAD = [
 
 
 @pytest.mark.parametrize("name, text, mapping, fragment", BAD, ids=[b[0] for b in BAD])
-def test_bad_recordings_give_one_line(write_experiment, cli, tmp_path, name, text, mapping,
-                                      fragment):
+def test_bad_recordings_give_one_line(
+    write_experiment, cli, tmp_path, name, text, mapping, fragment
+):
     if text is not None:
         (tmp_path / name).write_text(text)
     doc = fig14()
     doc["experiment"]["source"] = "replay"
-    doc["replay"] = {"file": name, "time": {"column": "t"}, "position": {"column": "x"},
-                     **mapping}
+    doc["replay"] = {"file": name, "time": {"column": "t"}, "position": {"column": "x"}, **mapping}
     result = cli("run", write_experiment(doc, "bad.toml"))
     assert result.exit_code == 2, result.output
     lines = result.stderr.strip().splitlines()

@@ -13,8 +13,9 @@ TIMESERIES = ["case", "t", "x", "v", "p_load", "x_spool", "u", "force", "force_r
 
 @pytest.fixture
 def stored_run(write_experiment, cli, tmp_path):
-    doc = base_experiment(experiment={"duration": 0.5},
-                          sweep={"grid": {"controller.K3": [1e-11, 2e-11]}})
+    doc = base_experiment(
+        experiment={"duration": 0.5}, sweep={"grid": {"controller.K3": [1e-11, 2e-11]}}
+    )
     path = write_experiment(doc)
     result = cli("run", path, "--set", "plant.c_neg=7e9")
     assert result.exit_code == 0, result.output
@@ -25,19 +26,34 @@ def test_layout_and_columns(stored_run):
     run_dir, result = stored_run
     assert "results/t" in result.output
     assert sorted(p.name for p in run_dir.iterdir()) == [
-        "cases.parquet", "experiment.toml", "run.json", "timeseries"]
+        "cases.parquet",
+        "experiment.toml",
+        "run.json",
+        "timeseries",
+    ]
     assert sorted(p.name for p in (run_dir / "timeseries").iterdir()) == [
-        "case-000000.parquet", "case-000001.parquet"]
+        "case-000000.parquet",
+        "case-000001.parquet",
+    ]
     ts = pq.read_table(run_dir / "timeseries" / "case-000001.parquet")
-    assert ts.column_names[:len(TIMESERIES)] == TIMESERIES
+    assert ts.column_names[: len(TIMESERIES)] == TIMESERIES
     assert {"ctrl.Ka_pos", "ctrl.Ka_neg", "x_hat", "v_hat", "a_hat", "force_hat"} <= set(
-        ts.column_names)
+        ts.column_names
+    )
     assert set(ts.column("case").to_pylist()) == {1}
     assert ts.schema.field("p_load").metadata[b"unit"] == b"Pa"
     assert json.loads(ts.schema.metadata[b"ehcli.units"])["force"] == "N"
     cases = pq.read_table(run_dir / "cases.parquet")
-    assert cases.column_names == ["case", "status", "error", "plant.c_neg", "controller.K3",
-                                  *METRICS, "force_hat_rms_error", "force_hat_lag_ms"]
+    assert cases.column_names == [
+        "case",
+        "status",
+        "error",
+        "plant.c_neg",
+        "controller.K3",
+        *METRICS,
+        "force_hat_rms_error",
+        "force_hat_lag_ms",
+    ]
     assert cases.column("controller.K3").to_pylist() == [1e-11, 2e-11]
     assert cases.column("plant.c_neg").to_pylist() == [7e9, 7e9]
     assert cases.column("status").to_pylist() == ["ok", "ok"]
@@ -57,8 +73,7 @@ def test_run_json_and_experiment_as_run(stored_run):
     assert as_run["sweep"]["grid"]["controller.K3"] == [1e-11, 2e-11]
 
 
-def test_failed_run_leaves_previous_results_intact(stored_run, write_experiment, cli,
-                                                   monkeypatch):
+def test_failed_run_leaves_previous_results_intact(stored_run, write_experiment, cli, monkeypatch):
     run_dir, _ = stored_run
     before = (run_dir / "cases.parquet").read_bytes()
 
@@ -75,8 +90,9 @@ def test_failed_run_leaves_previous_results_intact(stored_run, write_experiment,
     assert [p.name for p in run_dir.parent.iterdir() if p.name.startswith(".")] == [".t.partial"]
 
 
-def test_controller_failure_is_a_failed_case_and_exit_1(write_experiment, cli, monkeypatch,
-                                                        tmp_path):
+def test_controller_failure_is_a_failed_case_and_exit_1(
+    write_experiment, cli, monkeypatch, tmp_path
+):
     from ehcli_builtin.simplified import AlleyneC2
 
     def broken_step(self, t, meas, ref):

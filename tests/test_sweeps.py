@@ -19,25 +19,30 @@ def sweep_doc(n=12, duration=0.4):
         experiment={"duration": duration},
         sensors={"position_noise": 1e-6, "pressure_noise": 2e4},
         friction={"model": "karnopp-stribeck"},
-        sweep={"grid": {"controller.rho_K": [0.0, 5e-8]},
-               "random": {"n": n // 2, "seed": 11,
-                          "plant.a": {"dist": "normal", "mean": 1.513e10, "relative": 0.05},
-                          "plant.c_neg": {"dist": "uniform", "mean": 7e9, "spread": 1e9},
-                          "controller.K3": {"dist": "lognormal", "mean": 2e-11,
-                                            "relative": 0.2}}})
+        sweep={
+            "grid": {"controller.rho_K": [0.0, 5e-8]},
+            "random": {
+                "n": n // 2,
+                "seed": 11,
+                "plant.a": {"dist": "normal", "mean": 1.513e10, "relative": 0.05},
+                "plant.c_neg": {"dist": "uniform", "mean": 7e9, "spread": 1e9},
+                "controller.K3": {"dist": "lognormal", "mean": 2e-11, "relative": 0.2},
+            },
+        },
+    )
 
 
 def test_grid_zip_and_random_combine(write_experiment):
     doc = sweep_doc()
-    doc["sweep"]["zip"] = {"controller.Ka_pos0": [6e-4, 5e-4],
-                           "controller.Ka_neg0": [4.5e-4, 4e-4]}
+    doc["sweep"]["zip"] = {"controller.Ka_pos0": [6e-4, 5e-4], "controller.Ka_neg0": [4.5e-4, 4e-4]}
     experiment = load_experiment(write_experiment(doc))
     assert len(experiment.cases) == 2 * 2 * 6
     values = pd.DataFrame([c.values for c in experiment.cases])
     # zip advances together, grid and random multiply
-    assert set(zip(values["controller.Ka_pos0"], values["controller.Ka_neg0"],
-                   strict=True)) == {
-        (6e-4, 4.5e-4), (5e-4, 4e-4)}
+    assert set(zip(values["controller.Ka_pos0"], values["controller.Ka_neg0"], strict=True)) == {
+        (6e-4, 4.5e-4),
+        (5e-4, 4e-4),
+    }
     draws = values["plant.a"].unique()
     assert draws.size == 6 and abs(draws.mean() / 1.513e10 - 1) < 0.05
     assert values["plant.c_neg"].between(6e9, 8e9).all()
@@ -56,8 +61,12 @@ def test_same_cases_whatever_batch_size_jobs_or_executor(write_experiment, cli, 
     pytest.importorskip("dask.distributed")
     path = write_experiment(sweep_doc())
     reference = run_cases(cli, path, tmp_path / "one", "--batch-size", 64)
-    for args in (["--batch-size", 1], ["--batch-size", 7], ["--jobs", 2, "--batch-size", 4],
-                 ["--executor", "dask", "--jobs", 2, "--batch-size", 5]):
+    for args in (
+        ["--batch-size", 1],
+        ["--batch-size", 7],
+        ["--jobs", 2, "--batch-size", 4],
+        ["--executor", "dask", "--jobs", 2, "--batch-size", 5],
+    ):
         other = run_cases(cli, path, tmp_path / f"run{len(args)}{args[-1]}", *args)
         pd.testing.assert_frame_equal(reference, other, check_exact=True)
     assert np.isfinite(reference["rms_error"]).all() and len(reference) == 12
@@ -66,8 +75,12 @@ def test_same_cases_whatever_batch_size_jobs_or_executor(write_experiment, cli, 
 def test_resume_after_sigkill_equals_an_uninterrupted_run(write_experiment, cli, tmp_path):
     path = write_experiment(sweep_doc(n=24, duration=1.0))
     args = ["--batch-size", "4", "--set", 'output.timeseries="first 10"']
-    proc = subprocess.Popen([*EHCLI, "run", str(path), "--out", str(tmp_path / "run"), *args],
-                            cwd=tmp_path, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    proc = subprocess.Popen(
+        [*EHCLI, "run", str(path), "--out", str(tmp_path / "run"), *args],
+        cwd=tmp_path,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
     rows = tmp_path / ".run.partial" / "rows"
     deadline = time.time() + 120
     while time.time() < deadline and len(list(rows.glob("*.parquet"))) < 3:
@@ -87,8 +100,10 @@ def test_resume_after_sigkill_equals_an_uninterrupted_run(write_experiment, cli,
     parts = sorted(p.name for p in (tmp_path / "run" / "timeseries").iterdir())
     assert parts == [f"case-{i:06d}.parquet" for i in range(10)]
     for name in parts:
-        pd.testing.assert_frame_equal(pd.read_parquet(tmp_path / "run" / "timeseries" / name),
-                                      pd.read_parquet(tmp_path / "whole" / "timeseries" / name))
+        pd.testing.assert_frame_equal(
+            pd.read_parquet(tmp_path / "run" / "timeseries" / name),
+            pd.read_parquet(tmp_path / "whole" / "timeseries" / name),
+        )
     assert not (tmp_path / ".run.partial").exists()
 
 
@@ -99,15 +114,24 @@ def test_resume_refuses_a_partial_run_of_another_experiment(write_experiment, cl
     assert result.exit_code == 2 and "different experiment" in result.stderr
 
 
-@pytest.mark.parametrize("choice, every, expected", [
-    ('"none"', 1, []), ('"first 2"', 1, [0, 1]), ("[1, 3]", 1, [1, 3]),
-    ('"all"', 10, [0, 1, 2, 3]), ('"auto"', 1, [0, 1, 2, 3])])
-def test_output_keeps_the_time_series_asked_for(write_experiment, cli, tmp_path, choice, every,
-                                                expected):
+@pytest.mark.parametrize(
+    "choice, every, expected",
+    [
+        ('"none"', 1, []),
+        ('"first 2"', 1, [0, 1]),
+        ("[1, 3]", 1, [1, 3]),
+        ('"all"', 10, [0, 1, 2, 3]),
+        ('"auto"', 1, [0, 1, 2, 3]),
+    ],
+)
+def test_output_keeps_the_time_series_asked_for(
+    write_experiment, cli, tmp_path, choice, every, expected
+):
     path = write_experiment(sweep_doc(n=4, duration=0.2))
     out = tmp_path / "o"
-    run_cases(cli, path, out, "--set", f"output.timeseries={choice}", "--set",
-              f"output.every={every}")
+    run_cases(
+        cli, path, out, "--set", f"output.timeseries={choice}", "--set", f"output.every={every}"
+    )
     stored = sorted(int(p.stem.split("-")[1]) for p in (out / "timeseries").glob("*.parquet"))
     assert stored == expected
     if stored:
@@ -118,8 +142,13 @@ def test_output_keeps_the_time_series_asked_for(write_experiment, cli, tmp_path,
 
 def test_progress_lines_when_not_a_terminal(write_experiment, tmp_path):
     path = write_experiment(sweep_doc(n=30, duration=0.1))
-    proc = subprocess.run([*EHCLI, "run", str(path), "--batch-size", "8"], cwd=tmp_path,
-                          capture_output=True, text=True, timeout=300)
+    proc = subprocess.run(
+        [*EHCLI, "run", str(path), "--batch-size", "8"],
+        cwd=tmp_path,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert proc.returncode == 0, proc.stderr
     progress = [line for line in proc.stderr.splitlines() if line.startswith("progress:")]
     assert progress and progress[-1].startswith("progress: 30/30 cases")
@@ -131,5 +160,8 @@ def test_metrics_only_batches_give_the_same_metrics(write_experiment, cli, tmp_p
     path = write_experiment(sweep_doc(n=4, duration=0.3))
     full = run_cases(cli, path, tmp_path / "all", "--set", 'output.timeseries="all"')
     lean = run_cases(cli, path, tmp_path / "none", "--set", 'output.timeseries="none"')
-    pd.testing.assert_frame_equal(full.drop(columns="output.timeseries"),
-                                  lean.drop(columns="output.timeseries"), check_exact=True)
+    pd.testing.assert_frame_equal(
+        full.drop(columns="output.timeseries"),
+        lean.drop(columns="output.timeseries"),
+        check_exact=True,
+    )

@@ -9,23 +9,27 @@ from tests.conftest import base_experiment
 from tests.test_cli_errors import assert_clean_refusal
 
 #: Two keys of C2 without friction: a smooth objective with its optimum in the box.
-KEYS = {"controller.K3": {"low": 5e-12, "high": 4.5e-11, "scale": "log"},
-        "controller.rho_K": {"low": 1e-8, "high": 4e-7, "scale": "log"}}
-GRID = {"controller.K3": np.geomspace(5e-12, 4.5e-11, 12).tolist(),
-        "controller.rho_K": np.geomspace(1e-8, 4e-7, 12).tolist()}
+KEYS = {
+    "controller.K3": {"low": 5e-12, "high": 4.5e-11, "scale": "log"},
+    "controller.rho_K": {"low": 1e-8, "high": 4e-7, "scale": "log"},
+}
+GRID = {
+    "controller.K3": np.geomspace(5e-12, 4.5e-11, 12).tolist(),
+    "controller.rho_K": np.geomspace(1e-8, 4e-7, 12).tolist(),
+}
 
 
 def tune_doc(noise=True, **tune):
     sensors = {"position_noise": 1e-6, "pressure_noise": 2e4} if noise else {}
     doc = base_experiment(experiment={"duration": 1.5}, sensors=sensors)
     doc["metrics"] = {"start": 0.5}
-    doc["tune"] = {"keys": KEYS, "replicates": 2, "budget": 48, "population": 8, "seed": 2,
-                   **tune}
+    doc["tune"] = {"keys": KEYS, "replicates": 2, "budget": 48, "population": 8, "seed": 2, **tune}
     return doc
 
 
 def test_tuned_objective_is_within_5_percent_of_a_fine_grid_with_fewer_evaluations(
-        write_experiment, cli, tmp_path):
+    write_experiment, cli, tmp_path
+):
     """Independent check: a 12 x 12 log grid over the same keys, run by `ehcli run`."""
     path = write_experiment(tune_doc(noise=False, budget=64, replicates=1))
     result = cli("tune", path)
@@ -51,8 +55,7 @@ def test_tuned_objective_is_within_5_percent_of_a_fine_grid_with_fewer_evaluatio
     assert "[tune]" not in (folder / "best.toml").read_text()
 
 
-def test_best_toml_reproduces_the_tuned_objective_with_its_noise(write_experiment, cli,
-                                                                  tmp_path):
+def test_best_toml_reproduces_the_tuned_objective_with_its_noise(write_experiment, cli, tmp_path):
     """Replicate r of every candidate has case r's sensor noise (common random numbers):
     best.toml with sweep.repeat = replicates gives the tuned objective to rounding."""
     assert cli("tune", write_experiment(tune_doc(budget=16))).exit_code == 0
@@ -95,8 +98,9 @@ def test_resume_equals_an_uninterrupted_tuning(write_experiment, cli, tmp_path, 
     whole = pd.read_parquet(tmp_path / "results" / "whole" / "trials.parquet")
     resumed = pd.read_parquet(tmp_path / "results" / "resumed" / "trials.parquet")
     pd.testing.assert_frame_equal(whole, resumed)
-    assert ((tmp_path / "results" / "whole" / "best.toml").read_text()
-            == (tmp_path / "results" / "resumed" / "best.toml").read_text())
+    assert (tmp_path / "results" / "whole" / "best.toml").read_text() == (
+        tmp_path / "results" / "resumed" / "best.toml"
+    ).read_text()
 
 
 def test_diverging_candidates_are_penalized_not_fatal(write_experiment, cli, tmp_path):
@@ -117,7 +121,8 @@ def test_diverging_candidates_are_penalized_not_fatal(write_experiment, cli, tmp
 
 
 def test_a_tuning_where_every_candidate_diverges_exits_2_and_leaves_nothing(
-        write_experiment, cli, tmp_path):
+    write_experiment, cli, tmp_path
+):
     keys = {"plant.tau": {"low": 1e-5, "high": 2e-5, "scale": "log"}}
     doc = tune_doc(keys=keys, budget=8, population=4)
     doc["experiment"]["substeps"] = 1
@@ -131,8 +136,11 @@ def test_scenarios_mean_and_worst(write_experiment, cli, tmp_path):
     """The objective is the mean, or the worst, of the per-scenario replicate means."""
     scenarios = [{"name": "stiff"}, {"name": "soft", "plant.c_neg": 6e9}]
     for aggregate in ("mean", "worst"):
-        path = write_experiment(tune_doc(scenarios=scenarios, aggregate=aggregate, budget=8,
-                                         population=4, name=aggregate))
+        path = write_experiment(
+            tune_doc(
+                scenarios=scenarios, aggregate=aggregate, budget=8, population=4, name=aggregate
+            )
+        )
         assert cli("tune", path).exit_code == 0
         trials = pd.read_parquet(tmp_path / "results" / aggregate / "trials.parquet")
         both = trials[["stiff.rms_error", "soft.rms_error"]]
@@ -140,8 +148,7 @@ def test_scenarios_mean_and_worst(write_experiment, cli, tmp_path):
         np.testing.assert_allclose(trials["objective"], expected, rtol=1e-12)
 
 
-def test_a_tune_file_may_name_its_experiment_and_apply_writes_back(write_experiment, cli,
-                                                                   tmp_path):
+def test_a_tune_file_may_name_its_experiment_and_apply_writes_back(write_experiment, cli, tmp_path):
     doc = tune_doc(budget=8, population=4)
     tune = doc.pop("tune")
     experiment = write_experiment(doc, "exp.toml")
@@ -162,25 +169,35 @@ def test_a_tune_file_may_name_its_experiment_and_apply_writes_back(write_experim
     assert controller["rho_K"] == best["controller.rho_K"]
 
 
-@pytest.mark.parametrize(("change", "fragments"), [
-    ({"keys": {}}, ["[tune] keys", "at least 1"]),
-    ({"keys": {"controller.nope": {"low": 1.0, "high": 2.0}}}, ["controller.nope",
-                                                                "unknown key"]),
-    ({"keys": {"controller.K3": {"low": 2e-11, "high": 1e-11}}}, ["low must be below high"]),
-    ({"keys": {"controller.K3": {"low": 0.0, "high": 1e-11, "scale": "log"}}},
-     ["needs low > 0"]),
-    ({"keys": {"controller.K3": {"low": "a", "high": 1e-11}}}, ["must be a number"]),
-    ({"keys": {"controller.friction_feedforward": {"low": 0.0, "high": 1.0}}},
-     ["not a number setting"]),
-    ({"keys": {"experiment.duration": {"low": 1.0, "high": 2.0}}}, ["cannot be tuned"]),
-    ({"objective": "speed"}, ["[tune] objective", "unknown metric"]),
-    ({"budget": 10.0}, ["[tune] budget"]),
-    ({"colour": "red"}, ["[tune] colour", "unknown key"]),
-    ({"scenarios": [{"friction.model": "nope"}]}, ["friction", "nope"]),
-    ({"scenarios": [{"model": "x"}]}, ["must be dotted"]),
-])
-def test_bad_tune_tables_exit_2_with_one_line_and_write_nothing(write_experiment, cli,
-                                                                tmp_path, change, fragments):
+@pytest.mark.parametrize(
+    ("change", "fragments"),
+    [
+        ({"keys": {}}, ["[tune] keys", "at least 1"]),
+        (
+            {"keys": {"controller.nope": {"low": 1.0, "high": 2.0}}},
+            ["controller.nope", "unknown key"],
+        ),
+        ({"keys": {"controller.K3": {"low": 2e-11, "high": 1e-11}}}, ["low must be below high"]),
+        (
+            {"keys": {"controller.K3": {"low": 0.0, "high": 1e-11, "scale": "log"}}},
+            ["needs low > 0"],
+        ),
+        ({"keys": {"controller.K3": {"low": "a", "high": 1e-11}}}, ["must be a number"]),
+        (
+            {"keys": {"controller.friction_feedforward": {"low": 0.0, "high": 1.0}}},
+            ["not a number setting"],
+        ),
+        ({"keys": {"experiment.duration": {"low": 1.0, "high": 2.0}}}, ["cannot be tuned"]),
+        ({"objective": "speed"}, ["[tune] objective", "unknown metric"]),
+        ({"budget": 10.0}, ["[tune] budget"]),
+        ({"colour": "red"}, ["[tune] colour", "unknown key"]),
+        ({"scenarios": [{"friction.model": "nope"}]}, ["friction", "nope"]),
+        ({"scenarios": [{"model": "x"}]}, ["must be dotted"]),
+    ],
+)
+def test_bad_tune_tables_exit_2_with_one_line_and_write_nothing(
+    write_experiment, cli, tmp_path, change, fragments
+):
     doc = tune_doc()
     doc["tune"].update(change)
     result = cli("tune", write_experiment(doc))
@@ -190,7 +207,6 @@ def test_bad_tune_tables_exit_2_with_one_line_and_write_nothing(write_experiment
 def test_empty_or_missing_tune_table(write_experiment, cli, tmp_path):
     doc = tune_doc()
     doc["tune"] = {}
-    assert_clean_refusal(cli("tune", write_experiment(doc)), tmp_path, "[tune] keys",
-                         "missing")
+    assert_clean_refusal(cli("tune", write_experiment(doc)), tmp_path, "[tune] keys", "missing")
     del doc["tune"]
     assert_clean_refusal(cli("tune", write_experiment(doc)), tmp_path, "no [tune] table")

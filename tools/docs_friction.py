@@ -55,11 +55,16 @@ def curve_figure(model: str, params: dict, path: Path) -> None:
 
 
 def metrics_table(cases) -> str:
-    header = ("| friction model | rms_error [N] | max_error [N] | phase lag [deg] | gain [-] "
-              "| u_rms [V] | status |\n|---|---|---|---|---|---|---|\n")
-    rows = [f"| `{r['friction.model']}` | {r['rms_error']:.1f} | {r['max_error']:.1f} | "
-            f"{r['phase_lag_deg']:.2f} | {r['gain_ratio']:.3f} | {r['u_rms']:.3f} | "
-            f"{r['status']} |" for r in cases.to_dict("records")]
+    header = (
+        "| friction model | rms_error [N] | max_error [N] | phase lag [deg] | gain [-] "
+        "| u_rms [V] | status |\n|---|---|---|---|---|---|---|\n"
+    )
+    rows = [
+        f"| `{r['friction.model']}` | {r['rms_error']:.1f} | {r['max_error']:.1f} | "
+        f"{r['phase_lag_deg']:.2f} | {r['gain_ratio']:.3f} | {r['u_rms']:.3f} | "
+        f"{r['status']} |"
+        for r in cases.to_dict("records")
+    ]
     return header + "\n".join(rows) + "\n"
 
 

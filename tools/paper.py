@@ -42,8 +42,11 @@ LAYOUT = {
 ADAPTED = ("a_hat_pos", "a_hat_neg", "c_hat", "Ka_pos", "Ka_neg")
 #: Extra rows for analysis: (experiment, overrides, label).
 ANALYSIS = [
-    ("fig08-full-10hz", ['controller.velocity="true"', "friction.model=none"],
-     "none; true velocity (analysis only)"),
+    (
+        "fig08-full-10hz",
+        ['controller.velocity="true"', "friction.model=none"],
+        "none; true velocity (analysis only)",
+    ),
     ("fig14-c2", ['controller.velocity="true"'], "as in the file; true velocity (analysis only)"),
 ]
 
@@ -81,15 +84,19 @@ def pm(row, metric, digits=3):
 
 
 def table(rows) -> str:
-    lines = ["| experiment | friction | rms_error [N] | max_error [N] | phase lag [deg] | gain | "
-             "flat-part rms [N] | final adapted values (mean) |",
-             "|---|---|---:|---:|---:|---:|---:|---|"]
+    lines = [
+        "| experiment | friction | rms_error [N] | max_error [N] | phase lag [deg] | gain | "
+        "flat-part rms [N] | final adapted values (mean) |",
+        "|---|---|---:|---:|---:|---:|---:|---|",
+    ]
     for name, label, row, finals in rows:
         adapted = ", ".join(f"{k} = {v:.4g}" for k, v in finals.items()) or "–"
         flat = pm(row, "settled_rms_error") if name in FLAT else "–"
-        lines.append(f"| {name} | {label} | {pm(row, 'rms_error')} | {pm(row, 'max_error')} | "
-                     f"{pm(row, 'phase_lag_deg')} | {pm(row, 'gain_ratio')} | {flat} | "
-                     f"{adapted} |")
+        lines.append(
+            f"| {name} | {label} | {pm(row, 'rms_error')} | {pm(row, 'max_error')} | "
+            f"{pm(row, 'phase_lag_deg')} | {pm(row, 'gain_ratio')} | {flat} | "
+            f"{adapted} |"
+        )
     return "\n".join(lines) + "\n"
 
 
@@ -126,23 +133,29 @@ def claims_section() -> str:
 
     sym, asym = switched["symmetric"], switched["asymmetric"]
     loop_text = (
-        "lowers it further" if friction["force_loop_helps"] else
-        "does **not** lower it further with the tuned gains: the force it closes on is "
+        "lowers it further"
+        if friction["force_loop_helps"]
+        else "does **not** lower it further with the tuned gains: the force it closes on is "
         "estimated from a noisy position (F̂ = m x'' + k x + b x', Kalman-filtered), and at "
         "a few newtons of error the estimate's own error (force_hat_rms_error in the table "
-        "above) is larger than what is left to correct")
+        "above) is larger than what is left to correct"
+    )
     c2_lag_text = (
-        ("C2's phase lag is larger than C1's, as the paper says, but by tenths of a degree "
-         f"(C2 {fmt(lag['c2_lag'], 2)} against C1 {fmt(lag['c1_lag'], 2)} deg with friction): "
-         "the paper's \"fairly large phase lag\" does not appear with gains tuned for "
-         "rms_error; C2's larger error is in the shape of the wave at the friction "
-         "reversals (its max_error in the table above)")
-        if lag["holds"] and lag["c2_lag"] < 2.0 else
-        "C2's phase lag is larger than C1's, as the paper says" if lag["holds"] else
-        "C2's phase lag is **not** larger than C1's here: once tuned, both lag by a degree "
+        (
+            "C2's phase lag is larger than C1's, as the paper says, but by tenths of a degree "
+            f"(C2 {fmt(lag['c2_lag'], 2)} against C1 {fmt(lag['c1_lag'], 2)} deg with friction): "
+            'the paper\'s "fairly large phase lag" does not appear with gains tuned for '
+            "rms_error; C2's larger error is in the shape of the wave at the friction "
+            "reversals (its max_error in the table above)"
+        )
+        if lag["holds"] and lag["c2_lag"] < 2.0
+        else "C2's phase lag is larger than C1's, as the paper says"
+        if lag["holds"]
+        else "C2's phase lag is **not** larger than C1's here: once tuned, both lag by a degree "
         "or less, and C2's larger error is in the shape of the wave (the friction "
-        "reversals) rather than a lag; the paper's \"fairly large phase lag\" does not "
-        "appear with gains tuned for rms_error in this simulation")
+        'reversals) rather than a lag; the paper\'s "fairly large phase lag" does not '
+        "appear with gains tuned for rms_error in this simulation"
+    )
     return f"""## The paper's claims
 
 Every figure is the mean ± sample sd over {claims.REPLICATES} independent sensor-noise
@@ -152,18 +165,18 @@ sines: three periods after the sine starts, past the adaptation transient). The 
 
 | claim (docs/model.md §8) | figures | verdict |
 |---|---|---|
-| the full controller tracks the 1 Hz sine (Fig. 10) | Karnopp: rms {fmt(full['full_rms'])} N, lag {fmt(full['full_lag'], 3)} deg, gain {fmt(full['full_gain'], 3)}; no friction: rms {fmt(full_nf['full_rms'])} N | {verdict(full['full_rms'] < 0.35 * 131)} |
-| C1 is nearly as good (rms within 1.5x of the full controller's) | Karnopp: {fmt(full['c1_rms'])} N against {fmt(full['full_rms'])} N (x{fmt(full['ratio'], 3)}); no friction: {fmt(full_nf['c1_rms'])} against {fmt(full_nf['full_rms'])} N (x{fmt(full_nf['ratio'], 3)}) | {verdict(full['holds'] and full_nf['holds'])} |
-| the order at 1 Hz: full < C1 < C2 | Karnopp, rms [N]: full {spread(order, 'full')}, C1 {spread(order, 'c1')}, C2 {spread(order, 'c2')}; no friction: full {spread(order_nf, 'full')}, C1 {spread(order_nf, 'c1')}, C2 {spread(order_nf, 'c2')} | {verdict(order['holds'])} with friction; {verdict(order_nf['holds'])} without |
-| C2 lags more than C1 at 1 Hz (Fig. 14) | lag [deg], Karnopp: C2 {lags(lag, 'c2')}, C1 {lags(lag, 'c1')}; no friction: C2 {lags(lag_nf, 'c2')}, C1 {lags(lag_nf, 'c1')} | {verdict(lag['holds'] and lag_nf['holds'])} |
-| the full controller tracks the 10 Hz sine (Fig. 8; gain ≥ 0.85) | no friction: gain {fmt(fast['gain'], 3)} ± {fmt(fast['gain_sd'], 2)}, rms {fmt(fast['rms'])} ± {fmt(fast['rms_sd'], 2)} N, lag {fmt(fast['lag'], 3)} deg; Karnopp: gain {fmt(fast_f['gain'], 3)}, rms {fmt(fast_f['rms'])} N | {verdict(fast['holds'])} |
-| the square wave is held (Fig. 9; flat-part rms ≤ 8 N) | rms over the flat parts (0.2 s after each jump left out) {fmt(square['settled'])} ± {fmt(square['settled_sd'], 2)} N (whole window {fmt(square['rms'])} N) | {verdict(square['holds'])} |
-| C2 is adequate for slow steps (Fig. 15) | rms after the step has settled (0.5 s) {fmt(step['settled'])} ± {fmt(step['settled_sd'], 2)} N (whole window {fmt(step['rms'])} N) | {verdict(step['holds'])} |
-| switched adaptation: one value for a symmetric valve, two for an asymmetric one (Fig. 11) | symmetric: â+ {fmt(sym['a_hat_pos'])}, â− {fmt(sym['a_hat_neg'])} ({100 * sym['gap']:.1f}% apart); c_neg = 0.75 c_pos: â+ {fmt(asym['a_hat_pos'])}, â− {fmt(asym['a_hat_neg'])} ({100 * asym['gap']:.1f}% apart) | {verdict(switched['holds'])} |
-| adaptation recovers from an estimate 30% off | force error rms {fmt(recover['first_second_rms'])} N in the first second of the sine, {fmt(recover['last_second_rms'])} N in the last | {verdict(recover['holds'])} |
-| linear PI, best-tuned, tracks worse than C1 | best PI (grid, or CMA-ES on pi-baseline.toml; Kp = {fmt(pi['pi_Kp'])} V/N, Ki = {fmt(pi['pi_Ki'])} V/(N s)): {fmt(pi['pi_rms'])} N against C1's {fmt(pi['c1_rms'])} N with friction; {fmt(pi_nf['pi_rms'])} against {fmt(pi_nf['c1_rms'])} N without | {verdict(pi['holds'] and pi_nf['holds'])} |
-| friction feedforward (eq. 23) lowers rms_error under Karnopp friction | full controller: {fmt(friction['no compensation'])} N without, {fmt(friction['feedforward'])} N with | {verdict(friction['feedforward_helps'])} |
-| the outer force loop (beyond the paper) lowers it further | Ki = {friction['force_loop_Ki']} 1/s: {fmt(friction['feedforward + force loop'])} N | {verdict(friction['force_loop_helps'])} |
+| the full controller tracks the 1 Hz sine (Fig. 10) | Karnopp: rms {fmt(full["full_rms"])} N, lag {fmt(full["full_lag"], 3)} deg, gain {fmt(full["full_gain"], 3)}; no friction: rms {fmt(full_nf["full_rms"])} N | {verdict(full["full_rms"] < 0.35 * 131)} |
+| C1 is nearly as good (rms within 1.5x of the full controller's) | Karnopp: {fmt(full["c1_rms"])} N against {fmt(full["full_rms"])} N (x{fmt(full["ratio"], 3)}); no friction: {fmt(full_nf["c1_rms"])} against {fmt(full_nf["full_rms"])} N (x{fmt(full_nf["ratio"], 3)}) | {verdict(full["holds"] and full_nf["holds"])} |
+| the order at 1 Hz: full < C1 < C2 | Karnopp, rms [N]: full {spread(order, "full")}, C1 {spread(order, "c1")}, C2 {spread(order, "c2")}; no friction: full {spread(order_nf, "full")}, C1 {spread(order_nf, "c1")}, C2 {spread(order_nf, "c2")} | {verdict(order["holds"])} with friction; {verdict(order_nf["holds"])} without |
+| C2 lags more than C1 at 1 Hz (Fig. 14) | lag [deg], Karnopp: C2 {lags(lag, "c2")}, C1 {lags(lag, "c1")}; no friction: C2 {lags(lag_nf, "c2")}, C1 {lags(lag_nf, "c1")} | {verdict(lag["holds"] and lag_nf["holds"])} |
+| the full controller tracks the 10 Hz sine (Fig. 8; gain ≥ 0.85) | no friction: gain {fmt(fast["gain"], 3)} ± {fmt(fast["gain_sd"], 2)}, rms {fmt(fast["rms"])} ± {fmt(fast["rms_sd"], 2)} N, lag {fmt(fast["lag"], 3)} deg; Karnopp: gain {fmt(fast_f["gain"], 3)}, rms {fmt(fast_f["rms"])} N | {verdict(fast["holds"])} |
+| the square wave is held (Fig. 9; flat-part rms ≤ 8 N) | rms over the flat parts (0.2 s after each jump left out) {fmt(square["settled"])} ± {fmt(square["settled_sd"], 2)} N (whole window {fmt(square["rms"])} N) | {verdict(square["holds"])} |
+| C2 is adequate for slow steps (Fig. 15) | rms after the step has settled (0.5 s) {fmt(step["settled"])} ± {fmt(step["settled_sd"], 2)} N (whole window {fmt(step["rms"])} N) | {verdict(step["holds"])} |
+| switched adaptation: one value for a symmetric valve, two for an asymmetric one (Fig. 11) | symmetric: â+ {fmt(sym["a_hat_pos"])}, â− {fmt(sym["a_hat_neg"])} ({100 * sym["gap"]:.1f}% apart); c_neg = 0.75 c_pos: â+ {fmt(asym["a_hat_pos"])}, â− {fmt(asym["a_hat_neg"])} ({100 * asym["gap"]:.1f}% apart) | {verdict(switched["holds"])} |
+| adaptation recovers from an estimate 30% off | force error rms {fmt(recover["first_second_rms"])} N in the first second of the sine, {fmt(recover["last_second_rms"])} N in the last | {verdict(recover["holds"])} |
+| linear PI, best-tuned, tracks worse than C1 | best PI (grid, or CMA-ES on pi-baseline.toml; Kp = {fmt(pi["pi_Kp"])} V/N, Ki = {fmt(pi["pi_Ki"])} V/(N s)): {fmt(pi["pi_rms"])} N against C1's {fmt(pi["c1_rms"])} N with friction; {fmt(pi_nf["pi_rms"])} against {fmt(pi_nf["c1_rms"])} N without | {verdict(pi["holds"] and pi_nf["holds"])} |
+| friction feedforward (eq. 23) lowers rms_error under Karnopp friction | full controller: {fmt(friction["no compensation"])} N without, {fmt(friction["feedforward"])} N with | {verdict(friction["feedforward_helps"])} |
+| the outer force loop (beyond the paper) lowers it further | Ki = {friction["force_loop_Ki"]} 1/s: {fmt(friction["feedforward + force loop"])} N | {verdict(friction["force_loop_helps"])} |
 
 {c2_lag_text}.
 
@@ -206,20 +219,26 @@ than the full controller, an artifact of those gains.
 def beyond_section() -> str:
     """The anticipating friction feedforward at 10 Hz and 1 Hz, beside the paper's."""
     rows, results = [], []
-    for label, path in (("paper's full controller, fig08 (10 Hz)", PAPER / "fig08-full-10hz.toml"),
-                        ("anticipating feedforward (10 Hz)", BEYOND / "full-10hz-lead.toml"),
-                        ("paper's full controller, fig10 (1 Hz)", PAPER / "fig10-full.toml"),
-                        ("anticipating feedforward (1 Hz)", BEYOND / "full-1hz-lead.toml")):
+    for label, path in (
+        ("paper's full controller, fig08 (10 Hz)", PAPER / "fig08-full-10hz.toml"),
+        ("anticipating feedforward (10 Hz)", BEYOND / "full-10hz-lead.toml"),
+        ("paper's full controller, fig10 (1 Hz)", PAPER / "fig10-full.toml"),
+        ("anticipating feedforward (1 Hz)", BEYOND / "full-1hz-lead.toml"),
+    ):
         run = claims.simulate_file(path)
         results.append(run)
         params = run["cases"][0].controller_params
-        lead = (f"{1e3 * params.feedforward_lead:.3g} ms, scale {params.feedforward_scale:.3g}"
-                if params.feedforward_velocity == "desired" else
-                f"{params.feedforward_velocity} velocity")
-        rows.append(f"| {label} | {path.relative_to(REPO)} | {lead} | "
-                    f"{fmt(run['rms_error'])} ± {fmt(run['rms_error_sd'], 2)} | "
-                    f"{fmt(run['max_error'])} | {fmt(run['phase_lag_deg'], 3)} | "
-                    f"{fmt(run['gain_ratio'], 3)} |")
+        lead = (
+            f"{1e3 * params.feedforward_lead:.3g} ms, scale {params.feedforward_scale:.3g}"
+            if params.feedforward_velocity == "desired"
+            else f"{params.feedforward_velocity} velocity"
+        )
+        rows.append(
+            f"| {label} | {path.relative_to(REPO)} | {lead} | "
+            f"{fmt(run['rms_error'])} ± {fmt(run['rms_error_sd'], 2)} | "
+            f"{fmt(run['max_error'])} | {fmt(run['phase_lag_deg'], 3)} | "
+            f"{fmt(run['gain_ratio'], 3)} |"
+        )
     table_rows = "\n".join(rows)
     fast_paper, fast_lead, slow_paper, slow_lead = results
     return f"""## Beyond the paper: friction reversals at 10 Hz
@@ -238,17 +257,17 @@ over {claims.REPLICATES} replicates:
 
 Goal of the issue: ≤ 15 N at 10 Hz and ≤ 4 N at 1 Hz. **Not reached at 10 Hz**:
 the anticipating feedforward takes the 10 Hz error from
-{fmt(fast_paper['rms_error'])} N to {fmt(fast_lead['rms_error'])} N (the earlier best
+{fmt(fast_paper["rms_error"])} N to {fmt(fast_lead["rms_error"])} N (the earlier best
 was 36 N), no further. What limits it: the error is concentrated at the reversals
-(max_error {fmt(fast_lead['max_error'])} N), where the friction steps by about 2 F_s
+(max_error {fmt(fast_lead["max_error"])} N), where the friction steps by about 2 F_s
 while the pressure must follow through the 3 ms valve and a pressure loop that the
 1 ms hold keeps slow (the tuned k3 sits at the lower end of its range, ρ3/ρ4 at the
 upper: the tuning trades the pressure loop for the spool loop); a lead of about
-{1e3 * fast_lead['cases'][0].controller_params.feedforward_lead:.2g} ms is the best
+{1e3 * fast_lead["cases"][0].controller_params.feedforward_lead:.2g} ms is the best
 compromise between flipping early and pushing the wrong way before the reversal.
-At 1 Hz the anticipating feedforward is **worse** ({fmt(slow_lead['rms_error'])} N)
+At 1 Hz the anticipating feedforward is **worse** ({fmt(slow_lead["rms_error"])} N)
 than the paper's feedforward at the measured velocity
-({fmt(slow_paper['rms_error'])} N, which meets the ≤ 4 N goal): at 1 Hz the piston
+({fmt(slow_paper["rms_error"])} N, which meets the ≤ 4 N goal): at 1 Hz the piston
 sticks for a while at each reversal, and a feedforward at the desired velocity
 pushes with ±F_s while it is stuck, where the measured velocity waits for the
 breakaway. An on-line friction estimate (a friction-force state in the estimator,
@@ -275,11 +294,14 @@ def main() -> int:
         save_figure(figure, DOCS / f"{name}.png")
         print(f"{name}: rms_error {fmt(row['rms_error'])} N -> docs/paper/{name}.png")
     trio = [RESULTS / n for n in ("fig10-full", "fig12-c1", "fig14-c2")]
-    frame, _ = compare(trio, metrics=["rms_error", "max_error", "phase_lag_deg", "gain_ratio",
-                                      "force_hat_rms_error"])
+    frame, _ = compare(
+        trio,
+        metrics=["rms_error", "max_error", "phase_lag_deg", "gain_ratio", "force_hat_rms_error"],
+    )
     comparison = format_rows(frame[frame["case"] == 0], "markdown")
-    overlay = make_figure(trio, cases=[0], window=(4.0, 7.0),
-                          panels=[["force_ref", "force"], ["force error"]])
+    overlay = make_figure(
+        trio, cases=[0], window=(4.0, 7.0), panels=[["force_ref", "force"], ["force error"]]
+    )
     save_figure(overlay, DOCS / "compare-fig10-fig12-fig14.png")
     text = f"""# Reproducing Alleyne & Liu (2000) in simulation
 

@@ -46,8 +46,10 @@ def simulate_file(path: Path, overrides=(), replicates: int = REPLICATES) -> dic
     """
     experiment = load_experiment(path, [*overrides, f"sweep.repeat={replicates}"])
     result = simulate_batch(experiment.cases)
-    rows = [{k: v for k, v in row.items() if k not in ("case", "status", "error")}
-            for row in case_rows(experiment.cases, result, None, [])]
+    rows = [
+        {k: v for k, v in row.items() if k not in ("case", "status", "error")}
+        for row in case_rows(experiment.cases, result, None, [])
+    ]
     out = {"result": result, "cases": experiment.cases}
     for name in rows[0]:
         values = np.array([row[name] for row in rows])
@@ -71,12 +73,20 @@ def claim_full_tracks_c1_close(folder: Path, friction: bool = True) -> dict:
     extra = () if friction else ("friction.model=none",)
     full = simulate_file(folder / "fig10-full.toml", extra)
     c1 = simulate_file(folder / "fig12-c1.toml", extra)
-    tracks = (full["rms_error"] < 0.35 * 131.0 and abs(full["phase_lag_deg"]) < 10.0
-              and 0.8 < full["gain_ratio"] < 1.2)
+    tracks = (
+        full["rms_error"] < 0.35 * 131.0
+        and abs(full["phase_lag_deg"]) < 10.0
+        and 0.8 < full["gain_ratio"] < 1.2
+    )
     ratio = c1["rms_error"] / full["rms_error"]
-    return {"full_rms": full["rms_error"], "full_lag": full["phase_lag_deg"],
-            "full_gain": full["gain_ratio"], "c1_rms": c1["rms_error"], "ratio": ratio,
-            "holds": bool(tracks and ratio <= 1.5)}
+    return {
+        "full_rms": full["rms_error"],
+        "full_lag": full["phase_lag_deg"],
+        "full_gain": full["gain_ratio"],
+        "c1_rms": c1["rms_error"],
+        "ratio": ratio,
+        "holds": bool(tracks and ratio <= 1.5),
+    }
 
 
 def claim_c2_lags_c1(folder: Path, friction: bool = True) -> dict:
@@ -84,9 +94,13 @@ def claim_c2_lags_c1(folder: Path, friction: bool = True) -> dict:
     extra = () if friction else ("friction.model=none",)
     c1 = simulate_file(folder / "fig12-c1.toml", extra)
     c2 = simulate_file(folder / "fig14-c2.toml", extra)
-    return {"c1_lag": c1["phase_lag_deg"], "c2_lag": c2["phase_lag_deg"],
-            "c1_lags": c1["phase_lag_deg_all"], "c2_lags": c2["phase_lag_deg_all"],
-            "holds": bool(c2["phase_lag_deg"] > c1["phase_lag_deg"])}
+    return {
+        "c1_lag": c1["phase_lag_deg"],
+        "c2_lag": c2["phase_lag_deg"],
+        "c1_lags": c1["phase_lag_deg_all"],
+        "c2_lags": c2["phase_lag_deg_all"],
+        "holds": bool(c2["phase_lag_deg"] > c1["phase_lag_deg"]),
+    }
 
 
 def claim_switched_adaptation(folder: Path) -> dict:
@@ -95,8 +109,11 @@ def claim_switched_adaptation(folder: Path) -> dict:
     for label, c_neg in (("symmetric", 8.0e9), ("asymmetric", 6.0e9)):
         run = simulate_file(folder / "fig10-full.toml", (f"plant.c_neg={c_neg}",))
         pos, neg = run["final a_hat_pos"], run["final a_hat_neg"]
-        figures[label] = {"a_hat_pos": pos, "a_hat_neg": neg,
-                          "gap": abs(pos - neg) / (0.5 * (pos + neg))}
+        figures[label] = {
+            "a_hat_pos": pos,
+            "a_hat_neg": neg,
+            "gap": abs(pos - neg) / (0.5 * (pos + neg)),
+        }
     holds = figures["symmetric"]["gap"] < 0.03 and figures["asymmetric"]["gap"] > 0.10
     return {**figures, "holds": bool(holds)}
 
@@ -104,21 +121,28 @@ def claim_switched_adaptation(folder: Path) -> dict:
 def claim_adaptation_recovers_from_30_percent(folder: Path) -> dict:
     """From â 30% low, the force error in the last second is below the first second's."""
     a0 = 0.7 * _A_TRUE
-    run = simulate_file(folder / "fig10-full.toml",
-                        (f"controller.a_pos0={a0}", f"controller.a_neg0={a0}"))
+    run = simulate_file(
+        folder / "fig10-full.toml", (f"controller.a_pos0={a0}", f"controller.a_neg0={a0}")
+    )
     start = 2.0  # the sine starts, as the paper's controller is switched on
     first = _window_rms(run["result"], start, start + 1.0)
     last = _window_rms(run["result"], run["result"].t[-1] - 1.0 + 1e-9, np.inf)
-    return {"first_second_rms": first, "last_second_rms": last,
-            "final_a_hat_pos": run["final a_hat_pos"], "final_a_hat_neg": run["final a_hat_neg"],
-            "holds": bool(last < first)}
+    return {
+        "first_second_rms": first,
+        "last_second_rms": last,
+        "final_a_hat_pos": run["final a_hat_pos"],
+        "final_a_hat_neg": run["final a_hat_neg"],
+        "holds": bool(last < first),
+    }
 
 
 def claim_order_full_c1_c2(folder: Path, friction: bool = True) -> dict:
     """At 1 Hz the full controller tracks best, then C1, then C2 (the paper's order)."""
     extra = () if friction else ("friction.model=none",)
-    runs = {name: simulate_file(folder / f"{file}.toml", extra)
-            for name, file in (("full", "fig10-full"), ("c1", "fig12-c1"), ("c2", "fig14-c2"))}
+    runs = {
+        name: simulate_file(folder / f"{file}.toml", extra)
+        for name, file in (("full", "fig10-full"), ("c1", "fig12-c1"), ("c2", "fig14-c2"))
+    }
     rms = {name: run["rms_error"] for name, run in runs.items()}
     sd = {name: run["rms_error_sd"] for name, run in runs.items()}
     return {"rms": rms, "sd": sd, "holds": bool(rms["full"] < rms["c1"] < rms["c2"])}
@@ -128,22 +152,33 @@ def claim_full_tracks_10hz(folder: Path, friction: bool = False) -> dict:
     """Fig. 8: the full controller (gradient adaptation on c) tracks the 10 Hz sine."""
     extra = () if friction else ("friction.model=none",)
     run = simulate_file(folder / "fig08-full-10hz.toml", extra)
-    return {"rms": run["rms_error"], "rms_sd": run["rms_error_sd"],
-            "gain": run["gain_ratio"], "gain_sd": run["gain_ratio_sd"],
-            "lag": run["phase_lag_deg"], "holds": bool(run["gain_ratio"] >= 0.85)}
+    return {
+        "rms": run["rms_error"],
+        "rms_sd": run["rms_error_sd"],
+        "gain": run["gain_ratio"],
+        "gain_sd": run["gain_ratio_sd"],
+        "lag": run["phase_lag_deg"],
+        "holds": bool(run["gain_ratio"] >= 0.85),
+    }
 
 
 def claim_settled(folder: Path, file: str, bound: float) -> dict:
     """A square or step reference is held on its flat parts: settled_rms_error <= bound."""
     run = simulate_file(folder / f"{file}.toml")
-    return {"settled": run["settled_rms_error"], "settled_sd": run["settled_rms_error_sd"],
-            "rms": run["rms_error"], "bound": bound,
-            "holds": bool(run["settled_rms_error"] <= bound)}
+    return {
+        "settled": run["settled_rms_error"],
+        "settled_sd": run["settled_rms_error_sd"],
+        "rms": run["rms_error"],
+        "bound": bound,
+        "holds": bool(run["settled_rms_error"] <= bound),
+    }
 
 
 #: PI gains tried, V/N and V/(N s): the best rms_error wins.
-PI_GRID = {"controller.Kp": [0.0, 1e-4, 3e-4, 1e-3, 3e-3, 1e-2],
-           "controller.Ki": [0.01, 0.03, 0.1, 0.3, 1.0, 3.0, 10.0]}
+PI_GRID = {
+    "controller.Kp": [0.0, 1e-4, 3e-4, 1e-3, 3e-3, 1e-2],
+    "controller.Ki": [0.01, 0.03, 0.1, 0.3, 1.0, 3.0, 10.0],
+}
 
 
 def claim_pi_worse_than_c1(folder: Path, friction: bool = True) -> dict:
@@ -154,8 +189,9 @@ def claim_pi_worse_than_c1(folder: Path, friction: bool = True) -> dict:
     experiment = load_experiment(folder / "pi-baseline.toml", [*extra, f"sweep.grid={grid}"])
     result = simulate_batch(experiment.cases)
     best = None
-    for case, m in zip(experiment.cases, case_rows(experiment.cases, result, None, []),
-                       strict=True):
+    for case, m in zip(
+        experiment.cases, case_rows(experiment.cases, result, None, []), strict=True
+    ):
         if np.isfinite(m["rms_error"]) and (best is None or m["rms_error"] < best[0]):
             best = (m["rms_error"], case.controller_params.Kp, case.controller_params.Ki)
     tuned = simulate_file(folder / "pi-baseline.toml", extra)
@@ -163,8 +199,13 @@ def claim_pi_worse_than_c1(folder: Path, friction: bool = True) -> dict:
         params = tuned["cases"][0].controller_params
         best = (tuned["rms_error"], params.Kp, params.Ki)
     c1 = simulate_file(folder / "fig12-c1.toml", extra)
-    return {"pi_rms": best[0], "pi_Kp": best[1], "pi_Ki": best[2], "c1_rms": c1["rms_error"],
-            "holds": bool(best[0] > c1["rms_error"])}
+    return {
+        "pi_rms": best[0],
+        "pi_Kp": best[1],
+        "pi_Ki": best[2],
+        "c1_rms": c1["rms_error"],
+        "holds": bool(best[0] > c1["rms_error"]),
+    }
 
 
 def claim_friction_compensation(folder: Path, force_loop_Ki: float = 5.0) -> dict:
@@ -174,8 +215,13 @@ def claim_friction_compensation(folder: Path, force_loop_Ki: float = 5.0) -> dic
         "feedforward": (),
         "feedforward + force loop": (f"controller.force_loop_Ki={force_loop_Ki}",),
     }
-    rms = {label: simulate_file(folder / "fig10-full.toml", extra)["rms_error"]
-           for label, extra in runs.items()}
-    return {**rms, "force_loop_Ki": force_loop_Ki,
-            "feedforward_helps": bool(rms["feedforward"] < rms["no compensation"]),
-            "force_loop_helps": bool(rms["feedforward + force loop"] < rms["feedforward"])}
+    rms = {
+        label: simulate_file(folder / "fig10-full.toml", extra)["rms_error"]
+        for label, extra in runs.items()
+    }
+    return {
+        **rms,
+        "force_loop_Ki": force_loop_Ki,
+        "feedforward_helps": bool(rms["feedforward"] < rms["no compensation"]),
+        "force_loop_helps": bool(rms["feedforward + force loop"] < rms["feedforward"]),
+    }

@@ -35,9 +35,9 @@ class RunTable:
     path: Path
     cases: pd.DataFrame
     units: dict[str, str]
-    parameters: list[str]           # swept or overridden keys, then synthesized identity keys
+    parameters: list[str]  # swept or overridden keys, then synthesized identity keys
     metrics: list[str]
-    varied: list[str]               # the swept or overridden keys alone (used for matching)
+    varied: list[str]  # the swept or overridden keys alone (used for matching)
 
 
 def read_run(path: str | Path) -> RunTable:
@@ -88,8 +88,7 @@ def compare(paths, baseline=None, metrics=None, sort=None):
     chosen = _chosen_metrics(runs, metrics, sort)
     rows = _rows(runs, chosen)
     parameters = list(dict.fromkeys(p for run in runs for p in run.parameters))
-    varying = [p for p in parameters
-               if len({json.dumps(r.get(p), default=str) for r in rows}) > 1]
+    varying = [p for p in parameters if len({json.dumps(r.get(p), default=str) for r in rows}) > 1]
     warnings = [] if baseline is None else _against_baseline(rows, read_run(baseline), chosen)
     frame = pd.DataFrame(rows).drop(columns="_run")
     if sort is not None:
@@ -99,8 +98,9 @@ def compare(paths, baseline=None, metrics=None, sort=None):
         columns += [c for m in chosen for c in (f"{m} ratio", f"{m} diff")]
     frame = frame[columns]
     headers = {m: _header(m, units) for m in chosen}
-    headers.update({f"{m} diff": _header(f"{m} diff", {f"{m} diff": units.get(m, "")})
-                    for m in chosen})
+    headers.update(
+        {f"{m} diff": _header(f"{m} diff", {f"{m} diff": units.get(m, "")}) for m in chosen}
+    )
     return frame.rename(columns=headers), warnings
 
 
@@ -110,8 +110,9 @@ def _chosen_metrics(runs: list[RunTable], metrics, sort) -> list[str]:
     chosen = metrics or all_metrics
     unknown = [m for m in chosen if m not in all_metrics]
     if unknown:
-        raise UserError(f"--metrics: unknown {', '.join(unknown)}; the runs have "
-                        f"{', '.join(all_metrics)}")
+        raise UserError(
+            f"--metrics: unknown {', '.join(unknown)}; the runs have {', '.join(all_metrics)}"
+        )
     if sort is not None and sort not in all_metrics:
         raise UserError(f"--sort: unknown metric {sort!r}; the runs have {', '.join(all_metrics)}")
     return chosen
@@ -122,9 +123,15 @@ def _rows(runs: list[RunTable], chosen: list[str]) -> list[dict]:
     rows = []
     for run in runs:
         for record in run.cases.to_dict("records"):
-            rows.append({"run": run.name, "case": int(record["case"]),
-                         **{p: record.get(p) for p in run.parameters},
-                         **{m: record.get(m, math.nan) for m in chosen}, "_run": run})
+            rows.append(
+                {
+                    "run": run.name,
+                    "case": int(record["case"]),
+                    **{p: record.get(p) for p in run.parameters},
+                    **{m: record.get(m, math.nan) for m in chosen},
+                    "_run": run,
+                }
+            )
     return rows
 
 
@@ -137,11 +144,13 @@ def _against_baseline(rows: list[dict], base: RunTable, chosen: list[str]) -> li
         for p in shared:
             match = match[match[p] == row.get(p)]
         if len(match) != 1:
-            warnings.append(f"{row['run']} case {row['case']}: "
-                            f"{'no' if len(match) == 0 else 'more than one'} matching "
-                            f"baseline case in {base.name} (matched on "
-                            f"{', '.join(shared) or 'no shared parameter'}); ratio and "
-                            "difference left NaN")
+            warnings.append(
+                f"{row['run']} case {row['case']}: "
+                f"{'no' if len(match) == 0 else 'more than one'} matching "
+                f"baseline case in {base.name} (matched on "
+                f"{', '.join(shared) or 'no shared parameter'}); ratio and "
+                "difference left NaN"
+            )
         for m in chosen:
             ref = float(match.iloc[0][m]) if len(match) == 1 and m in match else math.nan
             value = row[m]
@@ -166,8 +175,10 @@ def format_rows(frame: pd.DataFrame, fmt: str) -> str:
         return frame.to_csv(index=False, float_format=lambda x: repr(float(x)))
     if fmt == "json":
         records = frame.to_dict("records")
-        clean = [{k: (None if isinstance(v, float) and math.isnan(v) else v)
-                  for k, v in r.items()} for r in records]
+        clean = [
+            {k: (None if isinstance(v, float) and math.isnan(v) else v) for k, v in r.items()}
+            for r in records
+        ]
         return json.dumps(clean, indent=2, default=str) + "\n"
     header = list(frame.columns)
     body = [[_cell(v) for v in row] for row in frame.itertuples(index=False)]
@@ -177,11 +188,13 @@ def format_rows(frame: pd.DataFrame, fmt: str) -> str:
         lines = ["| " + " | ".join(header) + " |", "|" + "|".join(align) + "|"]
         lines += ["| " + " | ".join(row) + " |" for row in body]
         return "\n".join(lines) + "\n"
-    widths = [max(len(h), *(len(r[j]) for r in body)) if body else len(h)
-              for j, h in enumerate(header)]
+    widths = [
+        max(len(h), *(len(r[j]) for r in body)) if body else len(h) for j, h in enumerate(header)
+    ]
 
     def line(cells):
-        return "  ".join(c.rjust(w) if n else c.ljust(w)
-                         for c, w, n in zip(cells, widths, numeric, strict=True)).rstrip()
+        return "  ".join(
+            c.rjust(w) if n else c.ljust(w) for c, w, n in zip(cells, widths, numeric, strict=True)
+        ).rstrip()
 
     return "\n".join([line(header), *(line(r) for r in body)]) + "\n"

@@ -14,8 +14,14 @@ __all__ = ["EXPORT_COLUMNS", "export_case"]
 
 
 #: Columns of an exported case (replay format) -> the stored column they come from.
-EXPORT_COLUMNS = {"t": "t", "position": "meas.x", "p_load": "meas.p_load",
-                  "x_spool": "meas.x_spool", "u": "u", "force": "force"}
+EXPORT_COLUMNS = {
+    "t": "t",
+    "position": "meas.x",
+    "p_load": "meas.p_load",
+    "x_spool": "meas.x_spool",
+    "u": "u",
+    "force": "force",
+}
 
 
 def export_case(run_dir: Path, case: int, out: Path) -> str:
@@ -30,8 +36,9 @@ def export_case(run_dir: Path, case: int, out: Path) -> str:
     frame, _ = folder.read_case(case)
     missing = [c for c in EXPORT_COLUMNS.values() if c not in frame.columns]
     if missing:
-        raise UserError(f"{folder.part(case)}: no column {', '.join(missing)}: not a simulated "
-                        "case")
+        raise UserError(
+            f"{folder.part(case)}: no column {', '.join(missing)}: not a simulated case"
+        )
     exported = pd.DataFrame({name: frame[column] for name, column in EXPORT_COLUMNS.items()})
     if out.suffix.lower() != ".parquet":
         raise UserError(f"-o {out}: the export is Parquet; name the file *.parquet")

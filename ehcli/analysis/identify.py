@@ -59,8 +59,13 @@ def eq4_friction(t, x, p_load, plant: dict, position_noise: float, bandwidth: fl
         Kalman bandwidth [Hz] (ehcli.estimator).
     """
     dt = float(t[1] - t[0])
-    bank = KalmanBank([EstimatorTable(bandwidth=bandwidth, smooth=True)], [position_noise], dt,
-                      t.size, keep_history=True)
+    bank = KalmanBank(
+        [EstimatorTable(bandwidth=bandwidth, smooth=True)],
+        [position_noise],
+        dt,
+        t.size,
+        keep_history=True,
+    )
     for k in range(t.size):
         bank.step(np.array([x[k]]))
     s = bank.smooth()[:, 0]
@@ -75,28 +80,33 @@ class FrictionFit:
     """A friction model's parameters fitted to eq. 4 estimates, with 95% confidence half-widths."""
 
     model: str
-    values: dict[str, float]        # every float parameter: fitted ones and the held ones
-    fitted: list[str]               # the ones fitted
-    held: dict[str, str]            # parameter -> why it was not fitted
+    values: dict[str, float]  # every float parameter: fitted ones and the held ones
+    fitted: list[str]  # the ones fitted
+    held: dict[str, str]  # parameter -> why it was not fitted
     half_widths: dict[str, float]
     units: dict[str, str]
     samples: int
     rms_residual: float
-    estimate: object                # callable v [m/s] -> friction [N] of the fitted model
-    problem: str | None = None      # when the fitted values break the model's own rules
+    estimate: object  # callable v [m/s] -> friction [N] of the fitted model
+    problem: str | None = None  # when the fitted values break the model's own rules
 
     def table(self) -> str:
         """The fit as aligned text."""
         lines = [f"{'parameter':<12} {'value':>12} {'95% CI':>22}  unit"]
         for name in self.fitted:
             value, half = self.values[name], self.half_widths[name]
-            lines.append(f"{name:<12} {value:12.4g} {value - half:10.4g} .. {value + half:<9.4g}"
-                         f"  {self.units.get(name, '')}")
+            lines.append(
+                f"{name:<12} {value:12.4g} {value - half:10.4g} .. {value + half:<9.4g}"
+                f"  {self.units.get(name, '')}"
+            )
         for name, why in self.held.items():
-            lines.append(f"{name:<12} {self.values[name]:12.4g} {'held: ' + why:>22}"
-                         f"  {self.units.get(name, '')}")
-        lines.append(f"{self.model}: {self.samples} sliding samples, rms residual "
-                     f"{self.rms_residual:.3g} N")
+            lines.append(
+                f"{name:<12} {self.values[name]:12.4g} {'held: ' + why:>22}"
+                f"  {self.units.get(name, '')}"
+            )
+        lines.append(
+            f"{self.model}: {self.samples} sliding samples, rms residual {self.rms_residual:.3g} N"
+        )
         if self.problem:
             lines.append(f"warning: the fitted values break the model's rules: {self.problem}")
         return "\n".join(lines)
@@ -140,8 +150,9 @@ def _model_estimate(friction_cls, values: dict):
     return lambda v: np.asarray(model.estimate(np.asarray(v, dtype=float)[:, None]))[:, 0]
 
 
-def fit_friction(model: str, friction_cls, velocity, friction, min_speed: float = 2e-3,
-                 keys=None) -> FrictionFit:
+def fit_friction(
+    model: str, friction_cls, velocity, friction, min_speed: float = 2e-3, keys=None
+) -> FrictionFit:
     """Least-squares fit of a friction model's ``estimate`` to sliding samples.
 
     Parameters
@@ -168,21 +179,29 @@ def fit_friction(model: str, friction_cls, velocity, friction, min_speed: float 
     keep = np.isfinite(velocity) & np.isfinite(friction) & (np.abs(velocity) > min_speed)
     v, f = velocity[keep], friction[keep]
     if v.size < 20:
-        raise UserError(f"only {v.size} sliding samples (|v| > {min_speed} m/s): the run does "
-                        "not move enough to identify friction")
+        raise UserError(
+            f"only {v.size} sliding samples (|v| > {min_speed} m/s): the run does "
+            "not move enough to identify friction"
+        )
     bounds = _float_fields(friction_cls.Params)
     defaults = friction_cls.Params.model_construct().model_dump()
     chosen = list(keys) if keys else [k for k in bounds if k not in NOT_IDENTIFIABLE]
     unknown = [k for k in chosen if k not in bounds]
     if unknown:
-        raise UserError(f"--fit {unknown[0]}: not a number parameter of friction {model!r}; it "
-                        f"has {', '.join(bounds)}")
+        raise UserError(
+            f"--fit {unknown[0]}: not a number parameter of friction {model!r}; it "
+            f"has {', '.join(bounds)}"
+        )
     held = {k: "not fitted" for k in bounds if k not in chosen}
     values = {k: float(defaults[k]) for k in bounds}
 
     def residuals(x, names):
-        return _model_estimate(friction_cls, {**defaults, **values,
-                                              **dict(zip(names, x, strict=True))})(v) - f
+        return (
+            _model_estimate(
+                friction_cls, {**defaults, **values, **dict(zip(names, x, strict=True))}
+            )(v)
+            - f
+        )
 
     # a parameter that does not move the estimate on these data cannot be identified
     x0 = np.array([values[k] for k in chosen])
@@ -194,13 +213,15 @@ def fit_friction(model: str, friction_cls, velocity, friction, min_speed: float 
             held[name] = "no effect on these data"
     chosen = [k for k in chosen if k not in held]
     if not chosen:
-        raise UserError(f"friction {model!r}: none of its parameters moves the estimate on "
-                        "these data")
+        raise UserError(
+            f"friction {model!r}: none of its parameters moves the estimate on these data"
+        )
     low = [max(bounds[k][0], -np.inf) for k in chosen]
     high = [bounds[k][1] for k in chosen]
     start = np.clip([values[k] for k in chosen], low, high)
-    fit = least_squares(residuals, start, args=(chosen,), bounds=(low, high), method="trf",
-                        x_scale="jac")
+    fit = least_squares(
+        residuals, start, args=(chosen,), bounds=(low, high), method="trf", x_scale="jac"
+    )
     values.update(zip(chosen, map(float, fit.x), strict=True))
     dof = max(v.size - len(chosen), 1)
     s2 = float(np.sum(fit.fun**2) / dof)
@@ -215,10 +236,18 @@ def fit_friction(model: str, friction_cls, velocity, friction, min_speed: float 
     except ValueError as exc:
         problem = str(exc).splitlines()[-1].strip()
     half_widths = dict(zip(chosen, map(float, half), strict=True))
-    return FrictionFit(model, values, chosen, held, half_widths,
-                       {k: _unit(friction_cls.Params.model_fields[k]) for k in bounds},
-                       int(v.size), float(np.sqrt(np.mean(fit.fun**2))),
-                       _model_estimate(friction_cls, {**defaults, **values}), problem)
+    return FrictionFit(
+        model,
+        values,
+        chosen,
+        held,
+        half_widths,
+        {k: _unit(friction_cls.Params.model_fields[k]) for k in bounds},
+        int(v.size),
+        float(np.sqrt(np.mean(fit.fun**2))),
+        _model_estimate(friction_cls, {**defaults, **values}),
+        problem,
+    )
 
 
 def scatter_figure(velocity, friction, fit: FrictionFit, path: Path, min_speed: float):

@@ -27,13 +27,20 @@ __all__ = [
 ]
 
 METRIC_UNITS: dict[str, str] = {
-    "rms_error": "N", "max_error": "N", "phase_lag_deg": "deg", "gain_ratio": "",
-    "settled_rms_error": "N", "u_rms": "V", "saturation_fraction": "",
+    "rms_error": "N",
+    "max_error": "N",
+    "phase_lag_deg": "deg",
+    "gain_ratio": "",
+    "settled_rms_error": "N",
+    "u_rms": "V",
+    "saturation_fraction": "",
 }
 #: Metrics of the force estimate against the true force (simulation only).
 ESTIMATE_METRIC_UNITS: dict[str, str] = {
-    "force_hat_rms_error": "N", "force_hat_lag_ms": "ms",
-    "force_hat_smooth_rms_error": "N", "force_hat_smooth_lag_ms": "ms",
+    "force_hat_rms_error": "N",
+    "force_hat_lag_ms": "ms",
+    "force_hat_smooth_rms_error": "N",
+    "force_hat_smooth_lag_ms": "ms",
 }
 _MAX_LAG = 0.05  # s: the alignment search spans +-50 ms
 
@@ -56,8 +63,9 @@ def _settled(t: np.ndarray, force_ref: np.ndarray, kind: str, settle: float) -> 
     return t - np.maximum.accumulate(last_jump) >= settle
 
 
-def tracking_metrics(t, force, force_ref, u, u_max, start, reference,
-                     settle: float = 0.0) -> dict[str, float]:
+def tracking_metrics(
+    t, force, force_ref, u, u_max, start, reference, settle: float = 0.0
+) -> dict[str, float]:
     """Metrics of one case.
 
     Parameters
@@ -93,13 +101,13 @@ def tracking_metrics(t, force, force_ref, u, u_max, start, reference,
         "max_error": float(np.max(np.abs(error))) if finite else np.nan,
         "phase_lag_deg": np.nan,
         "gain_ratio": np.nan,
-        "settled_rms_error": (float(np.sqrt(np.mean(error[flat] ** 2)))
-                              if finite and flat.any() else np.nan),
+        "settled_rms_error": (
+            float(np.sqrt(np.mean(error[flat] ** 2))) if finite and flat.any() else np.nan
+        ),
         "u_rms": float(np.sqrt(np.mean(uw**2))),
         "saturation_fraction": float(np.mean(np.abs(uw) >= u_max)),
     }
-    is_sine = (reference.kind == "sine" and reference.amplitude != 0.0
-               and reference.frequency > 0.0)
+    is_sine = reference.kind == "sine" and reference.amplitude != 0.0 and reference.frequency > 0.0
     if finite and is_sine and tw.size >= 3:
         omega = 2.0 * np.pi * reference.frequency
         ref_amplitude, ref_phase = _sine_fit(tw, rw, omega)
@@ -125,7 +133,7 @@ def best_lag(t, estimate, truth) -> tuple[float, float]:
     n = t.size
     span = min(int(round(_MAX_LAG / dt)), n // 2)
     a, b = np.asarray(estimate, float), np.asarray(truth, float)
-    cross = signal.correlate(a, b, mode="full", method="fft")   # index n - 1 + d: sum a[k] b[k-d]
+    cross = signal.correlate(a, b, mode="full", method="fft")  # index n - 1 + d: sum a[k] b[k-d]
     a2 = np.concatenate([[0.0], np.cumsum(a * a)])
     b2 = np.concatenate([[0.0], np.cumsum(b * b)])
     lags = np.arange(-span, span + 1)

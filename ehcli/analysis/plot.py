@@ -98,8 +98,9 @@ def make_figure(runs, cases=None, signals=None, window=(None, None), panels=None
         stored = folder.stored_cases()
         wanted = cases if cases is not None else stored[:8]
         if not wanted:
-            raise UserError(f"{run.path}: the run stored no time series "
-                            "([output] timeseries = \"none\")")
+            raise UserError(
+                f'{run.path}: the run stored no time series ([output] timeseries = "none")'
+            )
         for case in wanted:
             frame, _ = folder.read_case(case)
             described = folder.signal_info(case)
@@ -116,13 +117,21 @@ def make_figure(runs, cases=None, signals=None, window=(None, None), panels=None
     elif signals:
         missing = [s for s in signals if s not in columns and s != "force error"]
         if missing:
-            raise UserError(f"--signals: no column {', '.join(missing)}; the runs have "
-                            f"{', '.join(c for c in columns if c not in ('case', 't'))}")
+            raise UserError(
+                f"--signals: no column {', '.join(missing)}; the runs have "
+                f"{', '.join(c for c in columns if c not in ('case', 't'))}"
+            )
         panels = [[s] for s in signals]
     else:
         panels = default_panels(columns, {k: v for _, _, d in series for k, v in d.items()})
-    fig, axes = plt.subplots(len(panels), 1, sharex=True, squeeze=False,
-                             figsize=(8.0, 2.2 * len(panels) + 0.6), layout="constrained")
+    fig, axes = plt.subplots(
+        len(panels),
+        1,
+        sharex=True,
+        squeeze=False,
+        figsize=(8.0, 2.2 * len(panels) + 0.6),
+        layout="constrained",
+    )
     for ax, panel in zip(axes[:, 0], panels, strict=True):
         _draw_panel(ax, panel, series)
     axes[-1, 0].set_xlabel("t [s]")
@@ -161,8 +170,14 @@ def _draw_panel(ax, panel, series):
                 continue
             drawn = [n for n in panel if n != "force_ref"]
             style = styles[drawn.index(name) % len(styles)]
-            ax.plot(frame["t"], values, style, lw=0.9, color=color,
-                    label=f"{label}: {symbols.get(name, name)}" if len(drawn) > 1 else label)
+            ax.plot(
+                frame["t"],
+                values,
+                style,
+                lw=0.9,
+                color=color,
+                label=f"{label}: {symbols.get(name, name)}" if len(drawn) > 1 else label,
+            )
     if len(panel) == 1:
         name = symbols.get(panel[0], panel[0])
     elif "force" in panel:

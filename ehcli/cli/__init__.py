@@ -39,7 +39,15 @@ def main():
     """
 
 
-for _command in (running.run, running.tune, running.validate, plugins_command.plugins,
-                 results.compare, results.plot, results.export, identify.identify,
-                 running.schema):
+for _command in (
+    running.run,
+    running.tune,
+    running.validate,
+    plugins_command.plugins,
+    results.compare,
+    results.plot,
+    results.export,
+    identify.identify,
+    running.schema,
+):
     main.add_command(_command)

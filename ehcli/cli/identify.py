@@ -10,6 +10,7 @@ from ehcli.errors import UserError
 
 __all__ = ["identify"]
 
+
 @click.group()
 def identify():
     """Identify model parameters from a run or an experiment."""
@@ -18,16 +19,27 @@ def identify():
 @identify.command("friction")
 @click.argument("target", metavar="RUN_OR_EXPERIMENT", type=click.Path(path_type=Path))
 @click.option("--case", type=int, default=0, show_default=True)
-@click.option("--min-speed", type=float, default=2e-3, show_default=True,
-              help="Fit only samples sliding faster than this [m/s].")
-@click.option("-o", "--output", type=click.Path(dir_okay=False, path_type=Path),
-              help="Scatter plot (default: friction-identification.png in the run's folder, "
-                   "results/<name> for an experiment file).")
+@click.option(
+    "--min-speed",
+    type=float,
+    default=2e-3,
+    show_default=True,
+    help="Fit only samples sliding faster than this [m/s].",
+)
+@click.option(
+    "-o",
+    "--output",
+    type=click.Path(dir_okay=False, path_type=Path),
+    help="Scatter plot (default: friction-identification.png in the run's folder, "
+    "results/<name> for an experiment file).",
+)
 @click.option("--write-toml", is_flag=True, help="Also print a [friction] table.")
-@click.option("--model", help="Friction model to fit (default: the run's, else "
-                              "karnopp-stribeck).")
-@click.option("--fit", "keys", help="Comma-separated parameters to fit (default: every number "
-                                    "parameter but v_stick).")
+@click.option("--model", help="Friction model to fit (default: the run's, else karnopp-stribeck).")
+@click.option(
+    "--fit",
+    "keys",
+    help="Comma-separated parameters to fit (default: every number parameter but v_stick).",
+)
 def identify_friction(target, case, min_speed, output, write_toml, model, keys):
     """Fit a friction model by eq. 4 to a stored run or an experiment file.
 
@@ -45,8 +57,9 @@ def identify_friction(target, case, min_speed, output, write_toml, model, keys):
     chosen = [k.strip() for k in keys.split(",") if k.strip()] if keys else None
     fit = fit_friction(model, friction_cls, velocity, friction, min_speed, chosen)
     click.echo(fit.table())
-    path = scatter_figure(velocity, friction, fit,
-                          output or folder / "friction-identification.png", min_speed)
+    path = scatter_figure(
+        velocity, friction, fit, output or folder / "friction-identification.png", min_speed
+    )
     click.echo(f"plot: {path}")
     if write_toml:
         click.echo(fit.toml(), nl=False)
@@ -62,15 +75,27 @@ def _measurements(target: Path, case: int):
         folder = RunFolder(target)
         frame, _ = folder.read_case(case, ["t", "meas.x", "meas.p_load"])
         config = ExperimentFile.model_validate(folder.experiment())
-        return (frame["t"].to_numpy(), frame["meas.x"].to_numpy(),
-                frame["meas.p_load"].to_numpy(), resolved_plant(config.plant),
-                config.sensors.position_noise or 1e-9, target, config.friction.model)
+        return (
+            frame["t"].to_numpy(),
+            frame["meas.x"].to_numpy(),
+            frame["meas.p_load"].to_numpy(),
+            resolved_plant(config.plant),
+            config.sensors.position_noise or 1e-9,
+            target,
+            config.friction.model,
+        )
     experiment = load_experiment(target)
     chosen = [c for c in experiment.cases if c.index == case]
     if not chosen:
         raise UserError(f"{target}: no case {case} (it has {len(experiment.cases)})")
     result = simulate_batch(chosen, experiment.recording)
     config = chosen[0].config
-    return (result.t, result.columns["meas.x"][:, 0], result.columns["meas.p_load"][:, 0],
-            resolved_plant(config.plant), config.sensors.position_noise or 1e-9,
-            Path("results") / config.experiment.name, config.friction.model)
+    return (
+        result.t,
+        result.columns["meas.x"][:, 0],
+        result.columns["meas.p_load"][:, 0],
+        resolved_plant(config.plant),
+        config.sensors.position_noise or 1e-9,
+        Path("results") / config.experiment.name,
+        config.friction.model,
+    )

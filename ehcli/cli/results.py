@@ -8,14 +8,22 @@ import click
 
 __all__ = ["compare", "export", "plot"]
 
+
 @click.command()
-@click.argument("runs", nargs=-1, required=True,
-                type=click.Path(path_type=Path))
-@click.option("--baseline", type=click.Path(path_type=Path),
-              help="Run to compare against: ratio and difference of each metric.")
+@click.argument("runs", nargs=-1, required=True, type=click.Path(path_type=Path))
+@click.option(
+    "--baseline",
+    type=click.Path(path_type=Path),
+    help="Run to compare against: ratio and difference of each metric.",
+)
 @click.option("--metrics", help="Comma-separated metrics to show (default: all).")
-@click.option("--format", "fmt", type=click.Choice(["table", "markdown", "csv", "json"]),
-              default="table", show_default=True)
+@click.option(
+    "--format",
+    "fmt",
+    type=click.Choice(["table", "markdown", "csv", "json"]),
+    default="table",
+    show_default=True,
+)
 @click.option("--sort", help="Sort rows by this metric, ascending.")
 def compare(runs, baseline, metrics, fmt, sort):
     """Compare stored RUNS case by case (reads the store only).
@@ -37,13 +45,23 @@ def compare(runs, baseline, metrics, fmt, sort):
 
 @click.command()
 @click.argument("runs", nargs=-1, required=True, type=click.Path(path_type=Path))
-@click.option("--case", "cases", type=int, multiple=True,
-              help="Case to draw (repeatable; default: every stored case, at most 8).")
-@click.option("--signals", help="Comma-separated columns, one panel each "
-                                "(default: the paper's layout).")
+@click.option(
+    "--case",
+    "cases",
+    type=int,
+    multiple=True,
+    help="Case to draw (repeatable; default: every stored case, at most 8).",
+)
+@click.option(
+    "--signals", help="Comma-separated columns, one panel each (default: the paper's layout)."
+)
 @click.option("--window", help="Time window T0:T1 in seconds.")
-@click.option("-o", "--output", type=click.Path(dir_okay=False, path_type=Path),
-              help="Figure file, .png, .svg or .pdf (default: <first run>/plot.png).")
+@click.option(
+    "-o",
+    "--output",
+    type=click.Path(dir_okay=False, path_type=Path),
+    help="Figure file, .png, .svg or .pdf (default: <first run>/plot.png).",
+)
 def plot(runs, cases, signals, window, output):
     """Plot stored RUNS: desired and actual force, error, command, adapted parameters."""
     from ehcli.analysis.plot import make_figure, parse_window, save_figure
@@ -57,8 +75,13 @@ def plot(runs, cases, signals, window, output):
 @click.command()
 @click.argument("run_dir", metavar="RUN", type=click.Path(path_type=Path))
 @click.option("--case", type=int, default=0, show_default=True, help="Case to export.")
-@click.option("-o", "--output", type=click.Path(dir_okay=False, path_type=Path), required=True,
-              help="Parquet file to write.")
+@click.option(
+    "-o",
+    "--output",
+    type=click.Path(dir_okay=False, path_type=Path),
+    required=True,
+    help="Parquet file to write.",
+)
 def export(run_dir, case, output):
     """Write a simulated case's sensor signals (with their noise) in the replay format.
 
@@ -67,5 +90,6 @@ def export(run_dir, case, output):
     from ehcli.analysis.export import export_case
 
     table = export_case(run_dir, case, output)
-    click.echo(f"wrote {output}; replay it with [experiment] source = \"replay\" and:\n{table}",
-               nl=False)
+    click.echo(
+        f'wrote {output}; replay it with [experiment] source = "replay" and:\n{table}', nl=False
+    )

@@ -13,14 +13,16 @@ from ehcli.errors import UserError
 
 __all__ = ["run", "schema", "tune", "validate"]
 
+
 def _refuse_broken_plugins() -> None:
     from ehcli.plugin.registry import discover
 
     broken = [i for i in discover() if i.error is not None]
     if broken:
         listed = "; ".join(f"{i.kind} {i.name!r} ({i.distribution}): {i.error}" for i in broken)
-        raise UserError(f"--strict: broken plugin(s): {listed}; fix or uninstall them, or run "
-                        "without --strict")
+        raise UserError(
+            f"--strict: broken plugin(s): {listed}; fix or uninstall them, or run without --strict"
+        )
 
 
 def _fmt(value: float, unit: str, digits: int = 4) -> str:
@@ -33,26 +35,56 @@ CASE_LINES = 20
 
 @click.command()
 @click.argument("file", type=click.Path(dir_okay=False, path_type=Path))
-@click.option("--out", "out", type=click.Path(file_okay=False, path_type=Path),
-              help="Run folder (default: results/<experiment name>).")
-@click.option("--set", "overrides", multiple=True, metavar="KEY=VALUE",
-              help="Override a key, e.g. --set plant.c_neg=6e9 (repeatable; TOML value, "
-                   "else string).")
-@click.option("--batch-size", type=click.IntRange(min=1), default=None,
-              help="At most this many cases per batch (default: [sweep] batch_size, 512).")
-@click.option("--jobs", type=click.IntRange(min=1), default=1, show_default=True,
-              help="Run batches on this many local processes (or Dask workers).")
-@click.option("--executor", type=click.Choice(["local", "dask"]), default="local",
-              show_default=True, help="dask: run batches on a Dask cluster (pip install "
-                                      "'ehcli[dask]').")
-@click.option("--scheduler", metavar="ADDR",
-              help="Dask scheduler address, e.g. tcp://host:8786 (default: a local cluster).")
-@click.option("--resume", is_flag=True,
-              help="Finish an interrupted run: run only the cases not yet stored.")
-@click.option("--plot", "with_plot", is_flag=True,
-              help="Also write the default figure as plot.png beside the results.")
-@click.option("--strict", is_flag=True, help="Refuse to run while any installed plugin is "
-                                             "broken (exit 2).")
+@click.option(
+    "--out",
+    "out",
+    type=click.Path(file_okay=False, path_type=Path),
+    help="Run folder (default: results/<experiment name>).",
+)
+@click.option(
+    "--set",
+    "overrides",
+    multiple=True,
+    metavar="KEY=VALUE",
+    help="Override a key, e.g. --set plant.c_neg=6e9 (repeatable; TOML value, else string).",
+)
+@click.option(
+    "--batch-size",
+    type=click.IntRange(min=1),
+    default=None,
+    help="At most this many cases per batch (default: [sweep] batch_size, 512).",
+)
+@click.option(
+    "--jobs",
+    type=click.IntRange(min=1),
+    default=1,
+    show_default=True,
+    help="Run batches on this many local processes (or Dask workers).",
+)
+@click.option(
+    "--executor",
+    type=click.Choice(["local", "dask"]),
+    default="local",
+    show_default=True,
+    help="dask: run batches on a Dask cluster (pip install 'ehcli[dask]').",
+)
+@click.option(
+    "--scheduler",
+    metavar="ADDR",
+    help="Dask scheduler address, e.g. tcp://host:8786 (default: a local cluster).",
+)
+@click.option(
+    "--resume", is_flag=True, help="Finish an interrupted run: run only the cases not yet stored."
+)
+@click.option(
+    "--plot",
+    "with_plot",
+    is_flag=True,
+    help="Also write the default figure as plot.png beside the results.",
+)
+@click.option(
+    "--strict", is_flag=True, help="Refuse to run while any installed plugin is broken (exit 2)."
+)
 def run(file, out, overrides, batch_size, jobs, executor, scheduler, resume, with_plot, strict):
     """Run the experiment FILE and store its results."""
     if strict:
@@ -76,14 +108,14 @@ def run(file, out, overrides, batch_size, jobs, executor, scheduler, resume, wit
 
     progress = Progress(total) if total > CASE_LINES else None
     try:
-        summary = run_experiment(experiment, run_dir, report, batch_size, jobs, executor,
-                                 scheduler, resume, progress)
+        summary = run_experiment(
+            experiment, run_dir, report, batch_size, jobs, executor, scheduler, resume, progress
+        )
     except Interrupted as exc:
         if progress is not None:
             progress.close()
         again = " ".join(["ehcli run", str(file), *(f"--set {o}" for o in overrides)])
-        click.echo(f"{exc}; the finished batches are kept. Resume with: {again} --resume",
-                   err=True)
+        click.echo(f"{exc}; the finished batches are kept. Resume with: {again} --resume", err=True)
         sys.exit(130)
     if progress is not None:
         progress.close()
@@ -101,16 +133,20 @@ def _announce(experiment) -> None:
     if experiment.recording is not None:
         rec = experiment.recording
         missing = ", ".join(f"{k} {v}" for k, v in rec.missing.items() if v) or "none"
-        click.echo(f"replay: {os.path.relpath(rec.path)} ({rec.t.size} samples at "
-                   f"{experiment.config.experiment.sample_rate:g} Hz; missing: {missing})")
+        click.echo(
+            f"replay: {os.path.relpath(rec.path)} ({rec.t.size} samples at "
+            f"{experiment.config.experiment.sample_rate:g} Hz; missing: {missing})"
+        )
     for note in analysis_notes(experiment):
         click.echo(f"note: {note}")
 
 
 def _case_line(row: dict, varied_keys: list[str]) -> str:
     """One finished case: status, rms error, phase lag, its varied values, its error."""
-    line = (f"case {row['case']:>4} {row['status']:<8} rms_error={_fmt(row['rms_error'], 'N')}"
-            f"  phase_lag={_fmt(row['phase_lag_deg'], 'deg', 3)}")
+    line = (
+        f"case {row['case']:>4} {row['status']:<8} rms_error={_fmt(row['rms_error'], 'N')}"
+        f"  phase_lag={_fmt(row['phase_lag_deg'], 'deg', 3)}"
+    )
     varied = " ".join(f"{key}={row[key]}" for key in varied_keys)
     if varied:
         line += f"  {varied}"
@@ -126,8 +162,9 @@ def _summarize(summary, total: int, with_plot: bool) -> None:
     if total > CASE_LINES:
         counts = summary.cases["status"].value_counts().to_dict()
         click.echo("status: " + ", ".join(f"{k} {v}" for k, v in sorted(counts.items())))
-    click.echo(f"results: {summary.run_dir}/  (cases.parquet, timeseries/, experiment.toml, "
-               "run.json)")
+    click.echo(
+        f"results: {summary.run_dir}/  (cases.parquet, timeseries/, experiment.toml, run.json)"
+    )
     if with_plot:
         from ehcli.store import RunFolder
 
@@ -142,19 +179,45 @@ def _summarize(summary, total: int, with_plot: bool) -> None:
 
 @click.command()
 @click.argument("file", type=click.Path(dir_okay=False, path_type=Path))
-@click.option("--out", "out", type=click.Path(file_okay=False, path_type=Path),
-              help="Tuning folder (default: results/<[tune] name>, else <experiment>-tune).")
-@click.option("--set", "overrides", multiple=True, metavar="KEY=VALUE",
-              help="Override a key of the experiment or of [tune] (e.g. --set tune.budget=60).")
-@click.option("--jobs", type=click.IntRange(min=1), default=1, show_default=True,
-              help="Split each generation over this many local processes (or Dask workers).")
-@click.option("--executor", type=click.Choice(["local", "dask"]), default="local",
-              show_default=True, help="dask: run the generations' batches on a Dask cluster.")
+@click.option(
+    "--out",
+    "out",
+    type=click.Path(file_okay=False, path_type=Path),
+    help="Tuning folder (default: results/<[tune] name>, else <experiment>-tune).",
+)
+@click.option(
+    "--set",
+    "overrides",
+    multiple=True,
+    metavar="KEY=VALUE",
+    help="Override a key of the experiment or of [tune] (e.g. --set tune.budget=60).",
+)
+@click.option(
+    "--jobs",
+    type=click.IntRange(min=1),
+    default=1,
+    show_default=True,
+    help="Split each generation over this many local processes (or Dask workers).",
+)
+@click.option(
+    "--executor",
+    type=click.Choice(["local", "dask"]),
+    default="local",
+    show_default=True,
+    help="dask: run the generations' batches on a Dask cluster.",
+)
 @click.option("--scheduler", metavar="ADDR", help="Dask scheduler address (default: local).")
-@click.option("--resume", is_flag=True,
-              help="Continue an interrupted tuning from its last finished generation.")
-@click.option("--apply", "apply_best", is_flag=True,
-              help="Also write the best values into the experiment file (comments kept).")
+@click.option(
+    "--resume",
+    is_flag=True,
+    help="Continue an interrupted tuning from its last finished generation.",
+)
+@click.option(
+    "--apply",
+    "apply_best",
+    is_flag=True,
+    help="Also write the best values into the experiment file (comments kept).",
+)
 def tune(file, out, overrides, jobs, executor, scheduler, resume, apply_best):
     """Tune the keys of FILE's [tune] table by CMA-ES.
 
@@ -172,8 +235,13 @@ def tune(file, out, overrides, jobs, executor, scheduler, resume, apply_best):
 
 @click.command()
 @click.argument("file", type=click.Path(dir_okay=False, path_type=Path))
-@click.option("--set", "overrides", multiple=True, metavar="KEY=VALUE",
-              help="Override a key before validating.")
+@click.option(
+    "--set",
+    "overrides",
+    multiple=True,
+    metavar="KEY=VALUE",
+    help="Override a key before validating.",
+)
 @click.option("--strict", is_flag=True, help="Also fail when any installed plugin is broken.")
 def validate(file, overrides, strict):
     """Check the experiment FILE without running it."""

@@ -45,7 +45,7 @@ class Case:
     """One case of an experiment: its validated configuration and plugin parameters."""
 
     index: int
-    values: dict[str, Any]          # dotted key -> value, for every swept or overridden key
+    values: dict[str, Any]  # dotted key -> value, for every swept or overridden key
     config: ExperimentFile
     controller_cls: type
     controller_params: BaseModel
@@ -67,11 +67,11 @@ class Experiment:
     """A loaded experiment file, with its overrides applied and its sweep expanded."""
 
     path: Path
-    raw: dict[str, Any]             # the file as run (overrides applied)
-    config: ExperimentFile          # the file without its sweep
+    raw: dict[str, Any]  # the file as run (overrides applied)
+    config: ExperimentFile  # the file without its sweep
     cases: list[Case] = field(default_factory=list)
     varied_keys: list[str] = field(default_factory=list)
-    recording: Recording | None = None   # the replayed recording, when source = "replay"
+    recording: Recording | None = None  # the replayed recording, when source = "replay"
 
 
 def resolved_plant(plant: PlantTable) -> dict[str, float]:
@@ -112,8 +112,12 @@ def validate_base(raw: dict[str, Any], path: Path):
     base_config = _validate(base, where)
     recording = None
     if config.experiment.source == "replay":
-        recording = read_recording(config.replay, path.resolve().parent,
-                                   config.experiment.sample_rate, config.experiment.duration)
+        recording = read_recording(
+            config.replay,
+            path.resolve().parent,
+            config.experiment.sample_rate,
+            config.experiment.duration,
+        )
     duration = recording.duration if recording is not None else config.experiment.duration
     # the file's own values, before a sweep replaces any: a wrong one is an error even then
     _plugins(base_config, duration, where)
@@ -122,9 +126,14 @@ def validate_base(raw: dict[str, Any], path: Path):
 
 def experiment_context(config: ExperimentFile, duration: float) -> ExperimentContext:
     """What a plugin may check its parameters against (see ``check_context``)."""
-    return ExperimentContext(sample_rate=config.experiment.sample_rate, duration=duration,
-                             source=config.experiment.source, plant=resolved_plant(config.plant),
-                             estimator=config.estimator.model, friction=config.friction.model)
+    return ExperimentContext(
+        sample_rate=config.experiment.sample_rate,
+        duration=duration,
+        source=config.experiment.source,
+        plant=resolved_plant(config.plant),
+        estimator=config.estimator.model,
+        friction=config.friction.model,
+    )
 
 
 def _plugins(config: ExperimentFile, duration: float, where: str):
@@ -132,8 +141,9 @@ def _plugins(config: ExperimentFile, duration: float, where: str):
     context = experiment_context(config, duration)
     _check_estimator_context(config, context, where)
     prefer = config.plugins.prefer
-    controller_cls, controller_params = plugin_params("controller", config.controller, where,
-                                                      prefer)
+    controller_cls, controller_params = plugin_params(
+        "controller", config.controller, where, prefer
+    )
     friction_cls, friction_params = plugin_params("friction", config.friction, where, prefer)
     check_plugin_context("controller", controller_cls, controller_params, context, where)
     check_plugin_context("friction", friction_cls, friction_params, context, where)
@@ -141,18 +151,27 @@ def _plugins(config: ExperimentFile, duration: float, where: str):
     return controller_cls, controller_params, friction_cls, friction_params
 
 
-def _check_estimator_context(config: ExperimentFile, context: ExperimentContext,
-                             where: str) -> None:
+def _check_estimator_context(
+    config: ExperimentFile, context: ExperimentContext, where: str
+) -> None:
     estimator = config.estimator
     if estimator.model == "butterworth" and estimator.cutoff >= context.nyquist:
-        raise UserError(f"{where}: [estimator] cutoff: must be below the Nyquist frequency, "
-                        f"{context.nyquist:g} Hz at sample_rate {context.sample_rate:g} Hz "
-                        f"(got {estimator.cutoff!r})")
+        raise UserError(
+            f"{where}: [estimator] cutoff: must be below the Nyquist frequency, "
+            f"{context.nyquist:g} Hz at sample_rate {context.sample_rate:g} Hz "
+            f"(got {estimator.cutoff!r})"
+        )
 
 
-def build_case(base: dict[str, Any], index: int, assignment: dict[str, Any], label: str,
-               duration: float, values: dict[str, Any] | None = None,
-               stream: int | None = None) -> Case:
+def build_case(
+    base: dict[str, Any],
+    index: int,
+    assignment: dict[str, Any],
+    label: str,
+    duration: float,
+    values: dict[str, Any] | None = None,
+    stream: int | None = None,
+) -> Case:
     """One validated case: ``base`` (an experiment without its sweep) with ``assignment`` set.
 
     Parameters
@@ -182,12 +201,23 @@ def build_case(base: dict[str, Any], index: int, assignment: dict[str, Any], lab
         set_dotted(case_raw, key, value, f"{label}: [sweep] grid")
     case_config = _validate(case_raw, label)
     if case_config.metrics.start >= duration:
-        raise UserError(f"{label}: [metrics] start: must be below the duration, {duration:g} s "
-                        f"(got {case_config.metrics.start!r})")
+        raise UserError(
+            f"{label}: [metrics] start: must be below the duration, {duration:g} s "
+            f"(got {case_config.metrics.start!r})"
+        )
     controller_cls, controller_params, friction_cls, friction_params = _plugins(
-        case_config, duration, label)
-    return Case(index, dict(assignment) if values is None else values, case_config,
-                controller_cls, controller_params, friction_cls, friction_params, stream)
+        case_config, duration, label
+    )
+    return Case(
+        index,
+        dict(assignment) if values is None else values,
+        case_config,
+        controller_cls,
+        controller_params,
+        friction_cls,
+        friction_params,
+        stream,
+    )
 
 
 def _check_model_keys(config: ExperimentFile, keys: list[str], where: str) -> None:
@@ -200,9 +230,11 @@ def _check_model_keys(config: ExperimentFile, keys: list[str], where: str) -> No
         for key in keys:
             parts = key.split(".")
             if len(parts) == 3 and parts[0] == kind and parts[1] not in chosen:
-                raise UserError(f"{where}: {key}: sets a key of {kind} {parts[1]!r}, which no "
-                                f"case selects ([{kind}] model is {table.model!r}); every case "
-                                "would run the same")
+                raise UserError(
+                    f"{where}: {key}: sets a key of {kind} {parts[1]!r}, which no "
+                    f"case selects ([{kind}] model is {table.model!r}); every case "
+                    "would run the same"
+                )
 
 
 def load_experiment(path: str | Path, overrides: list[str] = ()) -> Experiment:
@@ -231,20 +263,41 @@ def load_experiment(path: str | Path, overrides: list[str] = ()) -> Experiment:
     config, base, recording, duration = validate_base(raw, path)
     where = str(path)
     sweep = config.sweep
-    keys = list(sweep.grid) + list(sweep.zip) + (
-        list(sweep.random.distributions()) if sweep.random else [])
+    keys = (
+        list(sweep.grid)
+        + list(sweep.zip)
+        + (list(sweep.random.distributions()) if sweep.random else [])
+    )
     repeat = sweep.repeat
-    experiment = Experiment(path, raw, config, recording=recording,
-                            varied_keys=list(override_values) + [k for k in keys
-                                                                 if k not in override_values]
-                            + (["sweep.replicate"] if repeat > 1 else []))
+    experiment = Experiment(
+        path,
+        raw,
+        config,
+        recording=recording,
+        varied_keys=list(override_values)
+        + [k for k in keys if k not in override_values]
+        + (["sweep.replicate"] if repeat > 1 else []),
+    )
     _check_model_keys(config, keys + list(override_values), where)
     for index, (assignment, replicate) in enumerate(sweep.points()):
-        label = where if not assignment else (
-            f"{where}: case {index} (" + ", ".join(f"{k}={v!r}" for k, v in assignment.items())
-            + ")")
+        label = (
+            where
+            if not assignment
+            else (
+                f"{where}: case {index} ("
+                + ", ".join(f"{k}={v!r}" for k, v in assignment.items())
+                + ")"
+            )
+        )
         replicate_column = {"sweep.replicate": replicate} if repeat > 1 else {}
-        experiment.cases.append(build_case(base, index, assignment, label, duration,
-                                           {**override_values, **assignment,
-                                            **replicate_column}))
+        experiment.cases.append(
+            build_case(
+                base,
+                index,
+                assignment,
+                label,
+                duration,
+                {**override_values, **assignment, **replicate_column},
+            )
+        )
     return experiment

@@ -22,11 +22,13 @@ def _plugin_alternatives(kind: str, defs: dict) -> list[dict]:
             continue
         schema = info.cls.Params.model_json_schema(ref_template="#/$defs/{model}")
         defs.update(schema.pop("$defs", {}))
-        properties = {"model": {"const": info.name,
-                                "description": f"{info.distribution} {info.version}"},
-                      **schema.get("properties", {})}
-        alternatives.append({"type": "object", "title": info.name, "properties": properties,
-                             "required": ["model"]})
+        properties = {
+            "model": {"const": info.name, "description": f"{info.distribution} {info.version}"},
+            **schema.get("properties", {}),
+        }
+        alternatives.append(
+            {"type": "object", "title": info.name, "properties": properties, "required": ["model"]}
+        )
     return alternatives
 
 
@@ -39,6 +41,8 @@ def experiment_schema() -> dict:
     for table, kind in (("controller", "controller"), ("friction", "friction")):
         alternatives = _plugin_alternatives(kind, defs)
         if alternatives:
-            schema["properties"][table] = {"anyOf": alternatives,
-                                           "description": f"[{table}]: model and its keys"}
+            schema["properties"][table] = {
+                "anyOf": alternatives,
+                "description": f"[{table}]: model and its keys",
+            }
     return schema

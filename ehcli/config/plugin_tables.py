@@ -28,12 +28,14 @@ __all__ = ["check_needs", "check_plugin_context", "model_subtables", "plugin_par
 
 def model_subtables(table: PluginTable) -> dict[str, dict]:
     """The table's subtables, by model name."""
-    return {name: value for name, value in (table.model_extra or {}).items()
-            if isinstance(value, dict)}
+    return {
+        name: value for name, value in (table.model_extra or {}).items() if isinstance(value, dict)
+    }
 
 
-def plugin_params(kind: str, table: PluginTable, where: str,
-                  prefer: Sequence[str] = ()) -> tuple[type, BaseModel]:
+def plugin_params(
+    kind: str, table: PluginTable, where: str, prefer: Sequence[str] = ()
+) -> tuple[type, BaseModel]:
     """The plugin class chosen by ``table.model`` and its validated parameters.
 
     Parameters
@@ -59,19 +61,22 @@ def plugin_params(kind: str, table: PluginTable, where: str,
     extras = dict(table.model_extra or {})
     keys = {key: value for key, value in extras.items() if not isinstance(value, dict)}
     for name, subtable in model_subtables(table).items():
-        sub_cls = load_plugin(kind, name, f"{where}: [{kind}.{name}] (a subtable must name a "
-                                          f"{kind} model)", prefer)
+        sub_cls = load_plugin(
+            kind, name, f"{where}: [{kind}.{name}] (a subtable must name a {kind} model)", prefer
+        )
         if name == chosen:
             twice = sorted(set(keys) & set(subtable))
             if twice:
-                raise UserError(f"{where}: [{kind}] {twice[0]} and [{kind}.{name}] {twice[0]}: "
-                                "the same key twice; keep one of them")
+                raise UserError(
+                    f"{where}: [{kind}] {twice[0]} and [{kind}.{name}] {twice[0]}: "
+                    "the same key twice; keep one of them"
+                )
         try:
-            sub_cls.Params.model_validate({**keys, **subtable} if name == chosen
-                                          else subtable)
+            sub_cls.Params.model_validate({**keys, **subtable} if name == chosen else subtable)
         except ValidationError as exc:
-            raise UserError(f"{where}: {describe(exc, sub_cls.Params, (f'{kind}.{name}',))}"
-                            ) from None
+            raise UserError(
+                f"{where}: {describe(exc, sub_cls.Params, (f'{kind}.{name}',))}"
+            ) from None
         if name == chosen:
             keys.update(subtable)
     try:
@@ -80,8 +85,9 @@ def plugin_params(kind: str, table: PluginTable, where: str,
         raise UserError(f"{where}: {describe(exc, cls.Params, (kind,))}") from None
 
 
-def check_plugin_context(kind: str, cls: type, params: BaseModel, context: ExperimentContext,
-                         where: str) -> None:
+def check_plugin_context(
+    kind: str, cls: type, params: BaseModel, context: ExperimentContext, where: str
+) -> None:
     """A UserError naming the key when the plugin finds its parameters wrong here."""
     problems = cls.check_context(params, context)
     if problems:
@@ -91,20 +97,28 @@ def check_plugin_context(kind: str, cls: type, params: BaseModel, context: Exper
 
 #: How an experiment provides each need, for the message when it does not.
 _MISSING_NEED = {
-    "estimator": ("[estimator] model is \"none\"", "set it to \"constant-acceleration\""),
+    "estimator": ('[estimator] model is "none"', 'set it to "constant-acceleration"'),
     "true_state": ("a replay has no true state", "take a measured or estimated velocity"),
 }
 
 
-def check_needs(model: str, cls: type, params: BaseModel, context: ExperimentContext,
-                where: str) -> None:
+def check_needs(
+    model: str, cls: type, params: BaseModel, context: ExperimentContext, where: str
+) -> None:
     """A UserError when controller ``model`` needs what the experiment does not give."""
     needs = cls.needs(params)
-    unmet = [need for need, missing in (("estimator", context.estimator == "none"),
-                                        ("true_state", context.source == "replay"))
-             if need in needs and missing]
+    unmet = [
+        need
+        for need, missing in (
+            ("estimator", context.estimator == "none"),
+            ("true_state", context.source == "replay"),
+        )
+        if need in needs and missing
+    ]
     if unmet:
         need = unmet[0]
         reason, fix = _MISSING_NEED[need]
-        raise UserError(f"{where}: [controller] {needs[need]}: {model!r} then needs the "
-                        f"{need.replace('_', ' ')}, but {reason}; {fix}")
+        raise UserError(
+            f"{where}: [controller] {needs[need]}: {model!r} then needs the "
+            f"{need.replace('_', ' ')}, but {reason}; {fix}"
+        )

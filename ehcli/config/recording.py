@@ -34,8 +34,15 @@ __all__ = ["MAX_SAMPLES", "SIGNALS", "ColumnMap", "Recording", "ReplayTable", "r
 MAX_SAMPLES = 1e8
 
 #: Signals a recording may carry, with their SI units.
-SIGNALS: dict[str, str] = {"position": "m", "p_load": "Pa", "p1": "Pa", "p2": "Pa",
-                           "x_spool": "m", "u": "V", "force": "N"}
+SIGNALS: dict[str, str] = {
+    "position": "m",
+    "p_load": "Pa",
+    "p1": "Pa",
+    "p2": "Pa",
+    "x_spool": "m",
+    "u": "V",
+    "force": "N",
+}
 
 
 class ColumnMap(BaseModel):
@@ -54,11 +61,13 @@ class ReplayTable(BaseModel):
     model_config = ConfigDict(extra="forbid")
 
     file: str = Field(min_length=1, description="path, relative to the experiment file")
-    delimiter: str | None = Field(None, description="for text files; default by the ending: "
-                                                    ".csv comma, .tsv/.txt tab")
+    delimiter: str | None = Field(
+        None, description="for text files; default by the ending: .csv comma, .tsv/.txt tab"
+    )
     time: ColumnMap | None = Field(None, description="time column, scaled to s")
-    sample_rate: float | None = Field(None, gt=0.0, description=(
-        "Hz of the recording, when time comes from the sample index"))
+    sample_rate: float | None = Field(
+        None, gt=0.0, description=("Hz of the recording, when time comes from the sample index")
+    )
     position: ColumnMap | None = None
     p_load: ColumnMap | None = None
     p1: ColumnMap | None = None
@@ -113,20 +122,24 @@ def _read_table(path: Path, delimiter: str | None) -> pd.DataFrame:
 def _numeric(frame: pd.DataFrame, mapping: ColumnMap, where: str, key: str) -> np.ndarray:
     if mapping.column not in frame.columns:
         shown = ", ".join(map(str, list(frame.columns)[:20]))
-        raise UserError(f"{where}: [replay] {key}: no column {mapping.column!r}; the file has "
-                        f"{shown}")
+        raise UserError(
+            f"{where}: [replay] {key}: no column {mapping.column!r}; the file has {shown}"
+        )
     raw = frame[mapping.column]
     values = pd.to_numeric(raw, errors="coerce")
     bad = values.isna() & raw.notna() & (raw.astype(str).str.strip() != "")
     if bad.any():
         row = int(np.argmax(bad.to_numpy()))
-        raise UserError(f"{where}: column {mapping.column!r} ([replay] {key}): non-numeric value "
-                        f"{raw.iloc[row]!r} in data row {row + 1}")
+        raise UserError(
+            f"{where}: column {mapping.column!r} ([replay] {key}): non-numeric value "
+            f"{raw.iloc[row]!r} in data row {row + 1}"
+        )
     return values.to_numpy(dtype=float) * mapping.scale + mapping.offset
 
 
-def read_recording(table: ReplayTable, base: Path, sample_rate: float,
-                   duration: float | None = None) -> Recording:
+def read_recording(
+    table: ReplayTable, base: Path, sample_rate: float, duration: float | None = None
+) -> Recording:
     """Read, map and resample a recording; a UserError names the file and column.
 
     Parameters
@@ -139,8 +152,7 @@ def read_recording(table: ReplayTable, base: Path, sample_rate: float,
     duration : float, optional
         Use at most this much of the recording [s].
     """
-    path = (base / table.file).resolve() if not Path(table.file).is_absolute() else Path(
-        table.file)
+    path = (base / table.file).resolve() if not Path(table.file).is_absolute() else Path(table.file)
     where = str(path)
     frame = _read_table(path, table.delimiter)
     if len(frame) < 2:
@@ -148,14 +160,18 @@ def read_recording(table: ReplayTable, base: Path, sample_rate: float,
     if table.time is not None:
         t = _numeric(frame, table.time, where, "time")
         if np.isnan(t).any():
-            raise UserError(f"{where}: column {table.time.column!r} ([replay] time): missing "
-                            "times; every row needs one")
+            raise UserError(
+                f"{where}: column {table.time.column!r} ([replay] time): missing "
+                "times; every row needs one"
+            )
         steps = np.diff(t)
         if np.any(steps <= 0):
             row = int(np.argmax(steps <= 0)) + 2
             kind = "repeats" if steps[row - 2] == 0 else "goes backwards"
-            raise UserError(f"{where}: column {table.time.column!r} ([replay] time): time "
-                            f"{kind} at data row {row}")
+            raise UserError(
+                f"{where}: column {table.time.column!r} ([replay] time): time "
+                f"{kind} at data row {row}"
+            )
     else:
         t = np.arange(len(frame)) / table.sample_rate
     raw = {}
@@ -171,12 +187,15 @@ def read_recording(table: ReplayTable, base: Path, sample_rate: float,
     samples = (end - t[0]) * sample_rate
     if samples > MAX_SAMPLES:
         name = table.time.column if table.time is not None else "the row index"
-        raise UserError(f"{where}: [replay] time ({name}): the recording spans {end - t[0]:.4g} s, "
-                        f"{samples:.3g} samples at {sample_rate:g} Hz (at most {MAX_SAMPLES:.0e}); "
-                        "check the time column's scale")
+        raise UserError(
+            f"{where}: [replay] time ({name}): the recording spans {end - t[0]:.4g} s, "
+            f"{samples:.3g} samples at {sample_rate:g} Hz (at most {MAX_SAMPLES:.0e}); "
+            "check the time column's scale"
+        )
     # the same arithmetic as the loop's own clock (k * dt), so that grid points hit exactly
     grid = t[0] + np.arange(int(np.floor((end - t[0]) * sample_rate + 1e-9)) + 1) * (
-        1.0 / sample_rate)
+        1.0 / sample_rate
+    )
     signals, missing = {}, {}
     for key, values in raw.items():
         # linear interpolation; np.interp carries a NaN neighbour into the result

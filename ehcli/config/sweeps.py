@@ -17,7 +17,7 @@ class _Table(BaseModel):
 
 def check_sweep_key(key: str) -> None:
     if "." not in key:
-        raise ValueError(f"key {key!r} must be dotted, like \"controller.K3\"")
+        raise ValueError(f'key {key!r} must be dotted, like "controller.K3"')
     if key.split(".")[0] in ("experiment", "sweep", "output", "replay"):
         raise ValueError(f"key {key!r}: [{key.split('.')[0]}] cannot be swept")
 
@@ -38,8 +38,9 @@ class Distribution(_Table):
     @model_validator(mode="after")
     def _one_spread(self):
         if (self.spread is None) == (self.relative is None):
-            raise ValueError("give exactly one of spread (absolute) and relative (a fraction "
-                             "of the mean)")
+            raise ValueError(
+                "give exactly one of spread (absolute) and relative (a fraction of the mean)"
+            )
         if self.dist == "lognormal" and self.mean <= 0.0:
             raise ValueError("a lognormal needs a positive mean")
         return self
@@ -68,8 +69,10 @@ class RandomTable(BaseModel):
         for key, spec in (self.model_extra or {}).items():
             check_sweep_key(key)
             if not isinstance(spec, dict):
-                raise ValueError(f"key {key!r}: expected a table such as "
-                                 "{ dist = \"normal\", mean = 1.0, relative = 0.1 }")
+                raise ValueError(
+                    f"key {key!r}: expected a table such as "
+                    '{ dist = "normal", mean = 1.0, relative = 0.1 }'
+                )
             out[key] = Distribution.model_validate(spec)
         if not out:
             raise ValueError("name at least one key to draw")
@@ -95,8 +98,12 @@ class SweepTable(_Table):
     zip: dict[str, list[Any]] = Field(default_factory=dict)
     random: RandomTable | None = None
     repeat: int = Field(1, ge=1, le=100_000)
-    batch_size: int = Field(512, ge=1, le=100_000, description=(
-        "cases per batch; memory is about 1.5 MB per case per 10 s at 1 kHz"))
+    batch_size: int = Field(
+        512,
+        ge=1,
+        le=100_000,
+        description=("cases per batch; memory is about 1.5 MB per case per 10 s at 1 kHz"),
+    )
 
     @field_validator("grid", "zip")
     @classmethod
@@ -112,8 +119,11 @@ class SweepTable(_Table):
         lengths = {len(v) for v in self.zip.values()}
         if len(lengths) > 1:
             raise ValueError(f"[sweep] zip: the lists must be equally long (got {sorted(lengths)})")
-        keys = list(self.grid) + list(self.zip) + (
-            list(self.random.distributions()) if self.random else [])
+        keys = (
+            list(self.grid)
+            + list(self.zip)
+            + (list(self.random.distributions()) if self.random else [])
+        )
         if len(keys) != len(set(keys)):
             raise ValueError("a key appears in more than one of grid, zip and random")
         return self
@@ -125,14 +135,17 @@ class SweepTable(_Table):
         draws = [{}]
         if self.random is not None:
             rng = np.random.default_rng(np.random.SeedSequence(self.random.seed))
-            columns = {k: d.draw(rng, self.random.n)
-                       for k, d in self.random.distributions().items()}
-            draws = [{k: float(v[i]) for k, v in columns.items()}
-                     for i in range(self.random.n)]
+            columns = {
+                k: d.draw(rng, self.random.n) for k, d in self.random.distributions().items()
+            }
+            draws = [{k: float(v[i]) for k, v in columns.items()} for i in range(self.random.n)]
         for g in grid:
             for z in zipped:
                 for d in draws:
-                    assignment = {**dict(zip(self.grid, g, strict=True)),
-                                  **dict(zip(self.zip, z, strict=True)), **d}
+                    assignment = {
+                        **dict(zip(self.grid, g, strict=True)),
+                        **dict(zip(self.zip, z, strict=True)),
+                        **d,
+                    }
                     for replicate in range(self.repeat):
                         yield assignment, replicate

@@ -35,10 +35,19 @@ class _Table(BaseModel):
 class ExperimentTable(_Table):
     """``[experiment]``: what is run and how finely."""
 
-    name: str = Field(pattern=r"^[A-Za-z0-9][A-Za-z0-9._-]*$", max_length=120,
-                      description="run name; the store is results/<name>")
-    duration: float | None = Field(None, gt=0.0, le=1.0e5, description=(
-        "s; required for a simulation, optional for a replay (default: the whole recording)"))
+    name: str = Field(
+        pattern=r"^[A-Za-z0-9][A-Za-z0-9._-]*$",
+        max_length=120,
+        description="run name; the store is results/<name>",
+    )
+    duration: float | None = Field(
+        None,
+        gt=0.0,
+        le=1.0e5,
+        description=(
+            "s; required for a simulation, optional for a replay (default: the whole recording)"
+        ),
+    )
     sample_rate: float = Field(1000.0, gt=0.0, le=1.0e6, description="controller rate, Hz")
     substeps: int = Field(10, ge=1, le=10_000, description="plant RK4 steps per period")
     seed: int = Field(0, ge=0, description="seed of every case's random streams")
@@ -63,20 +72,28 @@ class PlantTable(_Table):
     u_max: Positive | None = None
     x4_max: Positive | None = None
     eps: Positive | None = None
-    x0: str | list[float] = Field("equilibrium", description=(
-        "initial state: 'equilibrium' (at rest with the reference at t = 0), 'zero', "
-        "or [x, v, p_load, x_spool] in m, m/s, Pa, m"))
+    x0: str | list[float] = Field(
+        "equilibrium",
+        description=(
+            "initial state: 'equilibrium' (at rest with the reference at t = 0), 'zero', "
+            "or [x, v, p_load, x_spool] in m, m/s, Pa, m"
+        ),
+    )
 
     @field_validator("x0", mode="before")
     @classmethod
     def _check_x0(cls, value):
         if value in ("equilibrium", "zero"):
             return value
-        if (isinstance(value, list) and len(value) == 4
-                and all(isinstance(v, int | float) and not isinstance(v, bool) for v in value)):
+        if (
+            isinstance(value, list)
+            and len(value) == 4
+            and all(isinstance(v, int | float) and not isinstance(v, bool) for v in value)
+        ):
             return [float(v) for v in value]
-        raise ValueError("must be 'equilibrium', 'zero' or a list of 4 numbers "
-                         "[x, v, p_load, x_spool]")
+        raise ValueError(
+            "must be 'equilibrium', 'zero' or a list of 4 numbers [x, v, p_load, x_spool]"
+        )
 
 
 class PluginTable(BaseModel):
@@ -93,28 +110,36 @@ class FrictionTable(PluginTable):
 class PluginsTable(_Table):
     """``[plugins]``: which distribution to take a name from when several offer it."""
 
-    prefer: list[str] = Field(default_factory=list, description=(
-        "distributions, first wins, for a model name that several installed distributions "
-        "offer (or write the model as \"dist:name\")"))
+    prefer: list[str] = Field(
+        default_factory=list,
+        description=(
+            "distributions, first wins, for a model name that several installed distributions "
+            'offer (or write the model as "dist:name")'
+        ),
+    )
 
 
 class SensorsTable(_Table):
     """``[sensors]``: Gaussian noise (standard deviations) and quantization steps."""
 
-    position_noise: NonNegative = 0.0   # m
-    pressure_noise: NonNegative = 0.0   # Pa
-    spool_noise: NonNegative = 0.0      # m
+    position_noise: NonNegative = 0.0  # m
+    pressure_noise: NonNegative = 0.0  # Pa
+    spool_noise: NonNegative = 0.0  # m
     position_quantum: NonNegative = 0.0  # m, 0 = none
     pressure_quantum: NonNegative = 0.0  # Pa
-    spool_quantum: NonNegative = 0.0     # m
+    spool_quantum: NonNegative = 0.0  # m
 
 
 class MetricsTable(_Table):
     """``[metrics]``: the window the metrics are taken over."""
 
     start: NonNegative = 0.0  # s
-    settle: NonNegative = Field(0.0, description=(
-        "s after each jump of a square or step reference left out of settled_rms_error"))
+    settle: NonNegative = Field(
+        0.0,
+        description=(
+            "s after each jump of a square or step reference left out of settled_rms_error"
+        ),
+    )
 
 
 class OutputTable(_Table):
@@ -160,23 +185,28 @@ class OutputTable(_Table):
 AUTO_TIMESERIES_CASES = 100
 
 
-
 class EstimatorTable(BaseModel):
     """``[estimator]``: how x, x', x'' and the force are estimated from the position."""
 
     model_config = ConfigDict(extra="forbid")
 
     model: Literal["constant-acceleration", "constant-jerk", "butterworth", "none"] = (
-        "constant-acceleration")
+        "constant-acceleration"
+    )
     bandwidth: float = Field(8.0, gt=0.0, description="Hz, sets the process noise")
-    process_noise: float | None = Field(None, gt=0.0, description=(
-        "variance of the highest derivative's increment per step (filterpy's var); "
-        "overrides bandwidth"))
-    measurement_noise: float | None = Field(None, gt=0.0, description=(
-        "m, standard deviation; default [sensors] position_noise"))
+    process_noise: float | None = Field(
+        None,
+        gt=0.0,
+        description=(
+            "variance of the highest derivative's increment per step (filterpy's var); "
+            "overrides bandwidth"
+        ),
+    )
+    measurement_noise: float | None = Field(
+        None, gt=0.0, description=("m, standard deviation; default [sensors] position_noise")
+    )
     cutoff: float = Field(70.0, gt=0.0, description="Hz, for model = butterworth")
     smooth: bool = Field(False, description="also compute force_hat_smooth offline")
-
 
 
 class ExperimentFile(_Table):
@@ -194,18 +224,22 @@ class ExperimentFile(_Table):
     output: OutputTable = Field(default_factory=OutputTable)
     sweep: SweepTable = Field(default_factory=SweepTable)
     replay: ReplayTable | None = None
-    tune: dict[str, Any] | None = Field(None, description=(
-        "what `ehcli tune` optimizes (validated by ehcli.tune.spec); `ehcli run` ignores it"))
+    tune: dict[str, Any] | None = Field(
+        None,
+        description=(
+            "what `ehcli tune` optimizes (validated by ehcli.tune.spec); `ehcli run` ignores it"
+        ),
+    )
 
     @model_validator(mode="after")
     def _check_source(self):
         source = self.experiment.source
         if source == "simulation" and self.experiment.duration is None:
-            raise ValueError("[experiment] duration: missing required key (a simulation "
-                             "needs one)")
+            raise ValueError("[experiment] duration: missing required key (a simulation needs one)")
         if source == "replay" and self.replay is None:
-            raise ValueError("[experiment] source = \"replay\" needs a [replay] table")
+            raise ValueError('[experiment] source = "replay" needs a [replay] table')
         if source == "simulation" and self.replay is not None:
-            raise ValueError("[replay] is given but [experiment] source is \"simulation\"; "
-                             "set source = \"replay\"")
+            raise ValueError(
+                '[replay] is given but [experiment] source is "simulation"; set source = "replay"'
+            )
         return self

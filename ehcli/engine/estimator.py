@@ -51,15 +51,14 @@ __all__ = [
 ]
 
 _ORDER = {"constant-acceleration": 3, "constant-jerk": 4}
-_CONVERGED = 1e-13   # relative change of the gain below which it counts as steady
+_CONVERGED = 1e-13  # relative change of the gain below which it counts as steady
 
 
 def kinematic_model(order: int, dt: float):
     """Transition matrix F (order x order) of the kinematic chain, and H (1 x order)."""
     F = np.eye(order)
     for power in range(1, order):
-        F += np.diag(np.full(order - power, dt**power / np.prod(np.arange(1, power + 1))),
-                     power)
+        F += np.diag(np.full(order - power, dt**power / np.prod(np.arange(1, power + 1))), power)
     H = np.zeros((1, order))
     H[0, 0] = 1.0
     return F, H
@@ -123,10 +122,11 @@ class _GainSequence:
             kf.update(np.array([[0.0]]))  # gains do not depend on the data
             gains.append(kf.K[:, 0].copy())
             posterior.append(kf.P.copy())
-            if k > 10 and np.all(np.abs(gains[-1] - gains[-2])
-                                 <= _CONVERGED * np.abs(gains[-1]) + 1e-300):
+            if k > 10 and np.all(
+                np.abs(gains[-1] - gains[-2]) <= _CONVERGED * np.abs(gains[-1]) + 1e-300
+            ):
                 break
-        self.gains = np.array(gains)          # (L, d)
+        self.gains = np.array(gains)  # (L, d)
         self.posterior = np.array(posterior)  # (L, d, d)
         self.Q = kf.Q.copy()
         self.R = R
@@ -153,14 +153,15 @@ class KalmanBank:
         Keep the filtered states and covariances for :meth:`smooth`.
     """
 
-    def __init__(self, tables, position_noise, dt: float, samples: int,
-                 keep_history: bool = False):
+    def __init__(self, tables, position_noise, dt: float, samples: int, keep_history: bool = False):
         self.order = _ORDER[tables[0].model]
         self.dt = dt
         self.F, self.H = kinematic_model(self.order, dt)
         self.n = len(tables)
-        sigma = [t.measurement_noise if t.measurement_noise is not None else max(s, 1e-9)
-                 for t, s in zip(tables, position_noise, strict=True)]
+        sigma = [
+            t.measurement_noise if t.measurement_noise is not None else max(s, 1e-9)
+            for t, s in zip(tables, position_noise, strict=True)
+        ]
         R = [float(s) ** 2 for s in sigma]
         var = [process_variance(t, self.order, r, dt) for t, r in zip(tables, R, strict=True)]
         keys = list(zip(R, var, strict=True))
@@ -168,7 +169,7 @@ class KalmanBank:
         self.groups = [_GainSequence(self.order, dt, r, q, samples) for r, q in unique]
         self.group_of = np.array([unique.index(key) for key in keys])
         self.R = np.array(R)
-        self.Q = np.array([self.groups[g].Q for g in self.group_of])   # (n, d, d)
+        self.Q = np.array([self.groups[g].Q for g in self.group_of])  # (n, d, d)
         self.s = None
         self.k = 0
         self.private = np.zeros(self.n, dtype=bool)
@@ -195,8 +196,9 @@ class KalmanBank:
         if len(self.groups) == 1:
             value = arrays_of_groups[0][self.groups[0].at(k)]
             return np.broadcast_to(value, (self.n, *value.shape))
-        by_group = np.stack([seq[group.at(k)] for seq, group in zip(arrays_of_groups,
-                                                                     self.groups, strict=True)])
+        by_group = np.stack(
+            [seq[group.at(k)] for seq, group in zip(arrays_of_groups, self.groups, strict=True)]
+        )
         return by_group[self.group_of]
 
     def _gains(self, k):
@@ -204,7 +206,8 @@ class KalmanBank:
         if k >= self._settled:
             if self._steady_gains is None:
                 self._steady_gains = np.ascontiguousarray(
-                    self._per_case([g.gains for g in self.groups], k))
+                    self._per_case([g.gains for g in self.groups], k)
+                )
             return self._steady_gains
         return self._per_case([g.gains for g in self.groups], k)
 
@@ -217,19 +220,28 @@ class KalmanBank:
         Returns the estimated state, shape (n, d): ``[x, x', x'', (x''')]``.
         """
         k = self.k
-        if (self.s is not None and not self.keep_history and not self._any_private
-                and not np.isnan(z.sum())):
+        if (
+            self.s is not None
+            and not self.keep_history
+            and not self._any_private
+            and not np.isnan(z.sum())
+        ):
             # the common case: every case on its group's shared gain, nothing missing;
             # s- = F s, s = s- + K (z - H s-), compiled (one call instead of a dozen)
             z = np.ascontiguousarray(z, dtype=np.float64)  # the bound entry point's layout
             if self._fast_step is None:
                 from ehcli.engine.kernels import bound_entry_point
 
-                self._fast_step = bound_entry_point(_shared_gain_step, self.s,
-                                                    np.ascontiguousarray(self._gains(k)), z,
-                                                    self._coefficients)
-            self.s = self._fast_step(self.s, np.ascontiguousarray(self._gains(k)), z,
-                                     self._coefficients)
+                self._fast_step = bound_entry_point(
+                    _shared_gain_step,
+                    self.s,
+                    np.ascontiguousarray(self._gains(k)),
+                    z,
+                    self._coefficients,
+                )
+            self.s = self._fast_step(
+                self.s, np.ascontiguousarray(self._gains(k)), z, self._coefficients
+            )
             self.k += 1
             return self.s
         missing = np.isnan(z)
@@ -237,11 +249,13 @@ class KalmanBank:
             self.s = np.zeros((self.n, self.order))
             self.s[:, 0] = np.where(missing, 0.0, z)
         else:
-            self.s = self._predict(self.s)                                # s- = F s
+            self.s = self._predict(self.s)  # s- = F s
             if self.private.any():
                 P = self.P_private[self.private]
-                self.P_private[self.private] = (self.F @ P @ self.F.T      # P- = F P F' + Q
-                                                + self.Q[self.private])
+                self.P_private[self.private] = (
+                    self.F @ P @ self.F.T  # P- = F P F' + Q
+                    + self.Q[self.private]
+                )
         newly = missing & ~self.private
         if newly.any():
             # from here on these cases' covariance is their own
@@ -251,21 +265,22 @@ class KalmanBank:
             self._any_private = True
         shared = ~self.private
         if shared.any():
-            gains = self._gains(k)[shared]                                   # (m, d)
-            innovation = z[shared] - self.s[shared, 0]                   # y = z - H s-
-            self.s[shared] += gains * innovation[:, None]                 # s = s- + K y
+            gains = self._gains(k)[shared]  # (m, d)
+            innovation = z[shared] - self.s[shared, 0]  # y = z - H s-
+            self.s[shared] += gains * innovation[:, None]  # s = s- + K y
         update = self.private & ~missing
         if update.any():
-            P = self.P_private[update]                                    # (m, d, d)
-            S = P[:, 0, 0] + self.R[update]                               # S = H P H' + R
-            K = P[:, :, 0] / S[:, None]                                   # K = P H' / S
+            P = self.P_private[update]  # (m, d, d)
+            S = P[:, 0, 0] + self.R[update]  # S = H P H' + R
+            K = P[:, :, 0] / S[:, None]  # K = P H' / S
             y = z[update] - self.s[update, 0]
             self.s[update] += K * y[:, None]
             I_KH = np.eye(self.order) - K[:, :, None] * self.H[None, :, :]
             # P = (I-KH) P (I-KH)' + K R K'  (stable form)
-            self.P_private[update] = (I_KH @ P @ np.swapaxes(I_KH, 1, 2)
-                                      + self.R[update, None, None] * K[:, :, None]
-                                      * K[:, None, :])
+            self.P_private[update] = (
+                I_KH @ P @ np.swapaxes(I_KH, 1, 2)
+                + self.R[update, None, None] * K[:, :, None] * K[:, None, :]
+            )
         if self.keep_history:
             self.history_s[k] = self.s
             if self.private.any():
@@ -301,7 +316,7 @@ class KalmanBank:
         xs = self.history_s[: self.k].copy()
         Ft = self.F.T
         for k in range(self.k - 2, -1, -1):
-            P = self.posterior_covariance(k)                       # (n, d, d)
+            P = self.posterior_covariance(k)  # (n, d, d)
             prior = self.F @ P @ Ft + self.Q
             C = P @ Ft @ np.linalg.inv(prior)
             xs[k] += np.einsum("nij,nj->ni", C, xs[k + 1] - xs[k] @ Ft)

@@ -36,8 +36,6 @@ def kernel_from_address(typingctx, address):
     return _KERNEL_TYPE(types.intp), codegen
 
 
-
-
 def bound_entry_point(dispatcher, *args):
     """Call a numba dispatcher once and return its compiled entry point for these types.
 
@@ -49,4 +47,3 @@ def bound_entry_point(dispatcher, *args):
     dispatcher(*args)
     signature = tuple(dispatcher.typeof_pyval(arg) for arg in args)
     return dispatcher.overloads[signature].entry_point
-

@@ -28,10 +28,25 @@ __all__ = ["BatchResult", "StepError", "TIMESERIES_UNITS", "simulate_batch"]
 
 #: Units of the recorded columns (``ctrl.*`` columns take the plugin's own).
 TIMESERIES_UNITS: dict[str, str] = {
-    "case": "", "t": "s", "x": "m", "v": "m/s", "p_load": "Pa", "x_spool": "m", "u": "V",
-    "force": "N", "force_ref": "N", "friction": "N", "u_recorded": "V",
-    "meas.x": "m", "meas.p_load": "Pa", "meas.x_spool": "m",
-    "x_hat": "m", "v_hat": "m/s", "a_hat": "m/s^2", "force_hat": "N", "force_hat_smooth": "N",
+    "case": "",
+    "t": "s",
+    "x": "m",
+    "v": "m/s",
+    "p_load": "Pa",
+    "x_spool": "m",
+    "u": "V",
+    "force": "N",
+    "force_ref": "N",
+    "friction": "N",
+    "u_recorded": "V",
+    "meas.x": "m",
+    "meas.p_load": "Pa",
+    "meas.x_spool": "m",
+    "x_hat": "m",
+    "v_hat": "m/s",
+    "a_hat": "m/s^2",
+    "force_hat": "N",
+    "force_hat_smooth": "N",
 }
 _STATE_COLUMNS = ("x", "v", "p_load", "x_spool")
 
@@ -47,7 +62,7 @@ class BatchResult:
     case_ids: list[int]
     t: np.ndarray
     columns: dict[str, np.ndarray]
-    diverged_at: np.ndarray               # (n,), time [s] or NaN
+    diverged_at: np.ndarray  # (n,), time [s] or NaN
 
 
 class ReferenceBlocks:
@@ -65,7 +80,7 @@ class ReferenceBlocks:
         """F_d and dF_d at sample ``k``, each shape (n,)."""
         if self.values is None or not self.start <= k < self.start + self.BLOCK:
             self.start = k
-            t = self.t_axis[k:k + self.BLOCK, None]
+            t = self.t_axis[k : k + self.BLOCK, None]
             self.values, self.derivatives = evaluate_waveform(self.kind, *self.keys, t)
         return self.values[k - self.start], self.derivatives[k - self.start]
 
@@ -73,8 +88,7 @@ class ReferenceBlocks:
 def _estimate_columns(estimates: np.ndarray, plant: PlantParams) -> dict[str, np.ndarray]:
     """x_hat, v_hat, a_hat and force_hat = m a_hat + k x_hat + b v_hat from (samples, n, 3)."""
     x, v, a = estimates[:, :, 0], estimates[:, :, 1], estimates[:, :, 2]
-    return {"x_hat": x, "v_hat": v, "a_hat": a,
-            "force_hat": force_from_motion(plant, x, v, a)}
+    return {"x_hat": x, "v_hat": v, "a_hat": a, "force_hat": force_from_motion(plant, x, v, a)}
 
 
 def _initial_state(cases: list[Case], plant: PlantParams, force0: np.ndarray) -> np.ndarray:
@@ -113,11 +127,15 @@ class SimulatedSource:
         friction_cls = cases[0].friction_cls
         self.friction = friction_cls(stack_params([case.friction_params for case in cases]), n)
         self.fparams = np.ascontiguousarray(self.friction.kernel_params(), dtype=np.float64)
-        self.fstate = np.ascontiguousarray(self.friction.initial_states(),
-                                           dtype=np.float64).reshape(n, friction_cls.n_states)
+        self.fstate = np.ascontiguousarray(
+            self.friction.initial_states(), dtype=np.float64
+        ).reshape(n, friction_cls.n_states)
         self.state = _initial_state(cases, plant, initial_force)
-        self.sensors = Sensors([case.config.sensors for case in cases], first.experiment.seed,
-                               [case.stream_key for case in cases])
+        self.sensors = Sensors(
+            [case.config.sensors for case in cases],
+            first.experiment.seed,
+            [case.stream_key for case in cases],
+        )
         self.alive = np.ones(n, dtype=bool)
         self.diverged_at = np.full(n, np.nan)
         self.friction_now = np.zeros(n)
@@ -126,10 +144,22 @@ class SimulatedSource:
         self.stick_band = np.ascontiguousarray(self.friction.stick_band(), dtype=np.float64)
         dispatcher = advance_parallel if n >= PARALLEL_MIN_CASES else advance
         # friction at the initial state: an advance over zero time
-        self._step = bound_entry_point(dispatcher, self.state, self.fstate, np.zeros(n),
-                                       plant.matrix, self.fparams, self.kernel, self.stick_band,
-                                       1, 0.0, 0.0, self.alive, self.diverged_at,
-                                       self.friction_now)
+        self._step = bound_entry_point(
+            dispatcher,
+            self.state,
+            self.fstate,
+            np.zeros(n),
+            plant.matrix,
+            self.fparams,
+            self.kernel,
+            self.stick_band,
+            1,
+            0.0,
+            0.0,
+            self.alive,
+            self.diverged_at,
+            self.friction_now,
+        )
         self.record_all = record_all
         if record_all:
             self.states = np.empty((samples, n, 4))
@@ -138,7 +168,7 @@ class SimulatedSource:
             self.pressures = np.empty((samples, n))
         self.frictions = np.empty((samples, n))
         #: the friction model's declared states, recorded as friction.<name>
-        self.state_names = list(friction_cls.STATES)[:friction_cls.n_states] if record_all else []
+        self.state_names = list(friction_cls.STATES)[: friction_cls.n_states] if record_all else []
         self.fstates = np.empty((samples, n, len(self.state_names)))
 
     def measure(self, k: int, t: float):
@@ -153,14 +183,26 @@ class SimulatedSource:
             self.pressures[k] = self.state[:, 2]
         self.frictions[k] = self.friction_now
         if self.state_names:
-            self.fstates[k] = self.fstate[:, :len(self.state_names)]
+            self.fstates[k] = self.fstate[:, : len(self.state_names)]
         return meas
 
     def apply(self, k: int, u: np.ndarray, t: float) -> None:
         """Hold u over one period while the compiled plant integrates it."""
-        self._step(self.state, self.fstate, u, self.plant.matrix, self.fparams, self.kernel,
-                   self.stick_band, self.substeps, self.dt, t + self.dt, self.alive,
-                   self.diverged_at, self.friction_now)
+        self._step(
+            self.state,
+            self.fstate,
+            u,
+            self.plant.matrix,
+            self.fparams,
+            self.kernel,
+            self.stick_band,
+            self.substeps,
+            self.dt,
+            t + self.dt,
+            self.alive,
+            self.diverged_at,
+            self.friction_now,
+        )
 
     def columns(self) -> dict[str, np.ndarray]:
         """The true state, force and friction, and the sensor readings, (samples, n) each.
@@ -168,8 +210,11 @@ class SimulatedSource:
         Only ``p_load``, ``force`` and ``friction`` when recording for the metrics alone.
         """
         if not self.record_all:
-            return {"p_load": self.pressures, "force": self.plant.A * self.pressures
-                    - self.frictions, "friction": self.frictions}
+            return {
+                "p_load": self.pressures,
+                "force": self.plant.A * self.pressures - self.frictions,
+                "friction": self.frictions,
+            }
         out = {name: self.states[:, :, j] for j, name in enumerate(_STATE_COLUMNS)}
         # F = A x3 - F_f, the true force on the environment
         out["force"] = self.plant.A * out["p_load"] - self.frictions
@@ -205,8 +250,13 @@ def _build_loop(cases: list[Case], recording, record_all: bool) -> _Loop:
     dt = 1.0 / rate
     plant = PlantParams.from_cases([resolved_plant(case.config.plant) for case in cases])
     reference = stack_params([case.config.reference for case in cases])
-    ref_args = (reference.kind, reference.offset, reference.amplitude, reference.frequency,
-                reference.start)
+    ref_args = (
+        reference.kind,
+        reference.offset,
+        reference.amplitude,
+        reference.frequency,
+        reference.start,
+    )
     try:
         if recording is None:
             samples = int(round(first.experiment.duration * rate))
@@ -216,20 +266,24 @@ def _build_loop(cases: list[Case], recording, record_all: bool) -> _Loop:
             source = ReplaySource(recording, n, cases)
             samples = source.samples
     except Exception as exc:  # a friction plugin that breaks fails its batch, not the run
-        raise StepError(f"friction model {first.friction.model!r} failed to start: "
-                        f"{type(exc).__name__}: {exc}") from exc
-    estimator = build_estimator([case.config.estimator for case in cases],
-                                [case.config.sensors.position_noise for case in cases], dt,
-                                samples)
+        raise StepError(
+            f"friction model {first.friction.model!r} failed to start: {type(exc).__name__}: {exc}"
+        ) from exc
+    estimator = build_estimator(
+        [case.config.estimator for case in cases],
+        [case.config.sensors.position_noise for case in cases],
+        dt,
+        samples,
+    )
     try:
         controller = cases[0].controller_cls(
-            stack_params([case.controller_params for case in cases]), plant, source.friction,
-            n, dt)
+            stack_params([case.controller_params for case in cases]), plant, source.friction, n, dt
+        )
     except Exception as exc:
-        raise StepError(f"controller {first.controller.model!r} failed to start: "
-                        f"{type(exc).__name__}: {exc}") from exc
-    return _Loop(cases, n, dt, samples, plant, ref_args, source, estimator, controller,
-                 record_all)
+        raise StepError(
+            f"controller {first.controller.model!r} failed to start: {type(exc).__name__}: {exc}"
+        ) from exc
+    return _Loop(cases, n, dt, samples, plant, ref_args, source, estimator, controller, record_all)
 
 
 def _run_loop(loop: _Loop) -> dict[str, np.ndarray]:
@@ -260,8 +314,9 @@ def _run_loop(loop: _Loop) -> dict[str, np.ndarray]:
                 raise ValueError(f"returned a command of shape {u.shape}, expected ({n},)")
             signals = loop.controller.signals() if loop.record_all else {}
         except Exception as exc:
-            raise StepError(f"controller {model!r} raised at t={t:.4g} s: "
-                            f"{type(exc).__name__}: {exc}") from exc
+            raise StepError(
+                f"controller {model!r} raised at t={t:.4g} s: {type(exc).__name__}: {exc}"
+            ) from exc
         commands[k] = u
         references[k] = F_d
         for name, value in signals.items():
@@ -270,8 +325,13 @@ def _run_loop(loop: _Loop) -> dict[str, np.ndarray]:
                 buffer = signal_columns[name] = np.full((samples, n), np.nan)
             buffer[k] = value
         source.apply(k, u, t)
-    return {"t": t_axis, "u": commands, "force_ref": references, "estimates": estimates,
-            "signals": signal_columns}
+    return {
+        "t": t_axis,
+        "u": commands,
+        "force_ref": references,
+        "estimates": estimates,
+        "signals": signal_columns,
+    }
 
 
 def _assemble(loop: _Loop, run: dict) -> BatchResult:
@@ -288,17 +348,23 @@ def _assemble(loop: _Loop, run: dict) -> BatchResult:
             ordered[name] = recorded[name]
     if loop.estimator is not None:
         estimates = run["estimates"]
-        ordered.update(_estimate_columns(estimates, loop.plant) if loop.record_all
-                       else {"force_hat": estimates})
+        ordered.update(
+            _estimate_columns(estimates, loop.plant)
+            if loop.record_all
+            else {"force_hat": estimates}
+        )
         if any(case.config.estimator.smooth for case in loop.cases):
             smoothed = loop.estimator.smooth()
             ordered["force_hat_smooth"] = _estimate_columns(smoothed[:, :, :3], loop.plant)[
-                "force_hat"]
+                "force_hat"
+            ]
     ordered.update({f"ctrl.{name}": buffer for name, buffer in run["signals"].items()})
-    ordered.update({name: values for name, values in recorded.items()
-                    if name.startswith("friction.")})
-    return BatchResult([case.index for case in loop.cases], run["t"], ordered,
-                       loop.source.diverged_at)
+    ordered.update(
+        {name: values for name, values in recorded.items() if name.startswith("friction.")}
+    )
+    return BatchResult(
+        [case.index for case in loop.cases], run["t"], ordered, loop.source.diverged_at
+    )
 
 
 def simulate_batch(cases: list[Case], recording=None, record_all: bool = True) -> BatchResult:

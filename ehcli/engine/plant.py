@@ -61,8 +61,26 @@ def _rhs(x1, x2, x3, x4, u, p, kernel, z_ptr, fp_ptr, work, work_ptr):
 
 
 @nb.njit(cache=True, inline="always")
-def _advance_case(i, state, fstate, u, params, fparams, kernel, stick_band, substeps, h, t_end,
-                  alive, diverged_at, friction_out, z_all, zt_all, kz_all, work_all):
+def _advance_case(
+    i,
+    state,
+    fstate,
+    u,
+    params,
+    fparams,
+    kernel,
+    stick_band,
+    substeps,
+    h,
+    t_end,
+    alive,
+    diverged_at,
+    friction_out,
+    z_all,
+    zt_all,
+    kz_all,
+    work_all,
+):
     """One case's period: RK4 substeps, stroke limit, stick mode, divergence check."""
     nz = fstate.shape[1]
     if not alive[i]:
@@ -91,8 +109,19 @@ def _advance_case(i, state, fstate, u, params, fparams, kernel, stick_band, subs
             weight = 2.0 if stage == 1 or stage == 2 else 1.0
             for j in range(nz):
                 zt[j] = z[j] + w * kz[1, j]
-            d1, d2, d3, d4 = _rhs(x1 + w * d1, x2 + w * d2, x3 + w * d3, x4 + w * d4, ui, p,
-                                  kernel, zt_ptr, fp_ptr, work, work_ptr)
+            d1, d2, d3, d4 = _rhs(
+                x1 + w * d1,
+                x2 + w * d2,
+                x3 + w * d3,
+                x4 + w * d4,
+                ui,
+                p,
+                kernel,
+                zt_ptr,
+                fp_ptr,
+                work,
+                work_ptr,
+            )
             s1 += weight * d1
             s2 += weight * d2
             s3 += weight * d3
@@ -118,8 +147,7 @@ def _advance_case(i, state, fstate, u, params, fparams, kernel, stick_band, subs
                 x2 = 0.0
     _rhs(x1, x2, x3, x4, ui, p, kernel, z_ptr, fp_ptr, work, work_ptr)
     friction_out[i] = work[0]
-    ok = (np.abs(x3) <= 2.0 * p[_PS] and np.isfinite(x1) and np.isfinite(x2)
-          and np.isfinite(x4))
+    ok = np.abs(x3) <= 2.0 * p[_PS] and np.isfinite(x1) and np.isfinite(x2) and np.isfinite(x4)
     for j in range(nz):
         ok = ok and np.isfinite(z[j])
     if not ok:
@@ -130,13 +158,24 @@ def _advance_case(i, state, fstate, u, params, fparams, kernel, stick_band, subs
         fstate[i, j] = z[j]
 
 
-
-
 def _make_advance(parallel: bool):
     loop = nb.prange if parallel else range
 
-    def advance(state, fstate, u, params, fparams, kernel_address, stick_band, substeps, dt,
-                t_end, alive, diverged_at, friction_out):
+    def advance(
+        state,
+        fstate,
+        u,
+        params,
+        fparams,
+        kernel_address,
+        stick_band,
+        substeps,
+        dt,
+        t_end,
+        alive,
+        diverged_at,
+        friction_out,
+    ):
         """Integrate every live case over one controller period, in place.
 
         Parameters
@@ -183,9 +222,26 @@ def _make_advance(parallel: bool):
         work_all = np.empty((n, 2 + max(nz, 1)))
         kernel = kernel_from_address(kernel_address)
         for i in loop(n):
-            _advance_case(i, state, fstate, u, params, fparams, kernel, stick_band, substeps,
-                          h, t_end, alive, diverged_at, friction_out, z_all, zt_all, kz_all,
-                          work_all)
+            _advance_case(
+                i,
+                state,
+                fstate,
+                u,
+                params,
+                fparams,
+                kernel,
+                stick_band,
+                substeps,
+                h,
+                t_end,
+                alive,
+                diverged_at,
+                friction_out,
+                z_all,
+                zt_all,
+                kz_all,
+                work_all,
+            )
 
     advance.__qualname__ = advance.__name__ = "advance_parallel" if parallel else "advance"
     return nb.njit(cache=True, parallel=parallel)(advance)

@@ -12,6 +12,7 @@ from ehcli.plugin.contracts import Measurement, stack_params
 
 __all__ = ["ReplaySource"]
 
+
 class ReplaySource:
     """The loop's source for a recording: the same measurements for every case.
 
@@ -39,6 +40,7 @@ class ReplaySource:
 
     def measure(self, k: int, t: float) -> Measurement:
         """The recorded readings at sample k, shape (n,) each; no true state."""
+
         def at(values):
             return np.full(self.n, values[k])
 
@@ -55,10 +57,18 @@ class ReplaySource:
         def tile(values):
             return np.repeat(values[:, None], self.n, axis=1)
 
-        out = {"x": tile(self._x), "v": tile(nan), "p_load": tile(self._p),
-               "x_spool": tile(self._spool), "force": tile(s.get("force", nan))}
+        out = {
+            "x": tile(self._x),
+            "v": tile(nan),
+            "p_load": tile(self._p),
+            "x_spool": tile(self._spool),
+            "force": tile(s.get("force", nan)),
+        }
         if "u" in s:
             out["u_recorded"] = tile(s["u"])
-        out["meas.x"], out["meas.p_load"], out["meas.x_spool"] = out["x"], out["p_load"], out[
-            "x_spool"]
+        out["meas.x"], out["meas.p_load"], out["meas.x_spool"] = (
+            out["x"],
+            out["p_load"],
+            out["x_spool"],
+        )
         return out

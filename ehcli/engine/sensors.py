@@ -47,10 +47,12 @@ class Sensors:
             return np.array([getattr(table, name) for table in tables], dtype=float)
 
         # channel order: position [m], load pressure [Pa], spool position [m]
-        self.sigma = np.stack([column("position_noise"), column("pressure_noise"),
-                               column("spool_noise")])
-        self.quantum = np.stack([column("position_quantum"), column("pressure_quantum"),
-                                 column("spool_quantum")])
+        self.sigma = np.stack(
+            [column("position_noise"), column("pressure_noise"), column("spool_noise")]
+        )
+        self.quantum = np.stack(
+            [column("position_quantum"), column("pressure_quantum"), column("spool_quantum")]
+        )
         self.noisy = bool(np.any(self.sigma > 0.0))
         self.quantized = [bool(np.any(q > 0.0)) for q in self.quantum]
         self._safe_quantum = np.where(self.quantum > 0.0, self.quantum, 1.0)
@@ -74,7 +76,9 @@ class Sensors:
         for j in range(3):
             if self.quantized[j]:
                 q = self._safe_quantum[j]
-                channels[j] = np.where(self.quantum[j] > 0.0,
-                                       np.round(channels[j] / q) * q, channels[j])
-        return Measurement(t=t, x=channels[0], p_load=channels[1], x_spool=channels[2],
-                           v_true=state[:, 1].copy())
+                channels[j] = np.where(
+                    self.quantum[j] > 0.0, np.round(channels[j] / q) * q, channels[j]
+                )
+        return Measurement(
+            t=t, x=channels[0], p_load=channels[1], x_spool=channels[2], v_true=state[:, 1].copy()
+        )

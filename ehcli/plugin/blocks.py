@@ -19,8 +19,14 @@ from ehcli.plugin.contracts import Measurement
 from ehcli.plugin.filters import ButterworthDerivatives, Differentiator
 from ehcli.plugin.motion import force_from_motion
 
-__all__ = ["VELOCITY_SOURCES", "DesiredMotion", "FilteredForceEstimate", "SwitchedEstimate",
-           "VelocityName", "VelocitySource"]
+__all__ = [
+    "VELOCITY_SOURCES",
+    "DesiredMotion",
+    "FilteredForceEstimate",
+    "SwitchedEstimate",
+    "VelocityName",
+    "VelocitySource",
+]
 
 #: The velocity sources a controller may take, for its ``Params``.
 VelocityName = Literal["butterworth", "kalman", "true"]
@@ -59,8 +65,10 @@ class VelocitySource:
             return meas.v_true
         if self.source == "kalman":
             if meas.v_hat is None:
-                raise ValueError("velocity = 'kalman' needs an estimator: set [estimator] model "
-                                 "= \"constant-acceleration\" (it is \"none\")")
+                raise ValueError(
+                    "velocity = 'kalman' needs an estimator: set [estimator] model "
+                    '= "constant-acceleration" (it is "none")'
+                )
             return meas.v_hat
         return self.differentiator(meas.x)
 
@@ -87,8 +95,9 @@ class SwitchedEstimate:
         """The estimate of the branch ``x_spool`` is on."""
         return np.where(x_spool >= 0.0, self.positive, self.negative)
 
-    def update(self, x_spool: np.ndarray, increment: np.ndarray, lower=-np.inf,
-               upper=np.inf) -> None:
+    def update(
+        self, x_spool: np.ndarray, increment: np.ndarray, lower=-np.inf, upper=np.inf
+    ) -> None:
         """Add ``increment`` to the estimate of the active branch only.
 
         The result is projected onto ``[lower, upper]`` (parameter projection).

@@ -108,9 +108,12 @@ class ExperimentContext:
         for name in names:
             value = getattr(params, name)
             if value >= self.nyquist:
-                problems[name] = (f"must be below the Nyquist frequency, {self.nyquist:g} Hz at "
-                                  f"sample_rate {self.sample_rate:g} Hz (got {value!r})")
+                problems[name] = (
+                    f"must be below the Nyquist frequency, {self.nyquist:g} Hz at "
+                    f"sample_rate {self.sample_rate:g} Hz (got {value!r})"
+                )
         return problems
+
 
 #: Signature of a friction model's compiled force kernel:
 #: ``kernel(v, f_other, z, params, out)`` with ``v`` the velocity [m/s],
@@ -175,14 +178,14 @@ class Measurement:
     it is off.
     """
 
-    t: float                       #: time [s]
-    x: np.ndarray                  #: piston position [m]
-    p_load: np.ndarray             #: load pressure P1 - P2 [Pa]
-    x_spool: np.ndarray            #: spool position [m]
+    t: float  #: time [s]
+    x: np.ndarray  #: piston position [m]
+    p_load: np.ndarray  #: load pressure P1 - P2 [Pa]
+    x_spool: np.ndarray  #: spool position [m]
     v_true: np.ndarray | None = None  #: true velocity [m/s], simulation only
-    x_hat: np.ndarray | None = None   #: estimated position [m] (None: no estimator)
-    v_hat: np.ndarray | None = None   #: estimated velocity [m/s]
-    a_hat: np.ndarray | None = None   #: estimated acceleration [m/s^2]
+    x_hat: np.ndarray | None = None  #: estimated position [m] (None: no estimator)
+    v_hat: np.ndarray | None = None  #: estimated velocity [m/s]
+    a_hat: np.ndarray | None = None  #: estimated acceleration [m/s^2]
     force_hat: np.ndarray | None = None  #: m a_hat + k x_hat + b v_hat [N]
 
 
@@ -306,9 +309,12 @@ class FrictionModel:
         """
         if not self.KERNEL_PARAMS:
             return np.zeros((self.n, 1))
-        return np.column_stack([np.broadcast_to(np.asarray(getattr(self.params, name),
-                                                           dtype=float), (self.n,))
-                                for name in self.KERNEL_PARAMS])
+        return np.column_stack(
+            [
+                np.broadcast_to(np.asarray(getattr(self.params, name), dtype=float), (self.n,))
+                for name in self.KERNEL_PARAMS
+            ]
+        )
 
     def initial_states(self) -> np.ndarray:
         """Initial internal states, shape ``(n, n_states)``."""

@@ -47,8 +47,11 @@ class LowPass:
             coefficients[cutoff == value] = [b[0], b[1], b[2], a[1], a[2]]
         self.b0, self.b1, self.b2, self.a1, self.a2 = coefficients.T.copy()
         # steady-state state per unit input (scipy.signal.lfilter_zi, in closed form)
-        self._zi1 = self.b1 + self.b2 - (self.a1 + self.a2) * (self.b0 + self.b1 + self.b2) / (
-            1.0 + self.a1 + self.a2)
+        self._zi1 = (
+            self.b1
+            + self.b2
+            - (self.a1 + self.a2) * (self.b0 + self.b1 + self.b2) / (1.0 + self.a1 + self.a2)
+        )
         self._zi2 = self.b2 - self.a2 * (self.b0 + self.b1 + self.b2) / (1.0 + self.a1 + self.a2)
         self.s1 = None
         self.s2 = None

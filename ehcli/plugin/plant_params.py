@@ -12,15 +12,38 @@ __all__ = ["PLANT_PARAMETERS", "PLANT_UNITS", "PRESETS", "PlantParams", "equilib
 
 #: Plant parameter names, in the column order of :attr:`PlantParams.matrix`.
 PLANT_PARAMETERS: tuple[str, ...] = (
-    "m", "k", "b", "A", "Ps", "a", "lam", "c_pos", "c_neg",
-    "tau", "K", "u_max", "x4_max", "eps",
+    "m",
+    "k",
+    "b",
+    "A",
+    "Ps",
+    "a",
+    "lam",
+    "c_pos",
+    "c_neg",
+    "tau",
+    "K",
+    "u_max",
+    "x4_max",
+    "eps",
 )
 
 #: SI unit of each plant parameter.
 PLANT_UNITS: dict[str, str] = {
-    "m": "kg", "k": "N/m", "b": "N s/m", "A": "m^2", "Ps": "Pa", "a": "Pa/m", "lam": "1/s",
-    "c_pos": "Pa^0.5/(m s)", "c_neg": "Pa^0.5/(m s)", "tau": "s", "K": "m/V", "u_max": "V",
-    "x4_max": "m", "eps": "Pa",
+    "m": "kg",
+    "k": "N/m",
+    "b": "N s/m",
+    "A": "m^2",
+    "Ps": "Pa",
+    "a": "Pa/m",
+    "lam": "1/s",
+    "c_pos": "Pa^0.5/(m s)",
+    "c_neg": "Pa^0.5/(m s)",
+    "tau": "s",
+    "K": "m/V",
+    "u_max": "V",
+    "x4_max": "m",
+    "eps": "Pa",
 }
 
 #: Parameter sets by name. ``alleyne2000``: the paper's Table 1 as restated in
@@ -28,9 +51,19 @@ PLANT_UNITS: dict[str, str] = {
 #: D633-class valve: tau = 3 ms, K = 5e-5 m/V so that +-10 V commands +-0.5 mm.
 PRESETS: dict[str, dict[str, float]] = {
     "alleyne2000": {
-        "m": 24.0, "k": 16010.0, "b": 310.0, "A": 3.2673e-4, "Ps": 1.0344e7,
-        "a": 1.513e10, "lam": 1.0, "c_pos": 8.0e9, "c_neg": 8.0e9,
-        "tau": 3.0e-3, "K": 5.0e-5, "u_max": 10.0, "x4_max": 5.0e-4,
+        "m": 24.0,
+        "k": 16010.0,
+        "b": 310.0,
+        "A": 3.2673e-4,
+        "Ps": 1.0344e7,
+        "a": 1.513e10,
+        "lam": 1.0,
+        "c_pos": 8.0e9,
+        "c_neg": 8.0e9,
+        "tau": 3.0e-3,
+        "K": 5.0e-5,
+        "u_max": 10.0,
+        "x4_max": 5.0e-4,
         # floor under the square root's argument, as the paper does when
         # Ps - sgn(x4) x3 is not positive (noise, transients)
         "eps": 10.0,

@@ -256,8 +256,6 @@ def contract_problem(kind: str, cls: object) -> str | None:
     )
 
 
-
-
 def _load(kind: str, ep: EntryPoint) -> PluginInfo:
     dist = ep.dist.name if ep.dist is not None else "?"
     version = ep.dist.version if ep.dist is not None else "?"

@@ -25,15 +25,16 @@ class BatchJob:
     """What a worker needs to run one batch and store it."""
 
     cases: list[Case]
-    recording: object | None      # ehcli.replay.Recording for a replay
-    timeseries_dir: Path          # where stored cases' parts go
-    stored: list[bool]            # per case: keep its time series
-    every: int                    # keep every k-th sample of a stored series
-    varied: list[str]             # dotted keys recorded as columns
+    recording: object | None  # ehcli.replay.Recording for a replay
+    timeseries_dir: Path  # where stored cases' parts go
+    stored: list[bool]  # per case: keep its time series
+    every: int  # keep every k-th sample of a stored series
+    varied: list[str]  # dotted keys recorded as columns
 
 
-def case_rows(batch: list[Case], result: BatchResult | None, error: str | None,
-              varied: list[str]) -> list[dict]:
+def case_rows(
+    batch: list[Case], result: BatchResult | None, error: str | None, varied: list[str]
+) -> list[dict]:
     """The cases.parquet rows of a batch (metrics NaN when the batch failed)."""
     rows = []
     for i, case in enumerate(batch):
@@ -45,22 +46,41 @@ def case_rows(batch: list[Case], result: BatchResult | None, error: str | None,
         else:
             config = case.config
             metrics = tracking_metrics(
-                result.t, result.columns["force"][:, i], result.columns["force_ref"][:, i],
-                result.columns["u"][:, i], resolved_plant(config.plant)["u_max"],
-                config.metrics.start, config.reference, config.metrics.settle)
+                result.t,
+                result.columns["force"][:, i],
+                result.columns["force_ref"][:, i],
+                result.columns["u"][:, i],
+                resolved_plant(config.plant)["u_max"],
+                config.metrics.start,
+                config.reference,
+                config.metrics.settle,
+            )
             if "u_recorded" in result.columns:
                 difference = result.columns["u"][:, i] - result.columns["u_recorded"][:, i]
                 finite = np.isfinite(difference)
-                metrics["u_rms_difference"] = (float(np.sqrt(np.mean(difference[finite] ** 2)))
-                                               if finite.any() else np.nan)
-            metrics.update(estimate_metrics(
-                result.t, result.columns["force"][:, i],
-                {name: result.columns[name][:, i] for name in ("force_hat", "force_hat_smooth")
-                 if name in result.columns}, config.metrics.start))
+                metrics["u_rms_difference"] = (
+                    float(np.sqrt(np.mean(difference[finite] ** 2))) if finite.any() else np.nan
+                )
+            metrics.update(
+                estimate_metrics(
+                    result.t,
+                    result.columns["force"][:, i],
+                    {
+                        name: result.columns[name][:, i]
+                        for name in ("force_hat", "force_hat_smooth")
+                        if name in result.columns
+                    },
+                    config.metrics.start,
+                )
+            )
             if np.isfinite(result.diverged_at[i]):
-                row.update(status="diverged", error=(
-                    f"diverged at t={result.diverged_at[i]:.6g} s "
-                    "(state non-finite or |p_load| > 2 Ps); frozen from then on"))
+                row.update(
+                    status="diverged",
+                    error=(
+                        f"diverged at t={result.diverged_at[i]:.6g} s "
+                        "(state non-finite or |p_load| > 2 Ps); frozen from then on"
+                    ),
+                )
         row.update(metrics)
         rows.append(row)
     return rows
@@ -81,8 +101,10 @@ def signal_metadata(case: Case, columns) -> tuple[dict[str, str], dict[str, dict
     ``friction.<name>`` the friction model's :attr:`~ehcli.api.FrictionModel.STATES`;
     an undeclared signal has no unit.
     """
-    declared = {**{f"ctrl.{k}": s for k, s in case.controller_cls.SIGNALS.items()},
-                **{f"friction.{k}": s for k, s in case.friction_cls.STATES.items()}}
+    declared = {
+        **{f"ctrl.{k}": s for k, s in case.controller_cls.SIGNALS.items()},
+        **{f"friction.{k}": s for k, s in case.friction_cls.STATES.items()},
+    }
     units = dict(TIMESERIES_UNITS)
     described = {}
     for name in columns:
@@ -107,6 +129,10 @@ def execute(job: BatchJob) -> list[dict]:
         units, described = signal_metadata(job.cases[0], result.columns)
         for i, case in enumerate(job.cases):
             if job.stored[i]:
-                write_parquet(_timeseries_frame(result, i, job.every),
-                              job.timeseries_dir / part_name(case.index), units, described)
+                write_parquet(
+                    _timeseries_frame(result, i, job.every),
+                    job.timeseries_dir / part_name(case.index),
+                    units,
+                    described,
+                )
     return rows

@@ -98,7 +98,7 @@ def plan_batches(cases: list[Case], batch_size: int | None = None) -> list[list[
     batches = []
     for group in groups.values():
         size = batch_size or len(group)
-        batches.extend(group[i:i + size] for i in range(0, len(group), size))
+        batches.extend(group[i : i + size] for i in range(0, len(group), size))
     return batches
 
 
@@ -110,8 +110,12 @@ def config_hash(experiment: Experiment) -> str:
 
 def git_commit(folder: Path) -> str | None:
     try:
-        out = subprocess.run(["git", "-C", str(folder), "rev-parse", "HEAD"],
-                             capture_output=True, text=True, timeout=5)
+        out = subprocess.run(
+            ["git", "-C", str(folder), "rev-parse", "HEAD"],
+            capture_output=True,
+            text=True,
+            timeout=5,
+        )
     except (OSError, subprocess.SubprocessError):
         return None
     return out.stdout.strip() or None if out.returncode == 0 else None
@@ -158,9 +162,12 @@ def _plugin_versions(experiment: Experiment) -> dict[str, dict]:
     for (kind, model), cls in sorted(used.items()):
         key = f"{kind}:{model}"
         distribution, installed = _distribution_of(kind, model, prefer, cls)
-        found[key] = {"distribution": distribution, "version": installed,
-                      "class": f"{cls.__module__}:{cls.__qualname__}",
-                      "api_version": getattr(cls, "api_version", None)}
+        found[key] = {
+            "distribution": distribution,
+            "version": installed,
+            "class": f"{cls.__module__}:{cls.__qualname__}",
+            "api_version": getattr(cls, "api_version", None),
+        }
     return found
 
 
@@ -176,8 +183,10 @@ def analysis_notes(experiment: Experiment) -> list[str]:
         shown = ", ".join(map(str, indices[:10])) + (" ..." if len(indices) > 10 else "")
         value = getattr(experiment.cases[indices[0]].controller_params, key, None)
         why = f"controller {key} = {value!r}" if value is not None else "the controller's design"
-        notes.append(f"analysis only: case(s) {shown} feed back the simulated true state "
-                     f"({why}), which no rig measures")
+        notes.append(
+            f"analysis only: case(s) {shown} feed back the simulated true state "
+            f"({why}), which no rig measures"
+        )
     return notes
 
 
@@ -210,8 +219,12 @@ class _ProcessPool:
         from concurrent.futures import ProcessPoolExecutor
 
         threads = max(1, (os.cpu_count() or 1) // workers)
-        self.pool = ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn"),
-                                        initializer=_worker_setup, initargs=(threads,))
+        self.pool = ProcessPoolExecutor(
+            workers,
+            mp_context=multiprocessing.get_context("spawn"),
+            initializer=_worker_setup,
+            initargs=(threads,),
+        )
 
     def run(self, jobs):
         from concurrent.futures import as_completed
@@ -222,8 +235,12 @@ class _ProcessPool:
                 yield future.result()
             except Exception as exc:  # a worker died (a plugin crashed it): fail its batch
                 job = futures[future]
-                yield case_rows(job.cases, None, f"worker process failed: {type(exc).__name__}: "
-                                f"{exc}".splitlines()[0], job.varied)
+                yield case_rows(
+                    job.cases,
+                    None,
+                    f"worker process failed: {type(exc).__name__}: {exc}".splitlines()[0],
+                    job.varied,
+                )
 
     def close(self):
         for process in list(getattr(self.pool, "_processes", {}).values()):
@@ -242,8 +259,9 @@ class _Dask:
         self.cluster = None
         try:
             if scheduler is None:
-                self.cluster = LocalCluster(n_workers=workers, threads_per_worker=1,
-                                            processes=True, dashboard_address=None)
+                self.cluster = LocalCluster(
+                    n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None
+                )
                 self.client = Client(self.cluster)
             else:
                 self.client = Client(scheduler, timeout=10)
@@ -263,8 +281,9 @@ class _Dask:
             self.cluster.close()
 
 
-def open_executor(executor: str = "local", jobs: int = 1, scheduler: str | None = None,
-                  batches: int = 2):
+def open_executor(
+    executor: str = "local", jobs: int = 1, scheduler: str | None = None, batches: int = 2
+):
     """Where batches run: inline, on ``jobs`` local processes, or on Dask.
 
     The result has ``run(jobs)``, yielding each :class:`~ehcli.batch.BatchJob`'s
@@ -287,11 +306,17 @@ def open_executor(executor: str = "local", jobs: int = 1, scheduler: str | None 
     return _Inline()
 
 
-def run_experiment(experiment: Experiment, run_dir: Path,
-                   report: Callable[[dict], None] = lambda row: None,
-                   batch_size: int | None = None, jobs: int = 1, executor: str = "local",
-                   scheduler: str | None = None, resume: bool = False,
-                   progress=None) -> RunSummary:
+def run_experiment(
+    experiment: Experiment,
+    run_dir: Path,
+    report: Callable[[dict], None] = lambda row: None,
+    batch_size: int | None = None,
+    jobs: int = 1,
+    executor: str = "local",
+    scheduler: str | None = None,
+    resume: bool = False,
+    progress=None,
+) -> RunSummary:
     """Run every case of ``experiment`` and store the run in ``run_dir``.
 
     Parameters
@@ -325,8 +350,12 @@ def run_experiment(experiment: Experiment, run_dir: Path,
     rows = writer.done_rows()
     resumed = len(rows)
     done = {row["case"] for row in rows}
-    jobs_list = _batch_jobs(experiment, [c for c in experiment.cases if c.index not in done],
-                            writer.timeseries_dir, batch_size)
+    jobs_list = _batch_jobs(
+        experiment,
+        [c for c in experiment.cases if c.index not in done],
+        writer.timeseries_dir,
+        batch_size,
+    )
     runner = open_executor(executor, jobs, scheduler, len(jobs_list))
     t0 = time.perf_counter()
     try:
@@ -341,8 +370,11 @@ def run_experiment(experiment: Experiment, run_dir: Path,
         raise Interrupted(len(rows), len(experiment.cases)) from None
     finally:
         runner.close()
-    timings = {"wall_seconds": time.time() - started,
-               "compute_seconds": time.perf_counter() - t0, "batches": len(jobs_list)}
+    timings = {
+        "wall_seconds": time.time() - started,
+        "compute_seconds": time.perf_counter() - t0,
+        "batches": len(jobs_list),
+    }
     cases = pd.DataFrame(rows).sort_values("case", ignore_index=True)
     info = run_info(experiment, identity, started, timings, resumed, executor, jobs)
     path = writer.finish(cases, ROW_UNITS, experiment.raw, info)
@@ -350,23 +382,45 @@ def run_experiment(experiment: Experiment, run_dir: Path,
 
 
 #: Units of the columns of cases.parquet.
-ROW_UNITS: dict[str, str] = {"case": "", "status": "", "error": "", "u_rms_difference": "V",
-                             **METRIC_UNITS, **ESTIMATE_METRIC_UNITS}
+ROW_UNITS: dict[str, str] = {
+    "case": "",
+    "status": "",
+    "error": "",
+    "u_rms_difference": "V",
+    **METRIC_UNITS,
+    **ESTIMATE_METRIC_UNITS,
+}
 
 
-def _batch_jobs(experiment: Experiment, todo: list[Case], timeseries_dir: Path,
-                batch_size: int | None) -> list[BatchJob]:
+def _batch_jobs(
+    experiment: Experiment, todo: list[Case], timeseries_dir: Path, batch_size: int | None
+) -> list[BatchJob]:
     """The cases still to run, as batch jobs that write into ``timeseries_dir``."""
     output = experiment.config.output
     total = len(experiment.cases)
     batches = plan_batches(todo, batch_size or experiment.config.sweep.batch_size)
-    return [BatchJob(batch, experiment.recording, timeseries_dir,
-                     [output.stores(case.index, total) for case in batch], output.every,
-                     experiment.varied_keys) for batch in batches]
+    return [
+        BatchJob(
+            batch,
+            experiment.recording,
+            timeseries_dir,
+            [output.stores(case.index, total) for case in batch],
+            output.every,
+            experiment.varied_keys,
+        )
+        for batch in batches
+    ]
 
 
-def run_info(experiment: Experiment, identity: str, started: float, timings: dict,
-             resumed: int, executor: str, jobs: int) -> dict:
+def run_info(
+    experiment: Experiment,
+    identity: str,
+    started: float,
+    timings: dict,
+    resumed: int,
+    executor: str,
+    jobs: int,
+) -> dict:
     """run.json: what ran, where, with which versions and plugins, how long it took."""
     info = {
         "ehcli_command": sys.argv,
@@ -386,7 +440,9 @@ def run_info(experiment: Experiment, identity: str, started: float, timings: dic
         "notes": analysis_notes(experiment),
     }
     if experiment.recording is not None:
-        info["replay"] = {"file": str(experiment.recording.path),
-                          "samples": int(experiment.recording.t.size),
-                          "missing_samples": experiment.recording.missing}
+        info["replay"] = {
+            "file": str(experiment.recording.path),
+            "samples": int(experiment.recording.t.size),
+            "missing_samples": experiment.recording.missing,
+        }
     return info

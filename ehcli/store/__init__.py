@@ -13,5 +13,12 @@ Layer: imports nothing of ehcli but :mod:`ehcli.errors`.
 from ehcli.store.files import atomic_write_bytes, move_into_place, read_units, write_parquet
 from ehcli.store.folder import RunFolder, RunWriter, part_name
 
-__all__ = ["RunFolder", "RunWriter", "atomic_write_bytes", "move_into_place", "part_name",
-           "read_units", "write_parquet"]
+__all__ = [
+    "RunFolder",
+    "RunWriter",
+    "atomic_write_bytes",
+    "move_into_place",
+    "part_name",
+    "read_units",
+    "write_parquet",
+]

@@ -21,8 +21,12 @@ def atomic_write_bytes(path: Path, data: bytes) -> None:
     os.replace(tmp, path)
 
 
-def write_parquet(frame: pd.DataFrame, path: Path, units: dict[str, str],
-                  fields_metadata: dict[str, dict[str, str]] | None = None) -> None:
+def write_parquet(
+    frame: pd.DataFrame,
+    path: Path,
+    units: dict[str, str],
+    fields_metadata: dict[str, dict[str, str]] | None = None,
+) -> None:
     """Write ``frame`` to ``path`` atomically, each column's unit in its field metadata.
 
     Parameters
@@ -37,11 +41,14 @@ def write_parquet(frame: pd.DataFrame, path: Path, units: dict[str, str],
     """
     table = pa.Table.from_pandas(frame, preserve_index=False)
     extra = fields_metadata or {}
-    fields = [field.with_metadata({"unit": units.get(field.name, ""),
-                                   **extra.get(field.name, {})}) for field in table.schema]
+    fields = [
+        field.with_metadata({"unit": units.get(field.name, ""), **extra.get(field.name, {})})
+        for field in table.schema
+    ]
     metadata = dict(table.schema.metadata or {})
     metadata[b"ehcli.units"] = json.dumps(
-        {name: units.get(name, "") for name in table.column_names}).encode()
+        {name: units.get(name, "") for name in table.column_names}
+    ).encode()
     table = table.cast(pa.schema(fields, metadata=metadata))
     tmp = path.with_name(f".{path.name}.tmp")
     pq.write_table(table, tmp)

@@ -60,8 +60,10 @@ class RunFolder:
     def __init__(self, path: str | Path):
         self.path = Path(path)
         if not self.path.is_dir() or not (self.path / CASES).is_file():
-            raise UserError(f"{self.path}: not an ehcli run (no {CASES}); give a folder such "
-                            "as results/fig14-c2")
+            raise UserError(
+                f"{self.path}: not an ehcli run (no {CASES}); give a folder such "
+                "as results/fig14-c2"
+            )
 
     @property
     def name(self) -> str:
@@ -81,8 +83,10 @@ class RunFolder:
         part = self.part(case)
         if not part.is_file():
             stored = self.stored_cases()
-            raise UserError(f"{self.path}: no time series stored for case {case} (stored: "
-                            f"{', '.join(map(str, stored[:20])) or 'none'})")
+            raise UserError(
+                f"{self.path}: no time series stored for case {case} (stored: "
+                f"{', '.join(map(str, stored[:20])) or 'none'})"
+            )
         return part
 
     def read_cases(self) -> tuple[pd.DataFrame, dict[str, str]]:
@@ -94,8 +98,9 @@ class RunFolder:
         units = {f.name: (f.metadata or {}).get(b"unit", b"").decode() for f in table.schema}
         return table.to_pandas(), units
 
-    def read_case(self, case: int, columns: list[str] | None = None
-                  ) -> tuple[pd.DataFrame, dict[str, str]]:
+    def read_case(
+        self, case: int, columns: list[str] | None = None
+    ) -> tuple[pd.DataFrame, dict[str, str]]:
         """One case's time series and the unit of each column."""
         part = self._checked_part(case)
         return pd.read_parquet(part, columns=columns), read_units(part)
@@ -103,8 +108,9 @@ class RunFolder:
     def signal_info(self, case: int) -> dict[str, dict[str, str]]:
         """Column -> its field metadata (``unit``, and ``group``/``label`` when declared)."""
         schema = pq.read_schema(self._checked_part(case))
-        return {f.name: {k.decode(): v.decode() for k, v in (f.metadata or {}).items()}
-                for f in schema}
+        return {
+            f.name: {k.decode(): v.decode() for k, v in (f.metadata or {}).items()} for f in schema
+        }
 
     def read_timeseries(self) -> pd.DataFrame:
         """Every stored case's time series, sorted by case and time."""
@@ -154,10 +160,13 @@ class RunWriter:
         meta = self.staging / "meta.json"
         if self.staging.exists():
             same = meta.is_file() and json.loads(meta.read_text()).get("config_hash") == (
-                config_hash)
+                config_hash
+            )
             if resume and not same:
-                raise UserError(f"--resume: {self.staging} was made from a different experiment "
-                                "or overrides; run without --resume to start afresh")
+                raise UserError(
+                    f"--resume: {self.staging} was made from a different experiment "
+                    "or overrides; run without --resume to start afresh"
+                )
             if not resume:
                 shutil.rmtree(self.staging)
         self.resumed = self.staging.exists()
@@ -181,16 +190,19 @@ class RunWriter:
     def commit_rows(self, rows: list[dict], units: dict[str, str]) -> None:
         """Record a finished batch's rows (after its time series parts)."""
         first = min(row["case"] for row in rows)
-        write_parquet(pd.DataFrame(rows), self.staging / "rows" / f"batch-{first:09d}.parquet",
-                      units)
+        write_parquet(
+            pd.DataFrame(rows), self.staging / "rows" / f"batch-{first:09d}.parquet", units
+        )
 
-    def finish(self, cases: pd.DataFrame, units: dict[str, str], experiment: dict,
-               run_info: dict) -> Path:
+    def finish(
+        self, cases: pd.DataFrame, units: dict[str, str], experiment: dict, run_info: dict
+    ) -> Path:
         """Write the run's tables and move the folder into place; returns its path."""
         write_parquet(cases, self.staging / CASES, units)
         atomic_write_bytes(self.staging / EXPERIMENT, tomli_w.dumps(experiment).encode())
-        atomic_write_bytes(self.staging / INFO,
-                            (json.dumps(run_info, indent=2, default=str) + "\n").encode())
+        atomic_write_bytes(
+            self.staging / INFO, (json.dumps(run_info, indent=2, default=str) + "\n").encode()
+        )
         shutil.rmtree(self.staging / "rows")
         (self.staging / "meta.json").unlink()
         return move_into_place(self.staging, self.run_dir)

@@ -28,8 +28,15 @@ def friction_law(model: str, params: dict):
     return cls(stack_params([cls.Params(**params)]), 1).estimate
 
 
-def run_rig(model: str, params: dict, forces, velocities=None, damper: float = 0.0,
-            duration: float = 1.0, substeps: int = 10) -> BatchResult:
+def run_rig(
+    model: str,
+    params: dict,
+    forces,
+    velocities=None,
+    damper: float = 0.0,
+    duration: float = 1.0,
+    substeps: int = 10,
+) -> BatchResult:
     """Apply constant forces [N] (one case each) to the 24 kg mass, from velocities [m/s].
 
     Returns the batch's recorded columns; ``friction`` is the model's force.
@@ -41,19 +48,32 @@ def run_rig(model: str, params: dict, forces, velocities=None, damper: float = 0
     controller_cls = load_plugin("controller", "ehcli:open-loop", "friction rig")
     cases = []
     for i, (force, velocity) in enumerate(zip(forces, velocities, strict=True)):
-        plant = PlantTable(k=0.0, b=damper, a=0.0, lam=0.0,
-                           x0=[0.0, float(velocity), float(force) / _A, 0.0])
+        plant = PlantTable(
+            k=0.0, b=damper, a=0.0, lam=0.0, x0=[0.0, float(velocity), float(force) / _A, 0.0]
+        )
         config = ExperimentFile(
             experiment={"name": "friction-rig", "duration": duration, "substeps": substeps},
-            plant=plant, friction={"model": model, **params},
-            controller={"model": "ehcli:open-loop"})
-        cases.append(Case(i, {}, config, controller_cls, controller_cls.Params(),
-                           friction_cls, friction_params))
+            plant=plant,
+            friction={"model": model, **params},
+            controller={"model": "ehcli:open-loop"},
+        )
+        cases.append(
+            Case(
+                i,
+                {},
+                config,
+                controller_cls,
+                controller_cls.Params(),
+                friction_cls,
+                friction_params,
+            )
+        )
     return simulate_batch(cases)
 
 
-def steady_friction(model: str, params: dict, velocities, damper: float = 2.0e4,
-                    duration: float = 0.2):
+def steady_friction(
+    model: str, params: dict, velocities, damper: float = 2.0e4, duration: float = 0.2
+):
     """Simulated steady sliding friction at the given velocities.
 
     A stiff damper makes every steady state stable, the Stribeck curve's

@@ -24,8 +24,16 @@ def _fmt(value: float) -> str:
     return "nan" if not np.isfinite(value) else f"{value:.4g}"
 
 
-def run_tuning(file: Path, out: Path | None, overrides: list[str], jobs: int, executor: str,
-               scheduler: str | None, resume: bool, apply_best: bool) -> None:
+def run_tuning(
+    file: Path,
+    out: Path | None,
+    overrides: list[str],
+    jobs: int,
+    executor: str,
+    scheduler: str | None,
+    resume: bool,
+    apply_best: bool,
+) -> None:
     """Run ``ehcli tune``: see :func:`ehcli.tune.search.tune` and :mod:`ehcli.tune.output`."""
     started = time.time()
     problem = load_problem(file, overrides)
@@ -35,9 +43,11 @@ def run_tuning(file: Path, out: Path | None, overrides: list[str], jobs: int, ex
         raise UserError(f"--out {out}: exists and is not a folder")
     unit = OBJECTIVE_UNITS[spec.objective]
     per_candidate = len(spec.scenarios) * spec.replicates
-    click.echo(f"{problem.name}: tuning {', '.join(spec.keys)} for the {spec.aggregate} "
-               f"{spec.objective} over {len(spec.scenarios)} scenario(s) x {spec.replicates} "
-               f"replicate(s) ({per_candidate} case(s) a candidate), budget {spec.budget}")
+    click.echo(
+        f"{problem.name}: tuning {', '.join(spec.keys)} for the {spec.aggregate} "
+        f"{spec.objective} over {len(spec.scenarios)} scenario(s) x {spec.replicates} "
+        f"replicate(s) ({per_candidate} case(s) a candidate), budget {spec.budget}"
+    )
     writer = TuneWriter(out, problem.identity, resume)
     done = writer.done() if resume else None
     if done is not None:
@@ -50,37 +60,50 @@ def run_tuning(file: Path, out: Path | None, overrides: list[str], jobs: int, ex
         failed = sum(row["status"] != "ok" for row in generation.trials)
         best = (ok.min() if spec.direction == "minimize" else ok.max()) if len(ok) else np.nan
         mine_best = (min(mine) if spec.direction == "minimize" else max(mine)) if mine else np.nan
-        click.echo(f"generation {generation.number:>3}: {len(trials):>5} evaluations  "
-                   f"best {_fmt(best)} {unit}  this generation {_fmt(mine_best)} "
-                   f"(median {_fmt(float(np.median(mine)) if mine else np.nan)})"
-                   + (f"  {failed} penalized" if failed else "")
-                   + f"  {generation.seconds:.1f} s")
+        click.echo(
+            f"generation {generation.number:>3}: {len(trials):>5} evaluations  "
+            f"best {_fmt(best)} {unit}  this generation {_fmt(mine_best)} "
+            f"(median {_fmt(float(np.median(mine)) if mine else np.nan)})"
+            + (f"  {failed} penalized" if failed else "")
+            + f"  {generation.seconds:.1f} s"
+        )
 
     try:
         result = tune(problem, done, report, jobs, executor, scheduler)
     except KeyboardInterrupt:
         again = " ".join(["ehcli tune", str(file), *(f"--set {o}" for o in overrides)])
-        click.echo(f"interrupted; the finished generations are kept. Resume with: {again} "
-                   "--resume", err=True)
+        click.echo(
+            f"interrupted; the finished generations are kept. Resume with: {again} --resume",
+            err=True,
+        )
         sys.exit(130)
     best = result.best
     if best is None:
         first = result.trials["error"].iloc[0]
         shutil.rmtree(writer.staging, ignore_errors=True)
-        raise UserError(f"{file}: every candidate diverged or failed (first: {first}); narrow "
-                        "the [tune] keys' bounds")
+        raise UserError(
+            f"{file}: every candidate diverged or failed (first: {first}); narrow "
+            "the [tune] keys' bounds"
+        )
     values = {key: best[key] for key in spec.keys}
-    header = (f"Tuned by `ehcli tune {file}` ({time.strftime('%Y-%m-%d')}): {spec.aggregate} "
-              f"{spec.objective} = {best['objective']:.4g} {unit} over "
-              f"{len(spec.scenarios)} scenario(s) x {spec.replicates} noise replicate(s), "
-              f"evaluation {int(best['evaluation'])} of {len(result.trials)}.")
+    header = (
+        f"Tuned by `ehcli tune {file}` ({time.strftime('%Y-%m-%d')}): {spec.aggregate} "
+        f"{spec.objective} = {best['objective']:.4g} {unit} over "
+        f"{len(spec.scenarios)} scenario(s) x {spec.replicates} noise replicate(s), "
+        f"evaluation {int(best['evaluation'])} of {len(result.trials)}."
+    )
     text = best_document(problem, values, header)
-    figure = convergence_figure(result.trials, spec.objective, spec.direction,
-                                f"{problem.name}: CMA-ES, population "
-                                f"{len(result.trials) // max(result.generations, 1)}")
+    figure = convergence_figure(
+        result.trials,
+        spec.objective,
+        spec.direction,
+        f"{problem.name}: CMA-ES, population {len(result.trials) // max(result.generations, 1)}",
+    )
     folder = writer.finish(text, figure, run_info(problem, result, sys.argv, started))
-    click.echo(f"stopped: {result.stop}; best {spec.objective} {best['objective']:.4g} {unit}: "
-               + ", ".join(f"{k} = {v:.4g}" for k, v in values.items()))
+    click.echo(
+        f"stopped: {result.stop}; best {spec.objective} {best['objective']:.4g} {unit}: "
+        + ", ".join(f"{k} = {v:.4g}" for k, v in values.items())
+    )
     for name in spec.scenario_names:
         column = f"{name}.{spec.objective}"
         sd = best.get(f"{column}_sd", np.nan)

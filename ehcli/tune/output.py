@@ -55,8 +55,10 @@ class TuneWriter:
         if self.staging.exists():
             same = meta.is_file() and json.loads(meta.read_text()).get("identity") == identity
             if resume and not same:
-                raise UserError(f"--resume: {self.staging} was made by another [tune] table, "
-                                "experiment or overrides; run without --resume to start afresh")
+                raise UserError(
+                    f"--resume: {self.staging} was made by another [tune] table, "
+                    "experiment or overrides; run without --resume to start afresh"
+                )
             if not resume:
                 shutil.rmtree(self.staging)
         self.staging.mkdir(parents=True, exist_ok=True)
@@ -80,8 +82,9 @@ class TuneWriter:
         """Write best.toml, convergence.png and tune.json; move the folder into place."""
         atomic_write_bytes(self.staging / "best.toml", best_toml.encode())
         figure.savefig(self.staging / "convergence.png", dpi=110)
-        atomic_write_bytes(self.staging / "tune.json",
-                           (json.dumps(info, indent=2, default=str) + "\n").encode())
+        atomic_write_bytes(
+            self.staging / "tune.json", (json.dumps(info, indent=2, default=str) + "\n").encode()
+        )
         (self.staging / "meta.json").unlink()
         return move_into_place(self.staging, self.out)
 
@@ -99,8 +102,9 @@ def set_dotted_toml(document, key: str, value) -> None:
     node[parts[-1]] = value
 
 
-def best_document(problem: TuneProblem, values: dict[str, float], header: str,
-                  keep_tune: bool = False) -> str:
+def best_document(
+    problem: TuneProblem, values: dict[str, float], header: str, keep_tune: bool = False
+) -> str:
     """The experiment file's text with ``values`` written in, its comments kept.
 
     Parameters
@@ -136,15 +140,26 @@ def convergence_figure(trials: pd.DataFrame, objective: str, direction: str, tit
     unit = OBJECTIVE_UNITS.get(objective, "")
     fig, ax = plt.subplots(figsize=(7.5, 4.2), layout="constrained")
     ok = trials["status"] == "ok"
-    ax.plot(trials.loc[ok, "evaluation"], trials.loc[ok, "objective"], ".", ms=4,
-            color="0.55", label="evaluation")
+    ax.plot(
+        trials.loc[ok, "evaluation"],
+        trials.loc[ok, "objective"],
+        ".",
+        ms=4,
+        color="0.55",
+        label="evaluation",
+    )
     measured = trials["objective"].where(ok)
     best = measured.cummin() if direction == "minimize" else measured.cummax()
     ax.step(trials["evaluation"], best, where="post", color="C0", lw=2, label="best so far")
     if (~ok).any():
         top = trials.loc[ok, "objective"].max() if ok.any() else 1.0
-        ax.plot(trials.loc[~ok, "evaluation"], [top] * int((~ok).sum()), "x", color="C3",
-                label="diverged or failed (penalized)")
+        ax.plot(
+            trials.loc[~ok, "evaluation"],
+            [top] * int((~ok).sum()),
+            "x",
+            color="C3",
+            label="diverged or failed (penalized)",
+        )
     finite = trials.loc[ok, "objective"]
     if len(finite) and (finite > 0).all() and finite.max() / finite.min() > 20:
         ax.set_yscale("log")
@@ -174,9 +189,11 @@ def run_info(problem: TuneProblem, result, command: list[str], started: float) -
         "generations": result.generations,
         "resumed_generations": result.resumed_generations,
         "stop": result.stop,
-        "best": {k: v for k, v in result.best.items()
-                 if k in ("evaluation", "generation", "objective", *spec.keys)},
+        "best": {
+            k: v
+            for k, v in result.best.items()
+            if k in ("evaluation", "generation", "objective", *spec.keys)
+        },
         "started_at": time.strftime("%Y-%m-%dT%H:%M:%S%z", time.localtime(started)),
-        "timings": {"wall_seconds": time.time() - started,
-                    "generation_seconds": result.timings},
+        "timings": {"wall_seconds": time.time() - started, "generation_seconds": result.timings},
     }

@@ -32,8 +32,7 @@ from ehcli.tune.spec import TuneTable, describe_error
 __all__ = ["OBJECTIVE_UNITS", "TuneProblem", "load_problem"]
 
 #: Metrics of cases.parquet an objective may name, with their units.
-OBJECTIVE_UNITS: dict[str, str] = {**METRIC_UNITS, **ESTIMATE_METRIC_UNITS,
-                                   "u_rms_difference": "V"}
+OBJECTIVE_UNITS: dict[str, str] = {**METRIC_UNITS, **ESTIMATE_METRIC_UNITS, "u_rms_difference": "V"}
 
 
 @dataclass
@@ -80,8 +79,9 @@ class TuneProblem:
     @property
     def identity(self) -> str:
         """SHA-256 of the experiment and the table as tuned: a resume must match it."""
-        canonical = json.dumps({"experiment": self.raw, "tune": self.spec.model_dump()},
-                               sort_keys=True, default=str)
+        canonical = json.dumps(
+            {"experiment": self.raw, "tune": self.spec.model_dump()}, sort_keys=True, default=str
+        )
         return hashlib.sha256(canonical.encode()).hexdigest()
 
     def cases(self, candidates: list[dict[str, float]], first_index: int, label: str):
@@ -103,9 +103,17 @@ class TuneProblem:
                 for s in range(len(spec.scenarios)):
                     assignment = {**spec.scenario_overrides(s), **values}
                     for r in range(spec.replicates):
-                        built.append(build_case(self.base, index + len(built), assignment,
-                                                f"{label} candidate {c}", self.duration, {},
-                                                stream=r))
+                        built.append(
+                            build_case(
+                                self.base,
+                                index + len(built),
+                                assignment,
+                                f"{label} candidate {c}",
+                                self.duration,
+                                {},
+                                stream=r,
+                            )
+                        )
             except UserError as exc:
                 invalid[c] = str(exc)
                 built = []
@@ -117,8 +125,9 @@ class TuneProblem:
 def _validated_value(case, key: str):
     """The value ``key`` has in a validated case (plugin keys from its ``Params``)."""
     table, *rest = key.split(".")
-    node: Any = {"controller": case.controller_params,
-                 "friction": case.friction_params}.get(table, getattr(case.config, table, None))
+    node: Any = {"controller": case.controller_params, "friction": case.friction_params}.get(
+        table, getattr(case.config, table, None)
+    )
     for part in rest:
         if isinstance(node, BaseModel):
             node = getattr(node, part, None)
@@ -138,9 +147,11 @@ def _experiment_raw(tune_path: Path, file_raw: dict) -> tuple[Path, dict]:
         raise UserError(f"{tune_path}: [tune] experiment: must be a path (got {target!r})")
     others = [k for k in file_raw if k != "tune"]
     if others:
-        raise UserError(f"{tune_path}: [{others[0]}]: a tune file with [tune] experiment "
-                        "holds [tune] only; change the experiment file, or --set the key")
-    experiment_path = (tune_path.parent / target)
+        raise UserError(
+            f"{tune_path}: [{others[0]}]: a tune file with [tune] experiment "
+            "holds [tune] only; change the experiment file, or --set the key"
+        )
+    experiment_path = tune_path.parent / target
     return experiment_path, read_toml(experiment_path)
 
 
@@ -163,9 +174,11 @@ def load_problem(path: str | Path, overrides: list[str] = ()) -> TuneProblem:
     tune_path = Path(path)
     file_raw = read_toml(tune_path)
     if not isinstance(file_raw.get("tune"), dict):
-        raise UserError(f"{tune_path}: no [tune] table; add one with the keys to tune, e.g. "
-                        "[tune.keys] \"controller.K3\" = { low = 1e-11, high = 1e-10, "
-                        "scale = \"log\" }")
+        raise UserError(
+            f"{tune_path}: no [tune] table; add one with the keys to tune, e.g. "
+            '[tune.keys] "controller.K3" = { low = 1e-11, high = 1e-10, '
+            'scale = "log" }'
+        )
     experiment_path, raw = _experiment_raw(tune_path, file_raw)
     raw = copy.deepcopy(raw)
     raw["tune"] = copy.deepcopy(file_raw["tune"])
@@ -179,16 +192,29 @@ def load_problem(path: str | Path, overrides: list[str] = ()) -> TuneProblem:
     except ValidationError as exc:
         raise UserError(f"{tune_path}: {describe_error(exc)}") from None
     if spec.objective not in OBJECTIVE_UNITS:
-        raise UserError(f"{tune_path}: [tune] objective: unknown metric {spec.objective!r}; "
-                        f"one of {', '.join(OBJECTIVE_UNITS)}")
+        raise UserError(
+            f"{tune_path}: [tune] objective: unknown metric {spec.objective!r}; "
+            f"one of {', '.join(OBJECTIVE_UNITS)}"
+        )
     sweep = raw.get("sweep", {})
     if isinstance(sweep, dict) and any(k in sweep for k in ("grid", "zip", "random", "repeat")):
-        raise UserError(f"{experiment_path}: [sweep]: a tuned experiment has no sweep of its "
-                        "own; use [tune] scenarios (override sets) and replicates (noise seeds)")
+        raise UserError(
+            f"{experiment_path}: [sweep]: a tuned experiment has no sweep of its "
+            "own; use [tune] scenarios (override sets) and replicates (noise seeds)"
+        )
     config, base, recording, duration = validate_base(raw, experiment_path)
-    problem = TuneProblem(tune_path, experiment_path, raw,
-                          {k: v for k, v in values.items() if not k.startswith("tune.")},
-                          spec, config, base, recording, duration, {})
+    problem = TuneProblem(
+        tune_path,
+        experiment_path,
+        raw,
+        {k: v for k, v in values.items() if not k.startswith("tune.")},
+        spec,
+        config,
+        base,
+        recording,
+        duration,
+        {},
+    )
     problem.starts = _check_keys(problem)
     return problem
 
@@ -199,21 +225,34 @@ def _check_keys(problem: TuneProblem) -> dict[str, float]:
     starts = {}
     for s, scenario_name in enumerate(spec.scenario_names):
         scenario = spec.scenario_overrides(s)
-        plain = build_case(problem.base, 0, scenario, f"{where}: [tune] scenario "
-                           f"{scenario_name!r}", problem.duration)
+        plain = build_case(
+            problem.base,
+            0,
+            scenario,
+            f"{where}: [tune] scenario {scenario_name!r}",
+            problem.duration,
+        )
         for key, bounds in spec.keys.items():
             current = _validated_value(plain, key)
             for value in (bounds.low, bounds.high):
-                case = build_case(problem.base, 0, {**scenario, key: value},
-                                  f"{where}: [tune] keys.\"{key}\" = {value!r}",
-                                  problem.duration)
+                case = build_case(
+                    problem.base,
+                    0,
+                    {**scenario, key: value},
+                    f'{where}: [tune] keys."{key}" = {value!r}',
+                    problem.duration,
+                )
                 got = _validated_value(case, key)
                 if isinstance(got, bool) or not isinstance(got, float):
-                    raise UserError(f"{where}: [tune] keys.\"{key}\": not a number setting "
-                                    f"(it validates as {got!r}); tune float keys only")
+                    raise UserError(
+                        f'{where}: [tune] keys."{key}": not a number setting '
+                        f"(it validates as {got!r}); tune float keys only"
+                    )
             if s == 0:
-                inside = (isinstance(current, float)
-                          and bounds.low <= current <= bounds.high)
-                starts[key] = bounds.start if bounds.start is not None else (
-                    current if inside else bounds.from_unit(0.5, spec.digits))
+                inside = isinstance(current, float) and bounds.low <= current <= bounds.high
+                starts[key] = (
+                    bounds.start
+                    if bounds.start is not None
+                    else (current if inside else bounds.from_unit(0.5, spec.digits))
+                )
     return starts

@@ -28,8 +28,16 @@ from ehcli.tune.problem import TuneProblem
 __all__ = ["Generation", "TuneResult", "score", "tune"]
 
 #: Metrics recorded per scenario in trials.parquet (the mean over its replicates).
-_SCENARIO_METRICS = ("rms_error", "max_error", "phase_lag_deg", "gain_ratio", "u_rms",
-                     "saturation_fraction", "settled_rms_error", "force_hat_rms_error")
+_SCENARIO_METRICS = (
+    "rms_error",
+    "max_error",
+    "phase_lag_deg",
+    "gain_ratio",
+    "u_rms",
+    "saturation_fraction",
+    "settled_rms_error",
+    "force_hat_rms_error",
+)
 
 
 @dataclass
@@ -37,8 +45,8 @@ class Generation:
     """What one generation asked and measured."""
 
     number: int
-    unit_points: list[np.ndarray]          # what CMA-ES asked, in the unit box
-    trials: list[dict]                     # one row per candidate, for trials.parquet
+    unit_points: list[np.ndarray]  # what CMA-ES asked, in the unit box
+    trials: list[dict]  # one row per candidate, for trials.parquet
     seconds: float = 0.0
 
     @property
@@ -52,7 +60,7 @@ class TuneResult:
     """The whole tuning: every trial, the best one, why it stopped."""
 
     trials: pd.DataFrame
-    best: dict | None                      # None when no candidate ran ok
+    best: dict | None  # None when no candidate ran ok
     stop: str
     generations: int
     resumed_generations: int = 0
@@ -60,8 +68,13 @@ class TuneResult:
     timings: list[float] = field(default_factory=list)
 
 
-def score(problem: TuneProblem, rows_by_case: dict[int, dict], first_index: int,
-          candidates: list[dict[str, float]], invalid: dict[int, str]) -> list[dict]:
+def score(
+    problem: TuneProblem,
+    rows_by_case: dict[int, dict],
+    first_index: int,
+    candidates: list[dict[str, float]],
+    invalid: dict[int, str],
+) -> list[dict]:
     """One trials row per candidate from its cases' rows.
 
     A scenario's value is the mean of the objective over its replicates; the
@@ -88,8 +101,9 @@ def score(problem: TuneProblem, rows_by_case: dict[int, dict], first_index: int,
                 finite = column[np.isfinite(column)]
                 row[f"{name}.{metric}"] = float(np.mean(finite)) if finite.size else np.nan
                 if metric == spec.objective:
-                    row[f"{name}.{metric}_sd"] = (float(np.std(finite, ddof=1))
-                                                  if finite.size > 1 else np.nan)
+                    row[f"{name}.{metric}_sd"] = (
+                        float(np.std(finite, ddof=1)) if finite.size > 1 else np.nan
+                    )
                     value = float(np.mean(column)) if column.size else np.nan
             bad = [r for r in found if r["status"] != "ok"]
             if status == "ok" and bad:
@@ -103,8 +117,12 @@ def score(problem: TuneProblem, rows_by_case: dict[int, dict], first_index: int,
                 objective = float(max(scenario_values, key=lambda v: sign * v))
         elif status == "ok":
             status, error = "non-finite", f"objective {spec.objective} is not finite"
-        row.update(objective=objective, status=status, error=error,
-                   fitness=sign * objective if status == "ok" else spec.penalty)
+        row.update(
+            objective=objective,
+            status=status,
+            error=error,
+            fitness=sign * objective if status == "ok" else spec.penalty,
+        )
         out.append(row)
     return out
 
@@ -117,9 +135,15 @@ def _optimizer(problem: TuneProblem):
     keys = list(spec.keys)
     x0 = [spec.keys[k].to_unit(problem.starts[k]) for k in keys]
     rng = np.random.default_rng(np.random.SeedSequence(spec.seed))
-    options = {"bounds": [0.0, 1.0], "seed": np.nan, "verbose": -9,
-               "randn": lambda lam, n: rng.standard_normal((lam, n)),
-               "tolfun": 0.0, "tolflatfitness": 10**6, "tolfunhist": 0.0}
+    options = {
+        "bounds": [0.0, 1.0],
+        "seed": np.nan,
+        "verbose": -9,
+        "randn": lambda lam, n: rng.standard_normal((lam, n)),
+        "tolfun": 0.0,
+        "tolflatfitness": 10**6,
+        "tolfunhist": 0.0,
+    }
     if spec.population is not None:
         options["popsize"] = spec.population
     if len(keys) == 1:
@@ -133,32 +157,41 @@ def _optimizer(problem: TuneProblem):
 
 def _values(problem: TuneProblem, unit_point) -> dict[str, float]:
     spec = problem.spec
-    return {key: spec.keys[key].from_unit(z, spec.digits)
-            for key, z in zip(spec.keys, unit_point, strict=True)}
+    return {
+        key: spec.keys[key].from_unit(z, spec.digits)
+        for key, z in zip(spec.keys, unit_point, strict=True)
+    }
 
 
 def _evaluate(problem, executor, jobs: int, number: int, points, first_index) -> Generation:
     """Run one generation's candidates as batches and score them."""
     t0 = time.perf_counter()
     candidates = [_values(problem, p) for p in points]
-    cases, invalid = problem.cases(candidates, first_index, f"{problem.tune_path}: generation "
-                                                            f"{number}")
+    cases, invalid = problem.cases(
+        candidates, first_index, f"{problem.tune_path}: generation {number}"
+    )
     rows_by_case: dict[int, dict] = {}
     if cases:
         size = math.ceil(len(cases) / jobs) if jobs > 1 else problem.config.sweep.batch_size
         batches = plan_batches(cases, size)
-        job_list = [BatchJob(batch, problem.recording, Path("."), [False] * len(batch), 1, [])
-                    for batch in batches]
+        job_list = [
+            BatchJob(batch, problem.recording, Path("."), [False] * len(batch), 1, [])
+            for batch in batches
+        ]
         for rows in executor.run(job_list):
             rows_by_case.update((row["case"], row) for row in rows)
     trials = score(problem, rows_by_case, first_index, candidates, invalid)
-    return Generation(number, [np.asarray(p) for p in points], trials,
-                      time.perf_counter() - t0)
+    return Generation(number, [np.asarray(p) for p in points], trials, time.perf_counter() - t0)
 
 
-def tune(problem: TuneProblem, done: pd.DataFrame | None = None,
-         on_generation: Callable[[Generation, pd.DataFrame], None] = lambda g, t: None,
-         jobs: int = 1, executor: str = "local", scheduler: str | None = None) -> TuneResult:
+def tune(
+    problem: TuneProblem,
+    done: pd.DataFrame | None = None,
+    on_generation: Callable[[Generation, pd.DataFrame], None] = lambda g, t: None,
+    jobs: int = 1,
+    executor: str = "local",
+    scheduler: str | None = None,
+) -> TuneResult:
     """Run CMA-ES on ``problem`` until its budget is spent.
 
     Parameters
@@ -193,8 +226,10 @@ def tune(problem: TuneProblem, done: pd.DataFrame | None = None,
             asked = [_values(problem, p) for p in points]
             stored_values = stored.sort_values("candidate")[list(spec.keys)].to_dict("records")
             if len(stored) != population or asked != stored_values:
-                raise UserError(f"--resume: generation {number} of the stored trials is not "
-                                "what this tuning asks; run without --resume to start afresh")
+                raise UserError(
+                    f"--resume: generation {number} of the stored trials is not "
+                    "what this tuning asks; run without --resume to start afresh"
+                )
             es.tell(points, stored.sort_values("candidate")["fitness"].tolist())
             trials.extend(stored.sort_values("candidate").to_dict("records"))
             resumed += 1
@@ -230,6 +265,14 @@ def _stopped(es) -> dict:
 def _frame(problem: TuneProblem, trials: list[dict]) -> pd.DataFrame:
     """The trials as a table: evaluation, generation, candidate, keys, objective, the rest."""
     frame = pd.DataFrame(trials)
-    first = ["evaluation", "generation", "candidate", *problem.spec.keys, "objective",
-             "fitness", "status", "error"]
+    first = [
+        "evaluation",
+        "generation",
+        "candidate",
+        *problem.spec.keys,
+        "objective",
+        "fitness",
+        "status",
+        "error",
+    ]
     return frame[first + [c for c in frame.columns if c not in first]]

@@ -47,8 +47,9 @@ class KeyRange(_Strict):
     low: float
     high: float
     scale: Literal["linear", "log"] = "linear"
-    start: float | None = Field(None, description="initial mean (default: the file's value, "
-                                                  "else the middle of the range)")
+    start: float | None = Field(
+        None, description="initial mean (default: the file's value, else the middle of the range)"
+    )
 
     @field_validator("low", "high", "start", mode="before")
     @classmethod
@@ -62,10 +63,11 @@ class KeyRange(_Strict):
     @model_validator(mode="after")
     def _ordered(self):
         if not self.low < self.high:
-            raise ValueError(f"low must be below high (got low = {self.low!r}, "
-                             f"high = {self.high!r})")
+            raise ValueError(
+                f"low must be below high (got low = {self.low!r}, high = {self.high!r})"
+            )
         if self.scale == "log" and self.low <= 0.0:
-            raise ValueError(f"scale = \"log\" needs low > 0 (got {self.low!r})")
+            raise ValueError(f'scale = "log" needs low > 0 (got {self.low!r})')
         if self.start is not None and not self.low <= self.start <= self.high:
             raise ValueError(f"start = {self.start!r} is outside [{self.low!r}, {self.high!r}]")
         return self
@@ -74,15 +76,17 @@ class KeyRange(_Strict):
         """The value's coordinate in [0, 1]."""
         if self.scale == "log":
             return (math.log10(value) - math.log10(self.low)) / (
-                math.log10(self.high) - math.log10(self.low))
+                math.log10(self.high) - math.log10(self.low)
+            )
         return (value - self.low) / (self.high - self.low)
 
     def from_unit(self, z: float, digits: int) -> float:
         """The value at coordinate ``z`` (clipped to [0, 1]), to ``digits`` significant digits."""
         z = min(max(float(z), 0.0), 1.0)
         if self.scale == "log":
-            value = 10.0 ** (math.log10(self.low) + z * (math.log10(self.high)
-                                                         - math.log10(self.low)))
+            value = 10.0 ** (
+                math.log10(self.low) + z * (math.log10(self.high) - math.log10(self.low))
+            )
         else:
             value = self.low + z * (self.high - self.low)
         value = float(f"{value:.{digits}g}")
@@ -100,11 +104,20 @@ class TuneTable(_Strict):
     budget: int = Field(200, ge=2, le=1_000_000)
     population: int | None = Field(None, ge=2, le=10_000)
     seed: int = Field(0, ge=0, le=2**32 - 1)
-    sigma0: float = Field(0.25, gt=0.0, le=0.3, description=(
-        "initial step, a fraction of each key's range (at most 0.3: a third of the box)"))
+    sigma0: float = Field(
+        0.25,
+        gt=0.0,
+        le=0.3,
+        description=(
+            "initial step, a fraction of each key's range (at most 0.3: a third of the box)"
+        ),
+    )
     digits: int = Field(4, ge=1, le=17)
-    penalty: float = Field(1.0e6, description="objective of a candidate that diverged or failed "
-                                              "(for direction = \"maximize\": its negative)")
+    penalty: float = Field(
+        1.0e6,
+        description="objective of a candidate that diverged or failed "
+        '(for direction = "maximize": its negative)',
+    )
     scenarios: list[dict[str, Any]] = Field(default_factory=lambda: [{}])
     experiment: str | None = None
     name: str | None = Field(None, pattern=r"^[A-Za-z0-9][A-Za-z0-9._-]*$", max_length=120)
@@ -115,7 +128,7 @@ class TuneTable(_Strict):
         for key in keys:
             table = key.split(".")[0]
             if "." not in key:
-                raise ValueError(f"key {key!r} must be dotted, like \"controller.K3\"")
+                raise ValueError(f'key {key!r} must be dotted, like "controller.K3"')
             if table in ("experiment", "sweep", "output", "replay", "tune", "metrics"):
                 raise ValueError(f"key {key!r}: [{table}] cannot be tuned")
         return keys
@@ -133,8 +146,10 @@ class TuneTable(_Strict):
             names.append(name)
             for key in scenario:
                 if key != "name" and "." not in key:
-                    raise ValueError(f"scenarios[{i}] key {key!r}: must be dotted, like "
-                                     "\"friction.model\" (or be the scenario's name)")
+                    raise ValueError(
+                        f"scenarios[{i}] key {key!r}: must be dotted, like "
+                        '"friction.model" (or be the scenario\'s name)'
+                    )
         if len(set(names)) != len(names):
             raise ValueError(f"scenario names must differ (got {names})")
         return scenarios
@@ -151,10 +166,12 @@ class TuneTable(_Strict):
 
 def describe_error(error: ValidationError) -> str:
     """One line for the first problem of a ``[tune]`` table: ``[tune] key: what``."""
-    first = sorted(error.errors(), key=lambda e: e["type"] not in ("extra_forbidden",
-                                                                    "missing"))[0]
-    loc = ".".join(f'"{p}"' if "." in str(p) else str(p) for p in first["loc"]
-                   if not (isinstance(p, str) and "[" in p))
+    first = sorted(error.errors(), key=lambda e: e["type"] not in ("extra_forbidden", "missing"))[0]
+    loc = ".".join(
+        f'"{p}"' if "." in str(p) else str(p)
+        for p in first["loc"]
+        if not (isinstance(p, str) and "[" in p)
+    )
     where = f"[tune] {loc}" if loc else "[tune]"
     if first["type"] == "extra_forbidden":
         return f"{where}: unknown key; allowed: {', '.join(TuneTable.model_fields)}"

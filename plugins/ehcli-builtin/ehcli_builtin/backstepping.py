@@ -48,15 +48,18 @@ class AlleyneFull(ForceController):
         a_min: float = Field(1.0e9, ge=0.0, description="projection floor of â, N/m^3")
         a_max: float = Field(1.0e11, gt=0.0, description="projection ceiling of â, N/m^3")
         gamma_c: float = Field(0.0, ge=0.0, description="gradient gain on c")
-        c0: float = Field(0.0, ge=0.0,
-                          description="initial (or fixed) ĉ, Pa^0.5/(m s); 0 = the plant's c_pos")
+        c0: float = Field(
+            0.0, ge=0.0, description="initial (or fixed) ĉ, Pa^0.5/(m s); 0 = the plant's c_pos"
+        )
         derivative_cutoff: float = Field(70.0, gt=0.0, description="Hz, filter of x4d'")
 
-    SIGNALS = {**ForceController.SIGNALS,
-               "a_hat_pos": Signal("N/m^3", "adaptation", "â+"),
-               "a_hat_neg": Signal("N/m^3", "adaptation", "â-"),
-               "c_hat": Signal("Pa^0.5/(m s)", "adaptation-c", "ĉ"),
-               "x4d": Signal("m", "spool", "x4d")}
+    SIGNALS = {
+        **ForceController.SIGNALS,
+        "a_hat_pos": Signal("N/m^3", "adaptation", "â+"),
+        "a_hat_neg": Signal("N/m^3", "adaptation", "â-"),
+        "c_hat": Signal("Pa^0.5/(m s)", "adaptation-c", "ĉ"),
+        "x4d": Signal("m", "spool", "x4d"),
+    }
     CUTOFFS = (*ForceController.CUTOFFS, "derivative_cutoff")
 
     def __init__(self, params, plant, friction, n, dt):
@@ -80,8 +83,11 @@ class AlleyneFull(ForceController):
         # eq. 22: desired spool position, then the spool loop through the valve model
         x4d = (a_hat * v + plant.lam * x3 + dx3d - p.k3 * e3) / (self.c_hat * s)
         e4 = x4 - x4d
-        u = plant.tau / plant.K * (x4 / plant.tau + self.spool_rate(x4d) - p.k4 * e4
-                                   - p.coupling * self.c_hat * e3 * s)
+        u = (
+            plant.tau
+            / plant.K
+            * (x4 / plant.tau + self.spool_rate(x4d) - p.k4 * e4 - p.coupling * self.c_hat * e3 * s)
+        )
         self._adapt(x4, v, e3, s)
         self._x4d = x4d
         return u
@@ -103,5 +109,10 @@ class AlleyneFull(ForceController):
             self.c_hat = np.maximum(self.c_hat + increment, 1.0)
 
     def signals(self):
-        return {**super().signals(), "a_hat_pos": self.a_hat.positive,
-                "a_hat_neg": self.a_hat.negative, "c_hat": self.c_hat, "x4d": self._x4d}
+        return {
+            **super().signals(),
+            "a_hat_pos": self.a_hat.positive,
+            "a_hat_neg": self.a_hat.negative,
+            "c_hat": self.c_hat,
+            "x4d": self._x4d,
+        }

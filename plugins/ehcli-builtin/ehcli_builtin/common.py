@@ -53,17 +53,25 @@ class ForceControllerParams(PluginParams):
     """Keys shared by the paper's controllers."""
 
     velocity: VelocityName = Field(
-        "butterworth", description="velocity source; 'true' is for analysis only")
+        "butterworth", description="velocity source; 'true' is for analysis only"
+    )
     velocity_cutoff: float = Field(150.0, gt=0.0, description="Hz")
     pressure_cutoff: float = Field(0.0, ge=0.0, description="Hz, 0 = unfiltered")
     friction_feedforward: bool = False
     feedforward_velocity: Literal["desired", "measured", "desired-sign"] = Field(
-        "measured", description="velocity the friction estimate of eq. 23 is taken at; "
-                                "desired-sign: the desired velocity's sign, the measured speed")
-    feedforward_scale: float = Field(1.0, ge=0.0, le=10.0,
-                                     description="factor on the friction estimate, -")
-    feedforward_lead: float = Field(0.0, ge=0.0, le=0.1, description=(
-        "s: the desired velocity taken this far ahead (desired and desired-sign)"))
+        "measured",
+        description="velocity the friction estimate of eq. 23 is taken at; "
+        "desired-sign: the desired velocity's sign, the measured speed",
+    )
+    feedforward_scale: float = Field(
+        1.0, ge=0.0, le=10.0, description="factor on the friction estimate, -"
+    )
+    feedforward_lead: float = Field(
+        0.0,
+        ge=0.0,
+        le=0.1,
+        description=("s: the desired velocity taken this far ahead (desired and desired-sign)"),
+    )
     force_loop_Ki: float = Field(0.0, ge=0.0, description="outer force loop gain, 1/s; 0 = off")
     force_estimate_cutoff: float = Field(70.0, gt=0.0, description="Hz, filter of F̂")
 
@@ -84,8 +92,10 @@ class ForceController(Controller):
     @classmethod
     def needs(cls, params):
         """The estimator for ``velocity = "kalman"``, the true state for ``"true"``."""
-        needs = {need: "velocity" for need in
-                 {"kalman": ["estimator"], "true": ["true_state"]}.get(params.velocity, [])}
+        needs = {
+            need: "velocity"
+            for need in {"kalman": ["estimator"], "true": ["true_state"]}.get(params.velocity, [])
+        }
         if params.friction_feedforward:
             needs["friction_estimate"] = "friction_feedforward"
         return needs
@@ -101,8 +111,9 @@ class ForceController(Controller):
         self.velocity = VelocitySource(params.velocity, params.velocity_cutoff, rate, n)
         self.pressure_filter = LowPass(params.pressure_cutoff, rate, n)
         self.desired = DesiredMotion(plant.m, plant.k, plant.b, dt)
-        self.force_estimate = FilteredForceEstimate(plant.m, plant.k, plant.b,
-                                                    params.force_estimate_cutoff, rate, n)
+        self.force_estimate = FilteredForceEstimate(
+            plant.m, plant.k, plant.b, params.force_estimate_cutoff, rate, n
+        )
         # float keys are arrays over the batch: the loop is on when any case has it
         self.force_loop = bool(np.any(params.force_loop_Ki > 0.0))
         self.force_integral = np.zeros(n)
@@ -120,14 +131,16 @@ class ForceController(Controller):
             else:
                 # x2d(t + lead) ~ x2d + lead x2d'
                 v_ff = self.desired.step(ref.F_d, ref.dF_d) + (
-                    p.feedforward_lead * self.desired.acceleration)
+                    p.feedforward_lead * self.desired.acceleration
+                )
                 if p.feedforward_velocity == "desired-sign":
                     v_ff = np.sign(v_ff) * np.abs(v)
             force = force + p.feedforward_scale * self.friction.estimate(v_ff)
         if self.force_loop:
             # the estimator's force when there is one (Kalman), else the filtered one
-            self._force_hat = (meas.force_hat if meas.force_hat is not None
-                               else self.force_estimate(meas.x))
+            self._force_hat = (
+                meas.force_hat if meas.force_hat is not None else self.force_estimate(meas.x)
+            )
             force = force + p.force_loop_Ki * self.force_integral
             self.force_integral = self.force_integral + (ref.F_d - self._force_hat) * self.dt
         self._x3d = force / self.plant.A

@@ -12,8 +12,14 @@ __all__ = ["KarnoppStribeck"]
 
 @friction_kernel
 def _karnopp(v, f_other, z, params, out):
-    Fs, Fc, sigma_s, v_s, v_stick, viscous = (params[0], params[1], params[2], params[3],
-                                              params[4], params[5])
+    Fs, Fc, sigma_s, v_s, v_stick, viscous = (
+        params[0],
+        params[1],
+        params[2],
+        params[3],
+        params[4],
+        params[5],
+    )
     if karnopp_stick(v, f_other, Fs, v_stick, out):
         return
     speed = abs(v)
@@ -41,7 +47,6 @@ class KarnoppStribeck(StickSlipFriction):
 
     kernel = _karnopp
     KERNEL_PARAMS = ("Fs", "Fc", "sigma_s", "v_s", "v_stick", "viscous")
-
 
     def estimate(self, v):
         """Slip friction at ``v`` [m/s], no stick band: ``sgn(v) max(Fc, Fs - sigma_s |v|)``."""

@@ -24,8 +24,14 @@ __all__ = ["LuGre"]
 
 @friction_kernel
 def _lugre(v, f_other, z, params, out):
-    Fs, Fc, v_s, sigma0, sigma1, sigma2 = (params[0], params[1], params[2], params[3],
-                                           params[4], params[5])
+    Fs, Fc, v_s, sigma0, sigma1, sigma2 = (
+        params[0],
+        params[1],
+        params[2],
+        params[3],
+        params[4],
+        params[5],
+    )
     g = stribeck_magnitude(v, Fs, Fc, v_s)
     dz = v - sigma0 * abs(v) * z[0] / g
     out[0] = sigma0 * z[0] + sigma1 * dz + sigma2 * v
@@ -55,7 +61,6 @@ class LuGre(FrictionModel):
     KERNEL_PARAMS = ("Fs", "Fc", "v_s", "sigma0", "sigma1", "sigma2")
     n_states = 1
     STATES = {"z": Signal("m", "bristle", "z")}
-
 
     def estimate(self, v):
         """Steady-state friction at ``v``: ``sgn(v) g(v) + sigma2 v``."""

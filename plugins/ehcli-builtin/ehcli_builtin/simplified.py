@@ -44,9 +44,11 @@ class VelocityCancellation(ForceController):
     """What C1 and C2 share: e3 and the switched K̂a."""
 
     Params = VelocityCancellationParams
-    SIGNALS = {**ForceController.SIGNALS,
-               "Ka_pos": Signal("s", "adaptation", "K̂a+"),
-               "Ka_neg": Signal("s", "adaptation", "K̂a-")}
+    SIGNALS = {
+        **ForceController.SIGNALS,
+        "Ka_pos": Signal("s", "adaptation", "K̂a+"),
+        "Ka_neg": Signal("s", "adaptation", "K̂a-"),
+    }
 
     def __init__(self, params, plant, friction, n, dt):
         super().__init__(params, plant, friction, n, dt)
@@ -64,8 +66,7 @@ class VelocityCancellation(ForceController):
         v_feedback = self.feedback_velocity(meas, ref, v)
         cancellation = self.gain.current(meas.x_spool) * v_feedback
         # switched gradient adaptation (eq. 24-26)
-        self.gain.update(meas.x_spool, -p.rho_K * v_feedback * e3 * self.dt, p.Ka_min,
-                         p.Ka_max)
+        self.gain.update(meas.x_spool, -p.rho_K * v_feedback * e3 * self.dt, p.Ka_min, p.Ka_max)
         return cancellation, e3
 
     def signals(self):
@@ -121,8 +122,9 @@ class AlleyneC1(VelocityCancellation):
         tau = self.plant.tau
         self._x4d = x4d
         # u = (tau/K) (x4/tau + x4d' - k4 e4): cancels the valve lag, spool error decays at k4
-        return tau / self.plant.K * (meas.x_spool / tau + self.spool_rate(x4d)
-                                     - self.params.k4 * e4)
+        return (
+            tau / self.plant.K * (meas.x_spool / tau + self.spool_rate(x4d) - self.params.k4 * e4)
+        )
 
     def signals(self):
         return {**super().signals(), "x4d": self._x4d}
