@@ -8,14 +8,23 @@ distribution's, and written against the same contracts.
 import numpy as np
 
 from ehcli import API_VERSION
-from ehcli.plugin.contracts import Controller, FrictionModel, PluginParams, friction_kernel
+from ehcli.plugin.contracts import (
+    Controller,
+    FrictionModel,
+    Measurement,
+    PluginParams,
+    ReferenceSample,
+    friction_kernel,
+)
 from ehcli.plugin.waveforms import WaveformParams, evaluate_waveform
 
 __all__ = ["NoFriction", "OpenLoop"]
 
 
 @friction_kernel
-def _no_friction(v, f_other, z, params, out):
+def _no_friction(
+    v: float, f_other: float, z: np.ndarray, params: np.ndarray, out: np.ndarray
+) -> None:
     out[0] = 0.0
     out[1] = 0.0
 
@@ -30,7 +39,7 @@ class NoFriction(FrictionModel):
 
     kernel = _no_friction
 
-    def estimate(self, v):
+    def estimate(self, v: np.ndarray) -> np.ndarray:
         """Zero [N], the shape of ``v``."""
         return np.zeros(np.shape(v))
 
@@ -45,7 +54,7 @@ class OpenLoop(Controller):
     api_version = API_VERSION
     Params = WaveformParams
 
-    def step(self, t, meas, ref):
+    def step(self, t: float, meas: Measurement, ref: ReferenceSample) -> np.ndarray:
         """The command u(t) [V], shape ``(n,)``."""
         p = self.params
         value, _ = evaluate_waveform(p.kind, p.offset, p.amplitude, p.frequency, p.start, t)

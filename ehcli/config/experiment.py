@@ -9,6 +9,7 @@ line names the file, the table and the key. Plugin tables (``[controller]``,
 from __future__ import annotations
 
 import copy
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -25,7 +26,7 @@ from ehcli.config.plugin_tables import (
 from ehcli.config.recording import Recording, read_recording
 from ehcli.config.tables import ExperimentFile, PlantTable
 from ehcli.errors import UserError
-from ehcli.plugin.contracts import ExperimentContext
+from ehcli.plugin.contracts import Controller, ExperimentContext, FrictionModel
 from ehcli.plugin.plant_params import PLANT_PARAMETERS, PRESETS
 from ehcli.plugin.registry import split_name
 
@@ -47,9 +48,9 @@ class Case:
     index: int
     values: dict[str, Any]  # dotted key -> value, for every swept or overridden key
     config: ExperimentFile
-    controller_cls: type
+    controller_cls: type[Controller]
     controller_params: BaseModel
-    friction_cls: type
+    friction_cls: type[FrictionModel]
     friction_params: BaseModel
     #: Key of the case's random streams (default: its index). Cases that share it
     #: see the same sensor noise: ``ehcli tune`` gives every candidate the same
@@ -84,14 +85,16 @@ def resolved_plant(plant: PlantTable) -> dict[str, float]:
     return values
 
 
-def _validate(raw: dict, where: str) -> ExperimentFile:
+def _validate(raw: dict[str, Any], where: str) -> ExperimentFile:
     try:
         return ExperimentFile.model_validate(raw)
     except ValidationError as exc:
         raise UserError(f"{where}: {describe(exc, ExperimentFile)}") from None
 
 
-def validate_base(raw: dict[str, Any], path: Path):
+def validate_base(
+    raw: dict[str, Any], path: Path
+) -> tuple[ExperimentFile, dict[str, Any], Recording | None, float]:
     """Validate an experiment as parsed; read its recording for a replay.
 
     Returns
@@ -112,6 +115,7 @@ def validate_base(raw: dict[str, Any], path: Path):
     base_config = _validate(base, where)
     recording = None
     if config.experiment.source == "replay":
+        assert config.replay is not None  # ExperimentFile's check: a replay has its table
         recording = read_recording(
             config.replay,
             path.resolve().parent,
@@ -119,6 +123,7 @@ def validate_base(raw: dict[str, Any], path: Path):
             config.experiment.duration,
         )
     duration = recording.duration if recording is not None else config.experiment.duration
+    assert duration is not None  # ExperimentFile's check: a simulation has a duration
     # the file's own values, before a sweep replaces any: a wrong one is an error even then
     _plugins(base_config, duration, where)
     return config, base, recording, duration
@@ -136,7 +141,9 @@ def experiment_context(config: ExperimentFile, duration: float) -> ExperimentCon
     )
 
 
-def _plugins(config: ExperimentFile, duration: float, where: str):
+def _plugins(
+    config: ExperimentFile, duration: float, where: str
+) -> tuple[type[Controller], BaseModel, type[FrictionModel], BaseModel]:
     """Both plugins' classes and parameters, checked against the experiment."""
     context = experiment_context(config, duration)
     _check_estimator_context(config, context, where)
@@ -237,14 +244,14 @@ def _check_model_keys(config: ExperimentFile, keys: list[str], where: str) -> No
                 )
 
 
-def load_experiment(path: str | Path, overrides: list[str] = ()) -> Experiment:
+def load_experiment(path: str | Path, overrides: Sequence[str] = ()) -> Experiment:
     """Load, override, validate and expand an experiment file.
 
     Parameters
     ----------
     path : str or Path
         The experiment file (TOML).
-    overrides : list of str
+    overrides : sequence of str
         ``dotted.key=value`` strings, applied in order before validation.
 
     Returns

@@ -8,6 +8,7 @@ completes and checks a plugin's keys too.
 from __future__ import annotations
 
 import copy
+from typing import Any
 
 from ehcli.config import ExperimentFile
 from ehcli.plugin.registry import discover
@@ -15,7 +16,7 @@ from ehcli.plugin.registry import discover
 __all__ = ["experiment_schema"]
 
 
-def _plugin_alternatives(kind: str, defs: dict) -> list[dict]:
+def _plugin_alternatives(kind: str, defs: dict[str, Any]) -> list[dict[str, Any]]:
     alternatives = []
     for info in discover():
         if info.kind != kind or info.cls is None:
@@ -32,7 +33,7 @@ def _plugin_alternatives(kind: str, defs: dict) -> list[dict]:
     return alternatives
 
 
-def experiment_schema() -> dict:
+def experiment_schema() -> dict[str, Any]:
     """JSON Schema (draft 2020-12) of an experiment file, with the installed plugins."""
     schema = copy.deepcopy(ExperimentFile.model_json_schema(ref_template="#/$defs/{model}"))
     schema["$schema"] = "https://json-schema.org/draft/2020-12/schema"

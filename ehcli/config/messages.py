@@ -7,9 +7,9 @@ from pydantic import BaseModel, ValidationError
 __all__ = ["describe"]
 
 
-def _allowed_keys(model: type[BaseModel], loc: tuple) -> list[str]:
+def _allowed_keys(model: type[BaseModel], loc: tuple[int | str, ...]) -> list[str]:
     for part in loc:
-        info = model.model_fields.get(part)
+        info = model.model_fields.get(part) if isinstance(part, str) else None
         annotation = getattr(info, "annotation", None)
         if isinstance(annotation, type) and issubclass(annotation, BaseModel):
             model = annotation
@@ -18,7 +18,7 @@ def _allowed_keys(model: type[BaseModel], loc: tuple) -> list[str]:
     return list(model.model_fields)
 
 
-def describe(error: ValidationError, model: type[BaseModel], prefix: tuple = ()) -> str:
+def describe(error: ValidationError, model: type[BaseModel], prefix: tuple[str, ...] = ()) -> str:
     """One line for the first error: ``[table] key: what is wrong``."""
     # an unknown or missing key says more than a bad value: report it first
     errors = sorted(error.errors(), key=lambda e: e["type"] not in ("extra_forbidden", "missing"))

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import tomllib
+from collections.abc import Iterable
 from pathlib import Path
 from typing import Any
 
@@ -26,7 +27,11 @@ def parse_override(text: str) -> tuple[str, Any]:
     return key, parsed
 
 
-def set_dotted(raw: dict, key: str, value: Any, where: str) -> None:
+def set_dotted(raw: dict[str, Any], key: str, value: Any, where: str) -> None:
+    """Set ``raw[a][b]... = value`` for ``key = "a.b..."``, making the tables on the way.
+
+    A UserError (prefixed by ``where``) when a part on the way is not a table.
+    """
     node = raw
     parts = key.split(".")
     for part in parts[:-1]:
@@ -51,7 +56,7 @@ def read_toml(path: Path) -> dict[str, Any]:
         raise UserError(f"{path}: invalid TOML: {exc}") from None
 
 
-def apply_overrides(raw: dict[str, Any], overrides, where: str) -> dict[str, Any]:
+def apply_overrides(raw: dict[str, Any], overrides: Iterable[str], where: str) -> dict[str, Any]:
     """Apply ``--set dotted.key=value`` strings to ``raw`` in place.
 
     Returns the overridden keys and values, less the sweep's own keys (which

@@ -14,28 +14,47 @@ After its ``Params``, a plugin checks its parameters against the experiment
 from __future__ import annotations
 
 from collections.abc import Sequence
+from typing import Any, Literal, overload
 
 from pydantic import BaseModel, ValidationError
 
 from ehcli.config.messages import describe
 from ehcli.config.tables import PluginTable
 from ehcli.errors import UserError
-from ehcli.plugin.contracts import ExperimentContext
+from ehcli.plugin.contracts import Controller, ExperimentContext, FrictionModel
 from ehcli.plugin.registry import load_plugin, split_name
 
 __all__ = ["check_needs", "check_plugin_context", "model_subtables", "plugin_params"]
 
 
-def model_subtables(table: PluginTable) -> dict[str, dict]:
+def model_subtables(table: PluginTable) -> dict[str, dict[str, Any]]:
     """The table's subtables, by model name."""
     return {
         name: value for name, value in (table.model_extra or {}).items() if isinstance(value, dict)
     }
 
 
+@overload
+def plugin_params(
+    kind: Literal["controller"], table: PluginTable, where: str, prefer: Sequence[str] = ()
+) -> tuple[type[Controller], BaseModel]: ...
+
+
+@overload
+def plugin_params(
+    kind: Literal["friction"], table: PluginTable, where: str, prefer: Sequence[str] = ()
+) -> tuple[type[FrictionModel], BaseModel]: ...
+
+
+@overload
 def plugin_params(
     kind: str, table: PluginTable, where: str, prefer: Sequence[str] = ()
-) -> tuple[type, BaseModel]:
+) -> tuple[type[Controller] | type[FrictionModel], BaseModel]: ...
+
+
+def plugin_params(
+    kind: str, table: PluginTable, where: str, prefer: Sequence[str] = ()
+) -> tuple[type[Controller] | type[FrictionModel], BaseModel]:
     """The plugin class chosen by ``table.model`` and its validated parameters.
 
     Parameters
@@ -48,6 +67,13 @@ def plugin_params(
     prefer : sequence of str
         ``[plugins] prefer``: distributions to take a name from, first wins,
         when several offer it.
+
+    Returns
+    -------
+    cls : type of Controller or FrictionModel
+        The plugin class (a Controller for ``"controller"``).
+    params : pydantic.BaseModel
+        The table's keys validated by ``cls.Params``.
 
     Raises
     ------
@@ -86,7 +112,11 @@ def plugin_params(
 
 
 def check_plugin_context(
-    kind: str, cls: type, params: BaseModel, context: ExperimentContext, where: str
+    kind: str,
+    cls: type[Controller] | type[FrictionModel],
+    params: BaseModel,
+    context: ExperimentContext,
+    where: str,
 ) -> None:
     """A UserError naming the key when the plugin finds its parameters wrong here."""
     problems = cls.check_context(params, context)
@@ -103,7 +133,7 @@ _MISSING_NEED = {
 
 
 def check_needs(
-    model: str, cls: type, params: BaseModel, context: ExperimentContext, where: str
+    model: str, cls: type[Controller], params: BaseModel, context: ExperimentContext, where: str
 ) -> None:
     """A UserError when controller ``model`` needs what the experiment does not give."""
     needs = cls.needs(params)

@@ -21,6 +21,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Self
 
 import numpy as np
 import pandas as pd
@@ -62,11 +63,13 @@ class ReplayTable(BaseModel):
 
     file: str = Field(min_length=1, description="path, relative to the experiment file")
     delimiter: str | None = Field(
-        None, description="for text files; default by the ending: .csv comma, .tsv/.txt tab"
+        default=None, description="for text files; default by the ending: .csv comma, .tsv/.txt tab"
     )
-    time: ColumnMap | None = Field(None, description="time column, scaled to s")
+    time: ColumnMap | None = Field(default=None, description="time column, scaled to s")
     sample_rate: float | None = Field(
-        None, gt=0.0, description=("Hz of the recording, when time comes from the sample index")
+        default=None,
+        gt=0.0,
+        description=("Hz of the recording, when time comes from the sample index"),
     )
     position: ColumnMap | None = None
     p_load: ColumnMap | None = None
@@ -77,7 +80,7 @@ class ReplayTable(BaseModel):
     force: ColumnMap | None = None
 
     @model_validator(mode="after")
-    def _check(self):
+    def _check(self) -> Self:
         if self.position is None and self.p_load is None and self.p1 is None:
             raise ValueError("map position or a pressure (p_load, or p1 and p2)")
         if (self.p1 is None) != (self.p2 is None):
@@ -173,8 +176,9 @@ def read_recording(
                 f"{kind} at data row {row}"
             )
     else:
+        assert table.sample_rate is not None  # ReplayTable's check: time or sample_rate
         t = np.arange(len(frame)) / table.sample_rate
-    raw = {}
+    raw: dict[str, np.ndarray] = {}
     for key in SIGNALS:
         mapping = getattr(table, key)
         if mapping is not None:
@@ -196,7 +200,8 @@ def read_recording(
     grid = t[0] + np.arange(int(np.floor((end - t[0]) * sample_rate + 1e-9)) + 1) * (
         1.0 / sample_rate
     )
-    signals, missing = {}, {}
+    signals: dict[str, np.ndarray] = {}
+    missing: dict[str, int] = {}
     for key, values in raw.items():
         # linear interpolation; np.interp carries a NaN neighbour into the result
         signals[key] = np.interp(grid, t, values)

@@ -3,7 +3,8 @@
 from __future__ import annotations
 
 import itertools
-from typing import Any, Literal
+from collections.abc import Iterator
+from typing import Any, Literal, Self
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
@@ -32,11 +33,11 @@ class Distribution(_Table):
 
     dist: Literal["normal", "uniform", "lognormal"]
     mean: float
-    spread: float | None = Field(None, ge=0.0)
-    relative: float | None = Field(None, ge=0.0)
+    spread: float | None = Field(default=None, ge=0.0)
+    relative: float | None = Field(default=None, ge=0.0)
 
     @model_validator(mode="after")
-    def _one_spread(self):
+    def _one_spread(self) -> Self:
         if (self.spread is None) == (self.relative is None):
             raise ValueError(
                 "give exactly one of spread (absolute) and relative (a fraction of the mean)"
@@ -47,7 +48,11 @@ class Distribution(_Table):
 
     def draw(self, rng: np.random.Generator, n: int) -> np.ndarray:
         """n values from the distribution."""
-        s = self.spread if self.spread is not None else self.relative * abs(self.mean)
+        if self.spread is not None:
+            s = self.spread
+        else:
+            assert self.relative is not None  # _one_spread: exactly one of the two
+            s = self.relative * abs(self.mean)
         if self.dist == "normal":
             return rng.normal(self.mean, s, n)
         if self.dist == "uniform":
@@ -61,11 +66,11 @@ class RandomTable(BaseModel):
     model_config = ConfigDict(extra="allow")
 
     n: int = Field(ge=1, le=10_000_000)
-    seed: int = Field(0, ge=0)
+    seed: int = Field(default=0, ge=0)
 
     def distributions(self) -> dict[str, Distribution]:
         """The keys to draw, validated."""
-        out = {}
+        out: dict[str, Distribution] = {}
         for key, spec in (self.model_extra or {}).items():
             check_sweep_key(key)
             if not isinstance(spec, dict):
@@ -79,7 +84,7 @@ class RandomTable(BaseModel):
         return out
 
     @model_validator(mode="after")
-    def _check(self):
+    def _check(self) -> Self:
         self.distributions()
         return self
 
@@ -97,9 +102,9 @@ class SweepTable(_Table):
     grid: dict[str, list[Any]] = Field(default_factory=dict)
     zip: dict[str, list[Any]] = Field(default_factory=dict)
     random: RandomTable | None = None
-    repeat: int = Field(1, ge=1, le=100_000)
+    repeat: int = Field(default=1, ge=1, le=100_000)
     batch_size: int = Field(
-        512,
+        default=512,
         ge=1,
         le=100_000,
         description=("cases per batch; memory is about 1.5 MB per case per 10 s at 1 kHz"),
@@ -107,7 +112,7 @@ class SweepTable(_Table):
 
     @field_validator("grid", "zip")
     @classmethod
-    def _check_lists(cls, table):
+    def _check_lists(cls, table: dict[str, list[Any]]) -> dict[str, list[Any]]:
         for key, values in table.items():
             check_sweep_key(key)
             if not values:
@@ -115,7 +120,7 @@ class SweepTable(_Table):
         return table
 
     @model_validator(mode="after")
-    def _check_zip(self):
+    def _check_zip(self) -> Self:
         lengths = {len(v) for v in self.zip.values()}
         if len(lengths) > 1:
             raise ValueError(f"[sweep] zip: the lists must be equally long (got {sorted(lengths)})")
@@ -128,11 +133,11 @@ class SweepTable(_Table):
             raise ValueError("a key appears in more than one of grid, zip and random")
         return self
 
-    def points(self):
+    def points(self) -> Iterator[tuple[dict[str, Any], int]]:
         """Every case's assignment {dotted key: value}, in case order, and its replicate."""
         grid = list(itertools.product(*self.grid.values())) if self.grid else [()]
         zipped = list(zip(*self.zip.values(), strict=True)) if self.zip else [()]
-        draws = [{}]
+        draws: list[dict[str, float]] = [{}]
         if self.random is not None:
             rng = np.random.default_rng(np.random.SeedSequence(self.random.seed))
             columns = {

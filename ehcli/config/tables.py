@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from typing import Annotated, Any, Literal
+from typing import Annotated, Any, Literal, Self
 
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
@@ -41,16 +41,16 @@ class ExperimentTable(_Table):
         description="run name; the store is results/<name>",
     )
     duration: float | None = Field(
-        None,
+        default=None,
         gt=0.0,
         le=1.0e5,
         description=(
             "s; required for a simulation, optional for a replay (default: the whole recording)"
         ),
     )
-    sample_rate: float = Field(1000.0, gt=0.0, le=1.0e6, description="controller rate, Hz")
-    substeps: int = Field(10, ge=1, le=10_000, description="plant RK4 steps per period")
-    seed: int = Field(0, ge=0, description="seed of every case's random streams")
+    sample_rate: float = Field(default=1000.0, gt=0.0, le=1.0e6, description="controller rate, Hz")
+    substeps: int = Field(default=10, ge=1, le=10_000, description="plant RK4 steps per period")
+    seed: int = Field(default=0, ge=0, description="seed of every case's random streams")
     source: Literal["simulation", "replay"] = "simulation"
 
 
@@ -73,7 +73,7 @@ class PlantTable(_Table):
     x4_max: Positive | None = None
     eps: Positive | None = None
     x0: str | list[float] = Field(
-        "equilibrium",
+        default="equilibrium",
         description=(
             "initial state: 'equilibrium' (at rest with the reference at t = 0), 'zero', "
             "or [x, v, p_load, x_spool] in m, m/s, Pa, m"
@@ -82,7 +82,7 @@ class PlantTable(_Table):
 
     @field_validator("x0", mode="before")
     @classmethod
-    def _check_x0(cls, value):
+    def _check_x0(cls, value: Any) -> str | list[float]:
         if value in ("equilibrium", "zero"):
             return value
         if (
@@ -135,7 +135,7 @@ class MetricsTable(_Table):
 
     start: NonNegative = 0.0  # s
     settle: NonNegative = Field(
-        0.0,
+        default=0.0,
         description=(
             "s after each jump of a square or step reference left out of settled_rms_error"
         ),
@@ -151,11 +151,11 @@ class OutputTable(_Table):
     """
 
     timeseries: str | list[int] = "auto"
-    every: int = Field(1, ge=1, description="decimation of the stored time series")
+    every: int = Field(default=1, ge=1, description="decimation of the stored time series")
 
     @field_validator("timeseries")
     @classmethod
-    def _check_timeseries(cls, value):
+    def _check_timeseries(cls, value: str | list[int]) -> str | list[int]:
         if isinstance(value, list):
             if any(not isinstance(v, int) or v < 0 for v in value):
                 raise ValueError("a list of case ids must hold non-negative integers")
@@ -193,9 +193,9 @@ class EstimatorTable(BaseModel):
     model: Literal["constant-acceleration", "constant-jerk", "butterworth", "none"] = (
         "constant-acceleration"
     )
-    bandwidth: float = Field(8.0, gt=0.0, description="Hz, sets the process noise")
+    bandwidth: float = Field(default=8.0, gt=0.0, description="Hz, sets the process noise")
     process_noise: float | None = Field(
-        None,
+        default=None,
         gt=0.0,
         description=(
             "variance of the highest derivative's increment per step (filterpy's var); "
@@ -203,10 +203,12 @@ class EstimatorTable(BaseModel):
         ),
     )
     measurement_noise: float | None = Field(
-        None, gt=0.0, description=("m, standard deviation; default [sensors] position_noise")
+        default=None,
+        gt=0.0,
+        description=("m, standard deviation; default [sensors] position_noise"),
     )
-    cutoff: float = Field(70.0, gt=0.0, description="Hz, for model = butterworth")
-    smooth: bool = Field(False, description="also compute force_hat_smooth offline")
+    cutoff: float = Field(default=70.0, gt=0.0, description="Hz, for model = butterworth")
+    smooth: bool = Field(default=False, description="also compute force_hat_smooth offline")
 
 
 class ExperimentFile(_Table):
@@ -225,14 +227,14 @@ class ExperimentFile(_Table):
     sweep: SweepTable = Field(default_factory=SweepTable)
     replay: ReplayTable | None = None
     tune: dict[str, Any] | None = Field(
-        None,
+        default=None,
         description=(
             "what `ehcli tune` optimizes (validated by ehcli.tune.spec); `ehcli run` ignores it"
         ),
     )
 
     @model_validator(mode="after")
-    def _check_source(self):
+    def _check_source(self) -> Self:
         source = self.experiment.source
         if source == "simulation" and self.experiment.duration is None:
             raise ValueError("[experiment] duration: missing required key (a simulation needs one)")

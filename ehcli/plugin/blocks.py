@@ -51,7 +51,7 @@ class VelocitySource:
         Number of cases.
     """
 
-    def __init__(self, source: str, cutoff, sample_rate: float, n: int):
+    def __init__(self, source: str, cutoff: float | np.ndarray, sample_rate: float, n: int) -> None:
         if source not in VELOCITY_SOURCES:
             raise ValueError(f"velocity {source!r}: must be one of {', '.join(VELOCITY_SOURCES)}")
         self.source = source
@@ -87,7 +87,7 @@ class SwitchedEstimate:
         Number of cases.
     """
 
-    def __init__(self, positive, negative, n: int):
+    def __init__(self, positive: float | np.ndarray, negative: float | np.ndarray, n: int) -> None:
         self.positive = np.array(np.broadcast_to(positive, (n,)), dtype=float)
         self.negative = np.array(np.broadcast_to(negative, (n,)), dtype=float)
 
@@ -96,11 +96,24 @@ class SwitchedEstimate:
         return np.where(x_spool >= 0.0, self.positive, self.negative)
 
     def update(
-        self, x_spool: np.ndarray, increment: np.ndarray, lower=-np.inf, upper=np.inf
+        self,
+        x_spool: np.ndarray,
+        increment: np.ndarray,
+        lower: float | np.ndarray = -np.inf,
+        upper: float | np.ndarray = np.inf,
     ) -> None:
         """Add ``increment`` to the estimate of the active branch only.
 
         The result is projected onto ``[lower, upper]`` (parameter projection).
+
+        Parameters
+        ----------
+        x_spool : ndarray, shape (n,)
+            Spool position [m]: its sign picks the branch.
+        increment : ndarray, shape (n,)
+            Change of the active branch's estimate.
+        lower, upper : float or ndarray, shape (n,)
+            Projection bounds (default: none).
         """
         on_positive = x_spool >= 0.0
         positive = self.positive + np.where(on_positive, increment, 0.0)
@@ -127,23 +140,24 @@ class DesiredMotion:
         Controller period [s].
     """
 
-    def __init__(self, m, k, b, dt: float):
+    def __init__(self, m: np.ndarray, k: np.ndarray, b: np.ndarray, dt: float) -> None:
         self.m, self.k, self.b, self.dt = m, k, b, dt
-        self.position = None
-        self.velocity = None
-        #: x_d'' [m/s^2] at the sample of the last :meth:`step`.
-        self.acceleration = 0.0
+        #: x_d [m] and x_d' [m/s] at the next sample (None before the first :meth:`step`).
+        self.position: np.ndarray | None = None
+        self.velocity: np.ndarray | None = None
+        #: x_d'' [m/s^2] at the sample of the last :meth:`step` (0.0 before the first).
+        self.acceleration: float | np.ndarray = 0.0
 
-    def _accel(self, x, v, force):
+    def _accel(self, x: np.ndarray, v: np.ndarray, force: np.ndarray) -> np.ndarray:
         return (force - self.k * x - self.b * v) / self.m
 
     def step(self, F_d: np.ndarray, dF_d: np.ndarray) -> np.ndarray:
         """Desired velocity [m/s] at this sample; then advance one period."""
-        if self.position is None:
-            safe_k = np.where(self.k > 0.0, self.k, 1.0)
-            self.position = np.where(self.k > 0.0, F_d / safe_k, 0.0)
-            self.velocity = np.zeros_like(self.position)
         x, v, h = self.position, self.velocity, self.dt
+        if x is None or v is None:  # the first sample: at rest, in equilibrium with F_d
+            safe_k = np.where(self.k > 0.0, self.k, 1.0)
+            x = np.where(self.k > 0.0, F_d / safe_k, 0.0)
+            v = np.zeros_like(x)
         velocity_now = v
         f_mid, f_end = F_d + 0.5 * h * dF_d, F_d + h * dF_d
         a1 = self._accel(x, v, F_d)
@@ -174,7 +188,15 @@ class FilteredForceEstimate:
         Number of cases.
     """
 
-    def __init__(self, m, k, b, cutoff, sample_rate: float, n: int):
+    def __init__(
+        self,
+        m: np.ndarray,
+        k: np.ndarray,
+        b: np.ndarray,
+        cutoff: float | np.ndarray,
+        sample_rate: float,
+        n: int,
+    ) -> None:
         self.environment = SimpleNamespace(m=m, k=k, b=b)
         self.motion = ButterworthDerivatives(cutoff, sample_rate, n)
 

@@ -14,14 +14,20 @@ bool) is the same for every case of a batch and stays a scalar.
 
 from __future__ import annotations
 
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from types import SimpleNamespace
-from typing import Any, ClassVar
+from typing import TYPE_CHECKING, Any, ClassVar
 
 import numba as nb
 import numpy as np
 from numba import types
 from pydantic import BaseModel, ConfigDict
+
+from ehcli.plugin.plant_params import PlantParams
+
+if TYPE_CHECKING:
+    from numba.core.ccallback import CFunc
 
 __all__ = [
     "FRICTION_KERNEL_SIGNATURE",
@@ -104,7 +110,7 @@ class ExperimentContext:
         For a plugin's :meth:`Controller.check_context`; a cut-off of 0 (no
         filter) passes.
         """
-        problems = {}
+        problems: dict[str, str] = {}
         for name in names:
             value = getattr(params, name)
             if value >= self.nyquist:
@@ -132,12 +138,26 @@ FRICTION_KERNEL_SIGNATURE = types.void(
 )
 
 
-def friction_kernel(function):
+def friction_kernel(
+    function: Callable[[float, float, np.ndarray, np.ndarray, np.ndarray], None],
+) -> CFunc:
     """Compile ``function`` as a friction kernel (a numba cfunc, cached).
 
     Use as a decorator on a module-level function of signature
     :data:`FRICTION_KERNEL_SIGNATURE`. The plant's RK4 loop calls it through
     a function pointer, so it is compiled once whatever the model.
+
+    Parameters
+    ----------
+    function : callable
+        ``function(v, f_other, z, params, out) -> None``: two floats, then
+        ``z``, ``params`` and ``out``, which the kernel indexes like arrays
+        (in the compiled loop they are pointers to float64).
+
+    Returns
+    -------
+    numba.core.ccallback.CFunc
+        The compiled kernel, for :attr:`FrictionModel.kernel`.
     """
     return nb.cfunc(FRICTION_KERNEL_SIGNATURE, cache=True)(function)
 
@@ -148,11 +168,21 @@ class PluginParams(BaseModel):
     model_config = ConfigDict(extra="forbid", validate_assignment=True)
 
 
-def stack_params(cases: list[BaseModel]) -> SimpleNamespace:
+def stack_params(cases: Sequence[BaseModel]) -> SimpleNamespace:
     """Stack one validated ``Params`` per case into a batch.
 
     Float fields become arrays of shape ``(n,)``; other fields must be equal
     across the batch (the runner groups cases so) and are kept as scalars.
+
+    Parameters
+    ----------
+    cases : sequence of pydantic.BaseModel
+        One validated ``Params`` per case, all of one model (at least one).
+
+    Returns
+    -------
+    SimpleNamespace
+        The fields by name: arrays of shape ``(n,)`` or scalars.
     """
     first = cases[0]
     stacked: dict[str, Any] = {}
@@ -208,7 +238,7 @@ class Controller:
     ----------
     params : SimpleNamespace
         The ``[controller]`` table stacked over the batch (:func:`stack_params`).
-    plant : ehcli.engine.plant.PlantParams
+    plant : PlantParams
         The plant model the controller may use (the true one in simulation).
     friction : FrictionModel
         The friction model of the experiment, for feedforward (eq. 23).
@@ -227,7 +257,14 @@ class Controller:
     #: symbol; they are recorded as ``ctrl.<name>``.
     SIGNALS: ClassVar[dict[str, Signal]] = {}
 
-    def __init__(self, params, plant, friction, n: int, dt: float):
+    def __init__(
+        self,
+        params: SimpleNamespace,
+        plant: PlantParams,
+        friction: FrictionModel,
+        n: int,
+        dt: float,
+    ) -> None:
         self.params = params
         self.plant = plant
         self.friction = friction
@@ -297,7 +334,7 @@ class FrictionModel:
     #: units; the loop records them as ``friction.<name>``.
     STATES: ClassVar[dict[str, Signal]] = {}
 
-    def __init__(self, params, n: int):
+    def __init__(self, params: SimpleNamespace, n: int) -> None:
         self.params = params
         self.n = n
 

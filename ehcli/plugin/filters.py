@@ -34,17 +34,17 @@ class LowPass:
         Number of cases.
     """
 
-    def __init__(self, cutoff, sample_rate: float, n: int):
-        cutoff = np.broadcast_to(np.asarray(cutoff, dtype=float), (n,))
-        if np.any(cutoff >= sample_rate / 2.0):
+    def __init__(self, cutoff: float | np.ndarray, sample_rate: float, n: int) -> None:
+        cutoffs = np.broadcast_to(np.asarray(cutoff, dtype=float), (n,))
+        if np.any(cutoffs >= sample_rate / 2.0):
             raise ValueError(f"cut-off must be below the Nyquist frequency {sample_rate / 2} Hz")
         coefficients = np.empty((n, 5))
-        for value in np.unique(cutoff):
+        for value in np.unique(cutoffs):
             if value > 0.0:
                 b, a = signal.butter(2, value, fs=sample_rate)
             else:
                 b, a = np.array([1.0, 0.0, 0.0]), np.array([1.0, 0.0, 0.0])
-            coefficients[cutoff == value] = [b[0], b[1], b[2], a[1], a[2]]
+            coefficients[cutoffs == value] = [b[0], b[1], b[2], a[1], a[2]]
         self.b0, self.b1, self.b2, self.a1, self.a2 = coefficients.T.copy()
         # steady-state state per unit input (scipy.signal.lfilter_zi, in closed form)
         self._zi1 = (
@@ -53,19 +53,21 @@ class LowPass:
             - (self.a1 + self.a2) * (self.b0 + self.b1 + self.b2) / (1.0 + self.a1 + self.a2)
         )
         self._zi2 = self.b2 - self.a2 * (self.b0 + self.b1 + self.b2) / (1.0 + self.a1 + self.a2)
-        self.s1 = None
-        self.s2 = None
-        self.passthrough = bool(np.all(cutoff == 0.0))
+        #: the filter's state (None until the first sample)
+        self.s1: np.ndarray | None = None
+        self.s2: np.ndarray | None = None
+        self.passthrough = bool(np.all(cutoffs == 0.0))
 
     def __call__(self, x: np.ndarray) -> np.ndarray:
         """Filter one sample ``x`` (shape (n,)) and return the output."""
         if self.passthrough:
             return x
-        if self.s1 is None:
-            self.s1 = self._zi1 * x
-            self.s2 = self._zi2 * x
-        y = self.b0 * x + self.s1
-        self.s1 = self.b1 * x - self.a1 * y + self.s2
+        s1, s2 = self.s1, self.s2
+        if s1 is None or s2 is None:  # the first sample: both start together
+            s1 = self._zi1 * x
+            s2 = self._zi2 * x
+        y = self.b0 * x + s1
+        self.s1 = self.b1 * x - self.a1 * y + s2
         self.s2 = self.b2 * x - self.a2 * y
         return y
 
@@ -74,12 +76,21 @@ class Differentiator:
     """Numerical derivative through a :class:`LowPass`: ``LPF((x_k - x_{k-1}) / dt)``.
 
     The first sample gives a zero derivative.
+
+    Parameters
+    ----------
+    cutoff : float or ndarray, shape (n,)
+        Cut-off of the low-pass [Hz]; 0 means no filtering. Below ``sample_rate / 2``.
+    sample_rate : float
+        [Hz]
+    n : int
+        Number of cases.
     """
 
-    def __init__(self, cutoff, sample_rate: float, n: int):
+    def __init__(self, cutoff: float | np.ndarray, sample_rate: float, n: int) -> None:
         self.lowpass = LowPass(cutoff, sample_rate, n)
         self.rate = sample_rate
-        self.previous = None
+        self.previous: np.ndarray | None = None
 
     def __call__(self, x: np.ndarray) -> np.ndarray:
         """Derivative estimate [unit of x per second] at this sample."""
@@ -107,7 +118,7 @@ class ButterworthDerivatives:
         Number of cases.
     """
 
-    def __init__(self, cutoff, sample_rate: float, n: int):
+    def __init__(self, cutoff: float | np.ndarray, sample_rate: float, n: int) -> None:
         self.position = LowPass(cutoff, sample_rate, n)
         self.velocity = Differentiator(cutoff, sample_rate, n)
         self.acceleration = Differentiator(cutoff, sample_rate, n)

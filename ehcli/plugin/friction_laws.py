@@ -24,7 +24,9 @@ __all__ = ["StickBandParams", "StickSlipFriction", "karnopp_stick", "stribeck_ma
 
 
 @nb.njit(cache=True, inline="always")
-def karnopp_stick(v, f_other, breakaway, v_stick, out):
+def karnopp_stick(
+    v: float, f_other: float, breakaway: float, v_stick: float, out: np.ndarray
+) -> bool:
     """Apply the stick band; True when it decided ``out[0]`` and ``out[1]``.
 
     Parameters
@@ -37,8 +39,9 @@ def karnopp_stick(v, f_other, breakaway, v_stick, out):
         Largest friction force while stuck [N].
     v_stick : float
         Half-width of the stick band [m/s].
-    out : pointer to float64
-        The kernel's output: ``out[0]`` friction [N], ``out[1]`` stick flag.
+    out : ndarray
+        The kernel's output (in a kernel, its ``out`` pointer to float64):
+        ``out[0]`` friction [N], ``out[1]`` stick flag.
 
     Returns
     -------
@@ -57,7 +60,12 @@ def karnopp_stick(v, f_other, breakaway, v_stick, out):
 
 
 @nb.njit(cache=True)
-def stribeck_magnitude(v, Fs, Fc, v_s):
+def stribeck_magnitude(
+    v: float | np.ndarray,
+    Fs: float | np.ndarray,
+    Fc: float | np.ndarray,
+    v_s: float | np.ndarray,
+) -> float | np.ndarray:
     """Magnitude of the exponential Stribeck curve [N].
 
     ``g(v) = Fc + (Fs - Fc) exp(-(v / v_s)^2)``: ``Fs`` at rest, falling to
@@ -84,7 +92,7 @@ def stribeck_magnitude(v, Fs, Fc, v_s):
 class StickBandParams(PluginParams):
     """``v_stick``: the half-width of Karnopp's stick band, for :class:`StickSlipFriction`."""
 
-    v_stick: float = Field(1.0e-3, gt=0.0, description="stick band, m/s")
+    v_stick: float = Field(default=1.0e-3, gt=0.0, description="stick band, m/s")
 
 
 class StickSlipFriction(FrictionModel):

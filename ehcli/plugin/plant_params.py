@@ -79,7 +79,24 @@ class PlantParams:
     for the compiled loop.
     """
 
-    def __init__(self, matrix: np.ndarray):
+    matrix: np.ndarray
+    # one attribute per name of PLANT_PARAMETERS, set from the matrix's columns
+    m: np.ndarray
+    k: np.ndarray
+    b: np.ndarray
+    A: np.ndarray
+    Ps: np.ndarray
+    a: np.ndarray
+    lam: np.ndarray
+    c_pos: np.ndarray
+    c_neg: np.ndarray
+    tau: np.ndarray
+    K: np.ndarray
+    u_max: np.ndarray
+    x4_max: np.ndarray
+    eps: np.ndarray
+
+    def __init__(self, matrix: np.ndarray) -> None:
         self.matrix = np.ascontiguousarray(matrix, dtype=np.float64)
         for column, name in enumerate(PLANT_PARAMETERS):
             setattr(self, name, self.matrix[:, column])

@@ -27,7 +27,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from functools import cache
 from importlib.metadata import EntryPoint, entry_points
-from typing import cast
+from typing import Literal, cast, overload
 
 import numpy as np
 from pydantic import BaseModel
@@ -79,8 +79,8 @@ class PluginInfo:
         The distribution that registers it, and its version.
     target : str
         The entry point's ``module:attribute``.
-    cls : type or None
-        The plugin class (None when broken).
+    cls : type of Controller or FrictionModel, or None
+        The plugin class, a subclass of the kind's base (None when broken).
     error : str or None
         Why it is broken (one line), else None.
     conflicts : tuple of str
@@ -97,7 +97,7 @@ class PluginInfo:
     distribution: str
     version: str
     target: str
-    cls: type | None = None
+    cls: type[Controller] | type[FrictionModel] | None = None
     error: str | None = None
     conflicts: tuple[str, ...] = ()
     note: str | None = None
@@ -375,11 +375,33 @@ def resolve_plugin(kind: str, name: str, where: str, prefer: Sequence[str] = ())
     return info
 
 
-def load_plugin(kind: str, name: str, where: str, prefer: Sequence[str] = ()) -> type:
+@overload
+def load_plugin(
+    kind: Literal["controller"], name: str, where: str, prefer: Sequence[str] = ()
+) -> type[Controller]: ...
+
+
+@overload
+def load_plugin(
+    kind: Literal["friction"], name: str, where: str, prefer: Sequence[str] = ()
+) -> type[FrictionModel]: ...
+
+
+@overload
+def load_plugin(
+    kind: str, name: str, where: str, prefer: Sequence[str] = ()
+) -> type[Controller] | type[FrictionModel]: ...
+
+
+def load_plugin(
+    kind: str, name: str, where: str, prefer: Sequence[str] = ()
+) -> type[Controller] | type[FrictionModel]:
     """The class of plugin ``name`` of ``kind``, or a UserError naming the choices.
 
     ``name`` may be ``"distribution:name"``; ``prefer`` chooses among
     distributions that offer the same name (see :func:`resolve_plugin`).
+    A controller is a subclass of :class:`Controller`, a friction model of
+    :class:`FrictionModel`.
     """
     cls = resolve_plugin(kind, name, where, prefer).cls
     assert cls is not None  # resolve_plugin refuses a broken plugin

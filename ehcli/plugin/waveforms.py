@@ -31,11 +31,18 @@ class WaveformParams(BaseModel):
     kind: SignalKind = "constant"
     offset: float = 0.0
     amplitude: float = 0.0
-    frequency: float = Field(0.0, ge=0.0, description="Hz")
-    start: float = Field(0.0, ge=0.0, description="s")
+    frequency: float = Field(default=0.0, ge=0.0, description="Hz")
+    start: float = Field(default=0.0, ge=0.0, description="s")
 
 
-def evaluate_waveform(kind: str, offset, amplitude, frequency, start, t: float):
+def evaluate_waveform(
+    kind: str,
+    offset: float | np.ndarray,
+    amplitude: float | np.ndarray,
+    frequency: float | np.ndarray,
+    start: float | np.ndarray,
+    t: float | np.ndarray,
+) -> tuple[np.ndarray, np.ndarray]:
     """Value and time derivative of a signal at time ``t``.
 
     Parameters

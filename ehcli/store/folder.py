@@ -57,7 +57,7 @@ class RunFolder:
         When ``path`` is not a run folder (no ``cases.parquet``).
     """
 
-    def __init__(self, path: str | Path):
+    def __init__(self, path: str | Path) -> None:
         self.path = Path(path)
         if not self.path.is_dir() or not (self.path / CASES).is_file():
             raise UserError(
@@ -153,7 +153,7 @@ class RunWriter:
         Keep a matching staging folder instead of starting afresh.
     """
 
-    def __init__(self, run_dir: Path, config_hash: str, resume: bool = False):
+    def __init__(self, run_dir: Path, config_hash: str, resume: bool = False) -> None:
         self.run_dir = Path(run_dir)
         self.run_dir.parent.mkdir(parents=True, exist_ok=True)
         self.staging = self.run_dir.parent / f".{self.run_dir.name}.partial"
@@ -180,14 +180,14 @@ class RunWriter:
         """Where the time series parts go."""
         return self.staging / TIMESERIES
 
-    def done_rows(self) -> list[dict]:
+    def done_rows(self) -> list[dict[str, Any]]:
         """Rows of the batches already committed (on a resume)."""
         rows = []
         for part in sorted((self.staging / "rows").glob("batch-*.parquet")):
             rows.extend(pd.read_parquet(part).to_dict("records"))
         return rows
 
-    def commit_rows(self, rows: list[dict], units: dict[str, str]) -> None:
+    def commit_rows(self, rows: list[dict[str, Any]], units: dict[str, str]) -> None:
         """Record a finished batch's rows (after its time series parts)."""
         first = min(row["case"] for row in rows)
         write_parquet(
@@ -195,7 +195,11 @@ class RunWriter:
         )
 
     def finish(
-        self, cases: pd.DataFrame, units: dict[str, str], experiment: dict, run_info: dict
+        self,
+        cases: pd.DataFrame,
+        units: dict[str, str],
+        experiment: dict[str, Any],
+        run_info: dict[str, Any],
     ) -> Path:
         """Write the run's tables and move the folder into place; returns its path."""
         write_parquet(cases, self.staging / CASES, units)

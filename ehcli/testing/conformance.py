@@ -61,6 +61,9 @@ __all__ = [
 
 _SAMPLES = 200
 
+#: What :func:`nominal_inputs` gives: one (t, measurement, reference) per sample.
+_Inputs = Sequence[tuple[float, Measurement, ReferenceSample]]
+
 
 def _fail(plugin: type, what: str) -> NoReturn:
     raise AssertionError(f"{plugin.__name__}: {what}")
@@ -96,7 +99,7 @@ def _run_controller(
     params: BaseModel,
     friction: FrictionModel,
     n: int,
-    sequence: Sequence,
+    sequence: _Inputs,
     plant: PlantParams,
 ) -> tuple[np.ndarray, list[dict[str, np.ndarray]]]:
     controller = plugin(stack_params([params] * n), plant, friction, n, NOMINAL_DT)
@@ -122,7 +125,7 @@ def _run_controller(
     return np.array(commands), signals
 
 
-def _split(sequence: Sequence, i: int) -> Sequence:
+def _split(sequence: _Inputs, i: int) -> _Inputs:
     """Case i of a batched input sequence, as a batch of one."""
 
     def one(value: np.ndarray) -> np.ndarray:
