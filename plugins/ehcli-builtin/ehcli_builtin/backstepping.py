@@ -22,12 +22,21 @@ the period; the law's right side does not depend on the estimate, so this is
 the trapezoidal rule on the last two samples.
 """
 
+from types import SimpleNamespace
 from typing import Literal
 
 import numpy as np
 from pydantic import Field
 
-from ehcli.api import Differentiator, Signal, SwitchedEstimate
+from ehcli.api import (
+    Differentiator,
+    FrictionModel,
+    Measurement,
+    PlantParams,
+    ReferenceSample,
+    Signal,
+    SwitchedEstimate,
+)
 
 from .common import ForceController, ForceControllerParams
 
@@ -62,15 +71,22 @@ class AlleyneFull(ForceController):
     }
     CUTOFFS = (*ForceController.CUTOFFS, "derivative_cutoff")
 
-    def __init__(self, params, plant, friction, n, dt):
+    def __init__(
+        self,
+        params: SimpleNamespace,
+        plant: PlantParams,
+        friction: FrictionModel,
+        n: int,
+        dt: float,
+    ) -> None:
         super().__init__(params, plant, friction, n, dt)
         self.a_hat = SwitchedEstimate(params.a_pos0, params.a_neg0, n)
         self.c_hat = np.where(params.c0 > 0.0, params.c0, plant.c_pos).astype(float)
         self.spool_rate = Differentiator(params.derivative_cutoff, 1.0 / dt, n)
-        self._previous_rate = None
+        self._previous_rate: np.ndarray | None = None
         self._x4d = np.zeros(n)
 
-    def step(self, t, meas, ref):
+    def step(self, t: float, meas: Measurement, ref: ReferenceSample) -> np.ndarray:
         p, plant = self.params, self.plant
         v = self.velocity(meas)
         x3 = self.pressure(meas)
@@ -92,7 +108,7 @@ class AlleyneFull(ForceController):
         self._x4d = x4d
         return u
 
-    def _adapt(self, x4, v, e3, s):
+    def _adapt(self, x4: np.ndarray, v: np.ndarray, e3: np.ndarray, s: np.ndarray) -> None:
         p = self.params
         if p.adaptation == "switched-a":
             rate = -p.gamma_a * v * e3
@@ -108,7 +124,7 @@ class AlleyneFull(ForceController):
         else:
             self.c_hat = np.maximum(self.c_hat + increment, 1.0)
 
-    def signals(self):
+    def signals(self) -> dict[str, np.ndarray]:
         return {
             **super().signals(),
             "a_hat_pos": self.a_hat.positive,

@@ -30,17 +30,23 @@ pressure loop, so a pressure-tracking law cannot see it; the outer loop
 closes on the estimated force instead.
 """
 
-from typing import Literal
+from types import SimpleNamespace
+from typing import ClassVar, Literal, cast
 
 import numpy as np
-from pydantic import Field
+from pydantic import BaseModel, Field
 
 from ehcli.api import (
     Controller,
     DesiredMotion,
+    ExperimentContext,
     FilteredForceEstimate,
+    FrictionModel,
     LowPass,
+    Measurement,
+    PlantParams,
     PluginParams,
+    ReferenceSample,
     Signal,
     VelocityName,
     VelocitySource,
@@ -81,7 +87,7 @@ class ForceController(Controller):
 
     api_version = "2.0"
 
-    Params = ForceControllerParams
+    Params: ClassVar[type[ForceControllerParams]] = ForceControllerParams
     SIGNALS = {
         "x3d": Signal("Pa", "pressure", "x3d"),
         "force_hat": Signal("N", "force", "F̂"),
@@ -90,22 +96,30 @@ class ForceController(Controller):
     CUTOFFS: tuple[str, ...] = ("velocity_cutoff", "pressure_cutoff", "force_estimate_cutoff")
 
     @classmethod
-    def needs(cls, params):
+    def needs(cls, params: BaseModel) -> dict[str, str]:
         """The estimator for ``velocity = "kalman"``, the true state for ``"true"``."""
+        keys = cast(ForceControllerParams, params)  # a validated cls.Params: one of these
         needs = {
             need: "velocity"
-            for need in {"kalman": ["estimator"], "true": ["true_state"]}.get(params.velocity, [])
+            for need in {"kalman": ["estimator"], "true": ["true_state"]}.get(keys.velocity, [])
         }
-        if params.friction_feedforward:
+        if keys.friction_feedforward:
             needs["friction_estimate"] = "friction_feedforward"
         return needs
 
     @classmethod
-    def check_context(cls, params, context):
+    def check_context(cls, params: BaseModel, context: ExperimentContext) -> dict[str, str]:
         """Every cut-off below the Nyquist frequency."""
         return context.cutoffs_below_nyquist(params, *cls.CUTOFFS)
 
-    def __init__(self, params, plant, friction, n, dt):
+    def __init__(
+        self,
+        params: SimpleNamespace,
+        plant: PlantParams,
+        friction: FrictionModel,
+        n: int,
+        dt: float,
+    ) -> None:
         super().__init__(params, plant, friction, n, dt)
         rate = 1.0 / dt
         self.velocity = VelocitySource(params.velocity, params.velocity_cutoff, rate, n)
@@ -120,7 +134,9 @@ class ForceController(Controller):
         self._x3d = np.zeros(n)
         self._force_hat = np.zeros(n)
 
-    def desired_pressure(self, meas, ref, v):
+    def desired_pressure(
+        self, meas: Measurement, ref: ReferenceSample, v: np.ndarray
+    ) -> np.ndarray:
         """x3d [Pa] at this sample (eq. 23 and the outer loop); advances the loop's integral."""
         p = self.params
         force = ref.F_d
@@ -146,11 +162,11 @@ class ForceController(Controller):
         self._x3d = force / self.plant.A
         return self._x3d
 
-    def pressure(self, meas):
+    def pressure(self, meas: Measurement) -> np.ndarray:
         """The load pressure through the controller's filter [Pa]."""
         return self.pressure_filter(meas.p_load)
 
-    def signals(self):
+    def signals(self) -> dict[str, np.ndarray]:
         out = {"x3d": self._x3d}
         if self.force_loop:
             out["force_hat"] = self._force_hat

@@ -16,7 +16,9 @@ __all__ = ["Coulomb", "CoulombViscous"]
 
 
 @friction_kernel
-def _coulomb_viscous(v, f_other, z, params, out):
+def _coulomb_viscous(
+    v: float, f_other: float, z: np.ndarray, params: np.ndarray, out: np.ndarray
+) -> None:
     Fc, viscous, v_stick = params[0], params[1], params[2]
     if karnopp_stick(v, f_other, Fc, v_stick, out):
         return
@@ -35,15 +37,15 @@ class CoulombViscous(StickSlipFriction):
 
     kernel = _coulomb_viscous
 
-    def _viscous(self):
+    def _viscous(self) -> np.ndarray:
         return self.params.viscous
 
-    def kernel_params(self):
+    def kernel_params(self) -> np.ndarray:
         p = self.params
         viscous = np.broadcast_to(self._viscous(), (self.n,))
         return np.column_stack([p.Fc, viscous, p.v_stick])
 
-    def estimate(self, v):
+    def estimate(self, v: np.ndarray) -> np.ndarray:
         return np.sign(v) * self.params.Fc + self._viscous() * v
 
 
@@ -53,5 +55,5 @@ class Coulomb(CoulombViscous):
     class Params(StickBandParams):
         Fc: float = Field(131.0, ge=0.0, description="Coulomb force, N")
 
-    def _viscous(self):
+    def _viscous(self) -> np.ndarray:
         return np.zeros(self.n)

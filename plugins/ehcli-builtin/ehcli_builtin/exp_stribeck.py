@@ -22,7 +22,9 @@ __all__ = ["ExpStribeck"]
 
 
 @friction_kernel
-def _exp_stribeck(v, f_other, z, params, out):
+def _exp_stribeck(
+    v: float, f_other: float, z: np.ndarray, params: np.ndarray, out: np.ndarray
+) -> None:
     Fs, Fc, v_s, sigma, v_stick = params[0], params[1], params[2], params[3], params[4]
     if karnopp_stick(v, f_other, Fs, v_stick, out):
         return
@@ -43,6 +45,6 @@ class ExpStribeck(StickSlipFriction):
     kernel = _exp_stribeck
     KERNEL_PARAMS = ("Fs", "Fc", "v_s", "sigma", "v_stick")
 
-    def estimate(self, v):
+    def estimate(self, v: np.ndarray) -> np.ndarray:
         p = self.params
         return np.sign(v) * stribeck_magnitude(v, p.Fs, p.Fc, p.v_s) + p.sigma * v

@@ -11,7 +11,7 @@ __all__ = ["KarnoppStribeck"]
 
 
 @friction_kernel
-def _karnopp(v, f_other, z, params, out):
+def _karnopp(v: float, f_other: float, z: np.ndarray, params: np.ndarray, out: np.ndarray) -> None:
     Fs, Fc, sigma_s, v_s, v_stick, viscous = (
         params[0],
         params[1],
@@ -48,7 +48,7 @@ class KarnoppStribeck(StickSlipFriction):
     kernel = _karnopp
     KERNEL_PARAMS = ("Fs", "Fc", "sigma_s", "v_s", "v_stick", "viscous")
 
-    def estimate(self, v):
+    def estimate(self, v: np.ndarray) -> np.ndarray:
         """Slip friction at ``v`` [m/s], no stick band: ``sgn(v) max(Fc, Fs - sigma_s |v|)``."""
         p = self.params
         speed = np.abs(v)

@@ -23,7 +23,7 @@ __all__ = ["LuGre"]
 
 
 @friction_kernel
-def _lugre(v, f_other, z, params, out):
+def _lugre(v: float, f_other: float, z: np.ndarray, params: np.ndarray, out: np.ndarray) -> None:
     Fs, Fc, v_s, sigma0, sigma1, sigma2 = (
         params[0],
         params[1],
@@ -52,7 +52,7 @@ class LuGre(FrictionModel):
 
         @field_validator("Fc")
         @classmethod
-        def _positive_coulomb(cls, value):
+        def _positive_coulomb(cls, value: float) -> float:
             if value <= 0.0:
                 raise ValueError("must be greater than 0: g(v) divides the bristle dynamics")
             return value
@@ -62,7 +62,7 @@ class LuGre(FrictionModel):
     n_states = 1
     STATES = {"z": Signal("m", "bristle", "z")}
 
-    def estimate(self, v):
+    def estimate(self, v: np.ndarray) -> np.ndarray:
         """Steady-state friction at ``v``: ``sgn(v) g(v) + sigma2 v``."""
         p = self.params
         return np.sign(v) * stribeck_magnitude(v, p.Fs, p.Fc, p.v_s) + p.sigma2 * v

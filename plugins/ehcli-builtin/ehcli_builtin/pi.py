@@ -6,10 +6,22 @@ The integral is frozen while the command is saturated in the direction
 that would wind it up further (conditional integration).
 """
 
-import numpy as np
-from pydantic import Field
+from types import SimpleNamespace
 
-from ehcli.api import Controller, LowPass, PluginParams, Signal
+import numpy as np
+from pydantic import BaseModel, Field
+
+from ehcli.api import (
+    Controller,
+    ExperimentContext,
+    FrictionModel,
+    LowPass,
+    Measurement,
+    PlantParams,
+    PluginParams,
+    ReferenceSample,
+    Signal,
+)
 
 __all__ = ["PIForce"]
 
@@ -27,17 +39,24 @@ class PIForce(Controller):
     SIGNALS = {"error": Signal("N", "force", "e"), "integral": Signal("N s", "integral", "∫e dt")}
 
     @classmethod
-    def check_context(cls, params, context):
+    def check_context(cls, params: BaseModel, context: ExperimentContext) -> dict[str, str]:
         """The pressure filter's cut-off below the Nyquist frequency."""
         return context.cutoffs_below_nyquist(params, "pressure_cutoff")
 
-    def __init__(self, params, plant, friction, n, dt):
+    def __init__(
+        self,
+        params: SimpleNamespace,
+        plant: PlantParams,
+        friction: FrictionModel,
+        n: int,
+        dt: float,
+    ) -> None:
         super().__init__(params, plant, friction, n, dt)
         self.pressure_filter = LowPass(params.pressure_cutoff, 1.0 / dt, n)
         self.integral = np.zeros(n)
         self._error = np.zeros(n)
 
-    def step(self, t, meas, ref):
+    def step(self, t: float, meas: Measurement, ref: ReferenceSample) -> np.ndarray:
         p = self.params
         error = ref.F_d - self.plant.A * self.pressure_filter(meas.p_load)
         u = p.Kp * error + p.Ki * self.integral
@@ -47,5 +66,5 @@ class PIForce(Controller):
         self._error = error
         return u
 
-    def signals(self):
+    def signals(self) -> dict[str, np.ndarray]:
         return {"error": self._error, "integral": self.integral}

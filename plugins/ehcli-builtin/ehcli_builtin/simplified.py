@@ -19,10 +19,21 @@ the loop can otherwise drift through zero, and a negative K̂a turns the
 cancellation into positive velocity feedback.
 """
 
+from types import SimpleNamespace
+
 import numpy as np
 from pydantic import Field
 
-from ehcli.api import DesiredMotion, Differentiator, Signal, SwitchedEstimate
+from ehcli.api import (
+    DesiredMotion,
+    Differentiator,
+    FrictionModel,
+    Measurement,
+    PlantParams,
+    ReferenceSample,
+    Signal,
+    SwitchedEstimate,
+)
 
 from .common import ForceController, ForceControllerParams
 
@@ -50,15 +61,26 @@ class VelocityCancellation(ForceController):
         "Ka_neg": Signal("s", "adaptation", "K̂a-"),
     }
 
-    def __init__(self, params, plant, friction, n, dt):
+    def __init__(
+        self,
+        params: SimpleNamespace,
+        plant: PlantParams,
+        friction: FrictionModel,
+        n: int,
+        dt: float,
+    ) -> None:
         super().__init__(params, plant, friction, n, dt)
         self.gain = SwitchedEstimate(params.Ka_pos0, params.Ka_neg0, n)
 
-    def feedback_velocity(self, meas, ref, v):
+    def feedback_velocity(
+        self, meas: Measurement, ref: ReferenceSample, v: np.ndarray
+    ) -> np.ndarray:
         """The velocity the cancellation term multiplies: the measured one here."""
         return v
 
-    def cancellation_and_error(self, meas, ref):
+    def cancellation_and_error(
+        self, meas: Measurement, ref: ReferenceSample
+    ) -> tuple[np.ndarray, np.ndarray]:
         """``K̂a x2`` [m] and e3 [Pa] at this sample; then adapt K̂a (explicit Euler)."""
         p = self.params
         v = self.velocity(meas)
@@ -69,14 +91,14 @@ class VelocityCancellation(ForceController):
         self.gain.update(meas.x_spool, -p.rho_K * v_feedback * e3 * self.dt, p.Ka_min, p.Ka_max)
         return cancellation, e3
 
-    def signals(self):
+    def signals(self) -> dict[str, np.ndarray]:
         return {**super().signals(), "Ka_pos": self.gain.positive, "Ka_neg": self.gain.negative}
 
 
 class AlleyneC2(VelocityCancellation):
     """C2 (eq. 26): ``u = (K̂a x2 - K3 e3) / K``, the valve's dynamics ignored."""
 
-    def step(self, t, meas, ref):
+    def step(self, t: float, meas: Measurement, ref: ReferenceSample) -> np.ndarray:
         cancellation, e3 = self.cancellation_and_error(meas, ref)
         return (cancellation - self.params.K3 * e3) / self.plant.K
 
@@ -87,16 +109,25 @@ class AlleyneC2FF(AlleyneC2):
 
     SIGNALS = {**AlleyneC2.SIGNALS, "x2d": Signal("m/s", "velocity", "x2d")}
 
-    def __init__(self, params, plant, friction, n, dt):
+    def __init__(
+        self,
+        params: SimpleNamespace,
+        plant: PlantParams,
+        friction: FrictionModel,
+        n: int,
+        dt: float,
+    ) -> None:
         super().__init__(params, plant, friction, n, dt)
         self.desired_velocity = DesiredMotion(plant.m, plant.k, plant.b, dt)
         self._x2d = np.zeros(n)
 
-    def feedback_velocity(self, meas, ref, v):
+    def feedback_velocity(
+        self, meas: Measurement, ref: ReferenceSample, v: np.ndarray
+    ) -> np.ndarray:
         self._x2d = self.desired_velocity.step(ref.F_d, ref.dF_d)
         return self._x2d
 
-    def signals(self):
+    def signals(self) -> dict[str, np.ndarray]:
         return {**super().signals(), "x2d": self._x2d}
 
 
@@ -110,12 +141,19 @@ class AlleyneC1(VelocityCancellation):
     SIGNALS = {**VelocityCancellation.SIGNALS, "x4d": Signal("m", "spool", "x4d")}
     CUTOFFS = (*ForceController.CUTOFFS, "derivative_cutoff")
 
-    def __init__(self, params, plant, friction, n, dt):
+    def __init__(
+        self,
+        params: SimpleNamespace,
+        plant: PlantParams,
+        friction: FrictionModel,
+        n: int,
+        dt: float,
+    ) -> None:
         super().__init__(params, plant, friction, n, dt)
         self.spool_rate = Differentiator(params.derivative_cutoff, 1.0 / dt, n)
         self._x4d = np.zeros(n)
 
-    def step(self, t, meas, ref):
+    def step(self, t: float, meas: Measurement, ref: ReferenceSample) -> np.ndarray:
         cancellation, e3 = self.cancellation_and_error(meas, ref)
         x4d = cancellation - self.params.K3 * e3
         e4 = meas.x_spool - x4d
@@ -126,5 +164,5 @@ class AlleyneC1(VelocityCancellation):
             tau / self.plant.K * (meas.x_spool / tau + self.spool_rate(x4d) - self.params.k4 * e4)
         )
 
-    def signals(self):
+    def signals(self) -> dict[str, np.ndarray]:
         return {**super().signals(), "x4d": self._x4d}

@@ -1,5 +1,7 @@
 """Parameters shared by the models with a breakaway force above the Coulomb force."""
 
+from typing import Self
+
 from pydantic import Field, model_validator
 
 from ehcli.api import PluginParams
@@ -14,7 +16,7 @@ class BreakawayParams(PluginParams):
     Fc: float = Field(131.0, ge=0.0, description="Coulomb force, N")
 
     @model_validator(mode="after")
-    def _coulomb_below_breakaway(self):
+    def _coulomb_below_breakaway(self) -> Self:
         if self.Fc > self.Fs:
             raise ValueError(f"Fc ({self.Fc}) must not exceed Fs ({self.Fs})")
         return self
