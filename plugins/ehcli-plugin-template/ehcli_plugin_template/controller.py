@@ -7,10 +7,20 @@ The first term opens the spool just enough to make up the leakage at the
 current pressure; the second closes the pressure loop.
 """
 
+from types import SimpleNamespace
+
 import numpy as np
 from pydantic import Field
 
-from ehcli.api import Controller, PluginParams, Signal
+from ehcli.api import (
+    Controller,
+    FrictionModel,
+    Measurement,
+    PlantParams,
+    PluginParams,
+    ReferenceSample,
+    Signal,
+)
 
 __all__ = ["PressureFeedback"]
 
@@ -24,16 +34,24 @@ class PressureFeedback(Controller):
     # every key of the [controller] table but `model`; unknown keys are refused.
     # A description ending in ", unit" gives `ehcli plugins show` the unit.
     class Params(PluginParams):
-        Kp: float = Field(1.0e-11, gt=0.0, description="pressure-error gain, m/Pa")
+        Kp: float = Field(default=1.0e-11, gt=0.0, description="pressure-error gain, m/Pa")
 
     # what signals() returns, with units and plot axes: recorded as ctrl.e3
     SIGNALS = {"e3": Signal("Pa", group="pressure error", label="e3")}
 
-    def __init__(self, params, plant, friction, n, dt):
+    # params: the [controller] keys stacked over the batch (a float key: an array (n,))
+    def __init__(
+        self,
+        params: SimpleNamespace,
+        plant: PlantParams,
+        friction: FrictionModel,
+        n: int,
+        dt: float,
+    ) -> None:
         super().__init__(params, plant, friction, n, dt)
         self._error = np.zeros(n)  # state lives in arrays of shape (n,): one per case
 
-    def step(self, t, meas, ref):
+    def step(self, t: float, meas: Measurement, ref: ReferenceSample) -> np.ndarray:
         p, plant = self.params, self.plant
         e3 = meas.p_load - ref.F_d / plant.A
         root = np.sqrt(np.maximum(plant.Ps - np.abs(meas.p_load), plant.eps))
@@ -41,5 +59,5 @@ class PressureFeedback(Controller):
         self._error = e3
         return (leakage - p.Kp * e3) / plant.K
 
-    def signals(self):
+    def signals(self) -> dict[str, np.ndarray]:
         return {"e3": self._error}

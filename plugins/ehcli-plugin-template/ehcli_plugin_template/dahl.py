@@ -25,7 +25,9 @@ __all__ = ["DahlFriction"]
 
 
 @friction_kernel
-def _dahl_kernel(v, f_other, z, params, out):
+def _dahl_kernel(
+    v: float, f_other: float, z: np.ndarray, params: np.ndarray, out: np.ndarray
+) -> None:
     # params: one row of kernel_params(), in KERNEL_PARAMS' order; z: this case's states
     Fc, sigma, viscous = params[0], params[1], params[2]
     dz = v - sigma * abs(v) * z[0] / Fc
@@ -40,9 +42,9 @@ class DahlFriction(FrictionModel):
     api_version = "2.0"
 
     class Params(PluginParams):
-        Fc: float = Field(100.0, gt=0.0, description="Coulomb force, N")
-        sigma: float = Field(2.0e5, gt=0.0, description="presliding stiffness, N/m")
-        viscous: float = Field(200.0, ge=0.0, description="viscous coefficient, N s/m")
+        Fc: float = Field(default=100.0, gt=0.0, description="Coulomb force, N")
+        sigma: float = Field(default=2.0e5, gt=0.0, description="presliding stiffness, N/m")
+        viscous: float = Field(default=200.0, ge=0.0, description="viscous coefficient, N s/m")
 
     kernel = _dahl_kernel
     # the fields the kernel reads, as the columns of kernel_params() (params[0], ...)
@@ -50,7 +52,7 @@ class DahlFriction(FrictionModel):
     n_states = 1
     STATES = {"z": Signal("m", group="presliding", label="z")}
 
-    def estimate(self, v):
+    def estimate(self, v: np.ndarray) -> np.ndarray:
         """Steady sliding friction at ``v`` [m/s]: ``sgn(v) Fc + b v`` [N]."""
         p = self.params
         return np.sign(v) * p.Fc + p.viscous * v

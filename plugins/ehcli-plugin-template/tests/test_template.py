@@ -7,14 +7,22 @@ takes the classes themselves.
 import json
 import subprocess
 import sys
+from pathlib import Path
 
+import numpy as np
 import pandas as pd
 import pytest
 from ehcli_plugin_template.controller import PressureFeedback
 from ehcli_plugin_template.dahl import DahlFriction
 from ehcli_plugin_template.friction import TanhFriction
 
-from ehcli.api import API_VERSION, check_controller, check_friction_model
+from ehcli.api import (
+    API_VERSION,
+    FrictionModel,
+    check_controller,
+    check_friction_model,
+    stack_params,
+)
 
 PLUGINS = {
     ("template-pressure", "controller"),
@@ -23,7 +31,7 @@ PLUGINS = {
 }
 
 
-def ehcli(*args, check=True):
+def ehcli(*args: object, check: bool = True) -> subprocess.CompletedProcess[str]:
     return subprocess.run(
         [sys.executable, "-m", "ehcli", *map(str, args)],
         capture_output=True,
@@ -32,7 +40,7 @@ def ehcli(*args, check=True):
     )
 
 
-def test_installed_and_listed_ok_by_ehcli_plugins():
+def test_installed_and_listed_ok_by_ehcli_plugins() -> None:
     listed = {(p["name"], p["kind"]): p for p in json.loads(ehcli("plugins", "--json").stdout)}
     for key in PLUGINS:
         assert key in listed, f"{key} is not listed: is the distribution installed?"
@@ -41,16 +49,16 @@ def test_installed_and_listed_ok_by_ehcli_plugins():
         assert listed[key]["api_version"].split(".")[0] == API_VERSION.split(".")[0]
 
 
-def test_controller_conforms():
+def test_controller_conforms() -> None:
     check_controller(PressureFeedback)
 
 
 @pytest.mark.parametrize("model", [TanhFriction, DahlFriction])
-def test_friction_models_conform(model):
+def test_friction_models_conform(model: type[FrictionModel]) -> None:
     check_friction_model(model)
 
 
-def test_ehcli_plugins_check_and_show():
+def test_ehcli_plugins_check_and_show() -> None:
     for name, _ in PLUGINS:
         assert ehcli("plugins", "check", name).stdout.startswith("pass ")
     shown = json.loads(ehcli("plugins", "show", "template-dahl", "--json").stdout)
@@ -58,13 +66,15 @@ def test_ehcli_plugins_check_and_show():
     assert {p["name"]: p["unit"] for p in shown["parameters"]}["sigma"] == "N/m"
 
 
-def test_dahl_slides_at_its_coulomb_force():
+def test_dahl_slides_at_its_coulomb_force() -> None:
     p = DahlFriction.Params()
-    assert DahlFriction(p, 1).estimate(0.1) == pytest.approx(p.Fc + p.viscous * 0.1)
+    # a plugin gets its keys stacked over the batch (here one case), as the runner does
+    estimate = DahlFriction(stack_params([p]), 1).estimate(np.array([0.1]))
+    assert estimate == pytest.approx([p.Fc + p.viscous * 0.1])
 
 
 @pytest.mark.parametrize("friction", ["template-tanh", "template-dahl"])
-def test_runs_in_an_experiment(tmp_path, friction):
+def test_runs_in_an_experiment(tmp_path: Path, friction: str) -> None:
     experiment = tmp_path / "e.toml"
     experiment.write_text(f"""
 [experiment]
