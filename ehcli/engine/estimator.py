@@ -32,6 +32,8 @@ propagated in numpy with the same (Joseph-form) equations as filterpy.
 
 from __future__ import annotations
 
+from collections.abc import Callable, Sequence
+
 import numba as nb
 import numpy as np
 from filterpy.common import Q_discrete_white_noise
@@ -54,7 +56,7 @@ _ORDER = {"constant-acceleration": 3, "constant-jerk": 4}
 _CONVERGED = 1e-13  # relative change of the gain below which it counts as steady
 
 
-def kinematic_model(order: int, dt: float):
+def kinematic_model(order: int, dt: float) -> tuple[np.ndarray, np.ndarray]:
     """Transition matrix F (order x order) of the kinematic chain, and H (1 x order)."""
     F = np.eye(order)
     for power in range(1, order):
@@ -112,9 +114,10 @@ def reference_filter(order: int, dt: float, R: float, var: float) -> KalmanFilte
 class _GainSequence:
     """One group's gains and covariances over time, from filterpy, until they settle."""
 
-    def __init__(self, order, dt, R, var, samples):
+    def __init__(self, order: int, dt: float, R: float, var: float, samples: int) -> None:
         kf = reference_filter(order, dt, R, var)
-        gains, posterior = [], []
+        gains: list[np.ndarray] = []
+        posterior: list[np.ndarray] = []
         kf.x = np.zeros((order, 1))
         for k in range(samples):
             if k > 0:
@@ -153,7 +156,14 @@ class KalmanBank:
         Keep the filtered states and covariances for :meth:`smooth`.
     """
 
-    def __init__(self, tables, position_noise, dt: float, samples: int, keep_history: bool = False):
+    def __init__(
+        self,
+        tables: Sequence[EstimatorTable],
+        position_noise: Sequence[float],
+        dt: float,
+        samples: int,
+        keep_history: bool = False,
+    ) -> None:
         self.order = _ORDER[tables[0].model]
         self.dt = dt
         self.F, self.H = kinematic_model(self.order, dt)
@@ -170,20 +180,23 @@ class KalmanBank:
         self.group_of = np.array([unique.index(key) for key in keys])
         self.R = np.array(R)
         self.Q = np.array([self.groups[g].Q for g in self.group_of])  # (n, d, d)
-        self.s = None
+        self.s: np.ndarray | None = None  # (n, d), None before the first measurement
         self.k = 0
         self.private = np.zeros(self.n, dtype=bool)
         self.P_private = np.zeros((self.n, self.order, self.order))
         self._any_private = False
-        self._fast_step = None
+        self._fast_step: Callable[..., np.ndarray] | None = None
         self._coefficients = np.array([self.F[0, p] for p in range(self.order)])
         self._settled = max(len(g.gains) for g in self.groups) - 1
-        self._steady_gains = None
+        self._steady_gains: np.ndarray | None = None
         self.keep_history = keep_history
-        self.history_s = np.empty((samples, self.n, self.order)) if keep_history else None
-        self.history_private_P = {}  # sample -> (mask, P copies) for cases gone private
+        self.history_s: np.ndarray | None = (
+            np.empty((samples, self.n, self.order)) if keep_history else None
+        )
+        # sample -> (mask, P copies) for cases gone private
+        self.history_private_P: dict[int, tuple[np.ndarray, np.ndarray]] = {}
 
-    def _predict(self, s):
+    def _predict(self, s: np.ndarray) -> np.ndarray:
         """``F s`` for every case, elementwise (no BLAS), so that a case's numbers do not
         depend on how many cases share its batch: F[i, i+p] = dt^p / p!."""
         out = s.copy()
@@ -191,7 +204,7 @@ class KalmanBank:
             out[:, : self.order - power] += self.F[0, power] * s[:, power:]
         return out
 
-    def _per_case(self, arrays_of_groups, k):
+    def _per_case(self, arrays_of_groups: list[np.ndarray], k: int) -> np.ndarray:
         """A per-group sequence's value at sample k, gathered for every case."""
         if len(self.groups) == 1:
             value = arrays_of_groups[0][self.groups[0].at(k)]
@@ -201,7 +214,7 @@ class KalmanBank:
         )
         return by_group[self.group_of]
 
-    def _gains(self, k):
+    def _gains(self, k: int) -> np.ndarray:
         """Every case's gain at sample k, shape (n, d); cached once all have settled."""
         if k >= self._settled:
             if self._steady_gains is None:
@@ -211,7 +224,7 @@ class KalmanBank:
             return self._steady_gains
         return self._per_case([g.gains for g in self.groups], k)
 
-    def _shared_posterior(self, k):
+    def _shared_posterior(self, k: int) -> np.ndarray:
         return self._per_case([g.posterior for g in self.groups], k)
 
     def step(self, z: np.ndarray) -> np.ndarray:
@@ -281,17 +294,17 @@ class KalmanBank:
                 I_KH @ P @ np.swapaxes(I_KH, 1, 2)
                 + self.R[update, None, None] * K[:, :, None] * K[:, None, :]
             )
-        if self.keep_history:
+        if self.history_s is not None:  # keep_history
             self.history_s[k] = self.s
             if self.private.any():
                 self.history_private_P[k] = (self.private.copy(), self.P_private.copy())
         self.k += 1
         return self.s
 
-    def _initial(self, mask):
+    def _initial(self, mask: np.ndarray) -> np.ndarray:
         return np.stack([_initial_covariance(self.order, r) for r in self.R[mask]])
 
-    def _shared_prior(self, k):
+    def _shared_prior(self, k: int) -> np.ndarray:
         return self.F @ self._shared_posterior(k - 1) @ self.F.T + self.Q
 
     def posterior_covariance(self, k: int) -> np.ndarray:
@@ -313,6 +326,8 @@ class KalmanBank:
         The gains C_k depend on the covariances only, shared within a group
         until a case goes private.
         """
+        if self.history_s is None:
+            raise RuntimeError("KalmanBank.smooth needs keep_history=True")
         xs = self.history_s[: self.k].copy()
         Ft = self.F.T
         for k in range(self.k - 2, -1, -1):
@@ -330,14 +345,20 @@ class ButterworthEstimator:
     same filter run forwards and backwards (``scipy.signal.filtfilt``).
     """
 
-    def __init__(self, tables, dt: float, samples: int, keep_history: bool = False):
+    def __init__(
+        self,
+        tables: Sequence[EstimatorTable],
+        dt: float,
+        samples: int,
+        keep_history: bool = False,
+    ) -> None:
         n = len(tables)
         cutoff = np.array([t.cutoff for t in tables])
         rate = 1.0 / dt
         self.dt = dt
         self.cutoff = cutoff
         self.motion = ButterworthDerivatives(cutoff, rate, n)
-        self.history_z = np.empty((samples, n)) if keep_history else None
+        self.history_z: np.ndarray | None = np.empty((samples, n)) if keep_history else None
         self.k = 0
 
     def step(self, z: np.ndarray) -> np.ndarray:
@@ -349,6 +370,8 @@ class ButterworthEstimator:
 
     def smooth(self) -> np.ndarray:
         """Zero-phase [x, x', x''] over the run, shape (samples, n, 3)."""
+        if self.history_z is None:
+            raise RuntimeError("ButterworthEstimator.smooth needs keep_history=True")
         z = self.history_z[: self.k]
         out = np.empty((z.shape[0], z.shape[1], 3))
         for i in range(z.shape[1]):
@@ -359,7 +382,9 @@ class ButterworthEstimator:
         return out
 
 
-def build_estimator(tables, position_noise, dt: float, samples: int):
+def build_estimator(
+    tables: Sequence[EstimatorTable], position_noise: Sequence[float], dt: float, samples: int
+) -> KalmanBank | ButterworthEstimator | None:
     """The estimator for a batch (None when ``model = "none"``)."""
     model = tables[0].model
     keep = any(t.smooth for t in tables)

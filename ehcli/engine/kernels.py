@@ -2,9 +2,13 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
+from typing import Any
+
 from llvmlite import ir
 from numba import types
 from numba.core import cgutils
+from numba.core.dispatcher import Dispatcher
 from numba.extending import intrinsic
 
 from ehcli.plugin.contracts import FRICTION_KERNEL_SIGNATURE
@@ -36,7 +40,7 @@ def kernel_from_address(typingctx, address):
     return _KERNEL_TYPE(types.intp), codegen
 
 
-def bound_entry_point(dispatcher, *args):
+def bound_entry_point(dispatcher: Dispatcher[Any], *args: object) -> Callable[..., Any]:
     """Call a numba dispatcher once and return its compiled entry point for these types.
 
     Calling the entry point directly skips numba's per-call type resolution,
@@ -46,4 +50,5 @@ def bound_entry_point(dispatcher, *args):
     """
     dispatcher(*args)
     signature = tuple(dispatcher.typeof_pyval(arg) for arg in args)
-    return dispatcher.overloads[signature].entry_point
+    # numba builds CompileResult as a namedtuple from a list of fields, which mypy cannot read
+    return dispatcher.overloads[signature].entry_point  # type: ignore[attr-defined]

@@ -10,16 +10,18 @@ hold) while the compiled plant integrates one period::
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
 from ehcli.config import Case, resolved_plant
-from ehcli.engine.estimator import build_estimator
+from ehcli.config.recording import Recording
+from ehcli.engine.estimator import ButterworthEstimator, KalmanBank, build_estimator
 from ehcli.engine.kernels import bound_entry_point
 from ehcli.engine.plant import PARALLEL_MIN_CASES, advance, advance_parallel
 from ehcli.engine.replay import ReplaySource
 from ehcli.engine.sensors import Sensors
-from ehcli.plugin.contracts import ReferenceSample, stack_params
+from ehcli.plugin.contracts import Controller, Measurement, ReferenceSample, stack_params
 from ehcli.plugin.motion import force_from_motion
 from ehcli.plugin.plant_params import PlantParams, equilibrium_state
 from ehcli.plugin.waveforms import evaluate_waveform
@@ -50,6 +52,10 @@ TIMESERIES_UNITS: dict[str, str] = {
 }
 _STATE_COLUMNS = ("x", "v", "p_load", "x_spool")
 
+#: The reference's ``kind, offset, amplitude, frequency, start`` for
+#: :func:`~ehcli.plugin.waveforms.evaluate_waveform` (floats stacked into arrays).
+_RefArgs = tuple[str, Any, Any, Any, Any]
+
 
 class StepError(RuntimeError):
     """A plugin raised, or returned something unusable, during the loop."""
@@ -70,18 +76,23 @@ class ReferenceBlocks:
 
     BLOCK = 1024
 
-    def __init__(self, ref_args, t_axis):
-        self.kind, *self.keys = ref_args
+    def __init__(self, ref_args: _RefArgs, t_axis: np.ndarray) -> None:
+        self.kind, self.keys = ref_args[0], ref_args[1:]
         self.t_axis = t_axis
-        self.start = -1
-        self.values = self.derivatives = None
+        self._evaluate(0)
 
-    def at(self, k: int):
+    def _evaluate(self, start: int) -> None:
+        """The block of samples from ``start`` on."""
+        self.start = start
+        t = self.t_axis[start : start + self.BLOCK, None]
+        values, derivatives = evaluate_waveform(self.kind, *self.keys, t)
+        self.values: np.ndarray = values
+        self.derivatives: np.ndarray = derivatives
+
+    def at(self, k: int) -> tuple[np.ndarray, np.ndarray]:
         """F_d and dF_d at sample ``k``, each shape (n,)."""
-        if self.values is None or not self.start <= k < self.start + self.BLOCK:
-            self.start = k
-            t = self.t_axis[k : k + self.BLOCK, None]
-            self.values, self.derivatives = evaluate_waveform(self.kind, *self.keys, t)
+        if not self.start <= k < self.start + self.BLOCK:
+            self._evaluate(k)
         return self.values[k - self.start], self.derivatives[k - self.start]
 
 
@@ -119,7 +130,15 @@ class SimulatedSource:
         (the load pressure and the friction, for the force).
     """
 
-    def __init__(self, cases, plant, dt, samples, initial_force, record_all=True):
+    def __init__(
+        self,
+        cases: list[Case],
+        plant: PlantParams,
+        dt: float,
+        samples: int,
+        initial_force: np.ndarray,
+        record_all: bool = True,
+    ) -> None:
         first = cases[0].config
         n = len(cases)
         self.plant, self.dt, self.n = plant, dt, n
@@ -171,7 +190,7 @@ class SimulatedSource:
         self.state_names = list(friction_cls.STATES)[: friction_cls.n_states] if record_all else []
         self.fstates = np.empty((samples, n, len(self.state_names)))
 
-    def measure(self, k: int, t: float):
+    def measure(self, k: int, t: float) -> Measurement:
         """The sensors' readings of the plant at sample k (and the true velocity)."""
         meas = self.sensors.read(t, self.state)
         if self.record_all:
@@ -235,14 +254,27 @@ class _Loop:
     dt: float
     samples: int
     plant: PlantParams
-    ref_args: tuple
+    ref_args: _RefArgs
     source: SimulatedSource | ReplaySource
-    estimator: object | None
-    controller: object
+    estimator: KalmanBank | ButterworthEstimator | None
+    controller: Controller
     record_all: bool
 
 
-def _build_loop(cases: list[Case], recording, record_all: bool) -> _Loop:
+@dataclass
+class _LoopRun:
+    """What :func:`_run_loop` recorded, shape ``(samples, n)`` unless said."""
+
+    t: np.ndarray  # (samples,)
+    u: np.ndarray
+    force_ref: np.ndarray
+    #: the estimator's states (samples, n, 3), or force_hat alone (samples, n)
+    #: when not recording everything; None without an estimator
+    estimates: np.ndarray | None
+    signals: dict[str, np.ndarray]  # the controller's, by name
+
+
+def _build_loop(cases: list[Case], recording: Recording | None, record_all: bool) -> _Loop:
     """Plant, source, friction, estimator and controller for a batch."""
     first = cases[0].config
     n = len(cases)
@@ -250,16 +282,19 @@ def _build_loop(cases: list[Case], recording, record_all: bool) -> _Loop:
     dt = 1.0 / rate
     plant = PlantParams.from_cases([resolved_plant(case.config.plant) for case in cases])
     reference = stack_params([case.config.reference for case in cases])
-    ref_args = (
+    ref_args: _RefArgs = (
         reference.kind,
         reference.offset,
         reference.amplitude,
         reference.frequency,
         reference.start,
     )
+    source: SimulatedSource | ReplaySource
     try:
         if recording is None:
-            samples = int(round(first.experiment.duration * rate))
+            duration = first.experiment.duration
+            assert duration is not None  # validated: a simulation has one
+            samples = int(round(duration * rate))
             force0 = evaluate_waveform(*ref_args, 0.0)[0]
             source = SimulatedSource(cases, plant, dt, samples, force0, record_all)
         else:
@@ -286,15 +321,17 @@ def _build_loop(cases: list[Case], recording, record_all: bool) -> _Loop:
     return _Loop(cases, n, dt, samples, plant, ref_args, source, estimator, controller, record_all)
 
 
-def _run_loop(loop: _Loop) -> dict[str, np.ndarray]:
+def _run_loop(loop: _Loop) -> _LoopRun:
     """The sampled loop; returns the command, reference, estimates and controller signals."""
     n, samples, source, estimator = loop.n, loop.samples, loop.source, loop.estimator
     model = loop.cases[0].config.controller.model
     t_axis = np.arange(samples) * loop.dt
     commands = np.empty((samples, n))
     references = np.empty((samples, n))
-    estimates = None
-    if estimator is not None:
+    estimates: np.ndarray
+    if estimator is None:
+        estimates = np.empty((0, n))  # never written: the loop writes it with an estimator only
+    else:
         estimates = np.empty((samples, n, 3)) if loop.record_all else np.empty((samples, n))
     signal_columns: dict[str, np.ndarray] = {}
     reference_blocks = ReferenceBlocks(loop.ref_args, t_axis)
@@ -325,29 +362,25 @@ def _run_loop(loop: _Loop) -> dict[str, np.ndarray]:
                 buffer = signal_columns[name] = np.full((samples, n), np.nan)
             buffer[k] = value
         source.apply(k, u, t)
-    return {
-        "t": t_axis,
-        "u": commands,
-        "force_ref": references,
-        "estimates": estimates,
-        "signals": signal_columns,
-    }
+    return _LoopRun(
+        t_axis, commands, references, estimates if estimator is not None else None, signal_columns
+    )
 
 
-def _assemble(loop: _Loop, run: dict) -> BatchResult:
+def _assemble(loop: _Loop, run: _LoopRun) -> BatchResult:
     """The recorded columns in their stored order."""
     recorded = loop.source.columns()
     ordered = {name: recorded[name] for name in _STATE_COLUMNS if name in recorded}
-    ordered["u"] = run["u"]
+    ordered["u"] = run.u
     if "u_recorded" in recorded:
         ordered["u_recorded"] = recorded["u_recorded"]
     ordered["force"] = recorded["force"]
-    ordered["force_ref"] = run["force_ref"]
+    ordered["force_ref"] = run.force_ref
     for name in ("friction", "meas.x", "meas.p_load", "meas.x_spool"):
         if name in recorded:
             ordered[name] = recorded[name]
-    if loop.estimator is not None:
-        estimates = run["estimates"]
+    if loop.estimator is not None and run.estimates is not None:
+        estimates = run.estimates
         ordered.update(
             _estimate_columns(estimates, loop.plant)
             if loop.record_all
@@ -358,16 +391,16 @@ def _assemble(loop: _Loop, run: dict) -> BatchResult:
             ordered["force_hat_smooth"] = _estimate_columns(smoothed[:, :, :3], loop.plant)[
                 "force_hat"
             ]
-    ordered.update({f"ctrl.{name}": buffer for name, buffer in run["signals"].items()})
+    ordered.update({f"ctrl.{name}": buffer for name, buffer in run.signals.items()})
     ordered.update(
         {name: values for name, values in recorded.items() if name.startswith("friction.")}
     )
-    return BatchResult(
-        [case.index for case in loop.cases], run["t"], ordered, loop.source.diverged_at
-    )
+    return BatchResult([case.index for case in loop.cases], run.t, ordered, loop.source.diverged_at)
 
 
-def simulate_batch(cases: list[Case], recording=None, record_all: bool = True) -> BatchResult:
+def simulate_batch(
+    cases: list[Case], recording: Recording | None = None, record_all: bool = True
+) -> BatchResult:
     """Run one batch of cases that share their plugins and structural settings.
 
     Parameters

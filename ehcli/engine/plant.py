@@ -17,8 +17,11 @@ otherwise be paid 40 times a period in a 10-substep RK4 (docs/design.md section 
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import numba as nb
 import numpy as np
+from numba.core.dispatcher import Dispatcher
 
 from ehcli.engine.kernels import kernel_from_address
 
@@ -158,7 +161,7 @@ def _advance_case(
         fstate[i, j] = z[j]
 
 
-def _make_advance(parallel: bool):
+def _make_advance(parallel: bool) -> Dispatcher[Callable[..., None]]:
     loop = nb.prange if parallel else range
 
     def advance(
@@ -220,7 +223,9 @@ def _make_advance(parallel: bool):
         zt_all = np.empty((n, max(nz, 1)))
         kz_all = np.empty((n, 4, max(nz, 1)))
         work_all = np.empty((n, 2 + max(nz, 1)))
-        kernel = kernel_from_address(kernel_address)
+        # numba's stubs type an intrinsic's Python-level call, with its typing context
+        # first (and raising); jitted code calls it with the address alone
+        kernel: Callable[..., None] = kernel_from_address(kernel_address)  # type: ignore[call-arg]
         for i in loop(n):
             _advance_case(
                 i,

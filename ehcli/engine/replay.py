@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from ehcli.config import Case
 from ehcli.config.recording import Recording
 from ehcli.plugin.contracts import Measurement, stack_params
 
@@ -25,7 +26,7 @@ class ReplaySource:
         The batch: its friction model serves the controller's feedforward.
     """
 
-    def __init__(self, recording: Recording, n: int, cases):
+    def __init__(self, recording: Recording, n: int, cases: list[Case]) -> None:
         self.recording = recording
         self.n = n
         friction_cls = cases[0].friction_cls
@@ -41,7 +42,7 @@ class ReplaySource:
     def measure(self, k: int, t: float) -> Measurement:
         """The recorded readings at sample k, shape (n,) each; no true state."""
 
-        def at(values):
+        def at(values: np.ndarray) -> np.ndarray:
             return np.full(self.n, values[k])
 
         return Measurement(t=t, x=at(self._x), p_load=at(self._p), x_spool=at(self._spool))
@@ -54,7 +55,7 @@ class ReplaySource:
         s = self.recording.signals
         nan = np.full(self.samples, np.nan)
 
-        def tile(values):
+        def tile(values: np.ndarray) -> np.ndarray:
             return np.repeat(values[:, None], self.n, axis=1)
 
         out = {

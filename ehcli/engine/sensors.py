@@ -8,8 +8,11 @@ blocks, so a case gives the same numbers whatever batch it runs in.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 import numpy as np
 
+from ehcli.config.tables import SensorsTable
 from ehcli.plugin.contracts import Measurement
 
 __all__ = ["SENSOR_STREAM", "Sensors", "case_stream"]
@@ -42,8 +45,8 @@ class Sensors:
         Index of each case in the sweep.
     """
 
-    def __init__(self, tables, seed: int, case_ids):
-        def column(name):
+    def __init__(self, tables: Sequence[SensorsTable], seed: int, case_ids: Sequence[int]) -> None:
+        def column(name: str) -> np.ndarray:
             return np.array([getattr(table, name) for table in tables], dtype=float)
 
         # channel order: position [m], load pressure [Pa], spool position [m]
