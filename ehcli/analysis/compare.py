@@ -12,8 +12,10 @@ from __future__ import annotations
 
 import json
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import pandas as pd
 
@@ -61,7 +63,12 @@ def _header(name: str, units: dict[str, str]) -> str:
     return f"{name} [{unit}]" if unit else name
 
 
-def compare(paths, baseline=None, metrics=None, sort=None):
+def compare(
+    paths: Sequence[str | Path],
+    baseline: str | Path | None = None,
+    metrics: list[str] | None = None,
+    sort: str | None = None,
+) -> tuple[pd.DataFrame, list[str]]:
     """The comparison as a DataFrame, plus warnings.
 
     Parameters
@@ -104,7 +111,7 @@ def compare(paths, baseline=None, metrics=None, sort=None):
     return frame.rename(columns=headers), warnings
 
 
-def _chosen_metrics(runs: list[RunTable], metrics, sort) -> list[str]:
+def _chosen_metrics(runs: list[RunTable], metrics: list[str] | None, sort: str | None) -> list[str]:
     """The metrics asked for (default: all the runs have); UserError for an unknown one."""
     all_metrics = list(dict.fromkeys(m for run in runs for m in run.metrics))
     chosen = metrics or all_metrics
@@ -159,7 +166,7 @@ def _against_baseline(rows: list[dict], base: RunTable, chosen: list[str]) -> li
     return warnings
 
 
-def _cell(value) -> str:
+def _cell(value: Any) -> str:
     if isinstance(value, float):
         return "nan" if math.isnan(value) else f"{value:.6g}"
     return "" if value is None else str(value)
@@ -192,7 +199,7 @@ def format_rows(frame: pd.DataFrame, fmt: str) -> str:
         max(len(h), *(len(r[j]) for r in body)) if body else len(h) for j, h in enumerate(header)
     ]
 
-    def line(cells):
+    def line(cells: list[str]) -> str:
         return "  ".join(
             c.rjust(w) if n else c.ljust(w) for c, w, n in zip(cells, widths, numeric, strict=True)
         ).rstrip()

@@ -18,17 +18,21 @@ cov = s^2 (J'J)^-1, s^2 the residual variance.
 
 from __future__ import annotations
 
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from types import SimpleNamespace
+from typing import Any
 
 import numpy as np
+from pydantic import BaseModel
+from pydantic.fields import FieldInfo
 from scipy.optimize import least_squares
 
 from ehcli.config.tables import EstimatorTable
 from ehcli.engine.estimator import KalmanBank
 from ehcli.errors import UserError
-from ehcli.plugin.contracts import stack_params
+from ehcli.plugin.contracts import FrictionModel, stack_params
 from ehcli.plugin.motion import force_from_motion
 
 __all__ = [
@@ -42,7 +46,14 @@ __all__ = [
 NOT_IDENTIFIABLE = ("v_stick",)
 
 
-def eq4_friction(t, x, p_load, plant: dict, position_noise: float, bandwidth: float = 8.0):
+def eq4_friction(
+    t: np.ndarray,
+    x: np.ndarray,
+    p_load: np.ndarray,
+    plant: dict[str, float],
+    position_noise: float,
+    bandwidth: float = 8.0,
+) -> tuple[np.ndarray, np.ndarray]:
     """Velocity [m/s] and friction [N] by eq. 4 from measured position and pressure.
 
     Parameters
@@ -56,7 +67,12 @@ def eq4_friction(t, x, p_load, plant: dict, position_noise: float, bandwidth: fl
     position_noise : float
         Standard deviation of the position measurement [m].
     bandwidth : float
-        Kalman bandwidth [Hz] (ehcli.estimator).
+        Kalman bandwidth [Hz] (ehcli.engine.estimator).
+
+    Returns
+    -------
+    velocity, friction : ndarray, shape (samples,)
+        RTS-smoothed x' [m/s] and F_f by eq. 4 [N].
     """
     dt = float(t[1] - t[0])
     bank = KalmanBank(
@@ -87,7 +103,7 @@ class FrictionFit:
     units: dict[str, str]
     samples: int
     rms_residual: float
-    estimate: object  # callable v [m/s] -> friction [N] of the fitted model
+    estimate: Callable[[np.ndarray], np.ndarray]  # v [m/s] -> friction [N] of the fitted model
     problem: str | None = None  # when the fitted values break the model's own rules
 
     def table(self) -> str:
@@ -119,7 +135,7 @@ class FrictionFit:
         return tomli_w.dumps({"friction": table})
 
 
-def _float_fields(params_cls) -> dict[str, tuple[float, float]]:
+def _float_fields(params_cls: type[BaseModel]) -> dict[str, tuple[float, float]]:
     """Float parameters of a ``Params`` model with their bounds from its constraints."""
     import annotated_types as at
 
@@ -137,13 +153,15 @@ def _float_fields(params_cls) -> dict[str, tuple[float, float]]:
     return fields
 
 
-def _unit(info) -> str:
+def _unit(info: FieldInfo) -> str:
     """The unit the built-ins write after the last comma of a Field's description."""
     text = info.description or ""
     return text.rsplit(", ", 1)[1] if ", " in text else ""
 
 
-def _model_estimate(friction_cls, values: dict):
+def _model_estimate(
+    friction_cls: type[FrictionModel], values: dict[str, Any]
+) -> Callable[[np.ndarray], np.ndarray]:
     """v -> friction [N] of ``friction_cls`` with ``values``, through its own ``estimate``."""
     params = friction_cls.Params.model_construct(**values)
     model = friction_cls(stack_params([params]), 1)
@@ -151,7 +169,12 @@ def _model_estimate(friction_cls, values: dict):
 
 
 def fit_friction(
-    model: str, friction_cls, velocity, friction, min_speed: float = 2e-3, keys=None
+    model: str,
+    friction_cls: type[FrictionModel],
+    velocity: np.ndarray,
+    friction: np.ndarray,
+    min_speed: float = 2e-3,
+    keys: Sequence[str] | None = None,
 ) -> FrictionFit:
     """Least-squares fit of a friction model's ``estimate`` to sliding samples.
 
@@ -195,7 +218,7 @@ def fit_friction(
     held = {k: "not fitted" for k in bounds if k not in chosen}
     values = {k: float(defaults[k]) for k in bounds}
 
-    def residuals(x, names):
+    def residuals(x: np.ndarray, names: list[str]) -> np.ndarray:
         return (
             _model_estimate(
                 friction_cls, {**defaults, **values, **dict(zip(names, x, strict=True))}
@@ -250,7 +273,9 @@ def fit_friction(
     )
 
 
-def scatter_figure(velocity, friction, fit: FrictionFit, path: Path, min_speed: float):
+def scatter_figure(
+    velocity: np.ndarray, friction: np.ndarray, fit: FrictionFit, path: Path, min_speed: float
+) -> Path:
     """The paper's Fig. 5: estimated friction against velocity, with the fitted law."""
     import matplotlib
 

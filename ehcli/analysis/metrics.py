@@ -15,8 +15,12 @@
 
 from __future__ import annotations
 
+from collections.abc import Mapping
+
 import numpy as np
 from scipy import signal
+
+from ehcli.plugin.waveforms import WaveformParams
 
 __all__ = [
     "ESTIMATE_METRIC_UNITS",
@@ -64,7 +68,14 @@ def _settled(t: np.ndarray, force_ref: np.ndarray, kind: str, settle: float) -> 
 
 
 def tracking_metrics(
-    t, force, force_ref, u, u_max, start, reference, settle: float = 0.0
+    t: np.ndarray,
+    force: np.ndarray,
+    force_ref: np.ndarray,
+    u: np.ndarray,
+    u_max: float,
+    start: float,
+    reference: WaveformParams,
+    settle: float = 0.0,
 ) -> dict[str, float]:
     """Metrics of one case.
 
@@ -78,7 +89,7 @@ def tracking_metrics(
         Command limit [V].
     start : float
         Start of the metrics window [s].
-    reference : ehcli.signals.WaveformParams
+    reference : ehcli.plugin.waveforms.WaveformParams
         The reference, for the frequency of the sine fit.
     settle : float
         Seconds after each jump of a square or step reference left out of
@@ -118,7 +129,7 @@ def tracking_metrics(
     return result
 
 
-def best_lag(t, estimate, truth) -> tuple[float, float]:
+def best_lag(t: np.ndarray, estimate: np.ndarray, truth: np.ndarray) -> tuple[float, float]:
     """The delay [s] that best aligns ``estimate`` with ``truth``, and the rms [N] there.
 
     Searches whole samples in +-50 ms (at most half the record); a positive
@@ -146,7 +157,9 @@ def best_lag(t, estimate, truth) -> tuple[float, float]:
     return lags[best] * dt, float(np.sqrt(max(mean_square[best], 0.0)))
 
 
-def estimate_metrics(t, force, columns, start) -> dict[str, float]:
+def estimate_metrics(
+    t: np.ndarray, force: np.ndarray, columns: Mapping[str, np.ndarray], start: float
+) -> dict[str, float]:
     """RMS error [N] and best-aligning lag [ms] of force_hat (and force_hat_smooth).
 
     Parameters

@@ -8,14 +8,18 @@ runs, or several cases, overlay with a legend.
 
 from __future__ import annotations
 
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 
 import matplotlib
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
+import pandas as pd  # noqa: E402
+from matplotlib.axes import Axes  # noqa: E402
+from matplotlib.figure import Figure  # noqa: E402
 
-from ehcli.analysis.compare import read_run  # noqa: E402
+from ehcli.analysis.compare import RunTable, read_run  # noqa: E402
 from ehcli.errors import UserError  # noqa: E402
 from ehcli.store import RunFolder  # noqa: E402
 
@@ -25,7 +29,13 @@ _ESTIMATES = ("force_hat", "force_hat_smooth")
 _SKIP_SIGNALS = {"ctrl.x3d", "ctrl.x4d"}  # internal set-points: large, and not what one reads
 
 
-def parse_window(text: str | None):
+#: A time window [s]: (t0, t1), None for an open end.
+_Window = tuple[float | None, float | None]
+#: A series to draw: its legend label, its samples, its columns' field metadata.
+_Series = tuple[str, pd.DataFrame, dict[str, dict[str, str]]]
+
+
+def parse_window(text: str | None) -> _Window:
     """``"T0:T1"`` -> (t0, t1) in s; either side may be empty."""
     if text is None:
         return None, None
@@ -38,7 +48,9 @@ def parse_window(text: str | None):
         raise UserError(f"--window {text!r}: expected T0:T1 in seconds, e.g. 2:5") from None
 
 
-def default_panels(columns, info=None) -> list[list[str]]:
+def default_panels(
+    columns: Sequence[str], info: Mapping[str, Mapping[str, str]] | None = None
+) -> list[list[str]]:
     """The paper's layout for the columns a run has.
 
     Parameters
@@ -72,7 +84,13 @@ def default_panels(columns, info=None) -> list[list[str]]:
     return panels
 
 
-def make_figure(runs, cases=None, signals=None, window=(None, None), panels=None):
+def make_figure(
+    runs: Sequence[str | Path],
+    cases: Sequence[int] | None = None,
+    signals: Sequence[str] | None = None,
+    window: _Window = (None, None),
+    panels: list[list[str]] | None = None,
+) -> Figure:
     """Build the figure for run folders ``runs``.
 
     Parameters
@@ -92,7 +110,7 @@ def make_figure(runs, cases=None, signals=None, window=(None, None), panels=None
     matplotlib.figure.Figure
     """
     tables = [read_run(r) for r in runs]
-    series = []
+    series: list[_Series] = []
     for run in tables:
         folder = RunFolder(run.path)
         stored = folder.stored_cases()
@@ -139,7 +157,7 @@ def make_figure(runs, cases=None, signals=None, window=(None, None), panels=None
     return fig
 
 
-def _label(run, case, several_cases):
+def _label(run: RunTable, case: int, several_cases: bool) -> str:
     """A series' legend: the run, and the case's swept values when it has any."""
     if not several_cases:
         return run.name
@@ -148,7 +166,7 @@ def _label(run, case, several_cases):
     return f"{run.name}: {values or f'case {case}'}"
 
 
-def _draw_panel(ax, panel, series):
+def _draw_panel(ax: Axes, panel: list[str], series: list[_Series]) -> None:
     """One panel: a colour per series; a line style per signal when the panel has several."""
     styles = ["-", "--", ":", "-."]
     units = ""
@@ -190,7 +208,7 @@ def _draw_panel(ax, panel, series):
         ax.legend(fontsize=7, loc="best")
 
 
-def save_figure(fig, path: Path) -> Path:
+def save_figure(fig: Figure, path: str | Path) -> Path:
     """Save as PNG, SVG or PDF by the file's suffix (written under a temporary name)."""
     path = Path(path)
     if path.suffix.lower() not in (".png", ".svg", ".pdf"):

@@ -6,6 +6,7 @@ a local process pool or on a Dask worker, and gives the same rows.
 
 from __future__ import annotations
 
+from collections.abc import Iterable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -14,6 +15,7 @@ import pandas as pd
 
 from ehcli.analysis.metrics import METRIC_UNITS, estimate_metrics, tracking_metrics
 from ehcli.config import Case, resolved_plant
+from ehcli.config.recording import Recording
 from ehcli.engine.loop import TIMESERIES_UNITS, BatchResult, StepError, simulate_batch
 from ehcli.store import part_name, write_parquet
 
@@ -25,7 +27,7 @@ class BatchJob:
     """What a worker needs to run one batch and store it."""
 
     cases: list[Case]
-    recording: object | None  # ehcli.replay.Recording for a replay
+    recording: Recording | None  # the recording, for a replay
     timeseries_dir: Path  # where stored cases' parts go
     stored: list[bool]  # per case: keep its time series
     every: int  # keep every k-th sample of a stored series
@@ -94,7 +96,9 @@ def _timeseries_frame(result: BatchResult, i: int, every: int) -> pd.DataFrame:
     return pd.DataFrame(frame)
 
 
-def signal_metadata(case: Case, columns) -> tuple[dict[str, str], dict[str, dict[str, str]]]:
+def signal_metadata(
+    case: Case, columns: Iterable[str]
+) -> tuple[dict[str, str], dict[str, dict[str, str]]]:
     """Units of the recorded columns, and the plot group and label of the plugins' signals.
 
     ``ctrl.<name>`` takes the controller's :attr:`~ehcli.api.Controller.SIGNALS`,

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import sys
 import time
+from typing import TextIO
 
 __all__ = ["Progress"]
 
@@ -23,7 +24,9 @@ class Progress:
         Seconds between plain lines when the stream is not a terminal.
     """
 
-    def __init__(self, total: int, done: int = 0, stream=None, interval: float = 5.0):
+    def __init__(
+        self, total: int, done: int = 0, stream: TextIO | None = None, interval: float = 5.0
+    ) -> None:
         self.total, self.start_done, self.done = total, done, done
         self.stream = stream or sys.stderr
         self.tty = hasattr(self.stream, "isatty") and self.stream.isatty()

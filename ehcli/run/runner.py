@@ -18,10 +18,11 @@ import platform
 import subprocess
 import sys
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass
 from importlib.metadata import PackageNotFoundError, packages_distributions, version
 from pathlib import Path
+from typing import Protocol
 
 import pandas as pd
 
@@ -31,9 +32,11 @@ from ehcli.config import Case, Experiment
 from ehcli.errors import UserError
 from ehcli.plugin.registry import resolve_plugin
 from ehcli.run.batch import BatchJob, case_rows, execute
+from ehcli.run.progress import Progress
 from ehcli.store import RunWriter
 
 __all__ = [
+    "Executor",
     "Interrupted",
     "ROW_UNITS",
     "RunSummary",
@@ -95,7 +98,7 @@ def plan_batches(cases: list[Case], batch_size: int | None = None) -> list[list[
     groups: dict[str, list[Case]] = {}
     for case in cases:
         groups.setdefault(batch_key(case), []).append(case)
-    batches = []
+    batches: list[list[Case]] = []
     for group in groups.values():
         size = batch_size or len(group)
         batches.extend(group[i : i + size] for i in range(0, len(group), size))
@@ -133,12 +136,12 @@ def library_versions() -> dict[str, str]:
 
 
 @functools.cache
-def _distributions_by_package() -> dict[str, list[str]]:
+def _distributions_by_package() -> Mapping[str, list[str]]:
     # a scan of every installed distribution (~0.2 s): once per process
     return packages_distributions()
 
 
-def _distribution_of(kind: str, model: str, prefer, cls: type) -> tuple[str, str]:
+def _distribution_of(kind: str, model: str, prefer: Sequence[str], cls: type) -> tuple[str, str]:
     """Name and version of the installed distribution that holds class ``cls``."""
     info = resolve_plugin(kind, model, "run.json", prefer)
     if info.cls is cls:
@@ -200,21 +203,33 @@ def _worker_setup(threads: int) -> None:
     numba.set_num_threads(max(1, threads))
 
 
+class Executor(Protocol):
+    """Where batches run (see :func:`open_executor`)."""
+
+    def run(self, jobs: list[BatchJob]) -> Iterator[list[dict]]:
+        """Each job's rows as it finishes, in any order."""
+        ...
+
+    def close(self) -> None:
+        """Stop the workers (unfinished jobs are dropped)."""
+        ...
+
+
 class _Inline:
     """Runs batches one after the other in this process."""
 
-    def run(self, jobs):
+    def run(self, jobs: list[BatchJob]) -> Iterator[list[dict]]:
         for job in jobs:
             yield execute(job)
 
-    def close(self):
+    def close(self) -> None:
         pass
 
 
 class _ProcessPool:
     """Runs batches on local processes (spawned: no forked numba threads)."""
 
-    def __init__(self, workers: int):
+    def __init__(self, workers: int) -> None:
         import multiprocessing
         from concurrent.futures import ProcessPoolExecutor
 
@@ -226,7 +241,7 @@ class _ProcessPool:
             initargs=(threads,),
         )
 
-    def run(self, jobs):
+    def run(self, jobs: list[BatchJob]) -> Iterator[list[dict]]:
         from concurrent.futures import as_completed
 
         futures = {self.pool.submit(execute, job): job for job in jobs}
@@ -242,7 +257,7 @@ class _ProcessPool:
                     job.varied,
                 )
 
-    def close(self):
+    def close(self) -> None:
         for process in list(getattr(self.pool, "_processes", {}).values()):
             process.terminate()
         self.pool.shutdown(wait=False, cancel_futures=True)
@@ -251,7 +266,7 @@ class _ProcessPool:
 class _Dask:
     """Runs batches on a Dask cluster: the one at ``scheduler``, or a local one."""
 
-    def __init__(self, scheduler: str | None, workers: int):
+    def __init__(self, scheduler: str | None, workers: int) -> None:
         try:
             from dask.distributed import Client, LocalCluster
         except ImportError:
@@ -268,14 +283,14 @@ class _Dask:
         except OSError as exc:
             raise UserError(f"--scheduler {scheduler}: cannot connect: {exc}") from None
 
-    def run(self, jobs):
+    def run(self, jobs: list[BatchJob]) -> Iterator[list[dict]]:
         from dask.distributed import as_completed
 
         futures = [self.client.submit(execute, job, pure=False) for job in jobs]
         for future in as_completed(futures):
             yield future.result()
 
-    def close(self):
+    def close(self) -> None:
         self.client.close()
         if self.cluster is not None:
             self.cluster.close()
@@ -283,11 +298,11 @@ class _Dask:
 
 def open_executor(
     executor: str = "local", jobs: int = 1, scheduler: str | None = None, batches: int = 2
-):
+) -> Executor:
     """Where batches run: inline, on ``jobs`` local processes, or on Dask.
 
-    The result has ``run(jobs)``, yielding each :class:`~ehcli.batch.BatchJob`'s
-    rows as it finishes (in any order), and ``close()``.
+    The result has ``run(jobs)``, yielding each :class:`~ehcli.run.batch.BatchJob`'s
+    rows as it finishes (in any order), and ``close()`` (an :class:`Executor`).
 
     Parameters
     ----------
@@ -315,7 +330,7 @@ def run_experiment(
     executor: str = "local",
     scheduler: str | None = None,
     resume: bool = False,
-    progress=None,
+    progress: Progress | None = None,
 ) -> RunSummary:
     """Run every case of ``experiment`` and store the run in ``run_dir``.
 
@@ -336,7 +351,7 @@ def run_experiment(
         Address of a Dask scheduler (default: start a local cluster).
     resume : bool
         Keep the batches a previous, interrupted run of the same experiment stored.
-    progress : ehcli.progress.Progress, optional
+    progress : ehcli.run.progress.Progress, optional
         Told how many cases each finished batch held.
 
     Raises
