@@ -3,10 +3,14 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import click
 
 from ehcli.errors import UserError
+
+if TYPE_CHECKING:  # the CLI imports numpy only when a command runs
+    import numpy as np
 
 __all__ = ["identify"]
 
@@ -65,7 +69,9 @@ def identify_friction(target, case, min_speed, output, write_toml, model, keys):
         click.echo(fit.toml(), nl=False)
 
 
-def _measurements(target: Path, case: int):
+def _measurements(
+    target: Path, case: int
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, dict[str, float], float, Path, str]:
     """t, measured position and pressure, plant, position noise, folder, friction model."""
     from ehcli.config import ExperimentFile, load_experiment, resolved_plant
     from ehcli.engine.loop import simulate_batch

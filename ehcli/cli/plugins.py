@@ -359,6 +359,7 @@ def check(name: str, kind: str | None, params: tuple[str, ...]) -> None:
     The suite is ehcli.api's check_controller or check_friction_model, the one
     a plugin's own tests run.
     """
+    from ehcli.plugin.contracts import Controller, FrictionModel
     from ehcli.testing.conformance import check_controller, check_friction_model
 
     (info,) = _find(name, kind, single=True)
@@ -372,11 +373,18 @@ def check(name: str, kind: str | None, params: tuple[str, ...]) -> None:
     if info.cls is None:
         click.echo(f"FAIL {label}: broken: {info.error}")
         click.get_current_context().exit(1)
+    cls = info.cls
     suite = check_controller if info.kind == "controller" else check_friction_model
     try:
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always")
-            suite(info.cls, values or None)
+            # the registry loads a class only when it subclasses its kind's base
+            if suite is check_controller and issubclass(cls, Controller):
+                check_controller(cls, values or None)
+            elif suite is check_friction_model and issubclass(cls, FrictionModel):
+                check_friction_model(cls, values or None)
+            else:
+                raise TypeError(f"{cls.__qualname__} is not a {info.kind} plugin class")
     except AssertionError as exc:
         failure = f"FAIL {label}: {str(exc).strip()}"
     except Exception as exc:  # the plugin raised inside the suite

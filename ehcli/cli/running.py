@@ -6,10 +6,15 @@ import json
 import math
 import sys
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import click
 
 from ehcli.errors import UserError
+
+if TYPE_CHECKING:  # the CLI imports the rest of ehcli only when a command runs
+    from ehcli.config import Experiment
+    from ehcli.run.runner import RunSummary
 
 __all__ = ["run", "schema", "tune", "validate"]
 
@@ -25,7 +30,7 @@ def _refuse_broken_plugins() -> None:
         )
 
 
-def _fmt(value: float, unit: str, digits: int = 4) -> str:
+def _fmt(value: float | None, unit: str, digits: int = 4) -> str:
     return "nan" if value is None or not math.isfinite(value) else f"{value:.{digits}g} {unit}"
 
 
@@ -123,7 +128,7 @@ def run(file, out, overrides, batch_size, jobs, executor, scheduler, resume, wit
     sys.exit(1 if summary.failed else 0)
 
 
-def _announce(experiment) -> None:
+def _announce(experiment: Experiment) -> None:
     """The run's first lines: its cases, the replayed recording, analysis notes."""
     import os
 
@@ -155,7 +160,7 @@ def _case_line(row: dict, varied_keys: list[str]) -> str:
     return line
 
 
-def _summarize(summary, total: int, with_plot: bool) -> None:
+def _summarize(summary: RunSummary, total: int, with_plot: bool) -> None:
     """The run's last lines: resumed and status counts, where the results (and plot) are."""
     if summary.resumed_cases:
         click.echo(f"resumed: {summary.resumed_cases} case(s) were already stored")

@@ -18,13 +18,20 @@ from __future__ import annotations
 import json
 import shutil
 import time
+from collections.abc import MutableMapping
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 import pandas as pd
 
 from ehcli.errors import UserError
 from ehcli.store import atomic_write_bytes, move_into_place, write_parquet
 from ehcli.tune.problem import OBJECTIVE_UNITS, TuneProblem
+
+if TYPE_CHECKING:  # matplotlib is imported when a figure is drawn
+    from matplotlib.figure import Figure
+
+    from ehcli.tune.search import TuneResult
 
 __all__ = [
     "TuneWriter",
@@ -48,7 +55,7 @@ class TuneWriter:
         Keep a matching staging folder's trials.
     """
 
-    def __init__(self, out: Path, identity: str, resume: bool):
+    def __init__(self, out: Path, identity: str, resume: bool) -> None:
         self.out = Path(out)
         self.staging = self.out.parent / f".{self.out.name}.partial"
         meta = self.staging / "meta.json"
@@ -78,7 +85,7 @@ class TuneWriter:
             units[f"{name}.{spec.objective}_sd"] = OBJECTIVE_UNITS[spec.objective]
         write_parquet(trials, self.staging / "trials.parquet", units)
 
-    def finish(self, best_toml: str, figure, info: dict) -> Path:
+    def finish(self, best_toml: str, figure: Figure, info: dict[str, Any]) -> Path:
         """Write best.toml, convergence.png and tune.json; move the folder into place."""
         atomic_write_bytes(self.staging / "best.toml", best_toml.encode())
         figure.savefig(self.staging / "convergence.png", dpi=110)
@@ -89,7 +96,7 @@ class TuneWriter:
         return move_into_place(self.staging, self.out)
 
 
-def set_dotted_toml(document, key: str, value) -> None:
+def set_dotted_toml(document: MutableMapping[str, Any], key: str, value: Any) -> None:
     """Set ``table.key`` (any depth) in a tomlkit document, creating tables as needed."""
     import tomlkit
 
@@ -130,7 +137,7 @@ def best_document(
     return text
 
 
-def convergence_figure(trials: pd.DataFrame, objective: str, direction: str, title: str):
+def convergence_figure(trials: pd.DataFrame, objective: str, direction: str, title: str) -> Figure:
     """Objective of every evaluation (penalized ones marked at the top) and the best so far."""
     import matplotlib
 
@@ -171,8 +178,10 @@ def convergence_figure(trials: pd.DataFrame, objective: str, direction: str, tit
     return fig
 
 
-def run_info(problem: TuneProblem, result, command: list[str], started: float) -> dict:
-    """tune.json: what ran, on what, how it ended."""
+def run_info(
+    problem: TuneProblem, result: TuneResult, command: list[str], started: float
+) -> dict[str, Any]:
+    """tune.json: what ran, on what, how it ended (``best`` None when no candidate ran ok)."""
     from ehcli.run.runner import git_commit, library_versions
 
     spec = problem.spec
@@ -189,11 +198,15 @@ def run_info(problem: TuneProblem, result, command: list[str], started: float) -
         "generations": result.generations,
         "resumed_generations": result.resumed_generations,
         "stop": result.stop,
-        "best": {
-            k: v
-            for k, v in result.best.items()
-            if k in ("evaluation", "generation", "objective", *spec.keys)
-        },
+        "best": (
+            None
+            if result.best is None
+            else {
+                k: v
+                for k, v in result.best.items()
+                if k in ("evaluation", "generation", "objective", *spec.keys)
+            }
+        ),
         "started_at": time.strftime("%Y-%m-%dT%H:%M:%S%z", time.localtime(started)),
         "timings": {"wall_seconds": time.time() - started, "generation_seconds": result.timings},
     }

@@ -12,6 +12,7 @@ from __future__ import annotations
 import copy
 import hashlib
 import json
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -20,12 +21,14 @@ from pydantic import BaseModel, ValidationError
 
 from ehcli.analysis.metrics import ESTIMATE_METRIC_UNITS, METRIC_UNITS
 from ehcli.config import (
+    Case,
     ExperimentFile,
     apply_overrides,
     build_case,
     read_toml,
     validate_base,
 )
+from ehcli.config.recording import Recording
 from ehcli.errors import UserError
 from ehcli.tune.spec import TuneTable, describe_error
 
@@ -53,7 +56,7 @@ class TuneProblem:
     config : ExperimentFile
     base : dict
         ``raw`` without ``[sweep]``: what every case starts from.
-    recording : ehcli.replay.Recording or None
+    recording : ehcli.config.recording.Recording or None
     duration : float
         Of every case [s].
     starts : dict
@@ -67,7 +70,7 @@ class TuneProblem:
     spec: TuneTable
     config: ExperimentFile
     base: dict[str, Any]
-    recording: Any
+    recording: Recording | None
     duration: float
     starts: dict[str, float]
 
@@ -84,7 +87,9 @@ class TuneProblem:
         )
         return hashlib.sha256(canonical.encode()).hexdigest()
 
-    def cases(self, candidates: list[dict[str, float]], first_index: int, label: str):
+    def cases(
+        self, candidates: list[dict[str, float]], first_index: int, label: str
+    ) -> tuple[list[Case], dict[int, str]]:
         """The cases of a generation, candidate-major, then scenario, then replicate.
 
         Returns
@@ -94,11 +99,12 @@ class TuneProblem:
         invalid : dict
             Candidate number -> the reason it did not validate.
         """
-        cases, invalid = [], {}
+        cases: list[Case] = []
+        invalid: dict[int, str] = {}
         spec = self.spec
         index = first_index
         for c, values in enumerate(candidates):
-            built = []
+            built: list[Case] = []
             try:
                 for s in range(len(spec.scenarios)):
                     assignment = {**spec.scenario_overrides(s), **values}
@@ -122,7 +128,7 @@ class TuneProblem:
         return cases, invalid
 
 
-def _validated_value(case, key: str):
+def _validated_value(case: Case, key: str) -> Any:
     """The value ``key`` has in a validated case (plugin keys from its ``Params``)."""
     table, *rest = key.split(".")
     node: Any = {"controller": case.controller_params, "friction": case.friction_params}.get(
@@ -138,7 +144,7 @@ def _validated_value(case, key: str):
     return node
 
 
-def _experiment_raw(tune_path: Path, file_raw: dict) -> tuple[Path, dict]:
+def _experiment_raw(tune_path: Path, file_raw: dict[str, Any]) -> tuple[Path, dict[str, Any]]:
     """The experiment a tune file tunes, as parsed (``[tune]`` removed)."""
     target = file_raw["tune"].get("experiment") if isinstance(file_raw["tune"], dict) else None
     if target is None:
@@ -155,7 +161,7 @@ def _experiment_raw(tune_path: Path, file_raw: dict) -> tuple[Path, dict]:
     return experiment_path, read_toml(experiment_path)
 
 
-def load_problem(path: str | Path, overrides: list[str] = ()) -> TuneProblem:
+def load_problem(path: str | Path, overrides: Sequence[str] = ()) -> TuneProblem:
     """Read and check a tuning: the ``[tune]`` table, its keys, bounds and scenarios.
 
     Parameters
@@ -163,7 +169,7 @@ def load_problem(path: str | Path, overrides: list[str] = ()) -> TuneProblem:
     path : str or Path
         An experiment file with a ``[tune]`` table, or a file holding only
         ``[tune]`` whose ``experiment`` names the experiment file.
-    overrides : list of str
+    overrides : sequence of str
         ``--set dotted.key=value``; ``tune.*`` keys change the table.
 
     Raises

@@ -13,17 +13,21 @@ from __future__ import annotations
 import math
 import time
 import warnings
-from collections.abc import Callable
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import pandas as pd
 
 from ehcli.errors import UserError
 from ehcli.run.batch import BatchJob
-from ehcli.run.runner import open_executor, plan_batches
+from ehcli.run.runner import Executor, open_executor, plan_batches
 from ehcli.tune.problem import TuneProblem
+
+if TYPE_CHECKING:  # pycma is imported when a tuning starts
+    from cma import CMAEvolutionStrategy
 
 __all__ = ["Generation", "TuneResult", "score", "tune"]
 
@@ -127,7 +131,7 @@ def score(
     return out
 
 
-def _optimizer(problem: TuneProblem):
+def _optimizer(problem: TuneProblem) -> CMAEvolutionStrategy:
     """A fresh CMA-ES in the unit box, seeded by ``[tune] seed``."""
     import cma
 
@@ -135,7 +139,7 @@ def _optimizer(problem: TuneProblem):
     keys = list(spec.keys)
     x0 = [spec.keys[k].to_unit(problem.starts[k]) for k in keys]
     rng = np.random.default_rng(np.random.SeedSequence(spec.seed))
-    options = {
+    options: dict[str, Any] = {
         "bounds": [0.0, 1.0],
         "seed": np.nan,
         "verbose": -9,
@@ -155,7 +159,7 @@ def _optimizer(problem: TuneProblem):
         return cma.CMAEvolutionStrategy(x0, spec.sigma0, options)
 
 
-def _values(problem: TuneProblem, unit_point) -> dict[str, float]:
+def _values(problem: TuneProblem, unit_point: Iterable[float]) -> dict[str, float]:
     spec = problem.spec
     return {
         key: spec.keys[key].from_unit(z, spec.digits)
@@ -163,7 +167,14 @@ def _values(problem: TuneProblem, unit_point) -> dict[str, float]:
     }
 
 
-def _evaluate(problem, executor, jobs: int, number: int, points, first_index) -> Generation:
+def _evaluate(
+    problem: TuneProblem,
+    executor: Executor,
+    jobs: int,
+    number: int,
+    points: Sequence[np.ndarray],
+    first_index: int,
+) -> Generation:
     """Run one generation's candidates as batches and score them."""
     t0 = time.perf_counter()
     candidates = [_values(problem, p) for p in points]
@@ -257,7 +268,7 @@ def tune(
     return TuneResult(frame, best, stop, number, resumed, time.perf_counter() - t0, timings)
 
 
-def _stopped(es) -> dict:
+def _stopped(es: CMAEvolutionStrategy) -> dict[str, Any]:
     """CMA-ES's own termination criteria, less the budget (which the loop counts)."""
     return {k: v for k, v in es.stop().items() if k not in ("maxfevals", "maxiter")}
 

@@ -93,6 +93,11 @@ class KeyRange(_Strict):
         return min(max(value, self.low), self.high)
 
 
+def _one_plain_scenario() -> list[dict[str, Any]]:
+    """The default ``scenarios``: one, the experiment as it is."""
+    return [{}]
+
+
 class TuneTable(_Strict):
     """The ``[tune]`` table, validated."""
 
@@ -118,7 +123,7 @@ class TuneTable(_Strict):
         description="objective of a candidate that diverged or failed "
         '(for direction = "maximize": its negative)',
     )
-    scenarios: list[dict[str, Any]] = Field(default_factory=lambda: [{}])
+    scenarios: list[dict[str, Any]] = Field(default_factory=_one_plain_scenario)
     experiment: str | None = None
     name: str | None = Field(None, pattern=r"^[A-Za-z0-9][A-Za-z0-9._-]*$", max_length=120)
 
