@@ -2,6 +2,7 @@
 
 import numpy as np
 import pandas as pd
+import pytest
 
 from ehcli.config import load_experiment
 from ehcli.run.runner import plan_batches
@@ -72,11 +73,15 @@ def test_friction_model_sweep_uses_each_models_subtable():
     assert by_model["exp-stribeck"].v_s == 0.03
 
 
-def test_threaded_batch_equals_serial_single_runs(write_experiment, cli, tmp_path):
-    # 20 cases run on numba's threads (batches of 16 or more) against 20 serial singles
+@pytest.mark.parametrize("friction", ["none", "karnopp-stribeck", "lugre"])
+def test_threaded_batch_equals_serial_single_runs(write_experiment, cli, tmp_path, friction):
+    # 20 cases run on numba's threads (batches of 16 or more) against 20 serial singles;
+    # with stick-slip friction (the kernel's output and the stick mode) and with a
+    # friction state (LuGre's z), each written per case by the threads
     k3 = [1.0e-11 + i * 5.0e-13 for i in range(20)]
     doc = base_experiment(
-        experiment={"duration": 0.3},
+        experiment={"duration": 0.6},
+        friction={"model": friction},
         sensors={"position_noise": 1e-6, "pressure_noise": 2e4},
         sweep={"grid": {"controller.K3": k3}},
     )

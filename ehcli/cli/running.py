@@ -5,8 +5,9 @@ from __future__ import annotations
 import json
 import math
 import sys
+from collections.abc import Callable
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import click
 
@@ -38,48 +39,66 @@ def _fmt(value: float | None, unit: str, digits: int = 4) -> str:
 CASE_LINES = 20
 
 
+def _experiment_options(command: Callable[..., Any]) -> Callable[..., Any]:
+    """FILE, ``--out``, ``--set``, ``--jobs``, ``--executor``, ``--scheduler``, ``--resume``.
+
+    What ``run`` and ``tune`` both take.
+    """
+    options = (
+        click.argument("file", type=click.Path(dir_okay=False, path_type=Path)),
+        click.option(
+            "--out",
+            "out",
+            type=click.Path(file_okay=False, path_type=Path),
+            help="Folder to write (default: results/<experiment name>; a tuning: "
+            "results/<[tune] name>, else <experiment>-tune).",
+        ),
+        click.option(
+            "--set",
+            "overrides",
+            multiple=True,
+            metavar="KEY=VALUE",
+            help="Override a key, e.g. --set plant.c_neg=6e9 or --set tune.budget=60 "
+            "(repeatable; TOML value, else string).",
+        ),
+        click.option(
+            "--jobs",
+            type=click.IntRange(min=1),
+            default=1,
+            show_default=True,
+            help="Run batches on this many local processes (or Dask workers); a tuning "
+            "splits each generation so.",
+        ),
+        click.option(
+            "--executor",
+            type=click.Choice(["local", "dask"]),
+            default="local",
+            show_default=True,
+            help="dask: run batches on a Dask cluster (pip install 'ehcli[dask]').",
+        ),
+        click.option(
+            "--scheduler",
+            metavar="ADDR",
+            help="Dask scheduler address, e.g. tcp://host:8786 (default: a local cluster).",
+        ),
+        click.option(
+            "--resume",
+            is_flag=True,
+            help="Finish an interrupted run or tuning: only what is not yet stored runs.",
+        ),
+    )
+    for option in reversed(options):
+        command = option(command)
+    return command
+
+
 @click.command()
-@click.argument("file", type=click.Path(dir_okay=False, path_type=Path))
-@click.option(
-    "--out",
-    "out",
-    type=click.Path(file_okay=False, path_type=Path),
-    help="Run folder (default: results/<experiment name>).",
-)
-@click.option(
-    "--set",
-    "overrides",
-    multiple=True,
-    metavar="KEY=VALUE",
-    help="Override a key, e.g. --set plant.c_neg=6e9 (repeatable; TOML value, else string).",
-)
+@_experiment_options
 @click.option(
     "--batch-size",
     type=click.IntRange(min=1),
     default=None,
     help="At most this many cases per batch (default: [sweep] batch_size, 512).",
-)
-@click.option(
-    "--jobs",
-    type=click.IntRange(min=1),
-    default=1,
-    show_default=True,
-    help="Run batches on this many local processes (or Dask workers).",
-)
-@click.option(
-    "--executor",
-    type=click.Choice(["local", "dask"]),
-    default="local",
-    show_default=True,
-    help="dask: run batches on a Dask cluster (pip install 'ehcli[dask]').",
-)
-@click.option(
-    "--scheduler",
-    metavar="ADDR",
-    help="Dask scheduler address, e.g. tcp://host:8786 (default: a local cluster).",
-)
-@click.option(
-    "--resume", is_flag=True, help="Finish an interrupted run: run only the cases not yet stored."
 )
 @click.option(
     "--plot",
@@ -183,40 +202,7 @@ def _summarize(summary: RunSummary, total: int, with_plot: bool) -> None:
 
 
 @click.command()
-@click.argument("file", type=click.Path(dir_okay=False, path_type=Path))
-@click.option(
-    "--out",
-    "out",
-    type=click.Path(file_okay=False, path_type=Path),
-    help="Tuning folder (default: results/<[tune] name>, else <experiment>-tune).",
-)
-@click.option(
-    "--set",
-    "overrides",
-    multiple=True,
-    metavar="KEY=VALUE",
-    help="Override a key of the experiment or of [tune] (e.g. --set tune.budget=60).",
-)
-@click.option(
-    "--jobs",
-    type=click.IntRange(min=1),
-    default=1,
-    show_default=True,
-    help="Split each generation over this many local processes (or Dask workers).",
-)
-@click.option(
-    "--executor",
-    type=click.Choice(["local", "dask"]),
-    default="local",
-    show_default=True,
-    help="dask: run the generations' batches on a Dask cluster.",
-)
-@click.option("--scheduler", metavar="ADDR", help="Dask scheduler address (default: local).")
-@click.option(
-    "--resume",
-    is_flag=True,
-    help="Continue an interrupted tuning from its last finished generation.",
-)
+@_experiment_options
 @click.option(
     "--apply",
     "apply_best",

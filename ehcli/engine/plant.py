@@ -63,28 +63,17 @@ def _rhs(x1, x2, x3, x4, u, p, kernel, z_ptr, fp_ptr, work, work_ptr):
     return v, dv, dp, dspool
 
 
+# fmt: off
 @nb.njit(cache=True, inline="always")
-def _advance_case(
-    i,
-    state,
-    fstate,
-    u,
-    params,
-    fparams,
-    kernel,
-    stick_band,
-    substeps,
-    h,
-    t_end,
-    alive,
-    diverged_at,
-    friction_out,
-    z_all,
-    zt_all,
-    kz_all,
-    work_all,
-):
-    """One case's period: RK4 substeps, stroke limit, stick mode, divergence check."""
+def _advance_case(i, state, fstate, u, params, fparams, kernel, stick_band, substeps, h, t_end,
+                  alive, diverged_at, friction_out, z_all, zt_all, kz_all, work_all):
+    # fmt: on
+    """One case's period: RK4 substeps, stroke limit, stick mode, divergence check.
+
+    The arguments are ``advance``'s, with ``h`` the substep [s] and the
+    per-case scratch rows (separate arrays, not a tuple: numba's parallel loop
+    mis-handles arrays written through a tuple).
+    """
     nz = fstate.shape[1]
     if not alive[i]:
         return
@@ -227,26 +216,11 @@ def _make_advance(parallel: bool) -> Dispatcher[Callable[..., None]]:
         # first (and raising); jitted code calls it with the address alone
         kernel: Callable[..., None] = kernel_from_address(kernel_address)  # type: ignore[call-arg]
         for i in loop(n):
-            _advance_case(
-                i,
-                state,
-                fstate,
-                u,
-                params,
-                fparams,
-                kernel,
-                stick_band,
-                substeps,
-                h,
-                t_end,
-                alive,
-                diverged_at,
-                friction_out,
-                z_all,
-                zt_all,
-                kz_all,
-                work_all,
-            )
+            # fmt: off
+            _advance_case(i, state, fstate, u, params, fparams, kernel, stick_band, substeps,
+                          h, t_end, alive, diverged_at, friction_out, z_all, zt_all, kz_all,
+                          work_all)
+            # fmt: on
 
     advance.__qualname__ = advance.__name__ = "advance_parallel" if parallel else "advance"
     return nb.njit(cache=True, parallel=parallel)(advance)

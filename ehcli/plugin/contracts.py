@@ -230,9 +230,10 @@ class ReferenceSample:
 class Controller:
     """Base of a controller plugin (entry-point group ``ehcli.controllers``).
 
-    Lifecycle: constructed once per batch, before the first sample; then
-    :meth:`step` once per sample, followed by :meth:`signals`; nothing is
-    called at the end of a run.
+    Lifecycle: constructed once per batch, before the first sample (the
+    constructor stores its arguments and calls :meth:`setup`, where a plugin
+    builds its filters and initial estimates); then :meth:`step` once per
+    sample, followed by :meth:`signals`; nothing is called at the end of a run.
 
     Parameters
     ----------
@@ -270,6 +271,15 @@ class Controller:
         self.friction = friction
         self.n = n
         self.dt = dt
+        self.setup()
+
+    def setup(self) -> None:
+        """Build the controller's state for the batch (filters, initial estimates).
+
+        Called once by the constructor, with ``params``, ``plant``,
+        ``friction``, ``n`` and ``dt`` already set as attributes; override it
+        (calling ``super().setup()``) rather than ``__init__``.
+        """
 
     def step(self, t: float, meas: Measurement, ref: ReferenceSample) -> np.ndarray:
         """Return the valve command u [V], shape ``(n,)``, for this sample."""

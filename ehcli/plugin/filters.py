@@ -75,16 +75,8 @@ class LowPass:
 class Differentiator:
     """Numerical derivative through a :class:`LowPass`: ``LPF((x_k - x_{k-1}) / dt)``.
 
-    The first sample gives a zero derivative.
-
-    Parameters
-    ----------
-    cutoff : float or ndarray, shape (n,)
-        Cut-off of the low-pass [Hz]; 0 means no filtering. Below ``sample_rate / 2``.
-    sample_rate : float
-        [Hz]
-    n : int
-        Number of cases.
+    The first sample gives a zero derivative. Parameters: those of
+    :class:`LowPass` (``cutoff`` [Hz], ``sample_rate`` [Hz], ``n`` cases).
     """
 
     def __init__(self, cutoff: float | np.ndarray, sample_rate: float, n: int) -> None:
@@ -106,16 +98,8 @@ class ButterworthDerivatives:
 
     ``x_f = LPF(x)``, ``x' = LPF(Δx / dt)``, ``x'' = LPF(Δx' / dt)``: the
     chain by which the paper's rig estimates motion without a velocity or
-    acceleration sensor.
-
-    Parameters
-    ----------
-    cutoff : float or ndarray, shape (n,)
-        Cut-off [Hz], below ``sample_rate / 2``.
-    sample_rate : float
-        [Hz]
-    n : int
-        Number of cases.
+    acceleration sensor. Parameters: those of :class:`LowPass` (``cutoff``
+    [Hz], below ``sample_rate / 2`` [Hz], ``n`` cases).
     """
 
     def __init__(self, cutoff: float | np.ndarray, sample_rate: float, n: int) -> None:

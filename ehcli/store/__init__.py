@@ -10,7 +10,13 @@
 Layer: imports nothing of ehcli but :mod:`ehcli.errors`.
 """
 
-from ehcli.store.files import atomic_write_bytes, move_into_place, read_units, write_parquet
+from ehcli.store.files import (
+    atomic_write_bytes,
+    move_into_place,
+    open_staging,
+    read_units,
+    write_parquet,
+)
 from ehcli.store.folder import RunFolder, RunWriter, part_name
 
 __all__ = [
@@ -18,6 +24,7 @@ __all__ = [
     "RunWriter",
     "atomic_write_bytes",
     "move_into_place",
+    "open_staging",
     "part_name",
     "read_units",
     "write_parquet",

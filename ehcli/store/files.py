@@ -11,7 +11,7 @@ import pandas as pd
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-__all__ = ["atomic_write_bytes", "move_into_place", "read_units", "write_parquet"]
+__all__ = ["atomic_write_bytes", "move_into_place", "open_staging", "read_units", "write_parquet"]
 
 
 def atomic_write_bytes(path: Path, data: bytes) -> None:
@@ -53,6 +53,38 @@ def write_parquet(
     tmp = path.with_name(f".{path.name}.tmp")
     pq.write_table(table, tmp)
     os.replace(tmp, path)
+
+
+def open_staging(destination: Path, identity: str, resume: bool, made_by: str) -> Path:
+    """The hidden staging folder beside ``destination``, kept only for a matching resume.
+
+    ``.<name>.partial`` holds a ``meta.json`` with the identity of what is
+    being built. With ``resume`` a staging folder of another identity is a
+    UserError (``made_by`` says what differs, for the message); without it,
+    one left behind is removed.
+
+    Returns
+    -------
+    Path
+        The staging folder (it exists).
+    """
+    from ehcli.errors import UserError
+
+    destination.parent.mkdir(parents=True, exist_ok=True)
+    staging = destination.parent / f".{destination.name}.partial"
+    meta = staging / "meta.json"
+    if staging.exists():
+        same = meta.is_file() and json.loads(meta.read_text()).get("identity") == identity
+        if resume and not same:
+            raise UserError(
+                f"--resume: {staging} was made from {made_by}; run without --resume to start afresh"
+            )
+        if not resume:
+            shutil.rmtree(staging)
+    staging.mkdir(parents=True, exist_ok=True)
+    if not meta.is_file():
+        atomic_write_bytes(meta, json.dumps({"identity": identity}).encode())
+    return staging
 
 
 def move_into_place(staging: Path, destination: Path) -> Path:

@@ -26,7 +26,13 @@ import pyarrow.parquet as pq
 import tomli_w
 
 from ehcli.errors import UserError
-from ehcli.store.files import atomic_write_bytes, move_into_place, read_units, write_parquet
+from ehcli.store.files import (
+    atomic_write_bytes,
+    move_into_place,
+    open_staging,
+    read_units,
+    write_parquet,
+)
 
 __all__ = ["CASES", "EXPERIMENT", "INFO", "TIMESERIES", "RunFolder", "RunWriter", "part_name"]
 
@@ -155,25 +161,13 @@ class RunWriter:
 
     def __init__(self, run_dir: Path, config_hash: str, resume: bool = False) -> None:
         self.run_dir = Path(run_dir)
-        self.run_dir.parent.mkdir(parents=True, exist_ok=True)
-        self.staging = self.run_dir.parent / f".{self.run_dir.name}.partial"
-        meta = self.staging / "meta.json"
-        if self.staging.exists():
-            same = meta.is_file() and json.loads(meta.read_text()).get("config_hash") == (
-                config_hash
-            )
-            if resume and not same:
-                raise UserError(
-                    f"--resume: {self.staging} was made from a different experiment "
-                    "or overrides; run without --resume to start afresh"
-                )
-            if not resume:
-                shutil.rmtree(self.staging)
-        self.resumed = self.staging.exists()
-        (self.staging / TIMESERIES).mkdir(parents=True, exist_ok=True)
+        partial = self.run_dir.parent / f".{self.run_dir.name}.partial"
+        self.resumed = resume and partial.exists()
+        self.staging = open_staging(
+            self.run_dir, config_hash, resume, "a different experiment or overrides"
+        )
+        (self.staging / TIMESERIES).mkdir(exist_ok=True)
         (self.staging / "rows").mkdir(exist_ok=True)
-        if not meta.is_file():
-            atomic_write_bytes(meta, json.dumps({"config_hash": config_hash}).encode())
 
     @property
     def timeseries_dir(self) -> Path:

@@ -16,7 +16,6 @@ it ends, so an interruption leaves the last finished generation for
 from __future__ import annotations
 
 import json
-import shutil
 import time
 from collections.abc import MutableMapping
 from pathlib import Path
@@ -24,8 +23,7 @@ from typing import TYPE_CHECKING, Any
 
 import pandas as pd
 
-from ehcli.errors import UserError
-from ehcli.store import atomic_write_bytes, move_into_place, write_parquet
+from ehcli.store import atomic_write_bytes, move_into_place, open_staging, write_parquet
 from ehcli.tune.problem import OBJECTIVE_UNITS, TuneProblem
 
 if TYPE_CHECKING:  # matplotlib is imported when a figure is drawn
@@ -57,19 +55,9 @@ class TuneWriter:
 
     def __init__(self, out: Path, identity: str, resume: bool) -> None:
         self.out = Path(out)
-        self.staging = self.out.parent / f".{self.out.name}.partial"
-        meta = self.staging / "meta.json"
-        if self.staging.exists():
-            same = meta.is_file() and json.loads(meta.read_text()).get("identity") == identity
-            if resume and not same:
-                raise UserError(
-                    f"--resume: {self.staging} was made by another [tune] table, "
-                    "experiment or overrides; run without --resume to start afresh"
-                )
-            if not resume:
-                shutil.rmtree(self.staging)
-        self.staging.mkdir(parents=True, exist_ok=True)
-        atomic_write_bytes(meta, json.dumps({"identity": identity}).encode())
+        self.staging = open_staging(
+            self.out, identity, resume, "another [tune] table, experiment or overrides"
+        )
 
     def done(self) -> pd.DataFrame | None:
         """The trials of the generations already finished (on a resume)."""

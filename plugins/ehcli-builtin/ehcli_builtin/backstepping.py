@@ -22,7 +22,6 @@ the period; the law's right side does not depend on the estimate, so this is
 the trapezoidal rule on the last two samples.
 """
 
-from types import SimpleNamespace
 from typing import Literal
 
 import numpy as np
@@ -30,9 +29,7 @@ from pydantic import Field
 
 from ehcli.api import (
     Differentiator,
-    FrictionModel,
     Measurement,
-    PlantParams,
     ReferenceSample,
     Signal,
     SwitchedEstimate,
@@ -71,15 +68,9 @@ class AlleyneFull(ForceController):
     }
     CUTOFFS = (*ForceController.CUTOFFS, "derivative_cutoff")
 
-    def __init__(
-        self,
-        params: SimpleNamespace,
-        plant: PlantParams,
-        friction: FrictionModel,
-        n: int,
-        dt: float,
-    ) -> None:
-        super().__init__(params, plant, friction, n, dt)
+    def setup(self) -> None:
+        super().setup()
+        params, plant, n, dt = self.params, self.plant, self.n, self.dt
         self.a_hat = SwitchedEstimate(params.a_pos0, params.a_neg0, n)
         self.c_hat = np.where(params.c0 > 0.0, params.c0, plant.c_pos).astype(float)
         self.spool_rate = Differentiator(params.derivative_cutoff, 1.0 / dt, n)

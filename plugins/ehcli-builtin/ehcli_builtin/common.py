@@ -30,7 +30,6 @@ pressure loop, so a pressure-tracking law cannot see it; the outer loop
 closes on the estimated force instead.
 """
 
-from types import SimpleNamespace
 from typing import ClassVar, Literal, cast
 
 import numpy as np
@@ -41,10 +40,8 @@ from ehcli.api import (
     DesiredMotion,
     ExperimentContext,
     FilteredForceEstimate,
-    FrictionModel,
     LowPass,
     Measurement,
-    PlantParams,
     PluginParams,
     ReferenceSample,
     Signal,
@@ -112,15 +109,9 @@ class ForceController(Controller):
         """Every cut-off below the Nyquist frequency."""
         return context.cutoffs_below_nyquist(params, *cls.CUTOFFS)
 
-    def __init__(
-        self,
-        params: SimpleNamespace,
-        plant: PlantParams,
-        friction: FrictionModel,
-        n: int,
-        dt: float,
-    ) -> None:
-        super().__init__(params, plant, friction, n, dt)
+    def setup(self) -> None:
+        super().setup()
+        params, plant, n, dt = self.params, self.plant, self.n, self.dt
         rate = 1.0 / dt
         self.velocity = VelocitySource(params.velocity, params.velocity_cutoff, rate, n)
         self.pressure_filter = LowPass(params.pressure_cutoff, rate, n)

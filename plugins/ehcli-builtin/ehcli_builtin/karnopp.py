@@ -12,14 +12,8 @@ __all__ = ["KarnoppStribeck"]
 
 @friction_kernel
 def _karnopp(v: float, f_other: float, z: np.ndarray, params: np.ndarray, out: np.ndarray) -> None:
-    Fs, Fc, sigma_s, v_s, v_stick, viscous = (
-        params[0],
-        params[1],
-        params[2],
-        params[3],
-        params[4],
-        params[5],
-    )
+    Fs, Fc, sigma_s = params[0], params[1], params[2]
+    v_s, v_stick, viscous = params[3], params[4], params[5]
     if karnopp_stick(v, f_other, Fs, v_stick, out):
         return
     speed = abs(v)

@@ -24,14 +24,8 @@ __all__ = ["LuGre"]
 
 @friction_kernel
 def _lugre(v: float, f_other: float, z: np.ndarray, params: np.ndarray, out: np.ndarray) -> None:
-    Fs, Fc, v_s, sigma0, sigma1, sigma2 = (
-        params[0],
-        params[1],
-        params[2],
-        params[3],
-        params[4],
-        params[5],
-    )
+    Fs, Fc, v_s = params[0], params[1], params[2]
+    sigma0, sigma1, sigma2 = params[3], params[4], params[5]
     g = stribeck_magnitude(v, Fs, Fc, v_s)
     dz = v - sigma0 * abs(v) * z[0] / g
     out[0] = sigma0 * z[0] + sigma1 * dz + sigma2 * v

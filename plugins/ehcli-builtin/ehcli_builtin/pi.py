@@ -6,35 +6,35 @@ The integral is frozen while the command is saturated in the direction
 that would wind it up further (conditional integration).
 """
 
-from types import SimpleNamespace
-
 import numpy as np
 from pydantic import BaseModel, Field
 
 from ehcli.api import (
     Controller,
     ExperimentContext,
-    FrictionModel,
     LowPass,
     Measurement,
-    PlantParams,
     PluginParams,
     ReferenceSample,
     Signal,
 )
 
-__all__ = ["PIForce"]
+__all__ = ["PIForce", "PIParams"]
+
+
+class PIParams(PluginParams):
+    """The ``pi`` table: the two gains and the pressure filter."""
+
+    Kp: float = Field(2.0e-3, ge=0.0, description="proportional gain, V/N")
+    Ki: float = Field(0.5, ge=0.0, description="integral gain, V/(N s)")
+    pressure_cutoff: float = Field(0.0, ge=0.0, description="Hz, 0 = unfiltered")
 
 
 class PIForce(Controller):
     """Linear PI force controller on the pressure-derived force."""
 
     api_version = "2.0"
-
-    class Params(PluginParams):
-        Kp: float = Field(2.0e-3, ge=0.0, description="proportional gain, V/N")
-        Ki: float = Field(0.5, ge=0.0, description="integral gain, V/(N s)")
-        pressure_cutoff: float = Field(0.0, ge=0.0, description="Hz, 0 = unfiltered")
+    Params = PIParams
 
     SIGNALS = {"error": Signal("N", "force", "e"), "integral": Signal("N s", "integral", "∫e dt")}
 
@@ -43,15 +43,9 @@ class PIForce(Controller):
         """The pressure filter's cut-off below the Nyquist frequency."""
         return context.cutoffs_below_nyquist(params, "pressure_cutoff")
 
-    def __init__(
-        self,
-        params: SimpleNamespace,
-        plant: PlantParams,
-        friction: FrictionModel,
-        n: int,
-        dt: float,
-    ) -> None:
-        super().__init__(params, plant, friction, n, dt)
+    def setup(self) -> None:
+        super().setup()
+        params, n, dt = self.params, self.n, self.dt
         self.pressure_filter = LowPass(params.pressure_cutoff, 1.0 / dt, n)
         self.integral = np.zeros(n)
         self._error = np.zeros(n)

@@ -19,17 +19,13 @@ the loop can otherwise drift through zero, and a negative K̂a turns the
 cancellation into positive velocity feedback.
 """
 
-from types import SimpleNamespace
-
 import numpy as np
 from pydantic import Field
 
 from ehcli.api import (
     DesiredMotion,
     Differentiator,
-    FrictionModel,
     Measurement,
-    PlantParams,
     ReferenceSample,
     Signal,
     SwitchedEstimate,
@@ -61,15 +57,9 @@ class VelocityCancellation(ForceController):
         "Ka_neg": Signal("s", "adaptation", "K̂a-"),
     }
 
-    def __init__(
-        self,
-        params: SimpleNamespace,
-        plant: PlantParams,
-        friction: FrictionModel,
-        n: int,
-        dt: float,
-    ) -> None:
-        super().__init__(params, plant, friction, n, dt)
+    def setup(self) -> None:
+        super().setup()
+        params, n = self.params, self.n
         self.gain = SwitchedEstimate(params.Ka_pos0, params.Ka_neg0, n)
 
     def feedback_velocity(
@@ -109,15 +99,9 @@ class AlleyneC2FF(AlleyneC2):
 
     SIGNALS = {**AlleyneC2.SIGNALS, "x2d": Signal("m/s", "velocity", "x2d")}
 
-    def __init__(
-        self,
-        params: SimpleNamespace,
-        plant: PlantParams,
-        friction: FrictionModel,
-        n: int,
-        dt: float,
-    ) -> None:
-        super().__init__(params, plant, friction, n, dt)
+    def setup(self) -> None:
+        super().setup()
+        plant, n, dt = self.plant, self.n, self.dt
         self.desired_velocity = DesiredMotion(plant.m, plant.k, plant.b, dt)
         self._x2d = np.zeros(n)
 
@@ -141,15 +125,9 @@ class AlleyneC1(VelocityCancellation):
     SIGNALS = {**VelocityCancellation.SIGNALS, "x4d": Signal("m", "spool", "x4d")}
     CUTOFFS = (*ForceController.CUTOFFS, "derivative_cutoff")
 
-    def __init__(
-        self,
-        params: SimpleNamespace,
-        plant: PlantParams,
-        friction: FrictionModel,
-        n: int,
-        dt: float,
-    ) -> None:
-        super().__init__(params, plant, friction, n, dt)
+    def setup(self) -> None:
+        super().setup()
+        params, n, dt = self.params, self.n, self.dt
         self.spool_rate = Differentiator(params.derivative_cutoff, 1.0 / dt, n)
         self._x4d = np.zeros(n)
 

@@ -7,16 +7,12 @@ The first term opens the spool just enough to make up the leakage at the
 current pressure; the second closes the pressure loop.
 """
 
-from types import SimpleNamespace
-
 import numpy as np
 from pydantic import Field
 
 from ehcli.api import (
     Controller,
-    FrictionModel,
     Measurement,
-    PlantParams,
     PluginParams,
     ReferenceSample,
     Signal,
@@ -40,15 +36,9 @@ class PressureFeedback(Controller):
     SIGNALS = {"e3": Signal("Pa", group="pressure error", label="e3")}
 
     # params: the [controller] keys stacked over the batch (a float key: an array (n,))
-    def __init__(
-        self,
-        params: SimpleNamespace,
-        plant: PlantParams,
-        friction: FrictionModel,
-        n: int,
-        dt: float,
-    ) -> None:
-        super().__init__(params, plant, friction, n, dt)
+    def setup(self) -> None:
+        super().setup()
+        n = self.n
         self._error = np.zeros(n)  # state lives in arrays of shape (n,): one per case
 
     def step(self, t: float, meas: Measurement, ref: ReferenceSample) -> np.ndarray:

@@ -29,7 +29,7 @@ def _dahl_kernel(
     v: float, f_other: float, z: np.ndarray, params: np.ndarray, out: np.ndarray
 ) -> None:
     # params: one row of kernel_params(), in KERNEL_PARAMS' order; z: this case's states
-    Fc, sigma, viscous = params[0], params[1], params[2]
+    Fc, viscous, sigma = params[0], params[1], params[2]
     dz = v - sigma * abs(v) * z[0] / Fc
     out[0] = sigma * z[0] + viscous * v  # friction force [N], opposing motion
     out[1] = 0.0  # never "stick": the state does it
@@ -48,7 +48,7 @@ class DahlFriction(FrictionModel):
 
     kernel = _dahl_kernel
     # the fields the kernel reads, as the columns of kernel_params() (params[0], ...)
-    KERNEL_PARAMS = ("Fc", "sigma", "viscous")
+    KERNEL_PARAMS = ("Fc", "viscous", "sigma")
     n_states = 1
     STATES = {"z": Signal("m", group="presliding", label="z")}
 

@@ -14,7 +14,6 @@ import pandas as pd
 import pytest
 from ehcli_plugin_template.controller import PressureFeedback
 from ehcli_plugin_template.dahl import DahlFriction
-from ehcli_plugin_template.friction import TanhFriction
 
 from ehcli.api import (
     API_VERSION,
@@ -26,7 +25,6 @@ from ehcli.api import (
 
 PLUGINS = {
     ("template-pressure", "controller"),
-    ("template-tanh", "friction"),
     ("template-dahl", "friction"),
 }
 
@@ -53,7 +51,7 @@ def test_controller_conforms() -> None:
     check_controller(PressureFeedback)
 
 
-@pytest.mark.parametrize("model", [TanhFriction, DahlFriction])
+@pytest.mark.parametrize("model", [DahlFriction])
 def test_friction_models_conform(model: type[FrictionModel]) -> None:
     check_friction_model(model)
 
@@ -73,7 +71,7 @@ def test_dahl_slides_at_its_coulomb_force() -> None:
     assert estimate == pytest.approx([p.Fc + p.viscous * 0.1])
 
 
-@pytest.mark.parametrize("friction", ["template-tanh", "template-dahl"])
+@pytest.mark.parametrize("friction", ["template-dahl"])
 def test_runs_in_an_experiment(tmp_path: Path, friction: str) -> None:
     experiment = tmp_path / "e.toml"
     experiment.write_text(f"""
