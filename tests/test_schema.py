@@ -1,5 +1,6 @@
 """`ehcli schema`: every shipped experiment validates against it; a bad key does not."""
 
+import copy
 import json
 import tomllib
 
@@ -48,3 +49,22 @@ def test_schema_refuses_what_the_loader_refuses(schema):
     with pytest.raises(jsonschema.ValidationError):
         jsonschema.validate(doc, schema)
     assert {"alleyne-c2", "pi"} <= {a["title"] for a in schema["properties"]["controller"]["anyOf"]}
+
+
+def test_schema_closes_plugin_tables_and_checks_subtables(schema):
+    """An unknown plugin key or a wrong subtable key is refused, as by the loader;
+    the dist:name spelling and another model's subtable are accepted."""
+    base = tomllib.loads((REPO / "experiments/paper/fig14-c2.toml").read_text())
+    doc = copy.deepcopy(base)
+    doc["controller"]["K33"] = 1.0
+    with pytest.raises(jsonschema.ValidationError):
+        jsonschema.validate(doc, schema)
+    doc = copy.deepcopy(base)
+    doc["friction"]["lugre"] = {"sigma0": 1.0e6}
+    jsonschema.validate(doc, schema)
+    doc["friction"]["lugre"] = {"sigma9": 1.0e6}
+    with pytest.raises(jsonschema.ValidationError):
+        jsonschema.validate(doc, schema)
+    doc = copy.deepcopy(base)
+    doc["controller"]["model"] = "ehcli-builtin:" + doc["controller"]["model"]
+    jsonschema.validate(doc, schema)

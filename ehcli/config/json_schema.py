@@ -17,18 +17,44 @@ __all__ = ["experiment_schema"]
 
 
 def _plugin_alternatives(kind: str, defs: dict[str, Any]) -> list[dict[str, Any]]:
-    alternatives = []
-    for info in discover():
-        if info.kind != kind or info.cls is None:
-            continue
+    """One closed object schema per working plugin of ``kind``.
+
+    Each alternative allows ``model`` (the plugin's name, and its
+    ``dist:name`` spelling; only the latter for a name two distributions
+    offer), the plugin's own keys, and a subtable per installed model of the
+    kind (``[friction.lugre]``), checked against that model's keys; anything
+    else is refused, as the loader refuses it.
+    """
+    infos = [info for info in discover() if info.kind == kind and info.cls is not None]
+    subtables: dict[str, dict[str, Any]] = {}
+    own: dict[str, dict[str, Any]] = {}
+    for info in infos:
+        assert info.cls is not None
         schema = info.cls.Params.model_json_schema(ref_template="#/$defs/{model}")
         defs.update(schema.pop("$defs", {}))
+        name = f"{kind}.{info.qualified_name}"
+        defs[name] = {**schema, "additionalProperties": False}
+        own[info.qualified_name] = schema.get("properties", {})
+        subtables.setdefault(info.name, {"$ref": f"#/$defs/{name}"})
+    alternatives = []
+    for info in infos:
+        names = [info.qualified_name]
+        if info.status != "conflict":
+            names.insert(0, info.name)
+        keys = own[info.qualified_name]
         properties = {
-            "model": {"const": info.name, "description": f"{info.distribution} {info.version}"},
-            **schema.get("properties", {}),
+            "model": {"enum": names, "description": f"{info.distribution} {info.version}"},
+            **{model: ref for model, ref in subtables.items() if model not in keys},
+            **keys,
         }
         alternatives.append(
-            {"type": "object", "title": info.name, "properties": properties, "required": ["model"]}
+            {
+                "type": "object",
+                "title": info.name,
+                "properties": properties,
+                "required": ["model"],
+                "additionalProperties": False,
+            }
         )
     return alternatives
 
