@@ -94,3 +94,29 @@ def test_threaded_batch_equals_serial_single_runs(write_experiment, cli, tmp_pat
             read_timeseries(tmp_path / "serial", case),
             check_exact=True,
         )
+
+
+def test_jobs_split_one_batch_so_every_process_works(write_experiment, cli, tmp_path):
+    """--jobs 2 on a sweep that fits one batch: two processes, the same store."""
+    from ehcli.run.runner import split_for_jobs
+
+    doc = base_experiment(
+        experiment={"duration": 0.3}, sweep={"grid": {"controller.K3": K3_VALUES}}
+    )
+    path = write_experiment(doc)
+    assert cli("run", path, "--out", tmp_path / "one").exit_code == 0
+    assert cli("run", path, "--out", tmp_path / "two", "--jobs", 2).exit_code == 0
+    one, two = (RunFolder(tmp_path / name) for name in ("one", "two"))
+    assert one.info()["executor"] == "inline" and one.info()["processes"] == 1
+    info = two.info()
+    assert (info["executor"], info["processes"], info["timings"]["batches"]) == ("processes", 2, 2)
+    assert info["threads_per_process"] >= 1
+    pd.testing.assert_frame_equal(one.read_cases()[0], two.read_cases()[0], check_exact=True)
+    for case in range(3):
+        pd.testing.assert_frame_equal(
+            read_timeseries(tmp_path / "one", case), read_timeseries(tmp_path / "two", case)
+        )
+    cases = load_experiment(path).cases
+    assert [len(b) for b in split_for_jobs([cases], 2)] == [2, 1]
+    assert [len(b) for b in split_for_jobs([cases[:1]], 4)] == [1]
+    assert [len(b) for b in split_for_jobs([cases], 8)] == [1, 1, 1]

@@ -105,6 +105,24 @@ def plan_batches(cases: list[Case], batch_size: int | None = None) -> list[list[
     return batches
 
 
+def split_for_jobs(batches: list[list[Case]], jobs: int) -> list[list[Case]]:
+    """Split the largest batches in halves until there are ``jobs`` of them (or single cases).
+
+    So that ``--jobs N`` keeps N processes busy whenever there are N cases:
+    a batch's cases give the same numbers whatever batch they run in, so the
+    split changes the time a run takes, never its results.
+    """
+    batches = [list(batch) for batch in batches]
+    while len(batches) < jobs:
+        largest = max(range(len(batches)), key=lambda i: len(batches[i]), default=None)
+        if largest is None or len(batches[largest]) < 2:
+            break
+        batch = batches.pop(largest)
+        half = (len(batch) + 1) // 2
+        batches[largest:largest] = [batch[:half], batch[half:]]
+    return batches
+
+
 def config_hash(experiment: Experiment) -> str:
     """SHA-256 of the experiment as run (file and overrides)."""
     canonical = json.dumps(experiment.raw, sort_keys=True, default=str)
@@ -206,6 +224,21 @@ def _worker_setup(threads: int) -> None:
 class Executor(Protocol):
     """Where batches run (see :func:`open_executor`)."""
 
+    @property
+    def kind(self) -> str:
+        """What run.json records as the executor: "inline", "processes" or "dask"."""
+        ...
+
+    @property
+    def processes(self) -> int:
+        """How many processes batches run on."""
+        ...
+
+    @property
+    def threads(self) -> int | None:
+        """numba's threads in each (None: the Dask workers' own)."""
+        ...
+
     def run(self, jobs: list[BatchJob]) -> Iterator[list[dict]]:
         """Each job's rows as it finishes, in any order."""
         ...
@@ -217,6 +250,14 @@ class Executor(Protocol):
 
 class _Inline:
     """Runs batches one after the other in this process."""
+
+    kind, processes = "inline", 1
+
+    @property
+    def threads(self) -> int:
+        import numba
+
+        return int(numba.get_num_threads())
 
     def run(self, jobs: list[BatchJob]) -> Iterator[list[dict]]:
         for job in jobs:
@@ -234,6 +275,7 @@ class _ProcessPool:
         from concurrent.futures import ProcessPoolExecutor
 
         threads = max(1, (os.cpu_count() or 1) // workers)
+        self.kind, self.processes, self.threads = "processes", workers, threads
         self.pool = ProcessPoolExecutor(
             workers,
             mp_context=multiprocessing.get_context("spawn"),
@@ -272,6 +314,7 @@ class _Dask:
         except ImportError:
             raise UserError("--executor dask needs Dask: pip install 'ehcli[dask]'") from None
         self.cluster = None
+        self.kind, self.processes, self.threads = "dask", workers, None
         try:
             if scheduler is None:
                 self.cluster = LocalCluster(
@@ -280,6 +323,7 @@ class _Dask:
                 self.client = Client(self.cluster)
             else:
                 self.client = Client(scheduler, timeout=10)
+                self.processes = len(self.client.scheduler_info().get("workers", {}))
         except OSError as exc:
             raise UserError(f"--scheduler {scheduler}: cannot connect: {exc}") from None
 
@@ -370,8 +414,11 @@ def run_experiment(
         [c for c in experiment.cases if c.index not in done],
         writer.timeseries_dir,
         batch_size,
+        jobs if executor == "local" else 1,
     )
-    runner = open_executor(executor, jobs, scheduler, len(jobs_list))
+    # no more local processes than batches: an idle one would only take its share of threads
+    workers = jobs if executor == "dask" else min(jobs, max(len(jobs_list), 1))
+    runner = open_executor(executor, workers, scheduler, len(jobs_list))
     t0 = time.perf_counter()
     try:
         for batch_rows in runner.run(jobs_list):
@@ -392,6 +439,9 @@ def run_experiment(
     }
     cases = pd.DataFrame(rows).sort_values("case", ignore_index=True)
     info = run_info(experiment, identity, started, timings, resumed, executor, jobs)
+    info["executor"] = runner.kind
+    info["processes"] = runner.processes
+    info["threads_per_process"] = runner.threads
     path = writer.finish(cases, ROW_UNITS, experiment.raw, info)
     return RunSummary(path, cases, resumed)
 
@@ -408,12 +458,21 @@ ROW_UNITS: dict[str, str] = {
 
 
 def _batch_jobs(
-    experiment: Experiment, todo: list[Case], timeseries_dir: Path, batch_size: int | None
+    experiment: Experiment,
+    todo: list[Case],
+    timeseries_dir: Path,
+    batch_size: int | None,
+    jobs: int = 1,
 ) -> list[BatchJob]:
-    """The cases still to run, as batch jobs that write into ``timeseries_dir``."""
+    """The cases still to run, as batch jobs that write into ``timeseries_dir``.
+
+    At least ``jobs`` batches when there are that many cases (:func:`split_for_jobs`).
+    """
     output = experiment.config.output
     total = len(experiment.cases)
-    batches = plan_batches(todo, batch_size or experiment.config.sweep.batch_size)
+    batches = split_for_jobs(
+        plan_batches(todo, batch_size or experiment.config.sweep.batch_size), jobs
+    )
     return [
         BatchJob(
             batch,
@@ -448,7 +507,7 @@ def run_info(
         "n_cases": len(experiment.cases),
         "resumed_cases": resumed,
         "host": platform.node(),
-        "executor": executor if executor == "dask" else ("processes" if jobs > 1 else "inline"),
+        "executor": executor,
         "jobs": jobs,
         "started_at": time.strftime("%Y-%m-%dT%H:%M:%S%z", time.localtime(started)),
         "timings": timings,
