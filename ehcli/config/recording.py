@@ -21,13 +21,15 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Self
+from typing import TYPE_CHECKING, Self
 
 import numpy as np
-import pandas as pd
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from ehcli.errors import UserError
+
+if TYPE_CHECKING:  # pandas only when a recording is read: `ehcli validate` starts faster
+    import pandas as pd
 
 __all__ = ["MAX_SAMPLES", "SIGNALS", "ColumnMap", "Recording", "ReplayTable", "read_recording"]
 
@@ -108,6 +110,8 @@ class Recording:
 
 
 def _read_table(path: Path, delimiter: str | None) -> pd.DataFrame:
+    import pandas as pd
+
     where = str(path)
     if not path.is_file():
         raise UserError(f"{where}: no such file ([replay] file)")
@@ -129,6 +133,8 @@ def _numeric(frame: pd.DataFrame, mapping: ColumnMap, where: str, key: str) -> n
             f"{where}: [replay] {key}: no column {mapping.column!r}; the file has {shown}"
         )
     raw = frame[mapping.column]
+    import pandas as pd
+
     values = pd.to_numeric(raw, errors="coerce")
     bad = values.isna() & raw.notna() & (raw.astype(str).str.strip() != "")
     if bad.any():

@@ -9,7 +9,6 @@ call per sample; the coefficients come from :func:`scipy.signal.butter`.
 from __future__ import annotations
 
 import numpy as np
-from scipy import signal
 
 __all__ = ["ButterworthDerivatives", "Differentiator", "LowPass"]
 
@@ -41,6 +40,8 @@ class LowPass:
         coefficients = np.empty((n, 5))
         for value in np.unique(cutoffs):
             if value > 0.0:
+                from scipy import signal  # here, not at import: the CLI starts faster
+
                 b, a = signal.butter(2, value, fs=sample_rate)
             else:
                 b, a = np.array([1.0, 0.0, 0.0]), np.array([1.0, 0.0, 0.0])
