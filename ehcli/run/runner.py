@@ -49,6 +49,7 @@ __all__ = [
     "plan_batches",
     "run_experiment",
     "run_info",
+    "split_for_jobs",
 ]
 
 
