@@ -80,6 +80,15 @@ sensor noise on):
 ```
 
 ![identified friction](replay/fig14-friction-identification.png)
+
+The fit goes through the friction plugin's own `estimate(v)` (`--model`
+chooses another, `--fit` the keys). The breakaway force is well identified.
+The Coulomb force, the Stribeck slope and the viscous term are not: with the
+tuned C2 the piston seldom slides faster than (Fs − Fc) / sigma_s ≈ 0.06 m/s,
+where the Stribeck line meets Fc, so over the speeds it reaches the three
+trade off against each other, and their 95% intervals are wide. A run that
+slides faster (a larger amplitude or frequency) separates them. `v_s` has no
+effect within that speed range and is held, as the table says.
 """
     (DOCS / "replay.md").write_text(text)
     print(f"wrote {DOCS / 'replay.md'}")
