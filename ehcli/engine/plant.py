@@ -17,13 +17,20 @@ otherwise be paid 40 times a period in a 10-substep RK4 (docs/design.md section 
 
 from __future__ import annotations
 
+import os
 from collections.abc import Callable
 
-import numba as nb
-import numpy as np
-from numba.core.dispatcher import Dispatcher
+# numba's OpenMP threads wait passively between the loop's periods: spinning,
+# they take the CPU that other processes on a busy machine need, and a sweep
+# on threads then runs many times slower than its share of the CPU (issue 13).
+# Set before numba starts its thread pool; a user's own setting wins.
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
-from ehcli.engine.kernels import kernel_from_address
+import numba as nb  # noqa: E402
+import numpy as np  # noqa: E402
+from numba.core.dispatcher import Dispatcher  # noqa: E402
+
+from ehcli.engine.kernels import kernel_from_address  # noqa: E402
 
 __all__ = ["PARALLEL_MIN_CASES", "advance", "advance_parallel"]
 
