@@ -17,6 +17,7 @@ sensor noise, the Kalman estimator on), with overrides:
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 import sys
 import tempfile
@@ -92,6 +93,42 @@ def timed_tuning(tmp: Path) -> tuple[float, float]:
     return wall, wall / 40
 
 
+def busy_ratio(tmp: Path, policy: str | None) -> tuple[float, float]:
+    """Idle and loaded wall time of 40 fig14 cases (2 s) in 2 threaded batches of 20.
+
+    Loaded: one CPU-bound process per core beside it. ``policy``: OMP_WAIT_POLICY
+    for the run ("" is libgomp's own spin-then-wait; None leaves ehcli's default,
+    PASSIVE).
+    """
+    command = [
+        sys.executable, "-m", "ehcli", "run", str(REPO / "experiments/paper/fig14-c2.toml"),
+        "--set", "sweep.repeat=40", "--set", "experiment.duration=2.0",
+        "--set", "metrics.start=1.0", "--set", "sweep.batch_size=20",
+        "--set", 'output.timeseries="none"', "--out", str(tmp / "busy"),
+    ]  # fmt: skip
+    env = {k: v for k, v in os.environ.items() if k != "OMP_WAIT_POLICY"}
+    if policy is not None:
+        env["OMP_WAIT_POLICY"] = policy
+
+    def wall() -> float:
+        t0 = time.perf_counter()
+        subprocess.run(command, env=env, capture_output=True, check=True)
+        return time.perf_counter() - t0
+
+    wall()  # caches warm
+    idle = min(wall(), wall())
+    spinners = [
+        subprocess.Popen([sys.executable, "-c", "while True: pass"])
+        for _ in range(os.cpu_count() or 1)
+    ]
+    try:
+        loaded = wall()
+    finally:
+        for spinner in spinners:
+            spinner.kill()
+    return idle, loaded
+
+
 def main():
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
@@ -155,9 +192,20 @@ def main():
             f"(1,600 cases of 10 s), jobs = 2: wall {tune_s:.1f} s, {tune_gen:.2f} s a "
             f"generation, {1600 * 10 / tune_s:.0f} simulated case-seconds per second"
         )
+        spin_idle, spin_loaded = busy_ratio(tmp, "")
+        passive_idle, passive_loaded = busy_ratio(tmp, None)
+        print(
+            "(h) 40 cases in 2 threaded batches, idle and with one busy process per core: "
+            f"threads spinning (libgomp's default) {spin_idle:.1f} s / {spin_loaded:.1f} s = "
+            f"{spin_loaded / spin_idle:.1f}x; waiting passively (ehcli's default) "
+            f"{passive_idle:.1f} s / {passive_loaded:.1f} s = "
+            f"{passive_loaded / passive_idle:.1f}x   (target <= 2.5x)"
+        )
         print(
             json.dumps(
                 {
+                    "busy_spin_ratio": spin_loaded / spin_idle,
+                    "busy_passive_ratio": passive_loaded / passive_idle,
                     "tune40_jobs2_s": tune_s,
                     "one_case_s": one,
                     "mc1000_jobs2_s": batched,
