@@ -172,7 +172,14 @@ def main():
             f"{singles100:.2f} s   ratio {singles100 / batch100:.1f}x   (target >= 30x)"
         )
 
-        many = [MONTE_CARLO % 1000, METRICS_ONLY, "experiment.duration=2.0", "metrics.start=1.0"]
+        # the velocity from the Butterworth filter in both, so that the estimator can be off
+        many = [
+            MONTE_CARLO % 1000,
+            METRICS_ONLY,
+            "experiment.duration=2.0",
+            "metrics.start=1.0",
+            'controller.velocity="butterworth"',
+        ]
         off, _ = timed_run([*many, "estimator.model=none"], tmp / "est-off")
         on, _ = timed_run(many, tmp / "est-on")
         print(
