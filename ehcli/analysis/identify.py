@@ -239,7 +239,7 @@ def fit_friction(
         raise UserError(
             f"friction {model!r}: none of its parameters moves the estimate on these data"
         )
-    low = [max(bounds[k][0], -np.inf) for k in chosen]
+    low = [bounds[k][0] for k in chosen]
     high = [bounds[k][1] for k in chosen]
     start = np.clip([values[k] for k in chosen], low, high)
     fit = least_squares(

@@ -161,8 +161,6 @@ class RunWriter:
 
     def __init__(self, run_dir: Path, config_hash: str, resume: bool = False) -> None:
         self.run_dir = Path(run_dir)
-        partial = self.run_dir.parent / f".{self.run_dir.name}.partial"
-        self.resumed = resume and partial.exists()
         self.staging = open_staging(
             self.run_dir, config_hash, resume, "a different experiment or overrides"
         )
