@@ -9,6 +9,8 @@ hold) while the compiled plant integrates one period::
 
 from __future__ import annotations
 
+import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
@@ -26,7 +28,19 @@ from ehcli.plugin.motion import force_from_motion
 from ehcli.plugin.plant_params import PlantParams, equilibrium_state
 from ehcli.plugin.waveforms import evaluate_waveform
 
-__all__ = ["BatchResult", "StepError", "TIMESERIES_UNITS", "simulate_batch"]
+__all__ = [
+    "BatchResult",
+    "PROGRESS_INTERVAL",
+    "ProgressHook",
+    "StepError",
+    "TIMESERIES_UNITS",
+    "simulate_batch",
+]
+
+#: Told how many samples of the batch are done (cumulative, every case at once).
+ProgressHook = Callable[[int], None]
+#: Seconds between two calls of a :data:`ProgressHook` (at most; a batch may end sooner).
+PROGRESS_INTERVAL = 0.25
 
 #: Units of the recorded columns (``ctrl.*`` columns take the plugin's own).
 TIMESERIES_UNITS: dict[str, str] = {
@@ -321,7 +335,7 @@ def _build_loop(cases: list[Case], recording: Recording | None, record_all: bool
     return _Loop(cases, n, dt, samples, plant, ref_args, source, estimator, controller, record_all)
 
 
-def _run_loop(loop: _Loop) -> _LoopRun:
+def _run_loop(loop: _Loop, progress: ProgressHook | None = None) -> _LoopRun:
     """The sampled loop; returns the command, reference, estimates and controller signals."""
     n, samples, source, estimator = loop.n, loop.samples, loop.source, loop.estimator
     model = loop.cases[0].config.controller.model
@@ -335,7 +349,11 @@ def _run_loop(loop: _Loop) -> _LoopRun:
         estimates = np.empty((samples, n, 3)) if loop.record_all else np.empty((samples, n))
     signal_columns: dict[str, np.ndarray] = {}
     reference_blocks = ReferenceBlocks(loop.ref_args, t_axis)
+    told = time.monotonic()
     for k in range(samples):
+        if progress is not None and k % 64 == 0 and time.monotonic() - told >= PROGRESS_INTERVAL:
+            progress(k)
+            told = time.monotonic()
         t = t_axis[k]
         F_d, dF_d = reference_blocks.at(k)
         meas = source.measure(k, t)
@@ -362,6 +380,8 @@ def _run_loop(loop: _Loop) -> _LoopRun:
                 buffer = signal_columns[name] = np.full((samples, n), np.nan)
             buffer[k] = value
         source.apply(k, u, t)
+    if progress is not None:
+        progress(samples)
     return _LoopRun(
         t_axis, commands, references, estimates if estimator is not None else None, signal_columns
     )
@@ -399,7 +419,10 @@ def _assemble(loop: _Loop, run: _LoopRun) -> BatchResult:
 
 
 def simulate_batch(
-    cases: list[Case], recording: Recording | None = None, record_all: bool = True
+    cases: list[Case],
+    recording: Recording | None = None,
+    record_all: bool = True,
+    progress: ProgressHook | None = None,
 ) -> BatchResult:
     """Run one batch of cases that share their plugins and structural settings.
 
@@ -413,6 +436,10 @@ def simulate_batch(
         Record every column; else only what the metrics need (``u``,
         ``force``, ``force_ref``, ``force_hat``, ``p_load``, ``friction``), a
         third of the memory, for batches that store no time series.
+    progress : callable, optional
+        Called with the samples done so far (of every case of the batch at
+        once) at least every :data:`PROGRESS_INTERVAL` seconds while the
+        batch runs, and with the total at its end.
 
     Returns
     -------
@@ -425,4 +452,4 @@ def simulate_batch(
         command of the wrong shape.
     """
     loop = _build_loop(cases, recording, record_all)
-    return _assemble(loop, _run_loop(loop))
+    return _assemble(loop, _run_loop(loop, progress))
