@@ -5,7 +5,7 @@ import pytest
 from scipy import signal
 
 from ehcli.analysis.metrics import tracking_metrics
-from ehcli.plugin.filters import Differentiator, LowPass
+from ehcli.plugin.filters import Differentiator, LowPass, butterworth2
 from ehcli.plugin.waveforms import WaveformParams, evaluate_waveform
 
 
@@ -20,6 +20,18 @@ def test_lowpass_matches_scipy_lfilter_with_steady_state_start():
         expected, _ = signal.lfilter(b, a, x[:, j], zi=signal.lfilter_zi(b, a) * x[0, j])
         np.testing.assert_allclose(ours[:, j], expected, rtol=1e-12, atol=1e-12)
     np.testing.assert_array_equal(ours[:, 2], x[:, 2])  # cut-off 0: no filtering
+
+
+@pytest.mark.parametrize("cutoff", [0.05, 1.0, 58.27, 70.0, 150.0, 400.0, 499.0])
+@pytest.mark.parametrize("rate", [250.0, 1000.0, 10000.0])
+def test_closed_form_butterworth_equals_scipy_butter(cutoff, rate):
+    # an independent derivation: scipy's zpk route (buttap, bilinear_zpk)
+    if cutoff >= rate / 2:
+        pytest.skip("above Nyquist")
+    b, a = butterworth2(cutoff, rate)
+    b_ref, a_ref = signal.butter(2, cutoff, fs=rate)
+    np.testing.assert_allclose(b, b_ref, rtol=1e-14, atol=0.0)
+    np.testing.assert_allclose(a, a_ref, rtol=1e-14, atol=1e-15)
 
 
 def test_differentiator_of_a_ramp_settles_on_its_slope():

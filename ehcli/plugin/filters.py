@@ -3,14 +3,46 @@
 The paper's rig (section 4) passes the pressure measurement through a
 second-order 70 Hz Butterworth low-pass and differentiates numerically
 through the same filter. These classes do that for a batch of cases, one
-call per sample; the coefficients come from :func:`scipy.signal.butter`.
+call per sample; the coefficients are :func:`scipy.signal.butter`'s, in
+closed form (:func:`butterworth2`: scipy.signal takes a second to import).
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["ButterworthDerivatives", "Differentiator", "LowPass"]
+__all__ = ["ButterworthDerivatives", "Differentiator", "LowPass", "butterworth2"]
+
+
+def butterworth2(cutoff: float, sample_rate: float) -> tuple[np.ndarray, np.ndarray]:
+    """Second-order Butterworth low-pass, digital: ``b, a`` as ``scipy.signal.butter(2, ...)``.
+
+    The bilinear transform with the cut-off pre-warped, ``K = tan(pi f_c / f_s)``::
+
+        b = K^2 [1, 2, 1] / D,   a = [1, 2 (K^2 - 1) / D, (1 - sqrt2 K + K^2) / D],
+        D = 1 + sqrt2 K + K^2
+
+    equal to scipy's to a few units in the last place (tests/test_filters_metrics.py).
+
+    Parameters
+    ----------
+    cutoff : float
+        Cut-off frequency [Hz], in ``(0, sample_rate / 2)``.
+    sample_rate : float
+        [Hz]
+
+    Returns
+    -------
+    b, a : ndarray, shape (3,)
+        Numerator and denominator, ``a[0] = 1``.
+    """
+    K = np.tan(np.pi * cutoff / sample_rate)
+    root2 = np.sqrt(2.0)
+    norm = 1.0 / (1.0 + root2 * K + K * K)
+    b0 = K * K * norm
+    b = np.array([b0, 2.0 * b0, b0])
+    a = np.array([1.0, 2.0 * (K * K - 1.0) * norm, (1.0 - root2 * K + K * K) * norm])
+    return b, a
 
 
 class LowPass:
@@ -38,11 +70,9 @@ class LowPass:
         if np.any(cutoffs >= sample_rate / 2.0):
             raise ValueError(f"cut-off must be below the Nyquist frequency {sample_rate / 2} Hz")
         coefficients = np.empty((n, 5))
-        for value in np.unique(cutoffs):
+        for value in sorted(set(cutoffs.tolist())):  # (np.unique would import numpy.ma)
             if value > 0.0:
-                from scipy import signal  # here, not at import: the CLI starts faster
-
-                b, a = signal.butter(2, value, fs=sample_rate)
+                b, a = butterworth2(float(value), sample_rate)
             else:
                 b, a = np.array([1.0, 0.0, 0.0]), np.array([1.0, 0.0, 0.0])
             coefficients[cutoffs == value] = [b[0], b[1], b[2], a[1], a[2]]
