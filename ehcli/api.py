@@ -38,7 +38,6 @@ from ehcli.plugin.blocks import (
     VelocitySource,
 )
 from ehcli.plugin.contracts import (
-    FRICTION_KERNEL_SIGNATURE,
     NEEDS,
     Controller,
     ExperimentContext,
@@ -50,6 +49,7 @@ from ehcli.plugin.contracts import (
     friction_kernel,
     stack_params,
 )
+from ehcli.plugin.contracts import friction_kernel_signature as _friction_kernel_signature
 from ehcli.plugin.filters import ButterworthDerivatives, Differentiator, LowPass
 from ehcli.plugin.friction_laws import (
     StickBandParams,
@@ -64,7 +64,7 @@ from ehcli.testing.conformance import check_controller, check_friction_model, no
 
 __all__ = [
     "API_VERSION",
-    "FRICTION_KERNEL_SIGNATURE",
+    "FRICTION_KERNEL_SIGNATURE",  # noqa: F822 (module __getattr__: built when asked)
     "NEEDS",
     "PLANT_PARAMETERS",
     "PRESETS",
@@ -99,3 +99,15 @@ __all__ = [
     "stack_params",
     "stribeck_magnitude",
 ]
+
+
+#: Names of __all__ that :func:`__getattr__` builds when asked.
+_LAZY_NAMES = ("FRICTION_KERNEL_SIGNATURE",)
+
+
+def __getattr__(name: str) -> object:
+    # FRICTION_KERNEL_SIGNATURE is a numba type, built when asked: importing
+    # ehcli.api (every plugin does) imports no numba (PEP 562)
+    if name == "FRICTION_KERNEL_SIGNATURE":
+        return _friction_kernel_signature()
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

@@ -18,7 +18,7 @@ def test_all_is_exactly_the_public_names():
         name
         for name, value in vars(api).items()
         if not name.startswith("_") and not inspect.ismodule(value)
-    }
+    } | set(api._LAZY_NAMES)  # built by the module's __getattr__ (numba types) when asked
     assert set(api.__all__) == public, "ehcli.api's __all__ and its public names differ"
     assert len(api.__all__) == len(set(api.__all__))
 

@@ -25,7 +25,7 @@ def _plugin_alternatives(kind: str, defs: dict[str, Any]) -> list[dict[str, Any]
     kind (``[friction.lugre]``), checked against that model's keys; anything
     else is refused, as the loader refuses it.
     """
-    infos = [info for info in discover() if info.kind == kind and info.cls is not None]
+    infos = [info for info in discover(full=False) if info.kind == kind and info.cls]
     subtables: dict[str, dict[str, Any]] = {}
     own: dict[str, dict[str, Any]] = {}
     for info in infos:

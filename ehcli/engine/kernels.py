@@ -11,11 +11,11 @@ from numba.core import cgutils
 from numba.core.dispatcher import Dispatcher
 from numba.extending import intrinsic
 
-from ehcli.plugin.contracts import FRICTION_KERNEL_SIGNATURE
+from ehcli.plugin.contracts import friction_kernel_signature
 
 __all__ = ["bound_entry_point", "kernel_from_address"]
 
-_KERNEL_TYPE = types.FunctionType(FRICTION_KERNEL_SIGNATURE)
+_KERNEL_TYPE = types.FunctionType(friction_kernel_signature())
 
 
 @intrinsic

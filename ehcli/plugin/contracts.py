@@ -19,18 +19,17 @@ from dataclasses import dataclass
 from types import SimpleNamespace
 from typing import TYPE_CHECKING, Any, ClassVar
 
-import numba as nb
 import numpy as np
-from numba import types
 from pydantic import BaseModel, ConfigDict
 
+from ehcli.plugin.lazy_numba import LazyCFunc
 from ehcli.plugin.plant_params import PlantParams
 
 if TYPE_CHECKING:
-    from numba.core.ccallback import CFunc
+    from numba.core.typing.templates import Signature
 
 __all__ = [
-    "FRICTION_KERNEL_SIGNATURE",
+    "FRICTION_KERNEL_SIGNATURE",  # noqa: F822 (module __getattr__: built when asked)
     "NEEDS",
     "Controller",
     "ExperimentContext",
@@ -40,6 +39,7 @@ __all__ = [
     "ReferenceSample",
     "Signal",
     "friction_kernel",
+    "friction_kernel_signature",
     "stack_params",
 ]
 
@@ -129,19 +129,31 @@ class ExperimentContext:
 #: that receives ``out[0]`` the friction force [N] (opposing motion, so the
 #: mass feels ``f_other - out[0]``), ``out[1]`` 1.0 in a stick mode (velocity
 #: held at zero) else 0.0, and ``out[2 + j]`` the derivative of ``z[j]``.
-FRICTION_KERNEL_SIGNATURE = types.void(
-    types.float64,
-    types.float64,
-    types.CPointer(types.float64),
-    types.CPointer(types.float64),
-    types.CPointer(types.float64),
-)
+#: (A numba signature, built on first use: importing this module imports no numba.)
+def friction_kernel_signature() -> Signature:
+    """:data:`FRICTION_KERNEL_SIGNATURE`, built (and numba imported) when first asked."""
+    from numba import types
+
+    return types.void(
+        types.float64,
+        types.float64,
+        types.CPointer(types.float64),
+        types.CPointer(types.float64),
+        types.CPointer(types.float64),
+    )
+
+
+def __getattr__(name: str) -> Any:
+    # FRICTION_KERNEL_SIGNATURE is a numba type: built when asked (PEP 562)
+    if name == "FRICTION_KERNEL_SIGNATURE":
+        return friction_kernel_signature()
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 def friction_kernel(
     function: Callable[[float, float, np.ndarray, np.ndarray, np.ndarray], None],
-) -> CFunc:
-    """Compile ``function`` as a friction kernel (a numba cfunc, cached).
+) -> LazyCFunc:
+    """Make ``function`` a friction kernel (a numba cfunc, cached, compiled on first use).
 
     Use as a decorator on a module-level function of signature
     :data:`FRICTION_KERNEL_SIGNATURE`. The plant's RK4 loop calls it through
@@ -156,10 +168,12 @@ def friction_kernel(
 
     Returns
     -------
-    numba.core.ccallback.CFunc
-        The compiled kernel, for :attr:`FrictionModel.kernel`.
+    ehcli.plugin.lazy_numba.LazyCFunc
+        The kernel, for :attr:`FrictionModel.kernel`: numba compiles it (or
+        loads it from its cache) when the plant first takes its ``address``,
+        so that importing a plugin imports no numba.
     """
-    return nb.cfunc(FRICTION_KERNEL_SIGNATURE, cache=True)(function)
+    return LazyCFunc(function, friction_kernel_signature, cache=True)
 
 
 class PluginParams(BaseModel):

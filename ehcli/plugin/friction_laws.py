@@ -10,20 +10,21 @@
   ``Fc + (Fs - Fc) exp(-(v / v_s)^2)`` (Armstrong-Hélouvry et al. 1994).
 - :class:`StickSlipFriction`: the base of a model with a ``v_stick`` parameter.
 
-All are numba functions: callable from a kernel (scalars) and from Python
-(scalars or arrays, for a model's ``estimate``).
+All are numba functions, compiled on first use (importing a plugin imports
+no numba): callable from a kernel (scalars) and from Python (scalars or
+arrays, for a model's ``estimate``).
 """
 
-import numba as nb
 import numpy as np
 from pydantic import Field
 
 from ehcli.plugin.contracts import FrictionModel, PluginParams
+from ehcli.plugin.lazy_numba import lazy_njit
 
 __all__ = ["StickBandParams", "StickSlipFriction", "karnopp_stick", "stribeck_magnitude"]
 
 
-@nb.njit(cache=True, inline="always")
+@lazy_njit(cache=True, inline="always")
 def karnopp_stick(
     v: float, f_other: float, breakaway: float, v_stick: float, out: np.ndarray
 ) -> bool:
@@ -59,7 +60,7 @@ def karnopp_stick(
     return True
 
 
-@nb.njit(cache=True)
+@lazy_njit(cache=True)
 def stribeck_magnitude(
     v: float | np.ndarray,
     Fs: float | np.ndarray,

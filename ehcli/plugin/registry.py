@@ -23,6 +23,7 @@ import dataclasses
 import inspect
 import io
 import re
+import sys
 from collections.abc import Sequence
 from dataclasses import dataclass
 from functools import cache
@@ -35,11 +36,12 @@ from pydantic import BaseModel
 from ehcli import API_VERSION
 from ehcli.errors import UserError
 from ehcli.plugin.contracts import (
-    FRICTION_KERNEL_SIGNATURE,
     Controller,
     FrictionModel,
     Signal,
+    friction_kernel_signature,
 )
+from ehcli.plugin.lazy_numba import LazyCFunc
 from ehcli.plugin.smoke import one_line, smoke_problem
 
 __all__ = [
@@ -194,22 +196,36 @@ def _step_problem(cls: type[Controller]) -> str | None:
 
 
 def _kernel_problem(cls: type[FrictionModel]) -> str | None:
-    from numba.core.ccallback import CFunc
-
+    """What is wrong with the kernel as declared (nothing compiled: _kernel_compile_problem)."""
     kernel = getattr(cls, "kernel", None)
     if kernel is None:
         return "has no kernel: set kernel to a function decorated with ehcli.api.friction_kernel"
-    if not isinstance(kernel, CFunc):
+    if isinstance(kernel, LazyCFunc):
+        return None  # friction_kernel's: the contract's signature, compiled on first use
+    numba = sys.modules.get("numba")  # a numba cfunc exists only once numba is imported
+    if numba is None or not isinstance(kernel, numba.core.ccallback.CFunc):
         what = "a plain Python function" if inspect.isfunction(kernel) else type(kernel).__name__
         return f"kernel is {what}, not a numba cfunc: decorate it with ehcli.api.friction_kernel"
     signature = getattr(kernel, "_sig", None)  # numba's CFunc keeps its signature there
-    if signature != FRICTION_KERNEL_SIGNATURE:
+    if signature != friction_kernel_signature():
         return (
             f"kernel is a cfunc of signature {signature}, not the contract's "
-            f"{FRICTION_KERNEL_SIGNATURE}: decorate it with ehcli.api.friction_kernel"
+            f"{friction_kernel_signature()}: decorate it with ehcli.api.friction_kernel"
         )
     if not kernel.address:
         return "kernel is a cfunc that was never compiled (no address)"
+    return None
+
+
+def _kernel_compile_problem(cls: type[FrictionModel]) -> str | None:
+    """Why the kernel does not compile (numba's first line), or None."""
+    kernel = getattr(cls, "kernel", None)
+    if not isinstance(kernel, LazyCFunc):
+        return None  # compiled already, and checked by _kernel_problem
+    try:
+        _ = kernel.address  # compiles it, or loads it from numba's cache
+    except Exception as exc:
+        return f"kernel does not compile: {one_line(exc)}"
     return None
 
 
@@ -256,7 +272,19 @@ def contract_problem(kind: str, cls: object) -> str | None:
     )
 
 
-def _load(kind: str, ep: EntryPoint) -> PluginInfo:
+@cache
+def _entry_points() -> tuple[tuple[str, EntryPoint], ...]:
+    """Every registered entry point of both kinds, none loaded."""
+    registered = entry_points()  # one scan of the installed distributions for both groups
+    return tuple(
+        (kind, ep) for kind, group in GROUPS.items() for ep in registered.select(group=group)
+    )
+
+
+@cache
+def _load(kind: str, ep: EntryPoint, smoke: bool = True) -> PluginInfo:
+    """One entry point loaded and checked: its contract, and a smoke step unless ``smoke``
+    is False (the kernel is not compiled: see :func:`discover`)."""
     dist = ep.dist.name if ep.dist is not None else "?"
     version = ep.dist.version if ep.dist is not None else "?"
     cls, error, note, api_version = None, None, None, None
@@ -266,7 +294,7 @@ def _load(kind: str, ep: EntryPoint) -> PluginInfo:
         declared = getattr(cls, "api_version", None)
         api_version = None if declared is None else str(declared)
         error = contract_problem(kind, cls)
-        if error is None:
+        if error is None and smoke:
             error, note = smoke_problem(kind, cls)
     except Exception as exc:  # a broken plugin must not break the others
         error = one_line(exc)
@@ -284,20 +312,68 @@ def _load(kind: str, ep: EntryPoint) -> PluginInfo:
     )
 
 
-@cache
-def discover() -> tuple[PluginInfo, ...]:
-    """Every registered plugin of both kinds, checked, sorted by kind, name and distribution."""
-    found = [_load(kind, ep) for kind, group in GROUPS.items() for ep in entry_points(group=group)]
-    offering: dict[tuple[str, str], list[str]] = {}
-    for info in found:
-        offering.setdefault((info.kind, info.name), []).append(info.distribution)
+def _with_conflicts(found: list[PluginInfo], offering: dict[tuple[str, str], list[str]]):
     resolved = []
     for info in found:
         others = tuple(
-            sorted(d for d in offering[(info.kind, info.name)] if d != info.distribution)
+            sorted(d for d in offering.get((info.kind, info.name), []) if d != info.distribution)
         )
         resolved.append(dataclasses.replace(info, conflicts=others) if others else info)
+    return resolved
+
+
+@cache
+def _offering() -> dict[tuple[str, str], list[str]]:
+    """(kind, name) -> the distributions that register it, for names registered twice or more.
+
+    From the entry points alone; a distribution's name is read from its
+    metadata (slow: a parse per distribution) only for a name offered twice.
+    """
+    counts: dict[tuple[str, str], int] = {}
+    for kind, ep in _entry_points():
+        counts[kind, ep.name] = counts.get((kind, ep.name), 0) + 1
+    offering: dict[tuple[str, str], list[str]] = {}
+    for kind, ep in _entry_points():
+        if counts[kind, ep.name] > 1:
+            offering.setdefault((kind, ep.name), []).append(ep.dist.name if ep.dist else "?")
+    return offering
+
+
+@cache
+def discover(full: bool = True) -> tuple[PluginInfo, ...]:
+    """Every registered plugin of both kinds, checked, sorted by kind, name and distribution.
+
+    Parameters
+    ----------
+    full : bool
+        Also run each plugin's smoke step and compile each friction kernel (or
+        load it from numba's cache), so that one that fails either is listed
+        as broken; this imports numba. False: the declarations alone (what
+        ``ehcli schema`` needs, in a fraction of the time).
+    """
+    found = []
+    for kind, ep in _entry_points():
+        info = _load(kind, ep, full)
+        if full and info.kind == "friction" and info.cls is not None:
+            problem = _kernel_compile_problem(cast(type[FrictionModel], info.cls))
+            if problem is not None:
+                info = dataclasses.replace(info, cls=None, error=problem)
+        found.append(info)
+    resolved = _with_conflicts(found, _offering())
     return tuple(sorted(resolved, key=lambda i: (i.kind, i.name, i.distribution)))
+
+
+def _named(kind: str, name: str) -> list[PluginInfo]:
+    """The plugins of ``kind`` registered as ``name``, loaded (no other plugin is imported)."""
+    found = [_load(k, ep) for k, ep in _entry_points() if k == kind and ep.name == name]
+    return sorted(_with_conflicts(found, _offering()), key=lambda info: info.distribution)
+
+
+def _installed_names(kind: str) -> str:
+    """The working plugins of ``kind``, for a message (this loads them all)."""
+    infos = [info for info in discover(full=False) if info.kind == kind]
+    names = {i.name if i.status != "conflict" else i.qualified_name for i in infos if i.cls}
+    return ", ".join(sorted(names)) or "none"
 
 
 def resolve_plugin(kind: str, name: str, where: str, prefer: Sequence[str] = ()) -> PluginInfo:
@@ -321,23 +397,11 @@ def resolve_plugin(kind: str, name: str, where: str, prefer: Sequence[str] = ())
         With ``cls``, ``distribution``, ``version`` and ``name`` of the one to run.
     """
     distribution, bare = split_name(name)
-    infos = [info for info in discover() if info.kind == kind]
-    offered = [info for info in infos if info.name == bare]
+    offered = _named(kind, bare)
     if not offered:
-        working = (
-            ", ".join(
-                sorted(
-                    {
-                        i.name if i.status != "conflict" else i.qualified_name
-                        for i in infos
-                        if i.cls is not None
-                    }
-                )
-            )
-            or "none"
-        )
         raise UserError(
-            f"{where}: unknown {kind} {bare!r}; installed: {working} (see `ehcli plugins`)"
+            f"{where}: unknown {kind} {bare!r}; installed: {_installed_names(kind)} "
+            "(see `ehcli plugins`)"
         )
     if distribution is not None:
         wanted = normalize_distribution(distribution)
