@@ -2,12 +2,17 @@
 
 A :class:`BatchJob` is picklable, so the same :func:`execute` runs inline, on
 a local process pool or on a Dask worker, and gives the same rows.
+:func:`run_batch` does the work without writing anything, returning the
+time series to keep as :class:`SeriesPart` frames, and :func:`write_parts`
+writes them: :func:`execute` is the two in one (where the store is local to
+the worker), and a Dask client calls the second itself on what its workers
+return, so the parts are the same bytes wherever the batch ran.
 """
 
 from __future__ import annotations
 
 from collections.abc import Iterable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -16,10 +21,24 @@ import pandas as pd
 from ehcli.analysis.metrics import METRIC_UNITS, estimate_metrics, tracking_metrics
 from ehcli.config import Case, resolved_plant
 from ehcli.config.recording import Recording
-from ehcli.engine.loop import TIMESERIES_UNITS, BatchResult, StepError, simulate_batch
+from ehcli.engine.loop import (
+    TIMESERIES_UNITS,
+    BatchResult,
+    ProgressHook,
+    StepError,
+    simulate_batch,
+)
 from ehcli.store import part_name, write_parquet
 
-__all__ = ["BatchJob", "case_rows", "execute"]
+__all__ = [
+    "BatchJob",
+    "SeriesPart",
+    "batch_samples",
+    "case_rows",
+    "execute",
+    "run_batch",
+    "write_parts",
+]
 
 
 @dataclass
@@ -32,6 +51,33 @@ class BatchJob:
     stored: list[bool]  # per case: keep its time series
     every: int  # keep every k-th sample of a stored series
     varied: list[str]  # dotted keys recorded as columns
+
+    @property
+    def samples(self) -> int:
+        """Samples of each case of the batch (the recording's, on a replay)."""
+        return batch_samples(self.cases, self.recording)
+
+
+def batch_samples(cases: list[Case], recording: Recording | None) -> int:
+    """Samples each of ``cases`` runs: duration × sample rate, or the recording's.
+
+    As :func:`ehcli.engine.loop.simulate_batch` counts them, so that progress
+    reaches its total exactly.
+    """
+    if recording is not None:
+        return int(recording.t.size)
+    experiment = cases[0].config.experiment
+    return int(round((experiment.duration or 0.0) * experiment.sample_rate))
+
+
+@dataclass
+class SeriesPart:
+    """One stored case's time series, ready to be written as its part."""
+
+    case: int  # the case's index
+    frame: pd.DataFrame  # case, t and the recorded columns
+    units: dict[str, str] = field(default_factory=dict)  # column -> SI unit
+    described: dict[str, dict[str, str]] = field(default_factory=dict)  # plot group, label
 
 
 def case_rows(
@@ -121,22 +167,65 @@ def signal_metadata(
     return units, described
 
 
-def execute(job: BatchJob) -> list[dict]:
-    """Run a batch, write the time series it keeps, and return its rows."""
+def run_batch(
+    job: BatchJob, progress: ProgressHook | None = None
+) -> tuple[list[dict], list[SeriesPart]]:
+    """Run a batch and measure it; nothing is written.
+
+    Parameters
+    ----------
+    job : BatchJob
+    progress : callable, optional
+        Told the samples done of each case so far, while the batch runs
+        (see :func:`ehcli.engine.loop.simulate_batch`).
+
+    Returns
+    -------
+    rows : list of dict
+        The cases.parquet rows of the batch's cases.
+    parts : list of SeriesPart
+        The time series of the cases ``job.stored`` keeps (none when it failed).
+    """
     try:
         # a batch that stores no time series records only what its metrics need
-        result, error = simulate_batch(job.cases, job.recording, any(job.stored)), None
+        result = simulate_batch(job.cases, job.recording, any(job.stored), progress)
+        error = None
     except StepError as exc:
         result, error = None, str(exc)
     rows = case_rows(job.cases, result, error, job.varied)
+    parts = []
     if result is not None:
         units, described = signal_metadata(job.cases[0], result.columns)
         for i, case in enumerate(job.cases):
             if job.stored[i]:
-                write_parquet(
-                    _timeseries_frame(result, i, job.every),
-                    job.timeseries_dir / part_name(case.index),
-                    units,
-                    described,
+                parts.append(
+                    SeriesPart(
+                        case.index, _timeseries_frame(result, i, job.every), units, described
+                    )
                 )
+    return rows, parts
+
+
+def write_parts(parts: Iterable[SeriesPart], timeseries_dir: Path) -> None:
+    """Write each part as ``timeseries_dir/case-<id>.parquet`` (atomically)."""
+    for part in parts:
+        write_parquet(part.frame, timeseries_dir / part_name(part.case), part.units, part.described)
+
+
+def execute(job: BatchJob, progress: ProgressHook | None = None) -> list[dict]:
+    """Run a batch, write the time series it keeps into ``job.timeseries_dir``, return its rows.
+
+    Parameters
+    ----------
+    job : BatchJob
+    progress : callable, optional
+        Told the samples done of each case so far, while the batch runs.
+
+    Returns
+    -------
+    list of dict
+        The cases.parquet rows of the batch's cases.
+    """
+    rows, parts = run_batch(job, progress)
+    write_parts(parts, job.timeseries_dir)
     return rows
