@@ -35,7 +35,8 @@ def _fmt(value: float | None, unit: str, digits: int = 4) -> str:
     return "nan" if value is None or not math.isfinite(value) else f"{value:.{digits}g} {unit}"
 
 
-#: Up to this many cases, ``ehcli run`` prints a line per case; beyond, a progress bar.
+#: Up to this many cases, ``ehcli run`` prints a line per case (and the progress), beyond
+#: the progress alone.
 CASE_LINES = 20
 
 
@@ -126,23 +127,28 @@ def run(file, out, overrides, batch_size, jobs, executor, scheduler, resume, wit
     _announce(experiment)
     total = len(experiment.cases)
 
+    # the bar (a terminal) or plain lines every few seconds, on stderr, for every run;
+    # the bar steps aside for the per-case lines of a small run
+    progress = Progress(total)
+
     def report(row):
         if total <= CASE_LINES:
+            progress.clear()
             click.echo(_case_line(row, experiment.varied_keys))
 
-    progress = Progress(total) if total > CASE_LINES else None
     try:
         summary = run_experiment(
             experiment, run_dir, report, batch_size, jobs, executor, scheduler, resume, progress
         )
     except Interrupted as exc:
-        if progress is not None:
-            progress.close()
+        progress.close(summary=False)
         again = " ".join(["ehcli run", str(file), *(f"--set {o}" for o in overrides)])
         click.echo(f"{exc}; the finished batches are kept. Resume with: {again} --resume", err=True)
         sys.exit(130)
-    if progress is not None:
-        progress.close()
+    except BaseException:
+        progress.close(summary=False)  # the error's line starts a line of its own
+        raise
+    progress.close()
     _summarize(summary, total, with_plot)
     sys.exit(1 if summary.failed else 0)
 

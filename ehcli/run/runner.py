@@ -13,6 +13,7 @@ from __future__ import annotations
 import functools
 import hashlib
 import json
+import math
 import os
 import platform
 import subprocess
@@ -22,7 +23,7 @@ from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass
 from importlib.metadata import PackageNotFoundError, packages_distributions, version
 from pathlib import Path
-from typing import Protocol
+from typing import Any, Protocol
 
 import pandas as pd
 
@@ -31,11 +32,12 @@ from ehcli.analysis.metrics import ESTIMATE_METRIC_UNITS, METRIC_UNITS
 from ehcli.config import Case, Experiment
 from ehcli.errors import UserError
 from ehcli.plugin.registry import resolve_plugin
-from ehcli.run.batch import BatchJob, case_rows, execute
+from ehcli.run.batch import BatchJob, batch_samples, case_rows, execute
 from ehcli.run.progress import Progress
 from ehcli.store import RunWriter
 
 __all__ = [
+    "BatchProgress",
     "Executor",
     "Interrupted",
     "ROW_UNITS",
@@ -212,14 +214,33 @@ def analysis_notes(experiment: Experiment) -> list[str]:
     return notes
 
 
-def _worker_setup(threads: int) -> None:
-    """A local worker process: leave Ctrl-C to the parent, share the cores."""
-    import signal
+#: Told, while a batch runs, ``(batch, samples)``: the index of the batch in
+#: the list given to :meth:`Executor.run`, and the samples of each of its
+#: cases done so far. Called in the thread that iterates :meth:`Executor.run`.
+BatchProgress = Callable[[int, int], None]
 
-    import numba
+#: Seconds between two progress messages a worker sends (at least).
+MESSAGE_INTERVAL = 0.25
 
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-    numba.set_num_threads(max(1, threads))
+
+class _Throttled:
+    """A :data:`~ehcli.engine.loop.ProgressHook` that forwards at most every
+    :data:`MESSAGE_INTERVAL` seconds (and never the total: the batch's end tells it)."""
+
+    def __init__(self, send: Callable[[int], None], total: int) -> None:
+        self.send, self.total, self.last = send, total, -math.inf
+
+    def __call__(self, samples: int) -> None:
+        now = time.monotonic()
+        if samples < self.total and now - self.last >= MESSAGE_INTERVAL:
+            self.last = now
+            self.send(samples)
+
+
+def _failed_rows(job: BatchJob, where: str, exc: BaseException) -> list[dict]:
+    """Rows of a batch whose worker died or raised outside the loop."""
+    reason = f"{where} failed: {type(exc).__name__}: {exc}".splitlines()[0]
+    return case_rows(job.cases, None, reason, job.varied)
 
 
 class Executor(Protocol):
@@ -236,12 +257,22 @@ class Executor(Protocol):
         ...
 
     @property
-    def threads(self) -> int | None:
-        """numba's threads in each (None: the Dask workers' own)."""
+    def threads(self) -> int | dict[str, int] | None:
+        """numba's threads in each process (a Dask cluster's: by worker when they differ)."""
         ...
 
-    def run(self, jobs: list[BatchJob]) -> Iterator[list[dict]]:
-        """Each job's rows as it finishes, in any order."""
+    @property
+    def slots(self) -> int:
+        """How many batches can run at once (so many are worth splitting a run into)."""
+        ...
+
+    def run(
+        self, jobs: list[BatchJob], progress: BatchProgress | None = None
+    ) -> Iterator[list[dict]]:
+        """Each job's rows as it finishes, in any order, its time series written.
+
+        ``progress``, when given, is told how far each running job is.
+        """
         ...
 
     def close(self) -> None:
@@ -252,7 +283,7 @@ class Executor(Protocol):
 class _Inline:
     """Runs batches one after the other in this process."""
 
-    kind, processes = "inline", 1
+    kind, processes, slots = "inline", 1, 1
 
     @property
     def threads(self) -> int:
@@ -260,50 +291,113 @@ class _Inline:
 
         return int(numba.get_num_threads())
 
-    def run(self, jobs: list[BatchJob]) -> Iterator[list[dict]]:
-        for job in jobs:
-            yield execute(job)
+    def run(
+        self, jobs: list[BatchJob], progress: BatchProgress | None = None
+    ) -> Iterator[list[dict]]:
+        for index, job in enumerate(jobs):
+            hook = None if progress is None else functools.partial(progress, index)
+            yield execute(job, hook)
 
     def close(self) -> None:
         pass
 
 
+#: In a local worker process: where its batches' progress goes (set by _worker_setup).
+_worker_queue: Any = None
+
+
+def _worker_setup(threads: int, queue: Any = None) -> None:
+    """A local worker process: leave Ctrl-C to the parent, share the cores, report progress."""
+    import signal
+
+    global _worker_queue
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    _set_numba_threads(threads)
+    _worker_queue = queue
+
+
+def _set_numba_threads(threads: int) -> None:
+    """numba's threads for the calling thread: ``threads``, within 1 and numba's pool."""
+    import numba
+
+    most = int(numba.config.NUMBA_NUM_THREADS)  # type: ignore[attr-defined]
+    numba.set_num_threads(max(1, min(threads, most)))
+
+
+def _execute_in_worker(job: BatchJob, index: int | None) -> list[dict]:
+    """:func:`execute` in a local worker; with an ``index``, progress goes to the parent."""
+    queue = _worker_queue
+    if index is None or queue is None:
+        return execute(job)
+    return execute(job, _Throttled(lambda samples: queue.put((index, samples)), job.samples))
+
+
 class _ProcessPool:
-    """Runs batches on local processes (spawned: no forked numba threads)."""
+    """Runs batches on local processes (spawned: no forked numba threads).
+
+    Workers write their batches' time series themselves (the store is on
+    this machine, and the parts need not cross a pipe); their progress comes
+    back through a multiprocessing queue given to each worker at its start.
+    """
 
     def __init__(self, workers: int) -> None:
         import multiprocessing
         from concurrent.futures import ProcessPoolExecutor
 
-        threads = max(1, (os.cpu_count() or 1) // workers)
-        self.kind, self.processes, self.threads = "processes", workers, threads
+        context = multiprocessing.get_context("spawn")
+        threads = max(1, _usable_cores() // workers)
+        self.kind, self.processes, self.threads, self.slots = "processes", workers, threads, workers
+        self.queue = context.Queue()
         self.pool = ProcessPoolExecutor(
-            workers,
-            mp_context=multiprocessing.get_context("spawn"),
-            initializer=_worker_setup,
-            initargs=(threads,),
+            workers, mp_context=context, initializer=_worker_setup, initargs=(threads, self.queue)
         )
 
-    def run(self, jobs: list[BatchJob]) -> Iterator[list[dict]]:
-        from concurrent.futures import as_completed
+    def _drain(self, progress: BatchProgress | None) -> None:
+        import queue
 
-        futures = {self.pool.submit(execute, job): job for job in jobs}
-        for future in as_completed(futures):
+        while True:
             try:
-                yield future.result()
-            except Exception as exc:  # a worker died (a plugin crashed it): fail its batch
-                job = futures[future]
-                yield case_rows(
-                    job.cases,
-                    None,
-                    f"worker process failed: {type(exc).__name__}: {exc}".splitlines()[0],
-                    job.varied,
-                )
+                index, samples = self.queue.get_nowait()
+            except (queue.Empty, OSError, ValueError):
+                return
+            if progress is not None:
+                progress(index, samples)
+
+    def run(
+        self, jobs: list[BatchJob], progress: BatchProgress | None = None
+    ) -> Iterator[list[dict]]:
+        from concurrent.futures import FIRST_COMPLETED, wait
+
+        report = progress is not None
+        futures = {
+            self.pool.submit(_execute_in_worker, job, index if report else None): job
+            for index, job in enumerate(jobs)
+        }
+        pending = set(futures)
+        while pending:
+            finished, pending = wait(pending, timeout=MESSAGE_INTERVAL, return_when=FIRST_COMPLETED)
+            self._drain(progress)
+            for future in finished:
+                try:
+                    rows = future.result()
+                except Exception as exc:  # a worker died (a plugin crashed it): fail its batch
+                    rows = _failed_rows(futures[future], "worker process", exc)
+                yield rows
 
     def close(self) -> None:
         for process in list(getattr(self.pool, "_processes", {}).values()):
             process.terminate()
         self.pool.shutdown(wait=False, cancel_futures=True)
+        self.queue.close()
+        self.queue.cancel_join_thread()
+
+
+def _usable_cores() -> int:
+    """The cores this process may run on (its affinity, else the machine's)."""
+    try:
+        return len(os.sched_getaffinity(0)) or 1
+    except (AttributeError, OSError):
+        return os.cpu_count() or 1
 
 
 class _Dask:
@@ -315,7 +409,7 @@ class _Dask:
         except ImportError:
             raise UserError("--executor dask needs Dask: pip install 'ehcli[dask]'") from None
         self.cluster = None
-        self.kind, self.processes, self.threads = "dask", workers, None
+        self.kind, self.processes, self.threads, self.slots = "dask", workers, None, 1
         try:
             if scheduler is None:
                 self.cluster = LocalCluster(
@@ -328,7 +422,10 @@ class _Dask:
         except OSError as exc:
             raise UserError(f"--scheduler {scheduler}: cannot connect: {exc}") from None
 
-    def run(self, jobs: list[BatchJob]) -> Iterator[list[dict]]:
+    def run(
+        self, jobs: list[BatchJob], progress: BatchProgress | None = None
+    ) -> Iterator[list[dict]]:
+        """Each job's rows as it finishes (progress: at batch granularity only)."""
         from dask.distributed import as_completed
 
         futures = [self.client.submit(execute, job, pure=False) for job in jobs]
@@ -346,8 +443,9 @@ def open_executor(
 ) -> Executor:
     """Where batches run: inline, on ``jobs`` local processes, or on Dask.
 
-    The result has ``run(jobs)``, yielding each :class:`~ehcli.run.batch.BatchJob`'s
-    rows as it finishes (in any order), and ``close()`` (an :class:`Executor`).
+    The result has ``run(jobs, progress)``, yielding each
+    :class:`~ehcli.run.batch.BatchJob`'s rows as it finishes (in any order,
+    its time series stored), and ``close()`` (an :class:`Executor`).
 
     Parameters
     ----------
@@ -358,6 +456,7 @@ def open_executor(
         Address of a Dask scheduler (default: a local cluster).
     batches : int
         How many batches will run: one runs inline, a pool would only cost.
+
     """
     if executor == "dask":
         return _Dask(scheduler, max(jobs, 1))
@@ -397,7 +496,8 @@ def run_experiment(
     resume : bool
         Keep the batches a previous, interrupted run of the same experiment stored.
     progress : ehcli.run.progress.Progress, optional
-        Told how many cases each finished batch held.
+        Told the run's samples × cases (the stored ones as done), how far
+        each running batch is, and each batch's end.
 
     Raises
     ------
@@ -406,33 +506,46 @@ def run_experiment(
     """
     started = time.time()
     identity = config_hash(experiment)
-    writer = RunWriter(run_dir, identity, resume)
-    rows = writer.done_rows()
-    resumed = len(rows)
-    done = {row["case"] for row in rows}
-    jobs_list = _batch_jobs(
-        experiment,
-        [c for c in experiment.cases if c.index not in done],
-        writer.timeseries_dir,
-        batch_size,
-        jobs if executor == "local" else 1,
-    )
-    # no more local processes than batches: an idle one would only take its share of threads
-    workers = jobs if executor == "dask" else min(jobs, max(len(jobs_list), 1))
-    runner = open_executor(executor, workers, scheduler, len(jobs_list))
-    t0 = time.perf_counter()
+    runner: Executor | None = None
+    rows: list[dict] = []
     try:
-        for batch_rows in runner.run(jobs_list):
+        writer = RunWriter(run_dir, identity, resume)
+        rows = writer.done_rows()
+        resumed = len(rows)
+        done = {row["case"] for row in rows}
+        jobs_list = _batch_jobs(
+            experiment,
+            [c for c in experiment.cases if c.index not in done],
+            writer.timeseries_dir,
+            batch_size,
+            jobs if executor == "local" else 1,
+        )
+        # no more local processes than batches: an idle one would only take its share of threads
+        workers = jobs if executor == "dask" else min(jobs, max(len(jobs_list), 1))
+        runner = open_executor(executor, workers, scheduler, len(jobs_list))
+        t0 = time.perf_counter()
+        tracker = None
+        if progress is not None:
+            tracker = _Tracker(progress, jobs_list)
+            stored = sum(
+                batch_samples([c], experiment.recording)
+                for c in experiment.cases
+                if c.index in done
+            )
+            planned = sum(job.samples * len(job.cases) for job in jobs_list)
+            progress.begin(stored + planned, resumed, stored)
+        for batch_rows in runner.run(jobs_list, None if tracker is None else tracker.running):
             writer.commit_rows(batch_rows, ROW_UNITS)
             rows.extend(batch_rows)
             for row in batch_rows:
                 report(row)
-            if progress is not None:
-                progress.update(len(batch_rows))
+            if tracker is not None:
+                tracker.finished(batch_rows)
     except KeyboardInterrupt:
         raise Interrupted(len(rows), len(experiment.cases)) from None
     finally:
-        runner.close()
+        if runner is not None:
+            runner.close()
     timings = {
         "wall_seconds": time.time() - started,
         "compute_seconds": time.perf_counter() - t0,
@@ -445,6 +558,27 @@ def run_experiment(
     info["threads_per_process"] = runner.threads
     path = writer.finish(cases, ROW_UNITS, experiment.raw, info)
     return RunSummary(path, cases, resumed)
+
+
+class _Tracker:
+    """Turns the executors' per-batch reports into a :class:`Progress` of samples × cases."""
+
+    def __init__(self, progress: Progress, jobs: list[BatchJob]) -> None:
+        self.progress, self.jobs = progress, jobs
+        self.first_case = {job.cases[0].index: index for index, job in enumerate(jobs)}
+        self.ended: set[int] = set()
+
+    def running(self, index: int, samples: int) -> None:
+        """Batch ``index`` has ``samples`` samples of each of its cases done."""
+        if index not in self.ended:  # a late message of a finished batch counts no more
+            self.progress.advance(index, samples * len(self.jobs[index].cases))
+
+    def finished(self, rows: list[dict]) -> None:
+        """The batch these rows are of is done."""
+        index = self.first_case[min(row["case"] for row in rows)]
+        job = self.jobs[index]
+        self.ended.add(index)
+        self.progress.finish_batch(index, len(job.cases), job.samples * len(job.cases))
 
 
 #: Units of the columns of cases.parquet.
