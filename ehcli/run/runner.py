@@ -10,6 +10,7 @@ grows and an interrupted run can be resumed.
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import hashlib
 import json
@@ -32,7 +33,15 @@ from ehcli.analysis.metrics import ESTIMATE_METRIC_UNITS, METRIC_UNITS
 from ehcli.config import Case, Experiment
 from ehcli.errors import UserError
 from ehcli.plugin.registry import resolve_plugin
-from ehcli.run.batch import BatchJob, batch_samples, case_rows, execute
+from ehcli.run.batch import (
+    BatchJob,
+    SeriesPart,
+    batch_samples,
+    case_rows,
+    execute,
+    run_batch,
+    write_parts,
+)
 from ehcli.run.progress import Progress
 from ehcli.store import RunWriter
 
@@ -221,6 +230,8 @@ BatchProgress = Callable[[int, int], None]
 
 #: Seconds between two progress messages a worker sends (at least).
 MESSAGE_INTERVAL = 0.25
+#: Seconds the Dask client waits for a scheduler, then for its first worker.
+DASK_TIMEOUT = 10.0
 
 
 class _Throttled:
@@ -400,8 +411,55 @@ def _usable_cores() -> int:
         return os.cpu_count() or 1
 
 
+def _dask_task(
+    job: BatchJob, index: int, topic: str | None, threads: Mapping[str, int]
+) -> tuple[list[dict], list[SeriesPart]]:
+    """A batch on a Dask worker: its share of numba's threads, nothing written.
+
+    Returns the rows and the time series to store, for the client to write
+    (the worker may not see the client's folders); progress goes out as
+    worker events under ``topic``.
+    """
+    from distributed import get_worker
+
+    worker = get_worker()
+    share = threads.get(worker.address) or max(1, _usable_cores() // max(worker.state.nthreads, 1))
+    _set_numba_threads(share)  # numba's thread count is per thread: the task's own
+    hook = None
+    if topic is not None:
+        hook = _Throttled(lambda samples: worker.log_event(topic, [index, samples]), job.samples)
+    return run_batch(job, hook)
+
+
+def _check_reachable(scheduler: str) -> None:
+    """Fail at once, in one line, when nothing listens at a ``tcp://`` scheduler address."""
+    import socket
+    from urllib.parse import urlsplit
+
+    address = scheduler if "://" in scheduler else f"tcp://{scheduler}"
+    parts = urlsplit(address)
+    if parts.scheme != "tcp":
+        return  # tls://, ucx://, ...: the client's own connect says what fails
+    try:
+        host, port = parts.hostname, parts.port
+    except ValueError as exc:
+        raise UserError(f"--scheduler {scheduler}: not an address: {exc}") from None
+    if not host or port is None:
+        raise UserError(f"--scheduler {scheduler}: give host and port, e.g. tcp://host:8786")
+    try:
+        socket.create_connection((host, port), timeout=DASK_TIMEOUT).close()
+    except OSError as exc:
+        raise UserError(f"--scheduler {scheduler}: cannot connect: {exc}") from None
+
+
 class _Dask:
-    """Runs batches on a Dask cluster: the one at ``scheduler``, or a local one."""
+    """Runs batches on a Dask cluster: the one at ``scheduler``, or a local one.
+
+    Workers share nothing with the client but the scheduler: each returns
+    its batch's rows and time series, and the client writes the store. Each
+    task sets numba's threads to its worker's share of the cores of its
+    host (the host's cores over the Dask threads on it, at least one).
+    """
 
     def __init__(self, scheduler: str | None, workers: int) -> None:
         try:
@@ -409,7 +467,7 @@ class _Dask:
         except ImportError:
             raise UserError("--executor dask needs Dask: pip install 'ehcli[dask]'") from None
         self.cluster = None
-        self.kind, self.processes, self.threads, self.slots = "dask", workers, None, 1
+        self.kind = "dask"
         try:
             if scheduler is None:
                 self.cluster = LocalCluster(
@@ -417,20 +475,79 @@ class _Dask:
                 )
                 self.client = Client(self.cluster)
             else:
-                self.client = Client(scheduler, timeout=10)
-                self.processes = len(self.client.scheduler_info().get("workers", {}))
-        except OSError as exc:
+                _check_reachable(scheduler)
+                self.client = Client(scheduler, timeout=DASK_TIMEOUT)
+        except (OSError, ValueError, TypeError) as exc:
             raise UserError(f"--scheduler {scheduler}: cannot connect: {exc}") from None
+        try:
+            self.client.wait_for_workers(1, timeout=DASK_TIMEOUT)
+        except (OSError, TimeoutError):
+            self.close()
+            raise UserError(
+                f"--scheduler {scheduler}: no worker joined within {DASK_TIMEOUT:g} s"
+            ) from None
+        self.share = self._thread_shares()
+        self.processes = len(self.share)
+        self.slots = sum(self.nthreads.values())
+        shares = set(self.share.values())
+        self.threads: int | dict[str, int] = (
+            shares.pop() if len(shares) == 1 else dict(sorted(self.share.items()))
+        )
+
+    def _thread_shares(self) -> dict[str, int]:
+        """numba's threads for each worker: its host's cores over the Dask threads there."""
+        workers = self.client.scheduler_info(n_workers=-1)["workers"]
+        self.nthreads = {address: int(w.get("nthreads", 1)) for address, w in workers.items()}
+        cores = self.client.run(_usable_cores)
+        by_host: dict[str, int] = {}
+        for address, w in workers.items():
+            host = w.get("host", address)
+            by_host[host] = by_host.get(host, 0) + self.nthreads[address]
+        return {
+            address: max(1, int(cores.get(address, 1)) // by_host[w.get("host", address)])
+            for address, w in workers.items()
+        }
 
     def run(
         self, jobs: list[BatchJob], progress: BatchProgress | None = None
     ) -> Iterator[list[dict]]:
-        """Each job's rows as it finishes (progress: at batch granularity only)."""
-        from dask.distributed import as_completed
+        import queue
+        import uuid
 
-        futures = [self.client.submit(execute, job, pure=False) for job in jobs]
-        for future in as_completed(futures):
-            yield future.result()
+        events: queue.Queue[tuple[str, Any]] = queue.Queue()
+        topic = None
+        if progress is not None:
+            topic = f"ehcli-progress-{uuid.uuid4().hex}"
+            self.client.subscribe_topic(topic, lambda event: events.put(("progress", event[1])))
+        futures = {}
+        for index, job in enumerate(jobs):
+            # the worker gets no path of this machine: the client writes the parts
+            remote = dataclasses.replace(job, timeseries_dir=Path("."))
+            future = self.client.submit(_dask_task, remote, index, topic, self.share, pure=False)
+            future.add_done_callback(lambda f: events.put(("done", f)))
+            futures[future.key] = (future, job)
+        try:
+            left = len(futures)
+            while left:
+                try:
+                    what, item = events.get(timeout=MESSAGE_INTERVAL)
+                except queue.Empty:
+                    continue
+                if what == "progress":
+                    if progress is not None:
+                        progress(int(item[0]), int(item[1]))
+                    continue
+                future, job = futures[item.key]
+                left -= 1
+                try:
+                    rows, parts = future.result()
+                except Exception as exc:  # the worker died or the task could not run
+                    rows, parts = _failed_rows(job, "Dask task", exc), []
+                write_parts(parts, job.timeseries_dir)
+                yield rows
+        finally:
+            if topic is not None:
+                self.client.unsubscribe_topic(topic)
 
     def close(self) -> None:
         self.client.close()
@@ -457,6 +574,10 @@ def open_executor(
     batches : int
         How many batches will run: one runs inline, a pool would only cost.
 
+    Raises
+    ------
+    UserError
+        When Dask is missing, the scheduler cannot be reached or has no worker.
     """
     if executor == "dask":
         return _Dask(scheduler, max(jobs, 1))
@@ -503,10 +624,13 @@ def run_experiment(
     ------
     Interrupted
         On Ctrl-C; the finished batches stay for a resume.
+    UserError
+        When a Dask scheduler cannot be reached (before anything is written).
     """
     started = time.time()
     identity = config_hash(experiment)
-    runner: Executor | None = None
+    # a cluster is reached before any folder is made: an unreachable one leaves nothing
+    runner = open_executor(executor, jobs, scheduler) if executor == "dask" else None
     rows: list[dict] = []
     try:
         writer = RunWriter(run_dir, identity, resume)
@@ -518,11 +642,13 @@ def run_experiment(
             [c for c in experiment.cases if c.index not in done],
             writer.timeseries_dir,
             batch_size,
-            jobs if executor == "local" else 1,
+            runner.slots if runner is not None else jobs,
         )
-        # no more local processes than batches: an idle one would only take its share of threads
-        workers = jobs if executor == "dask" else min(jobs, max(len(jobs_list), 1))
-        runner = open_executor(executor, workers, scheduler, len(jobs_list))
+        if runner is None:
+            # no more local processes than batches: an idle one would only take its share of threads
+            runner = open_executor(
+                executor, min(jobs, max(len(jobs_list), 1)), None, len(jobs_list)
+            )
         t0 = time.perf_counter()
         tracker = None
         if progress is not None:
@@ -556,6 +682,8 @@ def run_experiment(
     info["executor"] = runner.kind
     info["processes"] = runner.processes
     info["threads_per_process"] = runner.threads
+    if scheduler is not None:
+        info["scheduler"] = scheduler
     path = writer.finish(cases, ROW_UNITS, experiment.raw, info)
     return RunSummary(path, cases, resumed)
 
