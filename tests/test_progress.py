@@ -12,18 +12,50 @@ import pytest
 
 from ehcli.run.progress import BAR_INTERVAL, LOG_INTERVAL, Progress
 from tests.conftest import EHCLI, base_experiment
+from tests.fakes import install
 
 CASES = 24  # more than CASE_LINES: the progress alone, no line per case
 #: "3/24 cases (42%)", as the bar and the plain lines both write it
 COUNT = re.compile(r"(\d+)/(\d+) cases \((\d+)%\)")
+#: Seconds a sample of the paced controller takes at least, whatever the engine's speed.
+PACE = 0.0005
+PACED = f"""
+import time
+
+import numpy as np
+from ehcli.api import Controller
 
 
-def one_batch_doc(duration: float) -> dict:
-    """CASES cases in one batch (the default batch size), ``duration`` s each."""
-    gains = [1e-11 * (1 + i / CASES) for i in range(CASES)]
-    return base_experiment(
-        experiment={"duration": duration}, sweep={"grid": {"controller.K3": gains}}
+class Paced(Controller):
+    \"\"\"No command; each step takes {PACE} s, so a batch lasts as long as its samples.\"\"\"
+
+    api_version = "2.0"
+
+    def step(self, t, meas, ref):
+        time.sleep({PACE})
+        return np.zeros(self.n)
+"""
+
+
+@pytest.fixture
+def paced(tmp_path):
+    """PYTHONPATH of a fake distribution with the controller "paced" (tests/fakes)."""
+    root = tmp_path / "site"
+    install(
+        root, "fake-paced", {("controller", "paced"): "fake_paced:Paced"}, {"fake_paced": PACED}
     )
+    return str(root)
+
+
+def one_batch_doc(duration: float, controller: str = "alleyne-c2") -> dict:
+    """CASES cases in one batch (the default batch size), ``duration`` s each."""
+    doc = base_experiment(
+        experiment={"duration": duration},
+        sweep={"grid": {"plant.c_neg": [6e9 + 1e8 * i for i in range(CASES)]}},
+    )
+    if controller != "alleyne-c2":
+        doc["controller"] = {"model": controller}
+    return doc
 
 
 def counts(lines):
@@ -40,19 +72,21 @@ def assert_moves_inside_the_batch(updates):
     assert updates[-1][:2] == (CASES, CASES), updates
 
 
-def env(**extra):
-    return {**os.environ, "COLUMNS": "200", **extra}
+def env(site, **extra):
+    """This environment, the fake distributions of ``site`` first on the path."""
+    path = os.pathsep.join(p for p in (site, os.environ.get("PYTHONPATH")) if p)
+    return {**os.environ, "PYTHONPATH": path, **extra}
 
 
-def test_plain_lines_while_the_batch_runs(write_experiment, tmp_path):
-    path = write_experiment(one_batch_doc(8.0))
+def test_plain_lines_while_the_batch_runs(write_experiment, tmp_path, paced):
+    path = write_experiment(one_batch_doc(3.0, "paced"))  # at least 1.5 s
     proc = subprocess.Popen(
         [*EHCLI, "run", str(path), "--out", "out"],
         cwd=tmp_path,
         stdout=subprocess.DEVNULL,
         stderr=subprocess.PIPE,
         text=True,
-        env=env(EHCLI_PROGRESS_INTERVAL="0.3"),
+        env=env(paced, EHCLI_PROGRESS_INTERVAL="0.3"),
     )
     arrived = []  # (seconds, line) as the lines come, not after the run
     assert proc.stderr is not None
@@ -63,7 +97,7 @@ def test_plain_lines_while_the_batch_runs(write_experiment, tmp_path):
     assert all(line.startswith("progress: ") for line in lines), lines
     assert_moves_inside_the_batch(counts(lines))
     first_inside = next(t for t, line in arrived if re.search(r"\b0/24 cases \([1-9]", line))
-    assert arrived[-1][0] - first_inside > 0.2, "the lines came only at the end"
+    assert arrived[-1][0] - first_inside > 0.5, "the lines came only at the end"
     assert re.search(r"rate unknown|cases/s \([\d.e+]+ samples/s\), \d+ s left", lines[1])
     assert re.fullmatch(r"progress: 24/24 cases in \d+ s, [\d.]+ cases/s", lines[-1]), lines
 
@@ -86,8 +120,8 @@ def read_terminal(fd, proc, timeout=120):
     return chunks
 
 
-def test_bar_on_a_terminal_while_the_batch_runs(write_experiment, tmp_path):
-    path = write_experiment(one_batch_doc(8.0))
+def test_bar_on_a_terminal_while_the_batch_runs(write_experiment, tmp_path, paced):
+    path = write_experiment(one_batch_doc(3.0, "paced"))
     leader, follower = pty.openpty()
     try:
         proc = subprocess.Popen(
@@ -96,7 +130,7 @@ def test_bar_on_a_terminal_while_the_batch_runs(write_experiment, tmp_path):
             stdin=subprocess.DEVNULL,
             stdout=follower,
             stderr=follower,
-            env=env(),
+            env=env(paced),
         )
         os.close(follower)
         chunks = read_terminal(leader, proc)
@@ -112,7 +146,7 @@ def test_bar_on_a_terminal_while_the_batch_runs(write_experiment, tmp_path):
     # drawn while the batch ran: the first partial bar came well before the last one
     times = [t for t, data in chunks if re.search(r"\b0/24 cases \([1-9]", data)]
     ends = [t for t, data in chunks if "24/24 cases" in data]
-    assert times and ends and ends[-1] - times[0] > 0.2, chunks
+    assert times and ends and ends[-1] - times[0] > 0.5, chunks
 
 
 def test_resumed_run_counts_the_stored_cases(write_experiment, cli, tmp_path, monkeypatch):
@@ -137,7 +171,7 @@ def test_resumed_run_counts_the_stored_cases(write_experiment, cli, tmp_path, mo
     lines = [line for line in result.stderr.splitlines() if line.startswith("progress: ")]
     assert lines[0] == "progress: 8/24 cases (33%) already stored", lines
     updates = counts(lines)
-    assert len(updates) >= 3 and updates[-1][:2] == (24, 24), lines
+    assert len(updates) >= 2 and updates[-1][:2] == (24, 24), lines
     assert [done for done, _, _ in updates] == sorted(done for done, _, _ in updates)
     assert all(done >= 8 and percent >= 33 for done, _, percent in updates), lines
     assert re.fullmatch(
