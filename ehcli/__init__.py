@@ -17,4 +17,4 @@ except _metadata.PackageNotFoundError:  # a source tree that was never installed
 
 #: Version of the plugin contract (``ehcli.api``; CHANGELOG.md). Every plugin
 #: class declares ``api_version``; the loader refuses one whose major part differs.
-API_VERSION = "2.0"
+API_VERSION = "2.1"

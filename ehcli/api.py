@@ -19,6 +19,13 @@ Control blocks and filters
     :class:`FilteredForceEstimate`, :class:`ButterworthDerivatives`,
     :class:`LowPass`, :class:`Differentiator`,
     :func:`force_from_motion`.
+Compiled steps (optional, for speed: :mod:`ehcli.plugin.compiled`)
+    :class:`CompiledStep`, :func:`controller_kernel`, :data:`CONTROLLER_INPUTS`,
+    :func:`friction_estimate_kernel`, :data:`friction_estimate`,
+    :func:`lowpass_step`, :func:`differentiator_step`, :func:`desired_motion_step`,
+    :func:`pack_lowpass`, :data:`LOWPASS_COEFFICIENTS`, :data:`LOWPASS_STATES`,
+    :data:`DIFFERENTIATOR_STATES`, :data:`DESIRED_MOTION_STATES`,
+    :func:`check_compiled_step`.
 Waveforms
     :class:`WaveformParams`, :func:`evaluate_waveform`.
 The plant a controller is given
@@ -36,6 +43,21 @@ from ehcli.plugin.blocks import (
     SwitchedEstimate,
     VelocityName,
     VelocitySource,
+)
+from ehcli.plugin.compiled import (
+    CONTROLLER_INPUTS,
+    DESIRED_MOTION_STATES,
+    DIFFERENTIATOR_STATES,
+    LOWPASS_COEFFICIENTS,
+    LOWPASS_STATES,
+    CompiledStep,
+    controller_kernel,
+    desired_motion_step,
+    differentiator_step,
+    friction_estimate,
+    friction_estimate_kernel,
+    lowpass_step,
+    pack_lowpass,
 )
 from ehcli.plugin.contracts import (
     NEEDS,
@@ -60,10 +82,29 @@ from ehcli.plugin.friction_laws import (
 from ehcli.plugin.motion import force_from_motion
 from ehcli.plugin.plant_params import PLANT_PARAMETERS, PRESETS, PlantParams, equilibrium_state
 from ehcli.plugin.waveforms import WaveformParams, evaluate_waveform
-from ehcli.testing.conformance import check_controller, check_friction_model, nominal_inputs
+from ehcli.testing.conformance import (
+    check_compiled_step,
+    check_controller,
+    check_friction_model,
+    nominal_inputs,
+)
 
 __all__ = [
     "API_VERSION",
+    "CONTROLLER_INPUTS",
+    "DESIRED_MOTION_STATES",
+    "DIFFERENTIATOR_STATES",
+    "LOWPASS_COEFFICIENTS",
+    "LOWPASS_STATES",
+    "CompiledStep",
+    "check_compiled_step",
+    "controller_kernel",
+    "desired_motion_step",
+    "differentiator_step",
+    "friction_estimate",
+    "friction_estimate_kernel",
+    "lowpass_step",
+    "pack_lowpass",
     "FRICTION_KERNEL_SIGNATURE",  # noqa: F822 (module __getattr__: built when asked)
     "NEEDS",
     "PLANT_PARAMETERS",

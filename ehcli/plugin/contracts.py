@@ -28,6 +28,8 @@ from ehcli.plugin.plant_params import PlantParams
 if TYPE_CHECKING:
     from numba.core.typing.templates import Signature
 
+    from ehcli.plugin.compiled import CompiledStep
+
 __all__ = [
     "FRICTION_KERNEL_SIGNATURE",  # noqa: F822 (module __getattr__: built when asked)
     "NEEDS",
@@ -306,6 +308,17 @@ class Controller:
         """
         return {}
 
+    def compiled(self) -> CompiledStep | None:
+        """The same controller as a compiled step for this batch, or None (the default).
+
+        Optional, for speed: a :class:`~ehcli.api.CompiledStep` whose kernel
+        does what :meth:`step` and :meth:`signals` do, for one case, giving
+        the same numbers (see :mod:`ehcli.plugin.compiled`). Called after
+        :meth:`setup`, before the first sample; returning None (say, for a
+        setting the kernel does not cover) runs :meth:`step` as usual.
+        """
+        return None
+
     @classmethod
     def needs(cls, params: BaseModel) -> dict[str, str]:
         """What the controller reads beyond x, p_load and x_spool: need -> the key asking.
@@ -352,6 +365,10 @@ class FrictionModel:
     KERNEL_PARAMS: ClassVar[tuple[str, ...]] = ()
     #: Compiled force kernel (see :func:`friction_kernel`).
     kernel: ClassVar[Any] = None
+    #: Optional compiled :meth:`estimate` at one velocity, reading a row of
+    #: :meth:`kernel_params` (see :func:`~ehcli.api.friction_estimate_kernel`):
+    #: what a controller's compiled step calls for friction feedforward.
+    estimate_kernel: ClassVar[Any] = None
     #: Number of internal states the plant integrates with its own (LuGre's z).
     n_states: ClassVar[int] = 0
     #: The internal states by name, in order (``n_states`` of them), with their

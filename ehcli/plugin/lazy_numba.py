@@ -12,6 +12,7 @@ plant first needs it, or Python first calls it:
   compiled function.
 - :class:`LazyCFunc`: ``numba.cfunc`` of a fixed signature, compiled on first
   use of its ``address`` (what the plant's loop takes) or a call.
+- :class:`LazyIntrinsic`: a numba intrinsic built by a factory on first use.
 """
 
 from __future__ import annotations
@@ -19,7 +20,7 @@ from __future__ import annotations
 from collections.abc import Callable
 from typing import Any
 
-__all__ = ["LazyCFunc", "LazyJit", "ensure_numba", "lazy_njit"]
+__all__ = ["LazyCFunc", "LazyIntrinsic", "LazyJit", "ensure_numba", "lazy_njit"]
 
 _registered = False
 
@@ -29,18 +30,34 @@ def ensure_numba() -> None:
     global _registered
     if _registered:
         return
-    from numba import typeof
+    from numba.core.registry import cpu_target
     from numba.core.typing.typeof import typeof_impl
 
     @typeof_impl.register(LazyJit)
     def _typeof_lazy(value: LazyJit, context: Any) -> Any:
-        # a global LazyJit in a function numba compiles is its dispatcher
-        return typeof(value.dispatcher, context.purpose)
+        # a global LazyJit in a function numba compiles is what it stands for
+        # (a dispatcher, or an intrinsic, whose typing the context registers)
+        compiled = value.dispatcher
+        typing = cpu_target.typing_context
+        typing.refresh()
+        return typing.resolve_value_type(compiled)
 
     _registered = True
 
 
-class LazyJit:
+class _Lazy:
+    """A function kept for numba to compile later, under its own name and docstring."""
+
+    def __init__(self, function: Callable[..., Any], options: dict[str, Any]) -> None:
+        self.py_func = function
+        self.options = options
+        self.__doc__ = function.__doc__
+        self.__name__ = self.__qualname__ = function.__name__
+        self.__module__ = function.__module__
+        self.__wrapped__ = function
+
+
+class LazyJit(_Lazy):
     """A function that becomes ``numba.njit(**options)(function)`` on first use.
 
     Parameters
@@ -52,13 +69,8 @@ class LazyJit:
     """
 
     def __init__(self, function: Callable[..., Any], **options: Any) -> None:
-        self.py_func = function
-        self.options = options
+        super().__init__(function, options)
         self._dispatcher: Any = None
-        self.__doc__ = function.__doc__
-        self.__name__ = self.__qualname__ = function.__name__
-        self.__module__ = function.__module__
-        self.__wrapped__ = function
 
     @property
     def dispatcher(self) -> Any:
@@ -86,7 +98,7 @@ def lazy_njit(**options: Any) -> Callable[[Callable[..., Any]], LazyJit]:
     return decorate
 
 
-class LazyCFunc:
+class LazyCFunc(_Lazy):
     """A ``numba.cfunc`` of ``signature()`` compiled on first use.
 
     Parameters
@@ -102,14 +114,9 @@ class LazyCFunc:
     def __init__(
         self, function: Callable[..., Any], signature: Callable[[], Any], **options: Any
     ) -> None:
-        self.py_func = function
+        super().__init__(function, options)
         self._signature = signature
-        self.options = options
         self._cfunc: Any = None
-        self.__doc__ = function.__doc__
-        self.__name__ = self.__qualname__ = function.__name__
-        self.__module__ = function.__module__
-        self.__wrapped__ = function
 
     @property
     def compiled(self) -> Any:
@@ -141,3 +148,25 @@ class LazyCFunc:
 
     def __repr__(self) -> str:
         return f"<lazily compiled numba cfunc {self.__module__}.{self.__name__}>"
+
+
+class LazyIntrinsic(LazyJit):
+    """A numba intrinsic that ``factory()`` builds (importing numba) on first use.
+
+    Parameters
+    ----------
+    factory : callable
+        Returns the ``numba.extending.intrinsic``; its name and docstring are this one's.
+    """
+
+    def __init__(self, factory: Callable[[], Any]) -> None:
+        super().__init__(factory)
+        self._factory = factory
+
+    @property
+    def dispatcher(self) -> Any:
+        """The intrinsic (only numba-compiled code calls it)."""
+        if self._dispatcher is None:
+            ensure_numba()
+            self._dispatcher = self._factory()
+        return self._dispatcher

@@ -312,7 +312,10 @@ def _load(kind: str, ep: EntryPoint, smoke: bool = True) -> PluginInfo:
     )
 
 
-def _with_conflicts(found: list[PluginInfo], offering: dict[tuple[str, str], list[str]]):
+def _with_conflicts(
+    found: list[PluginInfo], offering: dict[tuple[str, str], list[str]]
+) -> list[PluginInfo]:
+    """Each plugin with the other distributions that offer its name."""
     resolved = []
     for info in found:
         others = tuple(

@@ -52,6 +52,7 @@ from ehcli.plugin.smoke import (
 )
 
 __all__ = [
+    "check_compiled_step",
     "check_controller",
     "check_friction_model",
     "nominal_inputs",
@@ -263,6 +264,115 @@ def check_controller(
                     )
 
 
+def _run_compiled(
+    step: Any, sequence: _Inputs, friction: FrictionModel, n: int
+) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+    """The compiled step over the inputs, case by case: commands (samples, n), signals."""
+    import ctypes
+
+    from ehcli.plugin.compiled import CONTROLLER_INPUTS
+
+    estimate = getattr(type(friction), "estimate_kernel", None)
+    address = 0 if estimate is None else estimate.address
+    fparams = np.ascontiguousarray(friction.kernel_params(), dtype=np.float64)
+    params = np.ascontiguousarray(step.params, dtype=np.float64)
+    state = np.ascontiguousarray(step.state, dtype=np.float64).copy()
+    if state.shape[1] == 0:
+        state = np.zeros((n, 1))
+    out = np.zeros(step.outputs)
+    commands = np.empty((len(sequence), n))
+    signals = {name: np.empty((len(sequence), n)) for name, _ in step.signals}
+
+    def pointer(array: np.ndarray) -> Any:
+        return array.ctypes.data_as(ctypes.POINTER(ctypes.c_double))
+
+    nan = float("nan")
+    for k, (t, meas, ref) in enumerate(sequence):
+        for i in range(n):
+
+            def at(value: np.ndarray | None, i: int = i) -> float:
+                return nan if value is None else float(value[i])
+
+            values = {
+                "x": at(meas.x),
+                "p_load": at(meas.p_load),
+                "x_spool": at(meas.x_spool),
+                "x_hat": at(meas.x_hat),
+                "v_hat": at(meas.v_hat),
+                "a_hat": at(meas.a_hat),
+                "force_hat": at(meas.force_hat),
+                "has_estimator": 0.0 if meas.x_hat is None else 1.0,
+                "v_true": at(meas.v_true),
+                "F_d": at(ref.F_d),
+                "dF_d": at(ref.dF_d),
+            }
+            inputs = np.array([values[name] for name in CONTROLLER_INPUTS])
+            step.kernel.ctypes(
+                t,
+                pointer(inputs),
+                pointer(params[i]),
+                pointer(state[i]),
+                pointer(out),
+                address,
+                pointer(fparams[i]),
+            )
+            commands[k, i] = out[0]
+            for name, slot in step.signals:
+                signals[name][k, i] = out[slot]
+    return commands, signals
+
+
+def check_compiled_step(
+    plugin: type[Controller],
+    params: dict[str, Any] | None = None,
+    friction: type[FrictionModel] | None = None,
+    friction_params: dict[str, Any] | None = None,
+) -> None:
+    """Assert that a controller's compiled step gives the numbers its numpy ``step`` gives.
+
+    Runs both on :func:`nominal_inputs` for two cases and compares the
+    commands and every signal exactly (the compiled step must do the same
+    arithmetic in the same order). Fails when :meth:`Controller.compiled`
+    returns None for these parameters.
+
+    Parameters
+    ----------
+    plugin : type
+        The controller class.
+    params : dict, optional
+        ``[controller]`` keys (default: the Params defaults).
+    friction : type, optional
+        A FrictionModel class for feedforward (default: a zero-friction stand-in).
+    friction_params : dict, optional
+        Its keys (default: its Params defaults).
+    """
+    model = _check_params(plugin, "controller", params or {})
+    friction_cls = friction or FrictionModel
+    fmodel = friction_cls.Params.model_validate(friction_params or {})
+    n = 2
+    plant, sequence = nominal_inputs(n)
+    fr = friction_cls(stack_params([fmodel] * n), n)
+    controller = plugin(stack_params([model] * n), plant, fr, n, NOMINAL_DT)
+    step = controller.compiled()
+    if step is None:
+        _fail(plugin, "compiled() returned None for these parameters")
+    compiled_u, compiled_signals = _run_compiled(step, copy.deepcopy(sequence), fr, n)
+    numpy_u, numpy_signals = _run_controller(plugin, model, fr, n, copy.deepcopy(sequence), plant)
+    if not np.array_equal(compiled_u, numpy_u, equal_nan=True):
+        worst = np.nanmax(np.abs(compiled_u - numpy_u))
+        _fail(plugin, f"the compiled step's command differs from step()'s (by up to {worst:.3g})")
+    names = [name for name, _ in step.signals]
+    if names != list(numpy_signals[0]):
+        _fail(
+            plugin,
+            f"the compiled step's signals {names} are not signals()'s {list(numpy_signals[0])}",
+        )
+    for name in names:
+        expected = np.array([row[name] for row in numpy_signals])
+        if not np.array_equal(compiled_signals[name], expected, equal_nan=True):
+            _fail(plugin, f"the compiled step's signal {name!r} differs from signals()'s")
+
+
 def check_friction_model(plugin: type[FrictionModel], params: dict[str, Any] | None = None) -> None:
     """Assert that a friction model class meets the FrictionModel contract.
 
@@ -280,6 +390,7 @@ def check_friction_model(plugin: type[FrictionModel], params: dict[str, Any] | N
     _check_context_answer(plugin, model)
     for n in (1, 7):
         _smoke(plugin, smoke_friction_model, model, n)
+    _check_estimate_kernel(plugin, model)
     name = _entry_point_name(plugin)
     forces = np.linspace(-400.0, 400.0, 7)
     batch = run_rig(name, params, forces, damper=200.0, duration=0.2)
@@ -293,6 +404,24 @@ def check_friction_model(plugin: type[FrictionModel], params: dict[str, Any] | N
         alone = run_rig(name, params, forces[i : i + 1], damper=200.0, duration=0.2)
         if not np.array_equal(alone.columns["friction"][:, 0], friction[:, i]):
             _fail(plugin, f"case {i} of a batch differs from the same case run alone")
+
+
+def _check_estimate_kernel(plugin: type[FrictionModel], params: BaseModel) -> None:
+    """The compiled ``estimate_kernel``, when there is one, equals ``estimate`` exactly."""
+    kernel = getattr(plugin, "estimate_kernel", None)
+    if kernel is None:
+        return
+    import ctypes
+
+    model = plugin(stack_params([params]), 1)
+    row = np.ascontiguousarray(model.kernel_params()[0], dtype=np.float64)
+    pointer = row.ctypes.data_as(ctypes.POINTER(ctypes.c_double))
+    speeds = np.concatenate([[0.0], np.geomspace(1e-7, 2.0, 60)])
+    for v in np.concatenate([speeds, -speeds]):
+        expected = float(np.asarray(model.estimate(np.array([v])))[0])
+        got = kernel.ctypes(float(v), pointer)
+        if not (got == expected or (np.isnan(got) and np.isnan(expected))):
+            _fail(plugin, f"estimate_kernel({v:.3g}) = {got!r}, estimate() = {expected!r}")
 
 
 def _entry_point_name(plugin: type) -> str:
