@@ -8,6 +8,7 @@ distribution's, and written against the same contracts.
 import numpy as np
 
 from ehcli import API_VERSION
+from ehcli.plugin.compiled import friction_estimate_kernel
 from ehcli.plugin.contracts import (
     Controller,
     FrictionModel,
@@ -29,6 +30,11 @@ def _no_friction(
     out[1] = 0.0
 
 
+@friction_estimate_kernel
+def _no_friction_estimate(v: float, params: np.ndarray) -> float:
+    return 0.0
+
+
 class NoFriction(FrictionModel):
     """``none``: no friction, F_f = 0."""
 
@@ -38,6 +44,7 @@ class NoFriction(FrictionModel):
         pass
 
     kernel = _no_friction
+    estimate_kernel = _no_friction_estimate
 
     def estimate(self, v: np.ndarray) -> np.ndarray:
         """Zero [N], the shape of ``v``."""

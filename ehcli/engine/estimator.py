@@ -33,15 +33,16 @@ propagated in numpy with the same (Joseph-form) equations as filterpy.
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
+from typing import TYPE_CHECKING
 
 import numba as nb
 import numpy as np
-from filterpy.common import Q_discrete_white_noise
-from filterpy.kalman import KalmanFilter
-from scipy import signal
 
 from ehcli.config.tables import EstimatorTable
 from ehcli.plugin.filters import ButterworthDerivatives
+
+if TYPE_CHECKING:
+    from filterpy.kalman import KalmanFilter
 
 __all__ = [
     "ButterworthEstimator",
@@ -103,6 +104,10 @@ def process_variance(table: EstimatorTable, order: int, R: float, dt: float) -> 
 
 def reference_filter(order: int, dt: float, R: float, var: float) -> KalmanFilter:
     """A filterpy KalmanFilter set up exactly as one case of :class:`KalmanBank`."""
+    # filterpy imports scipy.stats (a second): only where a Kalman filter runs
+    from filterpy.common import Q_discrete_white_noise
+    from filterpy.kalman import KalmanFilter
+
     kf = KalmanFilter(dim_x=order, dim_z=1)
     kf.F, kf.H = kinematic_model(order, dt)
     kf.R = np.array([[R]])
@@ -372,6 +377,8 @@ class ButterworthEstimator:
         """Zero-phase [x, x', x''] over the run, shape (samples, n, 3)."""
         if self.history_z is None:
             raise RuntimeError("ButterworthEstimator.smooth needs keep_history=True")
+        from scipy import signal  # here: scipy.signal takes a second to import
+
         z = self.history_z[: self.k]
         out = np.empty((z.shape[0], z.shape[1], 3))
         for i in range(z.shape[1]):

@@ -18,11 +18,13 @@ import numpy as np
 
 from ehcli.config import Case, resolved_plant
 from ehcli.config.recording import Recording
+from ehcli.engine.compiled_loop import run_compiled_blocks
 from ehcli.engine.estimator import ButterworthEstimator, KalmanBank, build_estimator
 from ehcli.engine.kernels import bound_entry_point
 from ehcli.engine.plant import PARALLEL_MIN_CASES, advance, advance_parallel
 from ehcli.engine.replay import ReplaySource
 from ehcli.engine.sensors import Sensors
+from ehcli.plugin.compiled import CompiledStep
 from ehcli.plugin.contracts import Controller, Measurement, ReferenceSample, stack_params
 from ehcli.plugin.motion import force_from_motion
 from ehcli.plugin.plant_params import PlantParams, equilibrium_state
@@ -34,6 +36,8 @@ __all__ = [
     "ProgressHook",
     "StepError",
     "TIMESERIES_UNITS",
+    "load_compiled_code",
+    "runs_compiled",
     "simulate_batch",
 ]
 
@@ -102,6 +106,16 @@ class ReferenceBlocks:
         values, derivatives = evaluate_waveform(self.kind, *self.keys, t)
         self.values: np.ndarray = values
         self.derivatives: np.ndarray = derivatives
+
+    def at_block(self, start: int, n: int) -> tuple[np.ndarray, np.ndarray]:
+        """F_d and dF_d of the block of samples from ``start``, each (samples, n), contiguous."""
+        self._evaluate(start)
+        rows = self.t_axis[start : start + self.BLOCK].size
+        shape = (rows, n)
+        return (
+            np.ascontiguousarray(np.broadcast_to(self.values, shape), dtype=np.float64),
+            np.ascontiguousarray(np.broadcast_to(self.derivatives, shape), dtype=np.float64),
+        )
 
     def at(self, k: int) -> tuple[np.ndarray, np.ndarray]:
         """F_d and dF_d at sample ``k``, each shape (n,)."""
@@ -335,11 +349,56 @@ def _build_loop(cases: list[Case], recording: Recording | None, record_all: bool
     return _Loop(cases, n, dt, samples, plant, ref_args, source, estimator, controller, record_all)
 
 
-def _run_loop(loop: _Loop, progress: ProgressHook | None = None) -> _LoopRun:
-    """The sampled loop; returns the command, reference, estimates and controller signals."""
+def _compiled_step(loop: _Loop) -> CompiledStep | None:
+    """The controller's compiled step when the whole loop can run compiled, else None.
+
+    A simulation (a replay runs in Python), an estimator without a history
+    (smoothing keeps one in numpy), and a controller whose own class (not
+    only a parent) defines :meth:`~ehcli.api.Controller.compiled`.
+    """
+    estimator = loop.estimator
+    if not isinstance(loop.source, SimulatedSource):
+        return None
+    if isinstance(estimator, KalmanBank) and estimator.keep_history:
+        return None
+    if isinstance(estimator, ButterworthEstimator) and estimator.history_z is not None:
+        return None
+    if "compiled" not in vars(type(loop.controller)):
+        # a subclass may change step() without its parent's kernel knowing: it runs
+        # compiled only when it declares compiled() itself
+        return None
+    try:
+        return loop.controller.compiled()
+    except Exception as exc:
+        model = loop.cases[0].config.controller.model
+        raise StepError(
+            f"controller {model!r} failed to start its compiled step: {type(exc).__name__}: {exc}"
+        ) from exc
+
+
+def _run_loop(loop: _Loop, progress: ProgressHook | None = None, compiled: bool = True) -> _LoopRun:
+    """The sampled loop; returns the command, reference, estimates and controller signals.
+
+    Compiled whole (:mod:`ehcli.engine.compiled_loop`) when ``compiled`` and
+    the controller offers a compiled step; else a Python loop over samples.
+    """
     n, samples, source, estimator = loop.n, loop.samples, loop.source, loop.estimator
     model = loop.cases[0].config.controller.model
     t_axis = np.arange(samples) * loop.dt
+    step = _compiled_step(loop) if compiled else None
+    if step is not None:
+        assert isinstance(source, SimulatedSource)  # _compiled_step checked it
+        run = run_compiled_blocks(
+            source,
+            estimator,
+            step,
+            ReferenceBlocks(loop.ref_args, t_axis),
+            samples,
+            loop.record_all,
+            progress,
+            PROGRESS_INTERVAL,
+        )
+        return _LoopRun(t_axis, run.commands, run.references, run.estimates, run.signals)
     commands = np.empty((samples, n))
     references = np.empty((samples, n))
     estimates: np.ndarray
@@ -418,11 +477,30 @@ def _assemble(loop: _Loop, run: _LoopRun) -> BatchResult:
     return BatchResult([case.index for case in loop.cases], run.t, ordered, loop.source.diverged_at)
 
 
+def runs_compiled(cases: list[Case], recording: Recording | None = None) -> bool:
+    """Whether a batch of ``cases`` runs on the compiled loop (see :func:`simulate_batch`)."""
+    return _compiled_step(_build_loop(cases, recording, record_all=False)) is not None
+
+
+def load_compiled_code(cases: list[Case], recording: Recording | None = None) -> None:
+    """Load what a batch of ``cases`` runs on from numba's cache (compiling what is not there).
+
+    The first compiled call in a process pays for numba's start-up and cache
+    loads (about half a second), whatever the batch; run one sample of the
+    batch's first case here so that a batch's timing is its own computation.
+    Changes nothing: the sample is run on objects of its own.
+    """
+    loop = _build_loop(cases[:1], recording, record_all=False)
+    loop.samples = min(loop.samples, 1)
+    _run_loop(loop)
+
+
 def simulate_batch(
     cases: list[Case],
     recording: Recording | None = None,
     record_all: bool = True,
     progress: ProgressHook | None = None,
+    compiled: bool = True,
 ) -> BatchResult:
     """Run one batch of cases that share their plugins and structural settings.
 
@@ -440,6 +518,9 @@ def simulate_batch(
         Called with the samples done so far (of every case of the batch at
         once) at least every :data:`PROGRESS_INTERVAL` seconds while the
         batch runs, and with the total at its end.
+    compiled : bool
+        Run the loop compiled when the controller offers a compiled step
+        (the same numbers, many times faster); False: always the numpy ``step``.
 
     Returns
     -------
@@ -452,4 +533,4 @@ def simulate_batch(
         command of the wrong shape.
     """
     loop = _build_loop(cases, recording, record_all)
-    return _assemble(loop, _run_loop(loop, progress))
+    return _assemble(loop, _run_loop(loop, progress, compiled))

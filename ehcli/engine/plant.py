@@ -32,7 +32,7 @@ from numba.core.dispatcher import Dispatcher  # noqa: E402
 
 from ehcli.engine.kernels import kernel_from_address  # noqa: E402
 
-__all__ = ["PARALLEL_MIN_CASES", "advance", "advance_parallel"]
+__all__ = ["PARALLEL_MIN_CASES", "advance", "advance_case", "advance_parallel"]
 
 # column indices of PlantParams.matrix (ehcli.plugin.plant_params.PLANT_PARAMETERS)
 _M, _K, _B, _A, _PS, _AH, _LAM, _CP, _CN, _TAU, _KV, _UMAX, _X4MAX, _EPS = range(14)
@@ -72,7 +72,7 @@ def _rhs(x1, x2, x3, x4, u, p, kernel, z_ptr, fp_ptr, work, work_ptr):
 
 # fmt: off
 @nb.njit(cache=True, inline="always")
-def _advance_case(i, state, fstate, u, params, fparams, kernel, stick_band, substeps, h, t_end,
+def advance_case(i, state, fstate, u, params, fparams, kernel, stick_band, substeps, h, t_end,
                   alive, diverged_at, friction_out, z_all, zt_all, kz_all, work_all):
     # fmt: on
     """One case's period: RK4 substeps, stroke limit, stick mode, divergence check.
@@ -219,12 +219,11 @@ def _make_advance(parallel: bool) -> Dispatcher[Callable[..., None]]:
         zt_all = np.empty((n, max(nz, 1)))
         kz_all = np.empty((n, 4, max(nz, 1)))
         work_all = np.empty((n, 2 + max(nz, 1)))
-        # numba's stubs type an intrinsic's Python-level call, with its typing context
-        # first (and raising); jitted code calls it with the address alone
-        kernel: Callable[..., None] = kernel_from_address(kernel_address)  # type: ignore[call-arg]
+        # the intrinsic: jitted code calls it with the address alone
+        kernel: Callable[..., None] = kernel_from_address(kernel_address)
         for i in loop(n):
             # fmt: off
-            _advance_case(i, state, fstate, u, params, fparams, kernel, stick_band, substeps,
+            advance_case(i, state, fstate, u, params, fparams, kernel, stick_band, substeps,
                           h, t_end, alive, diverged_at, friction_out, z_all, zt_all, kz_all,
                           work_all)
             # fmt: on

@@ -15,12 +15,12 @@ import numpy as np
 from ehcli.config.tables import SensorsTable
 from ehcli.plugin.contracts import Measurement
 
-__all__ = ["SENSOR_STREAM", "Sensors", "case_stream"]
+__all__ = ["NOISE_BLOCK", "SENSOR_STREAM", "Sensors", "case_stream"]
 
 #: Spawn-key slot of the sensor noise in a case's seed sequence.
 SENSOR_STREAM = 0
 _CHANNELS = np.array([0, 2, 3])  # state columns measured: position, load pressure, spool
-_BLOCK = 1024  # samples drawn per refill; fixed, so draws never depend on the batch
+NOISE_BLOCK = 1024  # samples drawn per refill; fixed, so draws never depend on the batch
 
 
 def case_stream(seed: int, case: int, purpose: int) -> np.random.Generator:
@@ -60,19 +60,19 @@ class Sensors:
         self.quantized = [bool(np.any(q > 0.0)) for q in self.quantum]
         self._safe_quantum = np.where(self.quantum > 0.0, self.quantum, 1.0)
         self.rngs = [case_stream(seed, case, SENSOR_STREAM) for case in case_ids]
-        self._noise = np.zeros((_BLOCK, 3, len(tables)))
-        self._used = _BLOCK
+        self._noise = np.zeros((NOISE_BLOCK, 3, len(tables)))
+        self._used = NOISE_BLOCK
 
     def _refill(self) -> None:
         for i, rng in enumerate(self.rngs):
-            self._noise[:, :, i] = rng.standard_normal((_BLOCK, 3))
+            self._noise[:, :, i] = rng.standard_normal((NOISE_BLOCK, 3))
         self._used = 0
 
     def read(self, t: float, state: np.ndarray) -> Measurement:
         """Measure ``state`` (shape (n, 4)) at time ``t``; new arrays every call."""
         channels = state.T.take(_CHANNELS, axis=0)  # a new, C-ordered (3, n) array
         if self.noisy:
-            if self._used == _BLOCK:
+            if self._used == NOISE_BLOCK:
                 self._refill()
             channels += self.sigma * self._noise[self._used]
             self._used += 1
