@@ -146,7 +146,7 @@ def test_signals_are_stored_with_units_groups_and_labels(cli, write_experiment, 
     info = json.loads((tmp_path / "run" / "run.json").read_text())
     ran = info["plugins"]["controller:alleyne-c2"]
     assert ran["distribution"] == "ehcli-builtin" and ran["class"].endswith(":AlleyneC2")
-    assert info["plugins"]["friction:lugre"]["api_version"] == "2.0"
+    assert info["plugins"]["friction:lugre"]["api_version"] == "2.1"
 
 
 def test_the_plot_labels_a_group_axis_with_symbols_and_unit(cli, write_experiment, tmp_path):

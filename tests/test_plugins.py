@@ -106,7 +106,7 @@ def test_strict_refuses_broken_plugins(tmp_path, write_experiment):
 def test_listing_json_carries_status_conflicts_note_and_api_version(cli):
     listed = json.loads(cli("plugins", "--json").output)
     (c2,) = [p for p in listed if p["name"] == "alleyne-c2"]
-    assert c2["api_version"] == "2.0" and c2["conflicts"] == [] and c2["note"] is None
+    assert c2["api_version"] == "2.1" and c2["conflicts"] == [] and c2["note"] is None
     assert c2["entry_point"] == "ehcli_builtin.simplified:AlleyneC2"
     assert {p["status"] for p in listed if p["distribution"] in ("ehcli", "ehcli-builtin")} == {
         "ok"
@@ -120,7 +120,7 @@ def test_plugins_show_a_controller(cli):
     assert (shown["kind"], shown["distribution"], shown["api_version"]) == (
         "controller",
         "ehcli-builtin",
-        "2.0",
+        "2.1",
     )
     assert shown["summary"].startswith("C2 (eq. 26)")
     params = {p["name"]: p for p in shown["parameters"]}

@@ -99,6 +99,7 @@ def test_controller_failure_is_a_failed_case_and_exit_1(
         raise RuntimeError("gain table missing")
 
     monkeypatch.setattr(AlleyneC2, "step", broken_step)
+    monkeypatch.setattr(AlleyneC2, "compiled", lambda self: None)  # the numpy step runs
     result = cli("run", write_experiment(base_experiment(experiment={"duration": 0.1})))
     assert result.exit_code == 1
     cases = pq.read_table(tmp_path / "results" / "t" / "cases.parquet").to_pylist()

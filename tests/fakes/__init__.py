@@ -169,7 +169,7 @@ BROKEN: dict[str, tuple[str, str, str]] = {
             def step(self, t, meas, ref):
                 return np.zeros(self.n)
         """,
-        'declares no api_version: add api_version = "2.0"',
+        'declares no api_version: add api_version = "2.1"',
     ),
     "api-1": (
         "friction",
@@ -178,7 +178,7 @@ BROKEN: dict[str, tuple[str, str, str]] = {
             api_version = "1.0"
             kernel = zero_kernel
         """,
-        "written for plugin API 1.x, this ehcli has 2.0",
+        "written for plugin API 1.x, this ehcli has 2.1",
     ),
     "api-number": (
         "controller",
@@ -189,7 +189,7 @@ BROKEN: dict[str, tuple[str, str, str]] = {
             def step(self, t, meas, ref):
                 return np.zeros(self.n)
         """,
-        'api_version must be a string such as "2.0", not 2.0',
+        'api_version must be a string such as "2.1", not 2.0',
     ),
     "not-subclass": (
         "controller",

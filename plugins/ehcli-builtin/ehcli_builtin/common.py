@@ -82,7 +82,7 @@ class ForceControllerParams(PluginParams):
 class ForceController(Controller):
     """Base of the paper's controllers: velocity, filtered pressure, desired pressure."""
 
-    api_version = "2.0"
+    api_version = "2.1"
 
     Params: ClassVar[type[ForceControllerParams]] = ForceControllerParams
     SIGNALS = {

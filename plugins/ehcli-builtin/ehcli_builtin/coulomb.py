@@ -10,7 +10,13 @@ mass neither chatters about zero velocity nor creeps.
 import numpy as np
 from pydantic import Field
 
-from ehcli.api import StickBandParams, StickSlipFriction, friction_kernel, karnopp_stick
+from ehcli.api import (
+    StickBandParams,
+    StickSlipFriction,
+    friction_estimate_kernel,
+    friction_kernel,
+    karnopp_stick,
+)
 
 __all__ = ["Coulomb", "CoulombViscous"]
 
@@ -26,16 +32,23 @@ def _coulomb_viscous(
     out[1] = 0.0
 
 
+@friction_estimate_kernel
+def _coulomb_viscous_estimate(v: float, params: np.ndarray) -> float:
+    # CoulombViscous.estimate at one velocity: sgn(v) Fc + viscous v
+    return np.sign(v) * params[0] + params[1] * v
+
+
 class CoulombViscous(StickSlipFriction):
     """Coulomb plus viscous friction, ``sgn(v) Fc + viscous v``."""
 
-    api_version = "2.0"
+    api_version = "2.1"
 
     class Params(StickBandParams):
         Fc: float = Field(131.0, ge=0.0, description="Coulomb force, N")
         viscous: float = Field(300.0, ge=0.0, description="viscous coefficient, N s/m")
 
     kernel = _coulomb_viscous
+    estimate_kernel = _coulomb_viscous_estimate
 
     def _viscous(self) -> np.ndarray:
         return self.params.viscous

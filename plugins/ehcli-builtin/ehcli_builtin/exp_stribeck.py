@@ -11,6 +11,7 @@ from pydantic import Field
 from ehcli.api import (
     StickBandParams,
     StickSlipFriction,
+    friction_estimate_kernel,
     friction_kernel,
     karnopp_stick,
     stribeck_magnitude,
@@ -33,16 +34,23 @@ def _exp_stribeck(
     out[1] = 0.0
 
 
+@friction_estimate_kernel
+def _exp_stribeck_estimate(v: float, params: np.ndarray) -> float:
+    # ExpStribeck.estimate at one velocity: sgn(v) g(v) + sigma v
+    return np.sign(v) * stribeck_magnitude(v, params[0], params[1], params[2]) + params[3] * v
+
+
 class ExpStribeck(StickSlipFriction):
     """Static exponential Stribeck friction with viscous friction and stiction."""
 
-    api_version = "2.0"
+    api_version = "2.1"
 
     class Params(StickBandParams, BreakawayParams):
         v_s: float = Field(0.03, gt=0.0, description="Stribeck velocity, m/s")
         sigma: float = Field(0.0, ge=0.0, description="viscous coefficient, N s/m")
 
     kernel = _exp_stribeck
+    estimate_kernel = _exp_stribeck_estimate
     KERNEL_PARAMS = ("Fs", "Fc", "v_s", "sigma", "v_stick")
 
     def estimate(self, v: np.ndarray) -> np.ndarray:

@@ -3,7 +3,13 @@
 import numpy as np
 from pydantic import Field
 
-from ehcli.api import StickBandParams, StickSlipFriction, friction_kernel, karnopp_stick
+from ehcli.api import (
+    StickBandParams,
+    StickSlipFriction,
+    friction_estimate_kernel,
+    friction_kernel,
+    karnopp_stick,
+)
 
 from .stribeck import BreakawayParams
 
@@ -23,6 +29,15 @@ def _karnopp(v: float, f_other: float, z: np.ndarray, params: np.ndarray, out: n
     out[1] = 0.0
 
 
+@friction_estimate_kernel
+def _karnopp_estimate(v: float, params: np.ndarray) -> float:
+    # KarnoppStribeck.estimate at one velocity, the same arithmetic
+    Fs, Fc, sigma_s, v_s, viscous = params[0], params[1], params[2], params[3], params[5]
+    speed = np.abs(v)
+    magnitude = np.maximum(Fc, Fs - sigma_s * speed) if speed <= v_s else Fc
+    return np.sign(v) * magnitude + viscous * v
+
+
 class KarnoppStribeck(StickSlipFriction):
     """Karnopp (1985) stick-slip friction with a linear Stribeck effect.
 
@@ -32,7 +47,7 @@ class KarnoppStribeck(StickSlipFriction):
     Defaults: the paper's Table 1 III.
     """
 
-    api_version = "2.0"
+    api_version = "2.1"
 
     class Params(StickBandParams, BreakawayParams):
         sigma_s: float = Field(1144.0, ge=0.0, description="Stribeck slope, N s/m")
@@ -40,6 +55,7 @@ class KarnoppStribeck(StickSlipFriction):
         viscous: float = Field(0.0, ge=0.0, description="viscous coefficient, N s/m")
 
     kernel = _karnopp
+    estimate_kernel = _karnopp_estimate
     KERNEL_PARAMS = ("Fs", "Fc", "sigma_s", "v_s", "v_stick", "viscous")
 
     def estimate(self, v: np.ndarray) -> np.ndarray:

@@ -15,7 +15,13 @@ needed: sticking is the bristles' own dynamics.
 import numpy as np
 from pydantic import Field, field_validator
 
-from ehcli.api import FrictionModel, Signal, friction_kernel, stribeck_magnitude
+from ehcli.api import (
+    FrictionModel,
+    Signal,
+    friction_estimate_kernel,
+    friction_kernel,
+    stribeck_magnitude,
+)
 
 from .stribeck import BreakawayParams
 
@@ -33,10 +39,16 @@ def _lugre(v: float, f_other: float, z: np.ndarray, params: np.ndarray, out: np.
     out[2] = dz
 
 
+@friction_estimate_kernel
+def _lugre_estimate(v: float, params: np.ndarray) -> float:
+    # LuGre.estimate at one velocity: sgn(v) g(v) + sigma2 v
+    return np.sign(v) * stribeck_magnitude(v, params[0], params[1], params[2]) + params[5] * v
+
+
 class LuGre(FrictionModel):
     """LuGre friction: bristle stiffness sigma0, bristle damping sigma1, viscous sigma2."""
 
-    api_version = "2.0"
+    api_version = "2.1"
 
     class Params(BreakawayParams):
         v_s: float = Field(0.03, gt=0.0, description="Stribeck velocity, m/s")
@@ -52,6 +64,7 @@ class LuGre(FrictionModel):
             return value
 
     kernel = _lugre
+    estimate_kernel = _lugre_estimate
     KERNEL_PARAMS = ("Fs", "Fc", "v_s", "sigma0", "sigma1", "sigma2")
     n_states = 1
     STATES = {"z": Signal("m", "bristle", "z")}

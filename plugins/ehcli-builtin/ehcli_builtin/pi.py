@@ -10,6 +10,7 @@ import numpy as np
 from pydantic import BaseModel, Field
 
 from ehcli.api import (
+    CompiledStep,
     Controller,
     ExperimentContext,
     LowPass,
@@ -18,6 +19,8 @@ from ehcli.api import (
     ReferenceSample,
     Signal,
 )
+
+from .compiled_steps import pi_step
 
 __all__ = ["PIForce", "PIParams"]
 
@@ -33,7 +36,7 @@ class PIParams(PluginParams):
 class PIForce(Controller):
     """Linear PI force controller on the pressure-derived force."""
 
-    api_version = "2.0"
+    api_version = "2.1"
     Params = PIParams
 
     SIGNALS = {"error": Signal("N", "force", "e"), "integral": Signal("N s", "integral", "∫e dt")}
@@ -62,3 +65,7 @@ class PIForce(Controller):
 
     def signals(self) -> dict[str, np.ndarray]:
         return {"error": self._error, "integral": self.integral}
+
+    def compiled(self) -> CompiledStep:
+        """The same law compiled (:mod:`ehcli_builtin.compiled_steps`)."""
+        return pi_step(self)

@@ -23,6 +23,7 @@ import numpy as np
 from pydantic import Field
 
 from ehcli.api import (
+    CompiledStep,
     DesiredMotion,
     Differentiator,
     Measurement,
@@ -32,6 +33,7 @@ from ehcli.api import (
 )
 
 from .common import ForceController, ForceControllerParams
+from .compiled_steps import velocity_cancellation_step
 
 __all__ = ["AlleyneC1", "AlleyneC2", "AlleyneC2FF"]
 
@@ -88,9 +90,16 @@ class VelocityCancellation(ForceController):
 class AlleyneC2(VelocityCancellation):
     """C2 (eq. 26): ``u = (K̂a x2 - K3 e3) / K``, the valve's dynamics ignored."""
 
+    #: which law the compiled step runs (ehcli_builtin.compiled_steps.VARIANTS)
+    VARIANT = "c2"
+
     def step(self, t: float, meas: Measurement, ref: ReferenceSample) -> np.ndarray:
         cancellation, e3 = self.cancellation_and_error(meas, ref)
         return (cancellation - self.params.K3 * e3) / self.plant.K
+
+    def compiled(self) -> CompiledStep | None:
+        """The same law compiled (:mod:`ehcli_builtin.compiled_steps`)."""
+        return velocity_cancellation_step(self, self.VARIANT)
 
 
 class AlleyneC2FF(AlleyneC2):
@@ -98,6 +107,8 @@ class AlleyneC2FF(AlleyneC2):
     from the desired force through the known environment m, k, b, replaces x2."""
 
     SIGNALS = {**AlleyneC2.SIGNALS, "x2d": Signal("m/s", "velocity", "x2d")}
+    VARIANT = "c2ff"
+    compiled = AlleyneC2.compiled  # its own: a subclass runs compiled only when it says so
 
     def setup(self) -> None:
         super().setup()
@@ -130,6 +141,10 @@ class AlleyneC1(VelocityCancellation):
         params, n, dt = self.params, self.n, self.dt
         self.spool_rate = Differentiator(params.derivative_cutoff, 1.0 / dt, n)
         self._x4d = np.zeros(n)
+
+    def compiled(self) -> CompiledStep | None:
+        """The same law compiled (:mod:`ehcli_builtin.compiled_steps`)."""
+        return velocity_cancellation_step(self, "c1")
 
     def step(self, t: float, meas: Measurement, ref: ReferenceSample) -> np.ndarray:
         cancellation, e3 = self.cancellation_and_error(meas, ref)
