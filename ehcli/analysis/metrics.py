@@ -18,7 +18,6 @@ from __future__ import annotations
 from collections.abc import Mapping
 
 import numpy as np
-from scipy import signal
 
 from ehcli.plugin.waveforms import WaveformParams
 
@@ -144,6 +143,8 @@ def best_lag(t: np.ndarray, estimate: np.ndarray, truth: np.ndarray) -> tuple[fl
     n = t.size
     span = min(int(round(_MAX_LAG / dt)), n // 2)
     a, b = np.asarray(estimate, float), np.asarray(truth, float)
+    from scipy import signal  # here: scipy.signal takes a second to import
+
     cross = signal.correlate(a, b, mode="full", method="fft")  # index n - 1 + d: sum a[k] b[k-d]
     a2 = np.concatenate([[0.0], np.cumsum(a * a)])
     b2 = np.concatenate([[0.0], np.cumsum(b * b)])
