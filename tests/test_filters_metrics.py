@@ -62,6 +62,16 @@ def test_metrics_without_a_sine_have_nan_phase_and_gain():
     assert m["rms_error"] == 1.0
 
 
+def test_fft_correlation_equals_scipy_correlate():
+    from ehcli.analysis.metrics import correlate_full
+
+    rng = np.random.default_rng(1)
+    for n in (4, 5, 1000, 1023):
+        a, b = rng.standard_normal(n), rng.standard_normal(n)
+        expected = signal.correlate(a, b, mode="full", method="direct")
+        np.testing.assert_allclose(correlate_full(a, b), expected, rtol=0, atol=1e-10 * n)
+
+
 def test_best_lag_equals_a_direct_search():
     from ehcli.analysis.metrics import best_lag
 

@@ -25,6 +25,7 @@ __all__ = [
     "ESTIMATE_METRIC_UNITS",
     "METRIC_UNITS",
     "best_lag",
+    "correlate_full",
     "estimate_metrics",
     "tracking_metrics",
 ]
@@ -128,6 +129,25 @@ def tracking_metrics(
     return result
 
 
+def correlate_full(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``scipy.signal.correlate(a, b, "full")`` by numpy's FFT (scipy.signal takes a
+    second to import).
+
+    Parameters
+    ----------
+    a, b : ndarray, shape (n,) and (m,)
+
+    Returns
+    -------
+    ndarray, shape (n + m - 1,)
+        ``a`` convolved with ``b`` reversed: index ``m - 1 + d`` is ``sum_k a[k] b[k - d]``.
+    """
+    size = a.size + b.size - 1
+    nfft = 1 << (size - 1).bit_length()
+    product = np.fft.rfft(a, nfft) * np.fft.rfft(b[::-1], nfft)
+    return np.fft.irfft(product, nfft)[:size]
+
+
 def best_lag(t: np.ndarray, estimate: np.ndarray, truth: np.ndarray) -> tuple[float, float]:
     """The delay [s] that best aligns ``estimate`` with ``truth``, and the rms [N] there.
 
@@ -143,9 +163,7 @@ def best_lag(t: np.ndarray, estimate: np.ndarray, truth: np.ndarray) -> tuple[fl
     n = t.size
     span = min(int(round(_MAX_LAG / dt)), n // 2)
     a, b = np.asarray(estimate, float), np.asarray(truth, float)
-    from scipy import signal  # here: scipy.signal takes a second to import
-
-    cross = signal.correlate(a, b, mode="full", method="fft")  # index n - 1 + d: sum a[k] b[k-d]
+    cross = correlate_full(a, b)  # index n - 1 + d: sum a[k] b[k-d]
     a2 = np.concatenate([[0.0], np.cumsum(a * a)])
     b2 = np.concatenate([[0.0], np.cumsum(b * b)])
     lags = np.arange(-span, span + 1)

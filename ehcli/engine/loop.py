@@ -34,6 +34,8 @@ __all__ = [
     "BatchResult",
     "PROGRESS_INTERVAL",
     "ProgressHook",
+    "ReferenceBlocks",
+    "SimulatedSource",
     "StepError",
     "TIMESERIES_UNITS",
     "load_compiled_code",

@@ -31,6 +31,8 @@ import pandas as pd
 from ehcli import __version__
 from ehcli.analysis.metrics import ESTIMATE_METRIC_UNITS, METRIC_UNITS
 from ehcli.config import Case, Experiment
+from ehcli.config.recording import Recording
+from ehcli.engine.loop import load_compiled_code
 from ehcli.errors import UserError
 from ehcli.plugin.registry import resolve_plugin
 from ehcli.run.batch import (
@@ -649,6 +651,9 @@ def run_experiment(
             runner = open_executor(
                 executor, min(jobs, max(len(jobs_list), 1)), None, len(jobs_list)
             )
+        startup = time.perf_counter()
+        if runner.kind == "inline":
+            _load_compiled_code(jobs_list, experiment.recording)
         t0 = time.perf_counter()
         tracker = None
         if progress is not None:
@@ -675,6 +680,7 @@ def run_experiment(
     timings = {
         "wall_seconds": time.time() - started,
         "compute_seconds": time.perf_counter() - t0,
+        "startup_seconds": t0 - startup,
         "batches": len(jobs_list),
     }
     cases = pd.DataFrame(rows).sort_values("case", ignore_index=True)
@@ -707,6 +713,27 @@ class _Tracker:
         job = self.jobs[index]
         self.ended.add(index)
         self.progress.finish_batch(index, len(job.cases), job.samples * len(job.cases))
+
+
+def _load_compiled_code(jobs: list[BatchJob], recording: Recording | None) -> None:
+    """Load the compiled code every kind of batch runs on, before the batches are timed.
+
+    Numba's start-up and cache loads (about half a second in a fresh process,
+    whatever the batch) then count as ``startup_seconds`` in run.json, not as
+    the first batch's computation; a plugin that fails here fails its batch
+    later, with its reason, as it would have anyway.
+    """
+    seen = set()
+    for job in jobs:
+        first = job.cases[0]
+        kind = (first.controller_cls, first.friction_cls, first.config.estimator.model)
+        if kind in seen:
+            continue
+        seen.add(kind)
+        try:
+            load_compiled_code(job.cases, recording)
+        except Exception:  # noqa: BLE001 -- the batch itself reports it, labelled
+            pass
 
 
 #: Units of the columns of cases.parquet.
