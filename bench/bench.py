@@ -4,14 +4,21 @@ Not a test: it prints numbers with the targets beside them and asserts nothing.
 Everything runs fig14 (C2, 10 s at 1 kHz, 10 RK4 substeps, Karnopp friction,
 sensor noise, the Kalman estimator on), with overrides:
 
-(a) one case, every signal recorded and stored, after a first run that compiles;
+(a) one case, every signal recorded and stored, through the CLI: the real-time
+    factor from run.json's compute seconds (numba's start-up apart);
 (b) a 1000-case Monte Carlo sweep over plant.a, plant.c_neg and controller.K3,
-    metrics only, batched, on 2 local processes;
+    metrics only, on 2 local processes, against the compiled plant alone on
+    the same 1000 cases (held at their equilibrium command, on 2 threads);
 (c) single-case runs of 20 of those cases, extrapolated to 1000; the ratio (c)/(b);
 (d) a 100-case grid as one batch against the same 100 cases one case a batch;
 (e) the estimator's cost: 1000 cases of 2 s with it on against off;
 (f) peak memory (max RSS of a fresh process) of 1,000- and 10,000-case
-    metrics-only sweeps (2 s each, to keep the run short).
+    metrics-only sweeps (2 s each, to keep the run short);
+(g) a 40-generation tuning of fig14 on 2 processes;
+(h) idle against loaded (one CPU-bound process per core beside it): one run
+    of 2 threaded batches, and one of many small batches on 2 processes;
+(i) start-up: `ehcli validate` of fig14 against `python -c "import pydantic, numpy"`;
+(j) a 2-batch sweep on `--jobs 2` against `--jobs 1`.
 """
 
 from __future__ import annotations
@@ -93,63 +100,114 @@ def timed_tuning(tmp: Path) -> tuple[float, float]:
     return wall, wall / 40
 
 
-def busy_ratio(tmp: Path, policy: str | None) -> tuple[float, float]:
-    """Idle and loaded wall time of 40 fig14 cases (2 s) in 2 threaded batches of 20.
+BUSY_SWEEP = [
+    "--set", "sweep.repeat=40", "--set", "experiment.duration=2.0",
+    "--set", "metrics.start=1.0", "--set", 'output.timeseries="none"',
+]  # fmt: skip
+
+
+def cli_wall(arguments: list[str], env: dict[str, str] | None = None) -> float:
+    """Wall time [s] of ``ehcli ARGUMENTS`` in a fresh process."""
+    t0 = time.perf_counter()
+    subprocess.run(
+        [sys.executable, "-m", "ehcli", *arguments], env=env, capture_output=True, check=True
+    )
+    return time.perf_counter() - t0
+
+
+def busy_ratio(arguments: list[str], policy: str | None = None) -> tuple[float, float]:
+    """Idle and loaded wall time [s] of ``ehcli ARGUMENTS``.
 
     Loaded: one CPU-bound process per core beside it. ``policy``: OMP_WAIT_POLICY
     for the run ("" is libgomp's own spin-then-wait; None leaves ehcli's default,
     PASSIVE).
     """
-    command = [
-        sys.executable, "-m", "ehcli", "run", str(REPO / "experiments/paper/fig14-c2.toml"),
-        "--set", "sweep.repeat=40", "--set", "experiment.duration=2.0",
-        "--set", "metrics.start=1.0", "--set", "sweep.batch_size=20",
-        "--set", 'output.timeseries="none"', "--out", str(tmp / "busy"),
-    ]  # fmt: skip
     env = {k: v for k, v in os.environ.items() if k != "OMP_WAIT_POLICY"}
     if policy is not None:
         env["OMP_WAIT_POLICY"] = policy
-
-    def wall() -> float:
-        t0 = time.perf_counter()
-        subprocess.run(command, env=env, capture_output=True, check=True)
-        return time.perf_counter() - t0
-
-    wall()  # caches warm
-    idle = min(wall(), wall())
+    cli_wall(arguments, env)  # caches warm
+    idle = min(cli_wall(arguments, env), cli_wall(arguments, env))
     spinners = [
         subprocess.Popen([sys.executable, "-c", "while True: pass"])
         for _ in range(os.cpu_count() or 1)
     ]
     try:
-        loaded = wall()
+        loaded = cli_wall(arguments, env)
     finally:
         for spinner in spinners:
             spinner.kill()
     return idle, loaded
 
 
+def run_json_timings(arguments: list[str], out: Path) -> dict:
+    """run.json's timings of ``ehcli run ARGUMENTS --out OUT`` in a fresh process."""
+    cli_wall(["run", *arguments, "--out", str(out)])
+    return json.loads((out / "run.json").read_text())["timings"]
+
+
+def startup_ratio() -> tuple[float, float]:
+    """Best of 5: ``ehcli validate`` of fig14, and python importing pydantic and numpy [s]."""
+    validate = min(cli_wall(["validate", str(FIG14)]) for _ in range(5))
+    baseline = []
+    for _ in range(5):
+        t0 = time.perf_counter()
+        subprocess.run([sys.executable, "-c", "import pydantic, numpy"], check=True)
+        baseline.append(time.perf_counter() - t0)
+    return validate, min(baseline)
+
+
+def plant_alone(experiment) -> float:
+    """Wall time [s] of the compiled plant alone over ``experiment``'s cases and duration.
+
+    Each case held at its equilibrium valve command, every period one call of
+    the threaded plant (numba's threads, as many as cores): what no controller,
+    sensor or estimator adds to.
+    """
+    import numpy as np
+
+    from ehcli.config import resolved_plant
+    from ehcli.engine.loop import SimulatedSource
+    from ehcli.plugin.plant_params import PlantParams
+
+    cases = experiment.cases
+    config = experiment.config.experiment
+    plant = PlantParams.from_cases([resolved_plant(c.config.plant) for c in cases])
+    dt = 1.0 / config.sample_rate
+    samples = int(round(config.duration * config.sample_rate))
+    source = SimulatedSource(cases, plant, dt, 1, np.full(len(cases), 1000.0), False)
+    u = np.ascontiguousarray(source.state[:, 3] / plant.K)  # x4 = K u at rest
+    source.apply(0, u, 0.0)  # compiled before the clock starts
+    t0 = time.perf_counter()
+    for k in range(samples):
+        source.apply(k, u, k * dt)
+    return time.perf_counter() - t0
+
+
 def main():
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
-        first, experiment = timed_run([], tmp / "first")
-        one, _ = timed_run([], tmp / "one")
+        run_json_timings([str(FIG14)], tmp / "first")  # compiles, or loads numba's cache
+        one = run_json_timings([str(FIG14)], tmp / "one")
+        experiment = load_experiment(FIG14)
         duration = experiment.config.experiment.duration
         rate = experiment.config.experiment.sample_rate
         substeps = experiment.config.experiment.substeps
+        print("(a) fig14, one case, everything on and stored, `ehcli run` (run.json's timings)")
         print(
-            f"(a) fig14, one case, everything on and stored (first run, compiling or loading "
-            f"the cache: {first:.2f} s)"
+            f"    compute {one['compute_seconds']:.3f} s   real-time factor "
+            f"{duration / one['compute_seconds']:.0f}x   (target >= 100x)   "
+            f"numba's start-up {one['startup_seconds']:.2f} s, wall {one['wall_seconds']:.2f} s"
         )
-        print(f"    wall {one:.3f} s   real-time factor {duration / one:.1f}x   (target >= 20x)")
 
         mc = [MONTE_CARLO % 1000, METRICS_ONLY]
         batched, experiment = timed_run(mc, tmp / "mc", jobs=2)
+        plant = plant_alone(experiment)
         n = len(experiment.cases)
         steps = n * duration * rate
         print(f"(b) {n}-case Monte Carlo, metrics only, estimator on, jobs = 2")
         print(
-            f"    wall {batched:.2f} s   (target < 8 s)   "
+            f"    wall {batched:.2f} s   (target <= 6 s)   the compiled plant alone "
+            f"{plant:.2f} s, ratio {batched / plant:.2f}x (target <= 2x)   "
             f"{batched / steps * 1e9:.0f} ns per case-sample, "
             f"{batched / (steps * substeps) * 1e9:.1f} ns per case-substep"
         )
@@ -158,8 +216,8 @@ def main():
         extrapolated = singles / sample * n
         print(
             f"(c) {sample} single-case runs {singles:.2f} s, extrapolated to {n}: "
-            f"{extrapolated:.0f} s   ratio (c)/(b) {extrapolated / batched:.0f}x   "
-            "(target >= 50x)"
+            f"{extrapolated:.0f} s   ratio (c)/(b) {extrapolated / batched:.1f}x   "
+            "(was >= 50x when one case ran its controller from Python)"
         )
 
         k3 = [1.0e-11 + i * 1.0e-12 for i in range(10)]
@@ -169,7 +227,8 @@ def main():
         singles100, _ = timed_run(grid, tmp / "singles100", batch_size=1)
         print(
             f"(d) 100-case grid: one batch {batch100:.2f} s, 100 single runs "
-            f"{singles100:.2f} s   ratio {singles100 / batch100:.1f}x   (target >= 30x)"
+            f"{singles100:.2f} s   ratio {singles100 / batch100:.1f}x   "
+            "(was >= 30x with a Python controller)"
         )
 
         # the velocity from the Butterworth filter in both, so that the estimator can be off
@@ -199,23 +258,42 @@ def main():
             f"(1,600 cases of 10 s), jobs = 2: wall {tune_s:.1f} s, {tune_gen:.2f} s a "
             f"generation, {1600 * 10 / tune_s:.0f} simulated case-seconds per second"
         )
-        spin_idle, spin_loaded = busy_ratio(tmp, "")
-        passive_idle, passive_loaded = busy_ratio(tmp, None)
+        threaded = ["run", str(FIG14), *BUSY_SWEEP, "--set", "sweep.batch_size=20"]
+        threaded += ["--out", str(tmp / "busy-threads")]
+        processes = ["run", str(FIG14), *BUSY_SWEEP, "--set", "sweep.batch_size=2"]
+        processes += ["--jobs", "2", "--out", str(tmp / "busy-processes")]
+        spin_idle, spin_loaded = busy_ratio(threaded, "")
+        big_idle, big_loaded = busy_ratio(threaded)
+        small_idle, small_loaded = busy_ratio(processes)
         print(
-            "(h) 40 cases in 2 threaded batches, idle and with one busy process per core: "
-            f"threads spinning (libgomp's default) {spin_idle:.1f} s / {spin_loaded:.1f} s = "
-            f"{spin_loaded / spin_idle:.1f}x; waiting passively (ehcli's default) "
-            f"{passive_idle:.1f} s / {passive_loaded:.1f} s = "
-            f"{passive_loaded / passive_idle:.1f}x   (target <= 2.5x)"
+            "(h) 40 cases of 2 s, idle and with one busy process per core (target <= 2.5x):\n"
+            f"    2 threaded batches of 20: {big_idle:.2f} s / {big_loaded:.2f} s = "
+            f"{big_loaded / big_idle:.1f}x   (threads spinning, libgomp's default: "
+            f"{spin_idle:.2f} s / {spin_loaded:.2f} s = {spin_loaded / spin_idle:.1f}x)\n"
+            f"    20 batches of 2 on 2 processes: {small_idle:.2f} s / {small_loaded:.2f} s = "
+            f"{small_loaded / small_idle:.1f}x"
+        )
+        validate, baseline = startup_ratio()
+        print(
+            f"(i) `ehcli validate` fig14 {validate:.2f} s, `python -c 'import pydantic, numpy'` "
+            f"{baseline:.2f} s   ratio {validate / baseline:.1f}x   (target <= 2x)"
+        )
+        two = ["run", str(FIG14), "--set", "sweep.repeat=128", "--set", "sweep.batch_size=64"]
+        two += ["--set", 'output.timeseries="none"']
+        cli_wall([*two, "--out", str(tmp / "two-warm")])
+        jobs1 = cli_wall([*two, "--jobs", "1", "--out", str(tmp / "two-1")])
+        jobs2 = cli_wall([*two, "--jobs", "2", "--out", str(tmp / "two-2")])
+        print(
+            f"(j) 128 cases of 10 s in 2 batches: --jobs 1 {jobs1:.2f} s (threads), --jobs 2 "
+            f"{jobs2:.2f} s (processes)   ratio jobs1/jobs2 {jobs1 / jobs2:.2f}x"
         )
         print(
             json.dumps(
                 {
-                    "busy_spin_ratio": spin_loaded / spin_idle,
-                    "busy_passive_ratio": passive_loaded / passive_idle,
-                    "tune40_jobs2_s": tune_s,
-                    "one_case_s": one,
+                    "one_case_compute_s": one["compute_seconds"],
+                    "one_case_realtime_factor": duration / one["compute_seconds"],
                     "mc1000_jobs2_s": batched,
+                    "mc1000_plant_alone_s": plant,
                     "singles_extrapolated_s": extrapolated,
                     "grid100_batch_s": batch100,
                     "grid100_singles_s": singles100,
@@ -223,6 +301,14 @@ def main():
                     "estimator_on_s": on,
                     "peak_mb_1k": small,
                     "peak_mb_10k": large,
+                    "tune40_jobs2_s": tune_s,
+                    "busy_threads_ratio": big_loaded / big_idle,
+                    "busy_threads_spin_ratio": spin_loaded / spin_idle,
+                    "busy_processes_ratio": small_loaded / small_idle,
+                    "validate_s": validate,
+                    "import_pydantic_numpy_s": baseline,
+                    "jobs1_s": jobs1,
+                    "jobs2_s": jobs2,
                 }
             )
         )

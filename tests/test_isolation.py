@@ -11,9 +11,14 @@ def test_friction_plugin_failing_at_construction_fails_only_its_batch(
 ):
     from ehcli_builtin.coulomb import Coulomb
 
+    from ehcli.plugin.registry import load_plugin
+
     def broken(self):
         raise RuntimeError("table of coefficients missing")
 
+    # loaded (and smoke-stepped) first: a plugin that passes its load checks and
+    # fails only when a batch builds it
+    load_plugin("friction", "coulomb", "test")
     monkeypatch.setattr(Coulomb, "kernel_params", broken)
     doc = base_experiment(
         experiment={"duration": 0.1}, sweep={"grid": {"friction.model": ["none", "coulomb"]}}
