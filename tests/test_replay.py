@@ -1,5 +1,6 @@
 """Recorded-data replay: round trip, bad data, and the real vtnsi recordings."""
 
+import json
 import tomllib
 from pathlib import Path
 
@@ -82,6 +83,44 @@ def test_a_sweep_over_controller_parameters_on_one_recording(write_experiment, c
     assert np.all(np.isfinite(ts["x_hat"])), "missing samples are predict-only steps"
     u0, u1 = (ts[ts.case == c]["u"].to_numpy() for c in (0, 1))
     assert not np.allclose(u0, u1)
+
+
+def test_blank_and_infinite_readings_are_missing_samples_not_nan_commands(
+    write_experiment, cli, tmp_path
+):
+    # issue 16 item 6: one blank pressure cell made u NaN for every later sample, and
+    # inf or 1e309 counted as "missing: none" while the estimates went NaN
+    t = np.arange(0, 2.0, 1e-3)
+    lines = ["time_ms,x_um,p1_bar,p2_bar"]
+    for k, tk in enumerate(t):
+        p1 = f"{40 + 5 * np.sin(2 * np.pi * tk):.6f}"
+        x = f"{1e3 * np.sin(2 * np.pi * tk):.6f}"
+        if k == 700:
+            p1 = ""  # a blank cell
+        if k == 900:
+            x = "1e309"  # overflows to inf
+        if k == 1100:
+            p1 = "inf"
+        lines.append(f"{tk * 1e3:.3f},{x},{p1},10.0")
+    (tmp_path / "rig.csv").write_text("\n".join(lines) + "\n")
+    doc = fig14(duration=2.0)
+    doc["experiment"]["source"] = "replay"
+    doc["replay"] = {
+        "file": "rig.csv",
+        "time": {"column": "time_ms", "scale": 1e-3},
+        "position": {"column": "x_um", "scale": 1e-6},
+        "p1": {"column": "p1_bar", "scale": 1e5},
+        "p2": {"column": "p2_bar", "scale": 1e5},
+    }
+    result = cli("run", write_experiment(doc, "gaps.toml"), "--out", tmp_path / "r")
+    assert result.exit_code == 0, result.output
+    assert "position 1" in result.output and "p_load 2" in result.output, result.output
+    ts = pd.read_parquet(tmp_path / "r" / "timeseries")
+    assert np.all(np.isfinite(ts["u"])), "a missing reading holds the command"
+    assert ts["u"].iloc[700] == ts["u"].iloc[699] and ts["u"].iloc[1100] == ts["u"].iloc[1099]
+    assert np.all(np.isfinite(ts["x_hat"])) and np.all(np.isfinite(ts["force_hat"]))
+    info = json.loads((tmp_path / "r" / "run.json").read_text())
+    assert info["replay"]["missing_samples"] == {"position": 1, "p_load": 2}
 
 
 BAD = [

@@ -209,6 +209,8 @@ def read_recording(
     signals: dict[str, np.ndarray] = {}
     missing: dict[str, int] = {}
     for key, values in raw.items():
+        # a non-finite reading (inf, 1e309) is a missing one, like a blank cell
+        values = np.where(np.isfinite(values), values, np.nan)
         # linear interpolation; np.interp carries a NaN neighbour into the result
         signals[key] = np.interp(grid, t, values)
         exact = np.searchsorted(t, grid)

@@ -410,6 +410,9 @@ def _run_loop(loop: _Loop, progress: ProgressHook | None = None, compiled: bool 
         estimates = np.empty((samples, n, 3)) if loop.record_all else np.empty((samples, n))
     signal_columns: dict[str, np.ndarray] = {}
     reference_blocks = ReferenceBlocks(loop.ref_args, t_axis)
+    # a replayed sample with a missing reading: the command is held, the controller not stepped
+    missing = source.missing if isinstance(source, ReplaySource) else np.zeros(samples, bool)
+    u = np.zeros(n)
     told = time.monotonic()
     for k in range(samples):
         if progress is not None and k % 64 == 0 and time.monotonic() - told >= PROGRESS_INTERVAL:
@@ -423,6 +426,10 @@ def _run_loop(loop: _Loop, progress: ProgressHook | None = None, compiled: bool 
             meas.x_hat, meas.v_hat, meas.a_hat = s[:, 0], s[:, 1], s[:, 2]
             meas.force_hat = force_from_motion(loop.plant, s[:, 0], s[:, 1], s[:, 2])
             estimates[k] = s if loop.record_all else meas.force_hat
+        if missing[k]:
+            commands[k] = u
+            references[k] = F_d
+            continue
         try:
             u = loop.controller.step(t, meas, ReferenceSample(F_d, dF_d))
             u = np.asarray(u, dtype=np.float64)

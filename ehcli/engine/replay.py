@@ -38,6 +38,12 @@ class ReplaySource:
         self._p = s.get("p_load", nan)
         self._spool = s.get("x_spool", nan)
         self.diverged_at = np.full(n, np.nan)
+        mapped = [s[key] for key in ("position", "p_load", "x_spool") if key in s]
+        #: per sample: a mapped reading is missing (blank or non-finite in the file);
+        #: the loop then holds the last command instead of stepping the controller
+        self.missing = (
+            np.any(np.isnan(np.stack(mapped)), axis=0) if mapped else np.zeros(self.samples, bool)
+        )
 
     def measure(self, k: int, t: float) -> Measurement:
         """The recorded readings at sample k, shape (n,) each; no true state."""
