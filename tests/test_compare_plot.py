@@ -52,7 +52,9 @@ def test_compare_csv_and_json_hold_the_stored_values_exactly(runs, cli):
     grid, c1 = runs
     result = cli("compare", grid, c1, "--format", "csv")
     assert result.exit_code == 0
-    rows = list(csv.DictReader(io.StringIO(result.output)))
+    first, body = result.output.split("\n", 1)
+    assert first.startswith("# units: ") and "rms_error=N" in first and "u_rms=V" in first
+    rows = list(csv.DictReader(io.StringIO(body)))
     assert [r["run"] for r in rows] == ["grid", "grid", "c1"]
     assert rows[0]["controller.model"] == "alleyne-c2" and rows[2]["controller.model"] == (
         "alleyne-c1"
@@ -60,26 +62,57 @@ def test_compare_csv_and_json_hold_the_stored_values_exactly(runs, cli):
     assert float(rows[1]["controller.K3"]) == 2e-11
     expected = pd.concat([stored(grid), stored(c1)], ignore_index=True)
     for row, (_, want) in zip(rows, expected.iterrows(), strict=True):
-        assert float(row["rms_error [N]"]) == want["rms_error"]
-        assert float(row["phase_lag_deg [deg]"]) == want["phase_lag_deg"]
+        assert float(row["rms_error"]) == want["rms_error"]
+        assert float(row["phase_lag_deg"]) == want["phase_lag_deg"]
         assert float(row["saturation_fraction"]) == want["saturation_fraction"]
-    records = json.loads(cli("compare", grid, c1, "--format", "json").output)
-    assert [r["u_rms [V]"] for r in records] == list(expected["u_rms"])
-    assert set(records[0]) == {
-        "run",
-        "case",
-        "controller.K3",
-        "controller.model",
-        "rms_error [N]",
-        "max_error [N]",
-        "phase_lag_deg [deg]",
-        "gain_ratio",
-        "settled_rms_error [N]",
-        "u_rms [V]",
-        "saturation_fraction",
-        "force_hat_rms_error [N]",
-        "force_hat_lag_ms [ms]",
-    }
+    # pandas reads the CSV as it is, the comment line skipped
+    read = pd.read_csv(io.StringIO(result.output), comment="#")
+    assert list(read["rms_error"]) == list(expected["rms_error"])
+    document = json.loads(cli("compare", grid, c1, "--format", "json").output)
+    records = document["rows"]
+    assert [r["u_rms"] for r in records] == list(expected["u_rms"])
+    # the keys are cases.parquet's column names; the units come apart
+    metrics = [c for c in stored(grid).columns if c not in ("case", "status", "error")]
+    metrics = [c for c in metrics if "." not in c]
+    columns = document["columns"]
+    assert columns[:4] == ["run", "case", "controller.K3", "controller.model"]
+    assert columns[-len(metrics) :] == metrics and set(records[0]) == set(columns)
+    # C1 has keys C2 has not (k4, derivative_cutoff): they differ between the rows too
+    assert "controller.k4" in columns and records[0]["controller.k4"] is None  # NaN: null
+    assert document["units"]["rms_error"] == "N" and document["units"]["u_rms"] == "V"
+    assert document["units"]["gain_ratio"] == ""
+
+
+def test_compare_shows_a_key_the_files_differ_in_though_no_sweep_varied_it(
+    write_experiment, cli, tmp_path
+):
+    # issue 15: two runs whose files differ in K3 (no sweep) showed no K3 column
+    for name, k3 in (("a", 1.0e-11), ("b", 3.0e-11)):
+        doc = base_experiment(experiment={"duration": 0.3}, controller={"K3": k3})
+        assert cli("run", write_experiment(doc, f"{name}.toml"), "--out", tmp_path / name)
+    document = json.loads(cli("compare", tmp_path / "a", tmp_path / "b", "--format", "json").output)
+    assert "controller.K3" in document["columns"], document["columns"]
+    assert [r["controller.K3"] for r in document["rows"]] == [1.0e-11, 3.0e-11]
+    # a key equal in both, at its default in one file and written in the other, is not shown
+    doc = base_experiment(experiment={"duration": 0.3}, sensors={"position_noise": 0.0})
+    assert cli("run", write_experiment(doc, "c.toml"), "--out", tmp_path / "c")
+    same = json.loads(cli("compare", tmp_path / "a", tmp_path / "c", "--format", "json").output)
+    assert not [c for c in same["columns"] if c.startswith("sensors.")], same["columns"]
+
+
+def test_compare_sort_descending_limit_only_changed_and_baseline_plugin_warning(runs, cli):
+    grid, c1 = runs
+    document = json.loads(
+        cli("compare", grid, c1, "--sort", "-rms_error", "--limit", "2", "--format", "json").output
+    )
+    values = [r["rms_error"] for r in document["rows"]]
+    everything = pd.concat([stored(grid), stored(c1)])["rms_error"]
+    assert values == sorted(everything, reverse=True)[:2]
+    changed = json.loads(cli("compare", grid, "--only-changed", "--format", "json").output)
+    assert "saturation_fraction" not in changed["columns"]  # 0 in both cases
+    assert "rms_error" in changed["columns"]
+    result = cli("compare", grid, "--baseline", c1)
+    assert "baseline c1 runs controller.model = 'alleyne-c1'" in result.stderr
 
 
 def test_compare_table_and_markdown(runs, cli):
@@ -88,25 +121,29 @@ def test_compare_table_and_markdown(runs, cli):
     assert table[0].split()[:4] == ["run", "case", "controller.K3", "controller.model"]
     # every cell of the table sits in its header's column, six significant digits:
     # text left-aligned under its header, numbers right-aligned to its header's end
-    rows = list(csv.DictReader(io.StringIO(cli("compare", grid, c1, "--format", "csv").output)))
+    listed = cli("compare", grid, c1, "--format", "csv").output.split("\n", 1)[1]
+    rows = list(csv.DictReader(io.StringIO(listed)))
+    units = json.loads(cli("compare", grid, c1, "--format", "json").output)["units"]
     headers = list(rows[0])
+    shown = {name: f"{name} [{units[name]}]" if units[name] else name for name in headers}
     assert len(table) == 1 + len(rows) == 4
     starts, at = [], 0
     for name in headers:
-        at = table[0].index(name, at)
+        at = table[0].index(shown[name], at)
         starts.append(at)
-        at += len(name)
+        at += len(shown[name])
     text = {"run", "controller.model"}
     for line, row in zip(table[1:], rows, strict=True):
         for name, start in zip(headers, starts, strict=True):
-            cell = row[name] if name in text else f"{float(row[name]):.6g}"
+            cell = row[name] if name in text else f"{float(row[name] or 'nan'):.6g}"
             if name in text:
                 begin, end = start, start + len(cell)
             else:
-                begin, end = start + len(name) - len(cell), start + len(name)
+                begin, end = start + len(shown[name]) - len(cell), start + len(shown[name])
             assert line[begin:end] == cell, (name, line)
             assert line[begin - 1 : begin] in ("", " ") and line[end : end + 1] in ("", " ")
-    assert f"{stored(grid)['rms_error'][0]:.6g}" == table[1].split()[4]
+    at = table[0].split().index("rms_error")  # the header's cells: "rms_error", "[N]"
+    assert f"{stored(grid)['rms_error'][0]:.6g}" == table[1].split()[at]
     markdown = cli(
         "compare", grid, "--format", "markdown", "--metrics", "rms_error,u_rms"
     ).output.splitlines()
@@ -124,16 +161,20 @@ def test_compare_table_and_markdown(runs, cli):
 
 def test_compare_sort_and_baseline_ratios(runs, cli):
     grid, c1 = runs
-    frame, warnings = compare([grid], baseline=c1, metrics=["rms_error"], sort="rms_error")
-    assert list(frame["rms_error [N]"]) == sorted(stored(grid)["rms_error"])
+    compared = compare([grid], baseline=c1, metrics=["rms_error"], sort="rms_error")
+    frame, warnings = compared.frame, compared.warnings
+    assert list(frame["rms_error"]) == sorted(stored(grid)["rms_error"])
+    assert compared.units["rms_error_diff"] == "N" and compared.units["rms_error_ratio"] == ""
     # the baseline shares controller.K3 with the grid: case 1 (2e-11) matches, case 0 does not
     base = stored(c1)["rms_error"][0]
     row = frame[frame["controller.K3"] == 2e-11].iloc[0]
-    assert row["rms_error ratio"] == row["rms_error [N]"] / base
-    assert row["rms_error diff [N]"] == row["rms_error [N]"] - base
+    assert row["rms_error_ratio"] == row["rms_error"] / base
+    assert row["rms_error_diff"] == row["rms_error"] - base
     unmatched = frame[frame["controller.K3"] == 1e-11].iloc[0]
-    assert pd.isna(unmatched["rms_error ratio"])
-    assert len(warnings) == 1 and "no matching baseline case" in warnings[0]
+    assert pd.isna(unmatched["rms_error_ratio"])
+    unmatched_warnings = [w for w in warnings if "no matching baseline case" in w]
+    assert len(unmatched_warnings) == 1
+    assert any("runs controller.model" in w for w in warnings), warnings
     result = cli("compare", grid, "--baseline", c1)
     assert result.exit_code == 0 and "warning:" in result.stderr
 

@@ -9,6 +9,7 @@ experiment, followed by the paper's claims as checked by ehcli.reproduction.
 
 from __future__ import annotations
 
+import dataclasses
 import sys
 import time
 from pathlib import Path
@@ -294,11 +295,12 @@ def main() -> int:
         save_figure(figure, DOCS / f"{name}.png")
         print(f"{name}: rms_error {fmt(row['rms_error'])} N -> docs/paper/{name}.png")
     trio = [RESULTS / n for n in ("fig10-full", "fig12-c1", "fig14-c2")]
-    frame, _ = compare(
+    compared = compare(
         trio,
         metrics=["rms_error", "max_error", "phase_lag_deg", "gain_ratio", "force_hat_rms_error"],
     )
-    comparison = format_rows(frame[frame["case"] == 0], "markdown")
+    first = dataclasses.replace(compared, frame=compared.frame[compared.frame["case"] == 0])
+    comparison = format_rows(first, "markdown")
     overlay = make_figure(
         trio, cases=[0], window=(4.0, 7.0), panels=[["force_ref", "force"], ["force error"]]
     )

@@ -24,23 +24,40 @@ __all__ = ["compare", "export", "plot"]
     default="table",
     show_default=True,
 )
-@click.option("--sort", help="Sort rows by this metric, ascending.")
-def compare(runs, baseline, metrics, fmt, sort):
+@click.option(
+    "--sort", metavar="[-]METRIC", help="Sort rows by this metric, ascending; -METRIC descending."
+)
+@click.option("--limit", type=click.IntRange(min=1), help="Show at most this many rows.")
+@click.option(
+    "--only-changed", is_flag=True, help="Leave out the metrics that are equal in every row."
+)
+def compare(runs, baseline, metrics, fmt, sort, limit, only_changed):
     """Compare stored RUNS case by case (reads the store only).
 
-    One row per (run, case): the parameters that differ between rows and the
-    metrics, units in the headers. With --baseline, each row is matched to
-    the baseline case that agrees on every parameter the two runs share;
-    where none does, its ratio and difference are NaN and a warning says so.
+    One row per (run, case): every parameter that differs between rows (from
+    each run's experiment as run, defaults filled in, and its swept values)
+    and the metrics. Table and markdown carry the units in the headers; csv
+    and json use cases.parquet's column names with the units apart (json: a
+    "units" object; csv: a first "# units:" comment line). With --baseline,
+    each row is matched to the baseline case that agrees on every swept key
+    the two runs share; where none does, its ratio and difference are NaN
+    and a warning says so, as it does for a baseline of another controller
+    or friction model.
+
+    \b
+    Examples:
+      ehcli compare results/fig14-c2 results/fig15-c2ff
+      ehcli compare results/sweep --sort -rms_error --limit 5
+      ehcli compare results/sweep --baseline results/fig14-c2 --format json
     """
     from ehcli.analysis.compare import compare as build
     from ehcli.analysis.compare import format_rows
 
     chosen = [m.strip() for m in metrics.split(",") if m.strip()] if metrics else None
-    frame, warnings = build(list(runs), baseline, chosen, sort)
-    for warning in warnings:
+    comparison = build(list(runs), baseline, chosen, sort, limit, only_changed)
+    for warning in comparison.warnings:
         click.echo(f"warning: {warning}", err=True)
-    click.echo(format_rows(frame, fmt), nl=False)
+    click.echo(format_rows(comparison, fmt), nl=False)
 
 
 @click.command()
