@@ -126,7 +126,9 @@ def _make_block(parallel: bool) -> Any:
     loop = nb.prange if parallel else range
 
     # fmt: off
-    def run_block(k0, k1, dt, substeps, state, fstate, u_now, params, fparams, kernel_address,
+    # (numba types the 50 arguments; run_compiled_blocks documents them)
+    def run_block(  # type: ignore[no-untyped-def]
+                  k0, k1, dt, substeps, state, fstate, u_now, params, fparams, kernel_address,
                   stick_band, alive, diverged_at, friction_now, z_all, zt_all, kz_all, work_all,
                   noisy, sigma, noise, quantum, ref_values, ref_derivatives, est_kind, est_s,
                   gains, gain_lengths, group_of, coefficients, filter_params, filter_state,
