@@ -7,7 +7,7 @@ control for electro-hydraulic systems". See README.md for the user guide and
 
 from importlib import metadata as _metadata
 
-__all__ = ["API_VERSION", "__version__"]
+__all__ = ["API_VERSION", "Run", "__version__", "open", "run_file"]
 
 
 try:
@@ -18,3 +18,15 @@ except _metadata.PackageNotFoundError:  # a source tree that was never installed
 #: Version of the plugin contract (``ehcli.api``; CHANGELOG.md). Every plugin
 #: class declares ``api_version``; the loader refuses one whose major part differs.
 API_VERSION = "2.1"
+
+
+def __getattr__(name: str) -> object:
+    # the notebook API (ehcli.notebook), imported when first used: `import ehcli`
+    # stays as light as the CLI's start needs (PEP 562)
+    if name in ("Run", "run_file", "open"):
+        from ehcli import notebook
+
+        return {"Run": notebook.Run, "run_file": notebook.run_file, "open": notebook.open_run}[
+            name
+        ]
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
