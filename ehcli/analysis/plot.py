@@ -27,6 +27,31 @@ __all__ = ["default_panels", "make_figure", "parse_window", "save_figure"]
 
 _ESTIMATES = ("force_hat", "force_hat_smooth")
 _SKIP_SIGNALS = {"ctrl.x3d", "ctrl.x4d"}  # internal set-points: large, and not what one reads
+#: Symbols of the core columns (the plugins' come with their signals' metadata).
+_SYMBOLS = {
+    "force": "F",
+    "force_ref": "F_d",
+    "force_hat": "F̂",
+    "force_hat_smooth": "F̂ (smoothed)",
+    "force error": "F_d - F",
+    "u": "u",
+    "u_recorded": "u (recorded)",
+    "x": "x",
+    "v": "v",
+    "p_load": "P_L",
+    "x_spool": "x_v",
+    "friction": "F_f",
+    "meas.x": "x (measured)",
+    "meas.p_load": "P_L (measured)",
+    "meas.x_spool": "x_v (measured)",
+    "x_hat": "x̂",
+    "v_hat": "v̂",
+    "a_hat": "â",
+}
+#: Units drawn scaled: pressure in MPa rather than Pa (offsets of 1e6 are unreadable).
+_SCALED = {"Pa": ("MPa", 1e-6), "m": ("mm", 1e3), "m/s": ("mm/s", 1e3)}
+#: Legend entries shown in full; beyond, the first ones and how many more.
+_LEGEND_ENTRIES = 6
 
 
 #: A time window [s]: (t0, t1), None for an open end.
@@ -150,62 +175,100 @@ def make_figure(
         figsize=(8.0, 2.2 * len(panels) + 0.6),
         layout="constrained",
     )
+    starts = {_metrics_start(run) for run in tables}
     for ax, panel in zip(axes[:, 0], panels, strict=True):
         _draw_panel(ax, panel, series)
+        for start in starts:
+            if start is not None and start < max(f["t"].iloc[-1] for _, f, _ in series):
+                # the metrics window (from [metrics] start): shaded behind the data
+                ax.axvspan(
+                    start, max(f["t"].iloc[-1] for _, f, _ in series), color="0.93", lw=0, zorder=0
+                )
     axes[-1, 0].set_xlabel("t [s]")
-    fig.suptitle(", ".join(dict.fromkeys(r.name for r in tables)), fontsize=10)
+    title = ", ".join(dict.fromkeys(r.name for r in tables))
+    if any(start is not None for start in starts):
+        title += "   (shaded: the metrics window)"
+    fig.suptitle(title, fontsize=10)
     return fig
 
 
+def _metrics_start(run: RunTable) -> float | None:
+    """``[metrics] start`` [s] of a run (None when it has none)."""
+    start = run.parameters.get("metrics.start")
+    return float(start) if isinstance(start, int | float) else None
+
+
 def _label(run: RunTable, case: int, several_cases: bool) -> str:
-    """A series' legend: the run, and the case's swept values when it has any."""
-    if not several_cases:
-        return run.name
+    """A series' legend: the run, and the case's swept values (or its number) when it has any."""
     row = run.cases[run.cases["case"] == case]
-    values = ", ".join(f"{k}={row.iloc[0][k]}" for k in run.varied) if len(row) else ""
-    return f"{run.name}: {values or f'case {case}'}"
+    values = ", ".join(f"{k}={_short(row.iloc[0][k])}" for k in run.varied) if len(row) else ""
+    if values:
+        return f"{run.name}: {values}"
+    return f"{run.name}: case {case}" if several_cases else run.name
+
+
+def _short(value: object) -> str:
+    return f"{value:.4g}" if isinstance(value, float) else str(value)
 
 
 def _draw_panel(ax: Axes, panel: list[str], series: list[_Series]) -> None:
-    """One panel: a colour per series; a line style per signal when the panel has several."""
+    """One panel: a colour per line (series and signal), symbols and units on the axis."""
     styles = ["-", "--", ":", "-."]
-    units = ""
+    unit = ""
     symbols: dict[str, str] = {}
+    drawn = [n for n in panel if n != "force_ref"]
     for j, (label, frame, described) in enumerate(series):
-        color = f"C{j % 10}"
         for name in panel:
             if name == "force error":
-                values, units = frame["force_ref"] - frame["force"], "N"
+                values, unit = frame["force_ref"] - frame["force"], "N"
             elif name in frame:
-                values, units = frame[name], described.get(name, {}).get("unit", "")
-                symbols[name] = described.get(name, {}).get("label") or name
+                values, unit = frame[name], described.get(name, {}).get("unit", "")
             else:
                 continue
+            symbols[name] = described.get(name, {}).get("label") or _SYMBOLS.get(name, name)
+            shown_unit, scale = _SCALED.get(unit, (unit, 1.0))
             if name == "force_ref":
                 if j > 0:
                     continue  # one desired force is enough: the runs share it
-                ax.plot(frame["t"], values, "--", lw=1.0, color="0.2", label="desired force")
+                ax.plot(frame["t"], values * scale, "--", lw=1.0, color="0.2", label="F_d")
                 continue
-            drawn = [n for n in panel if n != "force_ref"]
-            style = styles[drawn.index(name) % len(styles)]
+            k = drawn.index(name)
+            # measured and estimated force (any two signals of a panel) in colours of their own
+            color = f"C{(j * len(drawn) + k) % 10}"
+            estimate = name in _ESTIMATES  # noisy: thinner, and under the measured force
             ax.plot(
                 frame["t"],
-                values,
-                style,
-                lw=0.9,
+                values * scale,
+                styles[k % len(styles)] if len(series) > 1 else "-",
+                lw=0.6 if estimate else 0.9,
+                alpha=0.75 if estimate else 1.0,
+                zorder=1.5 if estimate else 2.5,
                 color=color,
-                label=f"{label}: {symbols.get(name, name)}" if len(drawn) > 1 else label,
+                label=f"{label}: {symbols[name]}" if len(drawn) > 1 else label,
             )
-    if len(panel) == 1:
-        name = symbols.get(panel[0], panel[0])
-    elif "force" in panel:
-        name = "force"
+    shown_unit = _SCALED.get(unit, (unit, 1.0))[0]
+    if len(panel) == 1 or "force" in panel:
+        name = symbols.get(panel[0], panel[0]) if len(panel) == 1 else "force"
     else:  # a group of plugin signals: their symbols
         name = ", ".join(symbols.get(n, n) for n in panel)
-    ax.set_ylabel(f"{name} [{units}]" if units else name)
+    ax.set_ylabel(f"{name} [{shown_unit}]" if shown_unit else name)
     ax.grid(True, lw=0.3)
-    if len(ax.get_lines()) > 1:
-        ax.legend(fontsize=7, loc="best")
+    _legend(ax)
+
+
+def _legend(ax: Axes) -> None:
+    """Outside the axes, on the right, so that it never covers data; a few entries at most."""
+    handles, labels = ax.get_legend_handles_labels()
+    if len(handles) < 2:
+        return
+    if len(handles) > _LEGEND_ENTRIES:
+        more = len(handles) - (_LEGEND_ENTRIES - 1)
+        handles = handles[: _LEGEND_ENTRIES - 1]
+        labels = labels[: _LEGEND_ENTRIES - 1]
+        (blank,) = ax.plot([], [], " ")
+        handles.append(blank)
+        labels.append(f"... and {more} more")
+    ax.legend(handles, labels, fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0))
 
 
 def save_figure(fig: Figure, path: str | Path) -> Path:
