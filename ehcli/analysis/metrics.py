@@ -5,7 +5,10 @@
   ``c0 + c1 sin(w t) + c2 cos(w t)`` to the reference and to the force at the
   reference frequency; lag = phase(reference) - phase(force), wrapped to
   (-180, 180]; gain = amplitude(force) / amplitude(reference). NaN unless the
-  reference is a sine with a nonzero amplitude and frequency.
+  reference is a sine with a nonzero amplitude and frequency that runs in the
+  window (both NaN for a sine that starts after the run ends); the lag is NaN
+  too when the force has no component at that frequency (gain below
+  :data:`FLAT`: an actuator that does not move has no phase).
 - ``settled_rms_error`` [N]: ``rms_error`` without the ``settle`` seconds
   after each jump of a square or step reference (the flat parts only); equal
   to ``rms_error`` for other references or ``settle = 0``.
@@ -23,6 +26,7 @@ from ehcli.plugin.waveforms import WaveformParams
 
 __all__ = [
     "ESTIMATE_METRIC_UNITS",
+    "FLAT",
     "METRIC_UNITS",
     "best_lag",
     "correlate_full",
@@ -47,6 +51,9 @@ ESTIMATE_METRIC_UNITS: dict[str, str] = {
     "force_hat_smooth_lag_ms": "ms",
 }
 _MAX_LAG = 0.05  # s: the alignment search spans +-50 ms
+#: An amplitude at most this share of the one it is compared with is none: the
+#: least-squares fit's rounding (a flat signal fits about 1e-15 of the sine).
+FLAT = 1e-6
 
 
 def _sine_fit(t: np.ndarray, y: np.ndarray, omega: float) -> tuple[float, float]:
@@ -123,9 +130,12 @@ def tracking_metrics(
         omega = 2.0 * np.pi * reference.frequency
         ref_amplitude, ref_phase = _sine_fit(tw, rw, omega)
         amplitude, phase = _sine_fit(tw, fw, omega)
-        lag = np.degrees(ref_phase - phase)
-        result["phase_lag_deg"] = float(-((-lag + 180.0) % 360.0 - 180.0))
-        result["gain_ratio"] = amplitude / ref_amplitude
+        # no sine in the window (it starts after the end): neither gain nor lag
+        if ref_amplitude > FLAT * abs(reference.amplitude):
+            result["gain_ratio"] = amplitude / ref_amplitude
+            if amplitude > FLAT * ref_amplitude:  # else a still force: no phase
+                lag = np.degrees(ref_phase - phase)
+                result["phase_lag_deg"] = float(-((-lag + 180.0) % 360.0 - 180.0))
     return result
 
 
