@@ -334,12 +334,17 @@ def _build_loop(cases: list[Case], recording: Recording | None, record_all: bool
         raise StepError(
             f"friction model {first.friction.model!r} failed to start: {type(exc).__name__}: {exc}"
         ) from exc
-    estimator = build_estimator(
-        [case.config.estimator for case in cases],
-        [case.config.sensors.position_noise for case in cases],
-        dt,
-        samples,
-    )
+    try:
+        estimator = build_estimator(
+            [case.config.estimator for case in cases],
+            [case.config.sensors.position_noise for case in cases],
+            dt,
+            samples,
+        )
+    except Exception as exc:  # e.g. a cut-off the filter design refuses: its batch fails
+        raise StepError(
+            f"estimator {first.estimator.model!r} failed to start: {type(exc).__name__}: {exc}"
+        ) from exc
     try:
         controller = cases[0].controller_cls(
             stack_params([case.controller_params for case in cases]), plant, source.friction, n, dt
