@@ -6,24 +6,31 @@
       experiment.toml      the file as run, overrides applied
       run.json             versions, config hash, git commit, seed, timings
 
-:class:`RunFolder` reads a finished run; :class:`RunWriter` builds one.
+:class:`RunFolder` reads a finished run; :class:`RunWriter` builds one, holding
+the folder's lock (:class:`RunLock`) while it writes.
 Layer: imports nothing of ehcli but :mod:`ehcli.errors`.
 """
 
 from ehcli.store.files import (
     atomic_write_bytes,
     move_into_place,
+    open_locked_staging,
     open_staging,
     read_units,
     write_parquet,
 )
-from ehcli.store.folder import RunFolder, RunWriter, part_name
+from ehcli.store.folder import RunFolder, RunWriter, StoreError, part_name
+from ehcli.store.lock import FolderBusy, RunLock
 
 __all__ = [
+    "FolderBusy",
     "RunFolder",
+    "RunLock",
     "RunWriter",
+    "StoreError",
     "atomic_write_bytes",
     "move_into_place",
+    "open_locked_staging",
     "open_staging",
     "part_name",
     "read_units",

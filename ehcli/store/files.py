@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import shutil
@@ -11,7 +12,16 @@ import pandas as pd
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-__all__ = ["atomic_write_bytes", "move_into_place", "open_staging", "read_units", "write_parquet"]
+from ehcli.store.lock import LOCK, RunLock
+
+__all__ = [
+    "atomic_write_bytes",
+    "move_into_place",
+    "open_locked_staging",
+    "open_staging",
+    "read_units",
+    "write_parquet",
+]
 
 
 def atomic_write_bytes(path: Path, data: bytes) -> None:
@@ -55,36 +65,147 @@ def write_parquet(
     os.replace(tmp, path)
 
 
-def open_staging(destination: Path, identity: str, resume: bool, made_by: str) -> Path:
+def _check_destination(destination: Path, marker: str | None) -> None:
+    """Refuse a destination that a run folder must not replace (UserError)."""
+    from ehcli.errors import UserError
+
+    where = destination.resolve()
+    here = Path.cwd().resolve()
+    if where == here or where in here.parents or where.parent == where:
+        raise UserError(
+            f"--out {destination}: is the current folder or one above it; give a folder "
+            "to create, e.g. results/my-run"
+        )
+    if os.path.ismount(where):  # it cannot be renamed (EBUSY)
+        raise UserError(f"--out {destination}: is a mount point; give a folder inside it")
+    if marker is not None and destination.is_dir() and not (destination / marker).exists():
+        if any(destination.iterdir()):
+            raise UserError(
+                f"--out {destination}: exists and is not an ehcli run (no {marker}), so "
+                "it would be replaced; give a new or empty folder"
+            )
+
+
+def _clear(staging: Path, keep: str | None) -> None:
+    """Remove what ``staging`` holds, but the file named ``keep``."""
+    for entry in staging.iterdir():
+        if entry.name == keep:
+            continue
+        if entry.is_dir() and not entry.is_symlink():
+            shutil.rmtree(entry)
+        else:
+            entry.unlink()
+
+
+def open_staging(
+    destination: Path,
+    identity: str,
+    resume: bool,
+    made_by: str,
+    lock: bool = False,
+    marker: str | None = None,
+) -> Path:
     """The hidden staging folder beside ``destination``, kept only for a matching resume.
 
     ``.<name>.partial`` holds a ``meta.json`` with the identity of what is
     being built. With ``resume`` a staging folder of another identity is a
     UserError (``made_by`` says what differs, for the message); without it,
-    one left behind is removed.
+    what one left behind is removed.
+
+    Parameters
+    ----------
+    destination : Path
+    identity : str
+    resume : bool
+    made_by : str
+    lock : bool
+        Take the folder's :class:`~ehcli.store.lock.RunLock` (``lock`` in the
+        staging folder) before anything in it is read or removed; see
+        :func:`open_locked_staging`.
+    marker : str, optional
+        A file every folder of this kind has (``cases.parquet``): an existing,
+        non-empty ``destination`` without it is refused rather than replaced.
 
     Returns
     -------
     Path
         The staging folder (it exists).
+
+    Raises
+    ------
+    UserError
+        On a resume of another identity; a destination that is the current
+        folder, one above it, or a folder of something else.
+    ~ehcli.store.lock.FolderBusy
+        With ``lock``, when another live run holds the folder.
+    """
+    return open_locked_staging(destination, identity, resume, made_by, lock, marker)[0]
+
+
+def open_locked_staging(
+    destination: Path,
+    identity: str,
+    resume: bool,
+    made_by: str,
+    lock: bool = True,
+    marker: str | None = None,
+) -> tuple[Path, RunLock | None]:
+    """:func:`open_staging`, and the lock it holds (None without ``lock``).
+
+    The lock is taken before the staging folder is read or cleared, so a
+    run never removes the staging folder of another live run; release it
+    with :meth:`RunLock.release` (:func:`move_into_place` moves the lock file
+    with the folder).
     """
     from ehcli.errors import UserError
 
+    destination = Path(destination)
+    _check_destination(destination, marker)
     destination.parent.mkdir(parents=True, exist_ok=True)
     staging = destination.parent / f".{destination.name}.partial"
-    meta = staging / "meta.json"
-    if staging.exists():
-        same = meta.is_file() and json.loads(meta.read_text()).get("identity") == identity
-        if resume and not same:
-            raise UserError(
-                f"--resume: {staging} was made from {made_by}; run without --resume to start afresh"
-            )
-        if not resume:
-            shutil.rmtree(staging)
-    staging.mkdir(parents=True, exist_ok=True)
-    if not meta.is_file():
-        atomic_write_bytes(meta, json.dumps({"identity": identity}).encode())
-    return staging
+    held = None
+    if lock:
+        made = not staging.exists()
+        staging.mkdir(exist_ok=True)
+        try:
+            held = RunLock(staging / LOCK)
+        except BaseException:
+            if made:  # refused or failed: leave nothing behind (only ever an empty folder)
+                with contextlib.suppress(OSError):
+                    staging.rmdir()
+            raise
+    try:
+        meta = staging / "meta.json"
+        if staging.exists():
+            same = meta.is_file() and _identity(meta) == identity
+            if resume and not same and (not lock or _holds_more_than(staging, LOCK)):
+                raise UserError(
+                    f"--resume: {staging} was made from {made_by}; run without --resume to "
+                    "start afresh"
+                )
+            if not resume or not same:
+                _clear(staging, LOCK if lock else None)
+        staging.mkdir(parents=True, exist_ok=True)
+        if not meta.is_file():
+            atomic_write_bytes(meta, json.dumps({"identity": identity}).encode())
+    except BaseException:
+        if held is not None:
+            held.release()
+        raise
+    return staging, held
+
+
+def _identity(meta: Path) -> str | None:
+    try:
+        found = json.loads(meta.read_text())
+    except (OSError, ValueError):
+        return None
+    return found.get("identity") if isinstance(found, dict) else None
+
+
+def _holds_more_than(staging: Path, lock: str) -> bool:
+    """Whether ``staging`` holds anything but the lock file (a run's work)."""
+    return any(entry.name != lock for entry in staging.iterdir())
 
 
 def move_into_place(staging: Path, destination: Path) -> Path:

@@ -10,7 +10,10 @@ Every file is written under a temporary name and renamed. A run is built in
 a hidden staging folder beside its destination (``.<name>.partial``), batch
 by batch, and moved into place only when complete, so a crash or Ctrl-C
 never leaves a torn run, nor harms the run that was there before; and
-``ehcli run --resume`` finishes what the staging folder lacks.
+``ehcli run --resume`` finishes what the staging folder lacks. One run at
+a time writes a folder: it holds the ``flock`` of ``.<name>.partial/lock``
+(:mod:`ehcli.store.lock`) from before it reads the staging folder until
+the finished folder is in place.
 """
 
 from __future__ import annotations
@@ -29,15 +32,32 @@ from ehcli.errors import UserError
 from ehcli.store.files import (
     atomic_write_bytes,
     move_into_place,
-    open_staging,
+    open_locked_staging,
     read_units,
     write_parquet,
 )
+from ehcli.store.lock import LOCK, FolderBusy
 
-__all__ = ["CASES", "EXPERIMENT", "INFO", "TIMESERIES", "RunFolder", "RunWriter", "part_name"]
+__all__ = [
+    "CASES",
+    "EXPERIMENT",
+    "INFO",
+    "TIMESERIES",
+    "RunFolder",
+    "RunWriter",
+    "StoreError",
+    "part_name",
+]
 
 #: The files of a run folder.
 CASES, TIMESERIES, EXPERIMENT, INFO = "cases.parquet", "timeseries", "experiment.toml", "run.json"
+
+
+class StoreError(Exception):
+    """The filesystem failed while a run wrote its folder (a full disk, a lost mount).
+
+    One line for the user; the staging folder stays as it is, for ``--resume``.
+    """
 
 
 def part_name(case: int) -> str:
@@ -147,7 +167,10 @@ class RunWriter:
     time series parts and one rows file per finished batch (written after
     the batch's parts, so a rows file means the batch is complete). An
     interrupted run leaves it behind; :meth:`done_rows` reads what it holds,
-    so a resumed run runs only the rest.
+    so a resumed run runs only the rest. The writer holds the folder's lock
+    (``.<name>.partial/lock``) from its start to :meth:`finish` or
+    :meth:`close`: a second run to the same folder is refused meanwhile, and
+    the lock of a run that died is taken over (:attr:`stale` says whose).
 
     Parameters
     ----------
@@ -157,15 +180,45 @@ class RunWriter:
         Identity of the experiment as run: a resume must match it.
     resume : bool
         Keep a matching staging folder instead of starting afresh.
+
+    Raises
+    ------
+    UserError
+        When another live run writes ``run_dir``, ``run_dir`` is the current
+        folder or a folder of something else, a resume does not match, or
+        the folder cannot be made (a read-only or missing place): all before
+        anything is written.
     """
 
     def __init__(self, run_dir: Path, config_hash: str, resume: bool = False) -> None:
         self.run_dir = Path(run_dir)
-        self.staging = open_staging(
-            self.run_dir, config_hash, resume, "a different experiment or overrides"
-        )
-        (self.staging / TIMESERIES).mkdir(exist_ok=True)
-        (self.staging / "rows").mkdir(exist_ok=True)
+        try:
+            self.staging, lock = open_locked_staging(
+                self.run_dir,
+                config_hash,
+                resume,
+                "a different experiment or overrides",
+                marker=CASES,
+            )
+        except FolderBusy as exc:
+            raise UserError(
+                f"--out {self.run_dir}: {exc}; wait for it to end or give another --out"
+            ) from None
+        except OSError as exc:
+            raise UserError(f"--out {self.run_dir}: cannot write there: {_oserror(exc)}") from None
+        assert lock is not None
+        self.lock = lock
+        try:
+            (self.staging / TIMESERIES).mkdir(exist_ok=True)
+            (self.staging / "rows").mkdir(exist_ok=True)
+        except OSError as exc:
+            self.close()
+            raise UserError(f"--out {self.run_dir}: cannot write there: {_oserror(exc)}") from None
+
+    @property
+    def stale(self) -> dict[str, Any] | None:
+        """What the lock file said of the run it was taken over from (a killed one), or None."""
+        return self.lock.stale
 
     @property
     def timeseries_dir(self) -> Path:
@@ -180,11 +233,20 @@ class RunWriter:
         return rows
 
     def commit_rows(self, rows: list[dict[str, Any]], units: dict[str, str]) -> None:
-        """Record a finished batch's rows (after its time series parts)."""
+        """Record a finished batch's rows (after its time series parts).
+
+        Raises
+        ------
+        StoreError
+            When the file cannot be written (the batch is then not committed).
+        """
         first = min(row["case"] for row in rows)
-        write_parquet(
-            pd.DataFrame(rows), self.staging / "rows" / f"batch-{first:09d}.parquet", units
-        )
+        try:
+            write_parquet(
+                pd.DataFrame(rows), self.staging / "rows" / f"batch-{first:09d}.parquet", units
+            )
+        except OSError as exc:
+            raise StoreError(f"writing {self.staging}: {_oserror(exc)}") from None
 
     def finish(
         self,
@@ -193,12 +255,40 @@ class RunWriter:
         experiment: dict[str, Any],
         run_info: dict[str, Any],
     ) -> Path:
-        """Write the run's tables and move the folder into place; returns its path."""
-        write_parquet(cases, self.staging / CASES, units)
-        atomic_write_bytes(self.staging / EXPERIMENT, tomli_w.dumps(experiment).encode())
-        atomic_write_bytes(
-            self.staging / INFO, (json.dumps(run_info, indent=2, default=str) + "\n").encode()
-        )
-        shutil.rmtree(self.staging / "rows")
-        (self.staging / "meta.json").unlink()
-        return move_into_place(self.staging, self.run_dir)
+        """Write the run's tables and move the folder into place; returns its path.
+
+        Raises
+        ------
+        StoreError
+            When the filesystem fails; the staging folder is then kept whole
+            for a resume (its rows files are removed only once the tables are
+            written).
+        """
+        try:
+            write_parquet(cases, self.staging / CASES, units)
+            atomic_write_bytes(self.staging / EXPERIMENT, tomli_w.dumps(experiment).encode())
+            atomic_write_bytes(
+                self.staging / INFO, (json.dumps(run_info, indent=2, default=str) + "\n").encode()
+            )
+            shutil.rmtree(self.staging / "rows")
+            (self.staging / "meta.json").unlink()
+            path = move_into_place(self.staging, self.run_dir)
+        except OSError as exc:
+            raise StoreError(f"writing {self.run_dir}: {_oserror(exc)}") from None
+        # the lock file moved in with the folder: out of it, then unlocked
+        self.lock.release(remove=path / LOCK)
+        return path
+
+    def close(self) -> None:
+        """Release the folder's lock, leaving the rest of the staging folder (for a resume).
+
+        Does nothing after :meth:`finish`.
+        """
+        self.lock.release()
+
+
+def _oserror(exc: OSError) -> str:
+    """An OSError in one line: its text and the file it names."""
+    text = exc.strerror or str(exc) or type(exc).__name__
+    name = exc.filename
+    return f"{text}: {name}" if name else text
