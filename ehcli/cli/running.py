@@ -116,7 +116,8 @@ def run(file, out, overrides, batch_size, jobs, executor, scheduler, resume, wit
         _refuse_broken_plugins()
     from ehcli.config import load_experiment
     from ehcli.run.progress import Progress
-    from ehcli.run.runner import Interrupted, run_experiment
+    from ehcli.run.runner import Interrupted, run_experiment, stale_note
+    from ehcli.store import StoreError
 
     if scheduler and executor != "dask":
         raise UserError("--scheduler goes with --executor dask")
@@ -124,7 +125,6 @@ def run(file, out, overrides, batch_size, jobs, executor, scheduler, resume, wit
     run_dir = out or Path("results") / experiment.config.experiment.name
     if run_dir.exists() and not run_dir.is_dir():
         raise UserError(f"--out {run_dir}: exists and is not a folder")
-    _announce(experiment)
     total = len(experiment.cases)
 
     # the bar (a terminal) or plain lines every few seconds, on stderr, for every run;
@@ -136,21 +136,76 @@ def run(file, out, overrides, batch_size, jobs, executor, scheduler, resume, wit
             progress.clear()
             click.echo(_case_line(row, experiment.varied_keys))
 
+    def opened(writer):
+        # the folder is this run's (locked, checked): only now does the run speak
+        _announce(experiment)
+        line = stale_note(writer)
+        if line is not None:
+            click.echo(f"note: {line}", err=True)
+
+    # what resumes this run: every option as given, --out the folder it writes
+    again = _resume_command(
+        file, run_dir, overrides, batch_size, jobs, executor, scheduler, with_plot, strict
+    )
     try:
         summary = run_experiment(
-            experiment, run_dir, report, batch_size, jobs, executor, scheduler, resume, progress
+            experiment,
+            run_dir,
+            report,
+            batch_size,
+            jobs,
+            executor,
+            scheduler,
+            resume,
+            progress,
+            opened,
         )
     except Interrupted as exc:
         progress.close(summary=False)
-        again = " ".join(["ehcli run", str(file), *(f"--set {o}" for o in overrides)])
-        click.echo(f"{exc}; the finished batches are kept. Resume with: {again} --resume", err=True)
+        click.echo(f"{exc}; the finished batches are kept. Resume with: {again}", err=True)
         sys.exit(130)
+    except StoreError as exc:  # the filesystem failed during the run: exit 1, no traceback
+        progress.close(summary=False)
+        click.echo(
+            f"error: --out {run_dir}: {exc}; the finished batches are kept. Resume with: {again}",
+            err=True,
+        )
+        sys.exit(1)
     except BaseException:
         progress.close(summary=False)  # the error's line starts a line of its own
         raise
     progress.close()
     _summarize(summary, total, with_plot)
     sys.exit(1 if summary.failed else 0)
+
+
+def _resume_command(
+    file: Path,
+    run_dir: Path,
+    overrides: tuple[str, ...],
+    batch_size: int | None,
+    jobs: int,
+    executor: str,
+    scheduler: str | None,
+    with_plot: bool,
+    strict: bool,
+) -> str:
+    """The shell command that resumes a run: its options as given, ``--out`` its folder."""
+    import shlex
+
+    words = ["ehcli", "run", str(file), "--out", str(run_dir)]
+    for override in overrides:
+        words += ["--set", override]
+    if batch_size is not None:
+        words += ["--batch-size", str(batch_size)]
+    if jobs != 1:
+        words += ["--jobs", str(jobs)]
+    if executor != "local":
+        words += ["--executor", executor]
+    if scheduler is not None:
+        words += ["--scheduler", scheduler]
+    words += ["--plot"] * with_plot + ["--strict"] * strict + ["--resume"]
+    return shlex.join(words)
 
 
 def _announce(experiment: Experiment) -> None:

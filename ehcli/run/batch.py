@@ -7,6 +7,13 @@ time series to keep as :class:`SeriesPart` frames, and :func:`write_parts`
 writes them: :func:`execute` is the two in one (where the store is local to
 the worker), and a Dask client calls the second itself on what its workers
 return, so the parts are the same bytes wherever the batch ran.
+
+:func:`run_batch` is the one guarded path of every executor: whatever a
+batch raises, in building its loop, running it, measuring or framing its
+cases, becomes failed rows with a labelled reason (the stage, the plugin),
+never an exception. When a plugin raises, the batch is rerun in parts to
+find the cases that raise (:func:`simulate_isolating`); the others keep the
+numbers they have alone, as a case's numbers never depend on its batch.
 """
 
 from __future__ import annotations
@@ -28,7 +35,7 @@ from ehcli.engine.loop import (
     StepError,
     simulate_batch,
 )
-from ehcli.store import part_name, write_parquet
+from ehcli.store import StoreError, part_name, write_parquet
 
 __all__ = [
     "BatchJob",
@@ -36,9 +43,17 @@ __all__ = [
     "batch_samples",
     "case_rows",
     "execute",
+    "failure_reason",
     "run_batch",
+    "simulate_isolating",
     "write_parts",
 ]
+
+#: At most this many cases, a batch with a raise is rerun one case at a time; above,
+#: in halves (each half again so), so that k raising cases of n cost about k log2(n) runs.
+ONE_BY_ONE = 4
+#: Characters of an exception's text kept in a row's error.
+ERROR_CHARS = 300
 
 
 @dataclass
@@ -80,10 +95,70 @@ class SeriesPart:
     described: dict[str, dict[str, str]] = field(default_factory=dict)  # plot group, label
 
 
+def _one_line(text: str) -> str:
+    """The first line of ``text``, cut to :data:`ERROR_CHARS`."""
+    lines = text.strip().splitlines() or [""]
+    line = lines[0]
+    return line if len(line) <= ERROR_CHARS else line[: ERROR_CHARS - 3] + "..."
+
+
+def _plugins(case: Case) -> str:
+    """The plugins a case runs, for an error's label."""
+    config = case.config
+    return (
+        f"controller {config.controller.model!r}, friction {config.friction.model!r}, "
+        f"estimator {config.estimator.model!r}"
+    )
+
+
+def failure_reason(stage: str, case: Case, exc: BaseException) -> str:
+    """A failed case's error: the stage, the case's plugins, the exception, one line."""
+    return _one_line(f"{stage} failed ({_plugins(case)}): {type(exc).__name__}: {exc}")
+
+
+def _case_metrics(result: BatchResult, i: int, case: Case) -> dict[str, float]:
+    """The metrics of case ``i`` of ``result``."""
+    config = case.config
+    metrics = tracking_metrics(
+        result.t,
+        result.columns["force"][:, i],
+        result.columns["force_ref"][:, i],
+        result.columns["u"][:, i],
+        resolved_plant(config.plant)["u_max"],
+        config.metrics.start,
+        config.reference,
+        config.metrics.settle,
+    )
+    if "u_recorded" in result.columns:
+        difference = result.columns["u"][:, i] - result.columns["u_recorded"][:, i]
+        finite = np.isfinite(difference)
+        metrics["u_rms_difference"] = (
+            float(np.sqrt(np.mean(difference[finite] ** 2))) if finite.any() else np.nan
+        )
+    metrics.update(
+        estimate_metrics(
+            result.t,
+            result.columns["force"][:, i],
+            {
+                name: result.columns[name][:, i]
+                for name in ("force_hat", "force_hat_smooth")
+                if name in result.columns
+            },
+            config.metrics.start,
+        )
+    )
+    return metrics
+
+
 def case_rows(
     batch: list[Case], result: BatchResult | None, error: str | None, varied: list[str]
 ) -> list[dict]:
-    """The cases.parquet rows of a batch (metrics NaN when the batch failed)."""
+    """The cases.parquet rows of a batch (metrics NaN when the batch failed).
+
+    A diverged case's metrics are NaN too: its state froze at the divergence,
+    and numbers over the frozen rest would describe no response (its error
+    says when it diverged). A case whose metrics raise is failed, labelled.
+    """
     rows = []
     for i, case in enumerate(batch):
         row = {"case": case.index, "status": "ok", "error": ""}
@@ -91,44 +166,20 @@ def case_rows(
         metrics = dict.fromkeys(METRIC_UNITS, np.nan)
         if result is None:
             row.update(status="failed", error=error)
+        elif np.isfinite(result.diverged_at[i]):
+            row.update(
+                status="diverged",
+                error=(
+                    f"diverged at t={result.diverged_at[i]:.6g} s "
+                    "(state non-finite or |p_load| > 2 Ps); frozen from then on, metrics NaN"
+                ),
+            )
         else:
-            config = case.config
-            metrics = tracking_metrics(
-                result.t,
-                result.columns["force"][:, i],
-                result.columns["force_ref"][:, i],
-                result.columns["u"][:, i],
-                resolved_plant(config.plant)["u_max"],
-                config.metrics.start,
-                config.reference,
-                config.metrics.settle,
-            )
-            if "u_recorded" in result.columns:
-                difference = result.columns["u"][:, i] - result.columns["u_recorded"][:, i]
-                finite = np.isfinite(difference)
-                metrics["u_rms_difference"] = (
-                    float(np.sqrt(np.mean(difference[finite] ** 2))) if finite.any() else np.nan
-                )
-            metrics.update(
-                estimate_metrics(
-                    result.t,
-                    result.columns["force"][:, i],
-                    {
-                        name: result.columns[name][:, i]
-                        for name in ("force_hat", "force_hat_smooth")
-                        if name in result.columns
-                    },
-                    config.metrics.start,
-                )
-            )
-            if np.isfinite(result.diverged_at[i]):
-                row.update(
-                    status="diverged",
-                    error=(
-                        f"diverged at t={result.diverged_at[i]:.6g} s "
-                        "(state non-finite or |p_load| > 2 Ps); frozen from then on"
-                    ),
-                )
+            try:
+                metrics = _case_metrics(result, i, case)
+            except Exception as exc:  # a metric that breaks fails its case, labelled
+                metrics = dict.fromkeys(METRIC_UNITS, np.nan)
+                row.update(status="failed", error=failure_reason("metrics", case, exc))
         row.update(metrics)
         rows.append(row)
     return rows
@@ -167,10 +218,89 @@ def signal_metadata(
     return units, described
 
 
+def _simulate(
+    cases: list[Case],
+    recording: Recording | None,
+    record_all: bool,
+    progress: ProgressHook | None,
+) -> tuple[BatchResult | None, str | None]:
+    """:func:`simulate_batch`, a raise turned into its labelled reason."""
+    try:
+        return simulate_batch(cases, recording, record_all, progress), None
+    except StepError as exc:  # the engine labelled it: which plugin, when
+        return None, _one_line(str(exc))
+    except Exception as exc:  # anything else the engine or numpy raised
+        return None, failure_reason("simulation", cases[0], exc)
+
+
+def simulate_isolating(
+    cases: list[Case],
+    recording: Recording | None = None,
+    record_all: bool = True,
+    progress: ProgressHook | None = None,
+) -> list[tuple[list[Case], BatchResult | None, str | None]]:
+    """Simulate a batch; when it raises, rerun it in parts to find the cases that raise.
+
+    A batch of at most :data:`ONE_BY_ONE` cases is rerun a case at a time,
+    a larger one in halves (and each half that raises again so): the cases
+    that raise alone fail with their own reason, the others get the numbers
+    they have alone, which are those of any batch (tests/test_batching.py).
+    The reruns report no progress: the batch's end does.
+
+    Returns
+    -------
+    list of (cases, result, error)
+        Sub-batches in case order: a result, or None and the reason.
+    """
+    result, error = _simulate(cases, recording, record_all, progress)
+    if result is not None or len(cases) == 1:
+        return [(cases, result, error)]
+    if len(cases) <= ONE_BY_ONE:
+        parts = [[case] for case in cases]
+    else:
+        half = (len(cases) + 1) // 2
+        parts = [cases[:half], cases[half:]]
+    return [piece for part in parts for piece in simulate_isolating(part, recording, record_all)]
+
+
+def _fail(row: dict, reason: str) -> None:
+    row.update(dict.fromkeys(METRIC_UNITS, np.nan), status="failed", error=reason)
+
+
+def _series_parts(
+    job: BatchJob, cases: list[Case], result: BatchResult, rows: list[dict]
+) -> list[SeriesPart]:
+    """The time series of the cases of a sub-batch the job stores; a case whose
+    part cannot be made is failed in ``rows``, labelled."""
+    stored = dict(zip((case.index for case in job.cases), job.stored, strict=True))
+    keep = [
+        (i, case, row)
+        for i, (case, row) in enumerate(zip(cases, rows, strict=True))
+        if stored[case.index] and row["status"] != "failed"
+    ]
+    if not keep:
+        return []
+    try:
+        units, described = signal_metadata(cases[0], result.columns)
+    except Exception as exc:  # a plugin's SIGNALS or STATES that break
+        for _, case, row in keep:
+            _fail(row, failure_reason("describing the time series", case, exc))
+        return []
+    parts = []
+    for i, case, row in keep:
+        try:
+            frame = _timeseries_frame(result, i, job.every)
+        except Exception as exc:
+            _fail(row, failure_reason("time series", case, exc))
+            continue
+        parts.append(SeriesPart(case.index, frame, units, described))
+    return parts
+
+
 def run_batch(
     job: BatchJob, progress: ProgressHook | None = None
 ) -> tuple[list[dict], list[SeriesPart]]:
-    """Run a batch and measure it; nothing is written.
+    """Run a batch and measure it; nothing is written, nothing raised but KeyboardInterrupt.
 
     Parameters
     ----------
@@ -182,34 +312,42 @@ def run_batch(
     Returns
     -------
     rows : list of dict
-        The cases.parquet rows of the batch's cases.
+        The cases.parquet rows of the batch's cases: a case that raised, or
+        whose metrics or time series raised, is ``failed`` with the reason.
     parts : list of SeriesPart
-        The time series of the cases ``job.stored`` keeps (none when it failed).
+        The time series of the cases ``job.stored`` keeps (none of a failed case).
     """
-    try:
-        # a batch that stores no time series records only what its metrics need
-        result = simulate_batch(job.cases, job.recording, any(job.stored), progress)
-        error = None
-    except StepError as exc:
-        result, error = None, str(exc)
-    rows = case_rows(job.cases, result, error, job.varied)
-    parts = []
-    if result is not None:
-        units, described = signal_metadata(job.cases[0], result.columns)
-        for i, case in enumerate(job.cases):
-            if job.stored[i]:
-                parts.append(
-                    SeriesPart(
-                        case.index, _timeseries_frame(result, i, job.every), units, described
-                    )
-                )
+    rows: list[dict] = []
+    parts: list[SeriesPart] = []
+    # a batch that stores no time series records only what its metrics need
+    for cases, result, error in simulate_isolating(
+        job.cases, job.recording, any(job.stored), progress
+    ):
+        try:
+            these = case_rows(cases, result, error, job.varied)
+        except Exception as exc:  # a varied key's value that cannot be read
+            these = case_rows(cases, None, failure_reason("rows", cases[0], exc), job.varied)
+            result = None
+        if result is not None:
+            parts.extend(_series_parts(job, cases, result, these))
+        rows.extend(these)
     return rows, parts
 
 
 def write_parts(parts: Iterable[SeriesPart], timeseries_dir: Path) -> None:
-    """Write each part as ``timeseries_dir/case-<id>.parquet`` (atomically)."""
+    """Write each part as ``timeseries_dir/case-<id>.parquet`` (atomically).
+
+    Raises
+    ------
+    StoreError
+        When the filesystem fails (a full disk, a lost folder): one line.
+    """
     for part in parts:
-        write_parquet(part.frame, timeseries_dir / part_name(part.case), part.units, part.described)
+        path = timeseries_dir / part_name(part.case)
+        try:
+            write_parquet(part.frame, path, part.units, part.described)
+        except OSError as exc:
+            raise StoreError(f"writing {path}: {exc.strerror or exc}") from None
 
 
 def execute(job: BatchJob, progress: ProgressHook | None = None) -> list[dict]:
@@ -225,6 +363,11 @@ def execute(job: BatchJob, progress: ProgressHook | None = None) -> list[dict]:
     -------
     list of dict
         The cases.parquet rows of the batch's cases.
+
+    Raises
+    ------
+    StoreError
+        When a time series part cannot be written.
     """
     rows, parts = run_batch(job, progress)
     write_parts(parts, job.timeseries_dir)

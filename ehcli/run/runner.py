@@ -41,11 +41,12 @@ from ehcli.run.batch import (
     batch_samples,
     case_rows,
     execute,
+    failure_reason,
     run_batch,
     write_parts,
 )
 from ehcli.run.progress import Progress
-from ehcli.store import RunWriter
+from ehcli.store import RunWriter, StoreError
 
 __all__ = [
     "BatchProgress",
@@ -63,6 +64,7 @@ __all__ = [
     "run_experiment",
     "run_info",
     "split_for_jobs",
+    "stale_note",
 ]
 
 
@@ -251,9 +253,8 @@ class _Throttled:
 
 
 def _failed_rows(job: BatchJob, where: str, exc: BaseException) -> list[dict]:
-    """Rows of a batch whose worker died or raised outside the loop."""
-    reason = f"{where} failed: {type(exc).__name__}: {exc}".splitlines()[0]
-    return case_rows(job.cases, None, reason, job.varied)
+    """Rows of a batch whose worker died (a plugin crashed it) or could not take it."""
+    return case_rows(job.cases, None, failure_reason(where, job.cases[0], exc), job.varied)
 
 
 class Executor(Protocol):
@@ -393,6 +394,8 @@ class _ProcessPool:
             for future in finished:
                 try:
                     rows = future.result()
+                except StoreError:  # the worker could not write the store: the run stops
+                    raise
                 except Exception as exc:  # a worker died (a plugin crashed it): fail its batch
                     rows = _failed_rows(futures[future], "worker process", exc)
                 yield rows
@@ -598,6 +601,7 @@ def run_experiment(
     scheduler: str | None = None,
     resume: bool = False,
     progress: Progress | None = None,
+    opened: Callable[[RunWriter], None] | None = None,
 ) -> RunSummary:
     """Run every case of ``experiment`` and store the run in ``run_dir``.
 
@@ -621,21 +625,34 @@ def run_experiment(
     progress : ehcli.run.progress.Progress, optional
         Told the run's samples × cases (the stored ones as done), how far
         each running batch is, and each batch's end.
+    opened : callable, optional
+        Called with the :class:`~ehcli.store.RunWriter` once the folder is
+        locked and opened, before any batch runs (its ``stale`` tells whose
+        dead run's folder it took over: :func:`stale_note`).
 
     Raises
     ------
     Interrupted
         On Ctrl-C; the finished batches stay for a resume.
     UserError
-        When a Dask scheduler cannot be reached (before anything is written).
+        Before anything is written: when a Dask scheduler cannot be reached,
+        another live run writes ``run_dir`` (its lock), or ``run_dir`` cannot
+        be made there (see :class:`~ehcli.store.RunWriter`).
+    StoreError
+        When the filesystem fails during the run (a full disk); the staging
+        folder keeps the finished batches for a resume.
     """
     started = time.time()
     identity = config_hash(experiment)
     # a cluster is reached before any folder is made: an unreachable one leaves nothing
     runner = open_executor(executor, jobs, scheduler) if executor == "dask" else None
     rows: list[dict] = []
+    writer: RunWriter | None = None
     try:
+        # the folder's lock first: a second run to it is refused before it touches anything
         writer = RunWriter(run_dir, identity, resume)
+        if opened is not None:
+            opened(writer)
         rows = writer.done_rows()
         resumed = len(rows)
         done = {row["case"] for row in rows}
@@ -672,26 +689,46 @@ def run_experiment(
                 report(row)
             if tracker is not None:
                 tracker.finished(batch_rows)
+        timings = {
+            "wall_seconds": time.time() - started,
+            "compute_seconds": time.perf_counter() - t0,
+            "startup_seconds": t0 - startup,
+            "batches": len(jobs_list),
+        }
+        cases = pd.DataFrame(rows).sort_values("case", ignore_index=True)
+        info = run_info(experiment, identity, started, timings, resumed, executor, jobs)
+        info["executor"] = runner.kind
+        info["processes"] = runner.processes
+        info["threads_per_process"] = runner.threads
+        if scheduler is not None:
+            info["scheduler"] = scheduler
+        if runner is not None:
+            runner.close()
+            runner = None
+        path = writer.finish(cases, ROW_UNITS, experiment.raw, info)
     except KeyboardInterrupt:
         raise Interrupted(len(rows), len(experiment.cases)) from None
+    except OSError as exc:  # what the store's own writes did not already say
+        if writer is None:
+            raise
+        raise StoreError(f"the run stopped: {type(exc).__name__}: {exc}") from None
     finally:
         if runner is not None:
             runner.close()
-    timings = {
-        "wall_seconds": time.time() - started,
-        "compute_seconds": time.perf_counter() - t0,
-        "startup_seconds": t0 - startup,
-        "batches": len(jobs_list),
-    }
-    cases = pd.DataFrame(rows).sort_values("case", ignore_index=True)
-    info = run_info(experiment, identity, started, timings, resumed, executor, jobs)
-    info["executor"] = runner.kind
-    info["processes"] = runner.processes
-    info["threads_per_process"] = runner.threads
-    if scheduler is not None:
-        info["scheduler"] = scheduler
-    path = writer.finish(cases, ROW_UNITS, experiment.raw, info)
+        if writer is not None:
+            writer.close()  # after finish() a no-op; else the staging stays for --resume
     return RunSummary(path, cases, resumed)
+
+
+def stale_note(writer: RunWriter) -> str | None:
+    """The line saying whose dead run's folder ``writer`` took over (None: nobody's)."""
+    stale = writer.stale
+    if stale is None:
+        return None
+    return (
+        f"taking over {writer.staging} from run pid {stale.get('pid', '?')} (started "
+        f"{stale.get('started_at', '?')}), which ended without finishing"
+    )
 
 
 class _Tracker:
