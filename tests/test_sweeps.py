@@ -1,6 +1,7 @@
 """Sweeps at scale: grid, zip and random cases; the same numbers on every executor;
 resume after a kill; what the store keeps."""
 
+import json
 import os
 import signal
 import subprocess
@@ -82,16 +83,21 @@ def test_resume_after_sigkill_equals_an_uninterrupted_run(write_experiment, cli,
         stderr=subprocess.DEVNULL,
     )
     rows = tmp_path / ".run.partial" / "rows"
+    kill_after = int(np.random.default_rng().integers(1, 5))  # a random batch of the 6
     deadline = time.time() + 120
-    while time.time() < deadline and len(list(rows.glob("*.parquet"))) < 3:
-        time.sleep(0.05)
+    while time.time() < deadline and len(list(rows.glob("*.parquet"))) < kill_after:
+        time.sleep(0.01)
     os.kill(proc.pid, signal.SIGKILL)
     proc.wait()
     committed = len(list(rows.glob("*.parquet")))
-    assert 3 <= committed < 12, "the kill must land mid-way"
+    assert kill_after <= committed <= 6, ("the kill must land mid-way", kill_after, committed)
     assert not (tmp_path / "run").exists()
+    # the dead run's lock file stays (the kernel dropped its flock): the resume takes it over
+    holder = json.loads((tmp_path / ".run.partial" / "lock").read_text())
+    assert holder["pid"] == proc.pid
     resumed = cli("run", path, "--out", tmp_path / "run", *args, "--resume")
     assert resumed.exit_code == 0, resumed.output
+    assert f"from run pid {proc.pid} (started " in resumed.stderr
     assert f"resumed: {4 * committed} case(s)" in resumed.output
     whole = run_cases(cli, path, tmp_path / "whole", *args)
     final = pd.read_parquet(tmp_path / "run" / "cases.parquet")
@@ -105,6 +111,7 @@ def test_resume_after_sigkill_equals_an_uninterrupted_run(write_experiment, cli,
             pd.read_parquet(tmp_path / "whole" / "timeseries" / name),
         )
     assert not (tmp_path / ".run.partial").exists()
+    assert not (tmp_path / "run" / "lock").exists()
 
 
 def test_resume_refuses_a_partial_run_of_another_experiment(write_experiment, cli, tmp_path):
