@@ -12,10 +12,12 @@ def test_identification_recovers_the_simulated_friction(cli, tmp_path, write_exp
     doc = tomllib.loads((REPO / "experiments/paper/fig14-c2.toml").read_text())
     path = write_experiment(doc, "fig14.toml")
     assert cli("run", path, "--out", tmp_path / "run").exit_code == 0
-    result = cli("identify", "friction", tmp_path / "run", "--write-toml")
+    written = tmp_path / "fit.toml"
+    result = cli("identify", "friction", tmp_path / "run", "--write-toml", written)
     assert result.exit_code == 0, result.output
     print(result.output)
-    table = tomllib.loads(result.output[result.output.index("[friction]") :])["friction"]
+    assert "[friction]" not in result.output, "the table goes to its file, not into the report"
+    table = tomllib.loads(written.read_text())["friction"]
     assert table["model"] == "karnopp-stribeck"
     assert table["Fc"] == pytest.approx(131.0, rel=0.10)
     assert table["Fs"] == pytest.approx(200.0, rel=0.15)

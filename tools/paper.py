@@ -298,6 +298,7 @@ def main() -> int:
     compared = compare(
         trio,
         metrics=["rms_error", "max_error", "phase_lag_deg", "gain_ratio", "force_hat_rms_error"],
+        parameters=["controller.model"],
     )
     first = dataclasses.replace(compared, frame=compared.frame[compared.frame["case"] == 0])
     comparison = format_rows(first, "markdown")
@@ -317,15 +318,17 @@ gains were found by `ehcli tune` (`make tune-paper`).
 ## Per experiment
 
 Mean ± sample sd over the replicates, from `[metrics] start` to the end; the
-phase lag and gain are NaN (–) where the reference is not a sine; the flat-part
+phase lag and gain are NaN (–) where the reference is not a sine (and the phase
+where the force does not follow it at all, gain ~0); the flat-part
 rms leaves out `[metrics] settle` seconds after each jump of a square or step;
 the adapted values are the last sample's, averaged over the replicates.
 
 {table(rows)}
 ## The three controllers side by side
 
-`ehcli compare results/fig10-full results/fig12-c1 results/fig14-c2 --format markdown`
-(replicate 0 of each):
+`ehcli compare results/fig10-full results/fig12-c1 results/fig14-c2 --format markdown
+--params controller.model --metrics rms_error,max_error,phase_lag_deg,gain_ratio,force_hat_rms_error`
+(replicate 0 of each; without `--params` every key the three files differ in is a column):
 
 {comparison}
 ![fig10, fig12 and fig14 overlaid](compare-fig10-fig12-fig14.png)

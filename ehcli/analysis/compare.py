@@ -112,12 +112,16 @@ def run_parameters(raw: dict[str, Any]) -> dict[str, Any]:
     """
     from pydantic import ValidationError
 
-    from ehcli.config import ExperimentFile
+    from ehcli.config import ExperimentFile, resolved_plant
 
     try:
-        resolved = ExperimentFile.model_validate(raw).model_dump(mode="json")
+        validated = ExperimentFile.model_validate(raw)
     except ValidationError:  # a file of another ehcli version: as written
         resolved = dict(raw)
+    else:
+        resolved = validated.model_dump(mode="json")
+        # the plant by value: its preset's parameters with the file's overrides
+        resolved["plant"] = {"preset": validated.plant.preset, **resolved_plant(validated.plant)}
     for kind in ("controller", "friction"):
         if isinstance(raw.get(kind), dict):
             resolved[kind] = _plugin_keys(kind, raw[kind])
@@ -143,6 +147,7 @@ def compare(
     sort: str | None = None,
     limit: int | None = None,
     only_changed: bool = False,
+    parameters: list[str] | None = None,
 ) -> Comparison:
     """The comparison of stored runs, case by case.
 
@@ -160,6 +165,8 @@ def compare(
         At most this many rows (after sorting).
     only_changed : bool
         Leave out the metrics equal in every row.
+    parameters : list of str, optional
+        Show only these parameter columns (dotted keys) of those that differ.
 
     Returns
     -------
@@ -182,6 +189,8 @@ def compare(
         for p in parameters
         if len({json.dumps(r["_parameters"].get(p), default=str) for r in rows}) > 1
     ]
+    if parameters is not None:
+        varying = [p for p in varying if p in parameters]
     for row in rows:
         row.update({p: row["_parameters"].get(p) for p in varying})
     warnings = [] if baseline is None else _against_baseline(rows, read_run(baseline), chosen)

@@ -17,12 +17,22 @@ __all__ = ["identify"]
 
 @click.group()
 def identify():
-    """Identify model parameters from a run or an experiment."""
+    """Identify model parameters from a run or an experiment.
+
+    \b
+    Examples:
+      ehcli identify friction results/fig14-c2
+      ehcli identify friction experiments/replay/vtnsi-act5.toml --write-toml fit.toml
+    """
 
 
-@identify.command("friction")
+@identify.command(
+    "friction", short_help="Fit a friction model (eq. 4) to a run or an experiment file."
+)
 @click.argument("target", metavar="RUN_OR_EXPERIMENT", type=click.Path(path_type=Path))
-@click.option("--case", type=int, default=0, show_default=True)
+@click.option(
+    "--case", type=int, default=0, show_default=True, help="Case of the run to fit (its number)."
+)
 @click.option(
     "--min-speed",
     type=float,
@@ -37,7 +47,12 @@ def identify():
     help="Scatter plot (default: friction-identification.png in the run's folder, "
     "results/<name> for an experiment file).",
 )
-@click.option("--write-toml", is_flag=True, help="Also print a [friction] table.")
+@click.option(
+    "--write-toml",
+    type=click.Path(dir_okay=False, path_type=Path),
+    metavar="FILE",
+    help="Write the fit as a [friction] table to FILE (TOML), to paste or include.",
+)
 @click.option("--model", help="Friction model to fit (default: the run's, else karnopp-stribeck).")
 @click.option(
     "--fit",
@@ -65,8 +80,21 @@ def identify_friction(target, case, min_speed, output, write_toml, model, keys):
         velocity, friction, fit, output or folder / "friction-identification.png", min_speed
     )
     click.echo(f"plot: {path}")
-    if write_toml:
-        click.echo(fit.toml(), nl=False)
+    if write_toml is not None:
+        _write_text(write_toml, fit.toml())
+        click.echo(f"friction table: {write_toml}")
+
+
+def _write_text(path: Path, text: str) -> None:
+    """Write ``text`` to ``path`` whole or not at all (a temporary file, then renamed)."""
+    temporary = path.with_name(f".{path.name}.tmp")
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        temporary.write_text(text, encoding="utf-8")
+        temporary.replace(path)
+    except OSError as exc:
+        temporary.unlink(missing_ok=True)
+        raise UserError(f"--write-toml {path}: cannot write: {exc.strerror or exc}") from None
 
 
 def _measurements(

@@ -63,6 +63,13 @@ def plugins(ctx: click.Context, as_json: bool) -> None:
     Each plugin is checked as it loads (contract, api_version, one smoke step
     on two cases); a broken one is listed with its reason. A name offered by
     two distributions is listed as a conflict: choose one as DIST:NAME.
+
+    \b
+    Examples:
+      ehcli plugins
+      ehcli plugins --json
+      ehcli plugins show alleyne-c2
+      ehcli plugins check karnopp-stribeck
     """
     if ctx.invoked_subcommand is not None:
         return
@@ -327,6 +334,11 @@ def show(name: str, kind: str | None, as_json: bool) -> None:
     Parameters come from the plugin's Params model: type, default, unit (the
     description's trailing ", unit", or json_schema_extra={"unit": ...}),
     range and description.
+
+    \b
+    Examples:
+      ehcli plugins show alleyne-c2
+      ehcli plugins show ehcli-builtin:lugre --json
     """
     details = [_details(info) for info in _find(name, kind, single=False)]
     if as_json:
@@ -357,10 +369,20 @@ def check(name: str, kind: str | None, params: tuple[str, ...]) -> None:
     """Run the conformance suite on plugin NAME (or DIST:NAME): exit 0 pass, 1 fail.
 
     The suite is ehcli.api's check_controller or check_friction_model, the one
-    a plugin's own tests run.
+    a plugin's own tests run; a controller with a compiled step also gets
+    check_compiled_step (its kernel against its numpy step, exactly).
+
+    \b
+    Examples:
+      ehcli plugins check alleyne-c2 --param velocity='"kalman"'
+      ehcli plugins check template-dahl
     """
     from ehcli.plugin.contracts import Controller, FrictionModel
-    from ehcli.testing.conformance import check_controller, check_friction_model
+    from ehcli.testing.conformance import (
+        check_compiled_step,
+        check_controller,
+        check_friction_model,
+    )
 
     (info,) = _find(name, kind, single=True)
     values = {}
@@ -381,6 +403,8 @@ def check(name: str, kind: str | None, params: tuple[str, ...]) -> None:
             # the registry loads a class only when it subclasses its kind's base
             if suite is check_controller and issubclass(cls, Controller):
                 check_controller(cls, values or None)
+                if "compiled" in vars(cls):  # its own compiled step: the same numbers
+                    check_compiled_step(cls, values or None)
             elif suite is check_friction_model and issubclass(cls, FrictionModel):
                 check_friction_model(cls, values or None)
             else:
@@ -393,7 +417,10 @@ def check(name: str, kind: str | None, params: tuple[str, ...]) -> None:
     else:
         for warning in caught:
             click.echo(f"warning: {warning.message}")
-        click.echo(f"pass {label}: {suite.__name__}")
+        checked = suite.__name__
+        if suite is check_controller and "compiled" in vars(cls):
+            checked += ", check_compiled_step"
+        click.echo(f"pass {label}: {checked}")
         return
     click.echo(failure)
     click.get_current_context().exit(1)

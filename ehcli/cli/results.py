@@ -31,7 +31,11 @@ __all__ = ["compare", "export", "plot"]
 @click.option(
     "--only-changed", is_flag=True, help="Leave out the metrics that are equal in every row."
 )
-def compare(runs, baseline, metrics, fmt, sort, limit, only_changed):
+@click.option(
+    "--params",
+    help="Comma-separated parameters to show, of those that differ (default: all of them).",
+)
+def compare(runs, baseline, metrics, fmt, sort, limit, only_changed, params):
     """Compare stored RUNS case by case (reads the store only).
 
     One row per (run, case): every parameter that differs between rows (from
@@ -54,7 +58,8 @@ def compare(runs, baseline, metrics, fmt, sort, limit, only_changed):
     from ehcli.analysis.compare import format_rows
 
     chosen = [m.strip() for m in metrics.split(",") if m.strip()] if metrics else None
-    comparison = build(list(runs), baseline, chosen, sort, limit, only_changed)
+    shown = [p.strip() for p in params.split(",") if p.strip()] if params else None
+    comparison = build(list(runs), baseline, chosen, sort, limit, only_changed, shown)
     for warning in comparison.warnings:
         click.echo(f"warning: {warning}", err=True)
     click.echo(format_rows(comparison, fmt), nl=False)
@@ -80,7 +85,18 @@ def compare(runs, baseline, metrics, fmt, sort, limit, only_changed):
     help="Figure file, .png, .svg or .pdf (default: <first run>/plot.png).",
 )
 def plot(runs, cases, signals, window, output):
-    """Plot stored RUNS: desired and actual force, error, command, adapted parameters."""
+    """Plot stored RUNS: desired and actual force, error, command, adapted parameters.
+
+    One panel per signal group, symbols and units on each axis (pressure in
+    MPa), runs and cases overlaid with their swept values in the legend
+    (outside the axes), the metrics window shaded. Reads the store only.
+
+    \b
+    Examples:
+      ehcli plot results/fig14-c2
+      ehcli plot results/fig14-c2 results/fig15-c2ff --window 4:7 -o overlay.svg
+      ehcli plot results/sweep --case 0 --case 3 --signals force,ctrl.Ka_pos
+    """
     from ehcli.analysis.plot import make_figure, parse_window, save_figure
 
     chosen = [s.strip() for s in signals.split(",") if s.strip()] if signals else None
@@ -91,7 +107,9 @@ def plot(runs, cases, signals, window, output):
 
 @click.command()
 @click.argument("run_dir", metavar="RUN", type=click.Path(path_type=Path))
-@click.option("--case", type=int, default=0, show_default=True, help="Case to export.")
+@click.option(
+    "--case", type=int, default=0, show_default=True, help="Case to export (its number in the run)."
+)
 @click.option(
     "-o",
     "--output",
@@ -102,7 +120,13 @@ def plot(runs, cases, signals, window, output):
 def export(run_dir, case, output):
     """Write a simulated case's sensor signals (with their noise) in the replay format.
 
-    Prints a [replay] table that replays the file.
+    Prints a [replay] table that replays the file: the round trip a replay
+    is checked by (the controller cannot tell the two apart).
+
+    \b
+    Examples:
+      ehcli export results/fig14-c2 -o fig14-case0.parquet
+      ehcli export results/sweep --case 3 -o case3.parquet
     """
     from ehcli.analysis.export import export_case
 
