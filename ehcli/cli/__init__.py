@@ -13,7 +13,22 @@ from ehcli.cli import identify, results, running
 from ehcli.cli import plugins as plugins_command
 from ehcli.errors import UserError
 
-__all__ = ["main"]
+__all__ = ["MAX_ERROR_LINE", "main", "one_line"]
+
+
+#: Longest error line printed [characters]: a message echoing a long value is cut.
+MAX_ERROR_LINE = 400
+
+
+def one_line(message: str, limit: int = MAX_ERROR_LINE) -> str:
+    """``message`` on one line of at most ``limit`` characters (cut in the middle)."""
+    text = " ".join(message.split())
+    if len(text) <= limit:
+        return text
+    # keep the start (file, key) and the end (how to fix it)
+    head = limit * 2 // 3
+    tail = limit - head - 30
+    return f"{text[:head]} ... [{len(text) - head - tail} characters cut] ... {text[-tail:]}"
 
 
 class _Group(click.Group):
@@ -23,7 +38,7 @@ class _Group(click.Group):
         try:
             return super().invoke(ctx)
         except UserError as exc:
-            click.echo(f"error: {exc}", err=True)
+            click.echo(f"error: {one_line(str(exc))}", err=True)
             ctx.exit(2)
         except KeyboardInterrupt:
             click.echo("interrupted; earlier results are untouched", err=True)

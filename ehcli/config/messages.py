@@ -2,9 +2,62 @@
 
 from __future__ import annotations
 
+import datetime
+from typing import Any
+
 from pydantic import BaseModel, ValidationError
 
-__all__ = ["describe"]
+from ehcli.config.limits import clip
+
+__all__ = ["describe", "toml_type"]
+
+#: What a wrong-type error expects, by pydantic's error type.
+_EXPECTED = {
+    "float_type": "a valid number (a TOML float or integer)",
+    "int_type": "an integer",
+    "int_from_float": "an integer (no decimal point)",
+    "bool_type": "true or false",
+    "string_type": "a string (in quotes)",
+    "list_type": "an array",
+    "dict_type": "a table",
+    "model_type": "a table",
+    "model_attributes_type": "a table",
+}
+
+
+#: A bound's pydantic error type -> its context key and words.
+_BOUNDS = {
+    "greater_than": ("gt", "greater than"),
+    "greater_than_equal": ("ge", "greater than or equal to"),
+    "less_than": ("lt", "less than"),
+    "less_than_equal": ("le", "less than or equal to"),
+}
+
+
+def toml_type(value: Any) -> str:
+    """The TOML type of a parsed value, for messages."""
+    if isinstance(value, bool):
+        return "boolean"
+    for kind, name in (
+        (int, "integer"),
+        (float, "float"),
+        (str, "string"),
+        (list, "array"),
+        (dict, "table"),
+        (datetime.datetime, "date-time"),
+        (datetime.date, "date"),
+        (datetime.time, "time"),
+    ):
+        if isinstance(value, kind):
+            return name
+    return type(value).__name__
+
+
+def _echo(value: Any) -> str:
+    """A value as TOML would write it, cut short."""
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    return clip(repr(value))
 
 
 def _allowed_keys(model: type[BaseModel], loc: tuple[int | str, ...]) -> list[str]:
@@ -33,12 +86,18 @@ def describe(error: ValidationError, model: type[BaseModel], prefix: tuple[str, 
             return f"missing table [{loc[0]}]"
     key = ".".join(str(p) for p in loc[1:])
     if not loc:  # a check across tables: its message names them
-        return first["msg"].removeprefix("Value error, ")
+        return clip(first["msg"].removeprefix("Value error, "), 300)
     where = f"[{loc[0]}] {key}" if key else f"[{loc[0]}]"
     if kind == "extra_forbidden":
         allowed = ", ".join(_allowed_keys(model, loc[:-1])) or "none"
         return f"{where}: unknown key; allowed: {allowed}"
     if kind == "missing":
         return f"{where}: missing required key"
+    if kind in _EXPECTED:
+        value = first["input"]
+        return f"{where}: expected {_EXPECTED[kind]}, got a TOML {toml_type(value)}: {_echo(value)}"
+    if kind in _BOUNDS and isinstance(first.get("ctx", {}).get(_BOUNDS[kind][0]), int | float):
+        name, words = _BOUNDS[kind]
+        return f"{where}: must be {words} {first['ctx'][name]:g} (got {_echo(first['input'])})"
     message = first["msg"].removeprefix("Value error, ")
-    return f"{where}: {message} (got {first['input']!r})"
+    return f"{where}: {clip(message, 200)} (got {_echo(first['input'])})"

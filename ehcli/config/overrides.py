@@ -7,6 +7,7 @@ from collections.abc import Iterable
 from pathlib import Path
 from typing import Any
 
+from ehcli.config.limits import MAX_DEPTH, MAX_FILE_BYTES, check_values, clip
 from ehcli.errors import UserError
 
 __all__ = ["apply_overrides", "parse_override", "read_toml", "set_dotted"]
@@ -17,13 +18,22 @@ def parse_override(text: str) -> tuple[str, Any]:
     key, sep, value = text.partition("=")
     key = key.strip()
     if not sep or not key:
-        raise UserError(f"--set {text!r}: expected dotted.key=value, e.g. --set plant.c_neg=6e9")
+        raise UserError(
+            f"--set {clip(text)!r}: expected dotted.key=value, e.g. --set plant.c_neg=6e9"
+        )
     if "." not in key:
-        raise UserError(f"--set {text!r}: the key must name its table, e.g. controller.{key}")
+        raise UserError(
+            f"--set {clip(text)!r}: the key must name its table, e.g. controller.{clip(key)}"
+        )
     try:
         parsed = tomllib.loads(f"v = {value.strip()}")["v"]
     except tomllib.TOMLDecodeError:
         parsed = value.strip()
+    except (RecursionError, ValueError):  # nesting or an integer beyond the int-string limit
+        raise UserError(
+            f"--set {clip(text)!r}: the value is nested too deeply or is an integer far "
+            "beyond 64 bits"
+        ) from None
     return key, parsed
 
 
@@ -43,17 +53,53 @@ def set_dotted(raw: dict[str, Any], key: str, value: Any, where: str) -> None:
 
 
 def read_toml(path: Path) -> dict[str, Any]:
-    """Read a TOML file, or a UserError naming it and the problem."""
+    """Read a TOML file, or a UserError naming it and the problem.
+
+    A UTF-8 byte-order mark is skipped (Windows editors write one). Files
+    over :data:`~ehcli.config.limits.MAX_FILE_BYTES`, nesting beyond
+    :data:`~ehcli.config.limits.MAX_DEPTH` and integers too long to convert
+    are refused with one line.
+    """
+    where = str(path)
     try:
-        text = path.read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise UserError(f"{path}: no such file") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise UserError(f"{path}: cannot read: {exc}") from None
+        if not path.exists():
+            raise UserError(f"{where}: no such file")
+        if path.is_dir():
+            raise UserError(f"{where}: is a folder, not an experiment file")
+        if not path.is_file():
+            # a FIFO or a device would block or never end
+            raise UserError(f"{where}: not a regular file; give an experiment file (TOML)")
+        with path.open("rb") as handle:
+            data = handle.read(MAX_FILE_BYTES + 1)
+    except (OSError, ValueError) as exc:  # ValueError: a NUL in the path
+        raise UserError(f"{where}: cannot read: {clip(str(exc), 200)}") from None
+    if len(data) > MAX_FILE_BYTES:
+        raise UserError(
+            f"{where}: larger than {MAX_FILE_BYTES // 2**20} MB, the most an experiment "
+            "file may be (one is a few kB)"
+        )
     try:
-        return tomllib.loads(text)
+        text = data.decode("utf-8").removeprefix("\ufeff")
+    except UnicodeDecodeError as exc:
+        raise UserError(
+            f"{where}: not UTF-8 text (byte {exc.start}); save the file as UTF-8"
+        ) from None
+    try:
+        doc = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
-        raise UserError(f"{path}: invalid TOML: {exc}") from None
+        raise UserError(f"{where}: invalid TOML: {exc}") from None
+    except RecursionError:
+        raise UserError(
+            f"{where}: invalid experiment file: arrays or tables nested too deeply "
+            f"(at most {MAX_DEPTH} levels)"
+        ) from None
+    except ValueError as exc:  # an integer beyond Python's int-string limit
+        raise UserError(
+            f"{where}: invalid experiment file: {clip(str(exc).split(':')[0], 80)} "
+            "(an integer far beyond 64 bits)"
+        ) from None
+    check_values(doc, where, magnitude=False)
+    return doc
 
 
 def apply_overrides(raw: dict[str, Any], overrides: Iterable[str], where: str) -> dict[str, Any]:
