@@ -98,7 +98,9 @@ def plugin_params(
                     "the same key twice; keep one of them"
                 )
         try:
-            sub_cls.Params.model_validate({**keys, **subtable} if name == chosen else subtable)
+            sub_cls.Params.model_validate(
+                {**keys, **subtable} if name == chosen else subtable, strict=True
+            )
         except ValidationError as exc:
             raise UserError(
                 f"{where}: {describe(exc, sub_cls.Params, (f'{kind}.{name}',))}"
@@ -106,7 +108,7 @@ def plugin_params(
         if name == chosen:
             keys.update(subtable)
     try:
-        return cls, cls.Params.model_validate(keys)
+        return cls, cls.Params.model_validate(keys, strict=True)
     except ValidationError as exc:
         raise UserError(f"{where}: {describe(exc, cls.Params, (kind,))}") from None
 

@@ -2,10 +2,11 @@
 
 from __future__ import annotations
 
-from typing import Annotated, Any, Literal, Self
+from typing import Any, Literal, Self
 
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
+from ehcli.config.limits import MAX_SAMPLES
 from ehcli.config.recording import ReplayTable
 from ehcli.config.sweeps import SweepTable
 from ehcli.plugin.waveforms import WaveformParams
@@ -24,12 +25,21 @@ __all__ = [
     "SensorsTable",
 ]
 
-Positive = Annotated[float, Field(gt=0.0)]
-NonNegative = Annotated[float, Field(ge=0.0)]
+#: Strict values: a TOML boolean, string, integer or float as written (an
+#: integer is taken for a float), never NaN or infinity.
+STRICT = ConfigDict(extra="forbid", strict=True, allow_inf_nan=False)
+
+
+def _bounded(low: float, high: float, unit: str, *, open_low: bool) -> Any:
+    """A plant parameter in ``(low, high]`` (or ``[low, high]``), said in its description."""
+    text = f"{unit}, {'>' if open_low else '>='} {low:g} and <= {high:g}"
+    if open_low:
+        return Field(default=None, gt=low, le=high, description=text)
+    return Field(default=None, ge=low, le=high, description=text)
 
 
 class _Table(BaseModel):
-    model_config = ConfigDict(extra="forbid")
+    model_config = STRICT
 
 
 class ExperimentTable(_Table):
@@ -48,30 +58,40 @@ class ExperimentTable(_Table):
             "s; required for a simulation, optional for a replay (default: the whole recording)"
         ),
     )
-    sample_rate: float = Field(default=1000.0, gt=0.0, le=1.0e6, description="controller rate, Hz")
+    sample_rate: float = Field(
+        default=1000.0, ge=1.0, le=1.0e6, description="controller rate, Hz (1 to 1e6)"
+    )
     substeps: int = Field(default=10, ge=1, le=10_000, description="plant RK4 steps per period")
-    seed: int = Field(default=0, ge=0, description="seed of every case's random streams")
+    seed: int = Field(
+        default=0, ge=0, le=2**63 - 1, description="seed of every case's random streams"
+    )
     source: Literal["simulation", "replay"] = "simulation"
+
+
+#: |x0| bounds: m, m/s, Pa, m.
+_X0_BOUNDS = (10.0, 1e3, 1e10, 1.0)
 
 
 class PlantTable(_Table):
     """``[plant]``: a preset and any parameter overridden by its docs/model.md name."""
 
     preset: Literal["alleyne2000"] = "alleyne2000"
-    m: Positive | None = None
-    k: NonNegative | None = None
-    b: NonNegative | None = None
-    A: Positive | None = None
-    Ps: Positive | None = None
-    a: NonNegative | None = None
-    lam: NonNegative | None = None
-    c_pos: Positive | None = None
-    c_neg: Positive | None = None
-    tau: Positive | None = None
-    K: Positive | None = None
-    u_max: Positive | None = None
-    x4_max: Positive | None = None
-    eps: Positive | None = None
+    # bounds: physically possible values, wide enough for any rig (the preset is
+    # alleyne2000's); beyond them the plant's arithmetic overflows or stalls
+    m: float | None = _bounded(0.0, 1e6, "kg", open_low=True)
+    k: float | None = _bounded(0.0, 1e12, "N/m", open_low=False)
+    b: float | None = _bounded(0.0, 1e9, "N s/m", open_low=False)
+    A: float | None = _bounded(0.0, 10.0, "m^2", open_low=True)
+    Ps: float | None = _bounded(0.0, 1e10, "Pa", open_low=True)
+    a: float | None = _bounded(0.0, 1e16, "Pa/m", open_low=False)
+    lam: float | None = _bounded(0.0, 1e6, "1/s", open_low=False)
+    c_pos: float | None = _bounded(0.0, 1e16, "Pa^0.5/(m s)", open_low=True)
+    c_neg: float | None = _bounded(0.0, 1e16, "Pa^0.5/(m s)", open_low=True)
+    tau: float | None = _bounded(0.0, 100.0, "s", open_low=True)
+    K: float | None = _bounded(0.0, 1.0, "m/V", open_low=True)
+    u_max: float | None = _bounded(0.0, 1e6, "V", open_low=True)
+    x4_max: float | None = _bounded(0.0, 1.0, "m", open_low=True)
+    eps: float | None = _bounded(0.0, 1e10, "Pa", open_low=True)
     x0: str | list[float] = Field(
         default="equilibrium",
         description=(
@@ -90,7 +110,13 @@ class PlantTable(_Table):
             and len(value) == 4
             and all(isinstance(v, int | float) and not isinstance(v, bool) for v in value)
         ):
-            return [float(v) for v in value]
+            if all(abs(v) <= b for v, b in zip(value, _X0_BOUNDS, strict=True)):
+                return [float(v) for v in value]
+            raise ValueError(
+                "[x, v, p_load, x_spool] must be within +-"
+                + ", +-".join(f"{b:g}" for b in _X0_BOUNDS)
+                + " (m, m/s, Pa, m)"
+            )
         raise ValueError(
             "must be 'equilibrium', 'zero' or a list of 4 numbers [x, v, p_load, x_spool]"
         )
@@ -99,12 +125,12 @@ class PlantTable(_Table):
 class PluginTable(BaseModel):
     """``[controller]`` or ``[friction]``: ``model`` plus the plugin's own keys."""
 
-    model_config = ConfigDict(extra="allow")
-    model: str
+    model_config = ConfigDict(extra="allow", strict=True)
+    model: str = Field(max_length=200)
 
 
 class FrictionTable(PluginTable):
-    model: str = "none"
+    model: str = Field(default="none", max_length=200)
 
 
 class PluginsTable(_Table):
@@ -122,20 +148,23 @@ class PluginsTable(_Table):
 class SensorsTable(_Table):
     """``[sensors]``: Gaussian noise (standard deviations) and quantization steps."""
 
-    position_noise: NonNegative = 0.0  # m
-    pressure_noise: NonNegative = 0.0  # Pa
-    spool_noise: NonNegative = 0.0  # m
-    position_quantum: NonNegative = 0.0  # m, 0 = none
-    pressure_quantum: NonNegative = 0.0  # Pa
-    spool_quantum: NonNegative = 0.0  # m
+    # a noise or step beyond a metre or a gigapascal is a unit slip, and squares overflow
+    position_noise: float = Field(default=0.0, ge=0.0, le=1.0, description="m, <= 1")
+    pressure_noise: float = Field(default=0.0, ge=0.0, le=1e9, description="Pa, <= 1e9")
+    spool_noise: float = Field(default=0.0, ge=0.0, le=1.0, description="m, <= 1")
+    position_quantum: float = Field(default=0.0, ge=0.0, le=1.0, description="m, 0 = none")
+    pressure_quantum: float = Field(default=0.0, ge=0.0, le=1e9, description="Pa, 0 = none")
+    spool_quantum: float = Field(default=0.0, ge=0.0, le=1.0, description="m, 0 = none")
 
 
 class MetricsTable(_Table):
     """``[metrics]``: the window the metrics are taken over."""
 
-    start: NonNegative = 0.0  # s
-    settle: NonNegative = Field(
+    start: float = Field(default=0.0, ge=0.0, le=1e5, description="s, below the duration")
+    settle: float = Field(
         default=0.0,
+        ge=0.0,
+        le=1e5,
         description=(
             "s after each jump of a square or step reference left out of settled_rms_error"
         ),
@@ -151,7 +180,9 @@ class OutputTable(_Table):
     """
 
     timeseries: str | list[int] = "auto"
-    every: int = Field(default=1, ge=1, description="decimation of the stored time series")
+    every: int = Field(
+        default=1, ge=1, le=1_000_000, description="decimation of the stored time series"
+    )
 
     @field_validator("timeseries")
     @classmethod
@@ -188,12 +219,12 @@ AUTO_TIMESERIES_CASES = 100
 class EstimatorTable(BaseModel):
     """``[estimator]``: how x, x', x'' and the force are estimated from the position."""
 
-    model_config = ConfigDict(extra="forbid")
+    model_config = STRICT
 
     model: Literal["constant-acceleration", "constant-jerk", "butterworth", "none"] = (
         "constant-acceleration"
     )
-    bandwidth: float = Field(default=8.0, gt=0.0, description="Hz, sets the process noise")
+    bandwidth: float = Field(default=8.0, gt=0.0, le=1e5, description="Hz, sets the process noise")
     process_noise: float | None = Field(
         default=None,
         gt=0.0,
@@ -205,10 +236,59 @@ class EstimatorTable(BaseModel):
     measurement_noise: float | None = Field(
         default=None,
         gt=0.0,
+        le=1.0,
         description=("m, standard deviation; default [sensors] position_noise"),
     )
     cutoff: float = Field(default=70.0, gt=0.0, description="Hz, for model = butterworth")
     smooth: bool = Field(default=False, description="also compute force_hat_smooth offline")
+
+
+#: Largest |offset| and |amplitude| of the reference [N]: the preset's force is 3.4 kN.
+MAX_REFERENCE = 1e9
+
+
+def _check_samples(table: ExperimentTable) -> None:
+    """A simulated case has at least one sample and at most MAX_SAMPLES."""
+    if table.duration is None:
+        return
+    samples = table.duration * table.sample_rate
+    if samples > MAX_SAMPLES:
+        raise ValueError(
+            f"[experiment] duration: {table.duration:g} s at {table.sample_rate:g} Hz is "
+            f"{samples:.3g} samples a case; at most {MAX_SAMPLES:.0e} (shorten it or lower "
+            "sample_rate)"
+        )
+    if samples < 1.0:
+        raise ValueError(
+            f"[experiment] duration: {table.duration:g} s is shorter than one sample "
+            f"period at {table.sample_rate:g} Hz"
+        )
+
+
+def _check_reference(reference: WaveformParams, sample_rate: float) -> None:
+    """The reference's keys bounded and its frequency below Nyquist.
+
+    The checks live here because :class:`WaveformParams` belongs to the
+    plugin layer (an open-loop controller's command has the same keys).
+    """
+    nyquist = sample_rate / 2.0
+    if reference.kind in ("sine", "square") and reference.frequency >= nyquist:
+        raise ValueError(
+            f"[reference] frequency: must be below the Nyquist frequency, {nyquist:g} Hz "
+            f"at sample_rate {sample_rate:g} Hz (got {reference.frequency!r})"
+        )
+    if reference.frequency > 1e6:
+        raise ValueError(f"[reference] frequency: at most 1e6 Hz (got {reference.frequency!r})")
+    for key in ("offset", "amplitude"):
+        value = getattr(reference, key)
+        if abs(value) > MAX_REFERENCE:
+            raise ValueError(
+                f"[reference] {key}: must be within +-{MAX_REFERENCE:.0e} N (got {value!r})"
+            )
+    if reference.start > 1e5:
+        raise ValueError(
+            f"[reference] start: at most 1e5 s, the longest duration (got {reference.start!r})"
+        )
 
 
 class ExperimentFile(_Table):
@@ -238,6 +318,8 @@ class ExperimentFile(_Table):
         source = self.experiment.source
         if source == "simulation" and self.experiment.duration is None:
             raise ValueError("[experiment] duration: missing required key (a simulation needs one)")
+        _check_samples(self.experiment)
+        _check_reference(self.reference, self.experiment.sample_rate)
         if source == "replay" and self.replay is None:
             raise ValueError('[experiment] source = "replay" needs a [replay] table')
         if source == "simulation" and self.replay is not None:
