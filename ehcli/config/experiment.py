@@ -1,21 +1,28 @@
 """The experiment file: parse, apply overrides, validate, expand the sweep.
 
-Every table and key is validated by pydantic; any unknown key, wrong type or
-out-of-range value becomes a :class:`~ehcli.errors.UserError` whose single
-line names the file, the table and the key. Plugin tables (``[controller]``,
-``[friction]``) are validated by the plugin's own ``Params``.
+Every table and key is validated by pydantic in strict mode (a TOML value
+keeps its type; an integer is taken for a float); any unknown key, wrong
+type or out-of-range value becomes a :class:`~ehcli.errors.UserError` whose
+single line names the file, the table and the key. Plugin tables
+(``[controller]``, ``[friction]``) are validated by the plugin's own
+``Params``. The cases of a sweep are built when asked for
+(:class:`CaseSequence`): a sweep of up to :data:`VALIDATE_EVERY_CASE` cases
+is validated case by case at load, a larger one by its probes (every value
+of every axis, each draw's extremes).
 """
 
 from __future__ import annotations
 
 import copy
-from collections.abc import Sequence
+import weakref
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, overload
 
 from pydantic import BaseModel, ValidationError
 
+from ehcli.config.limits import check_values
 from ehcli.config.messages import describe
 from ehcli.config.overrides import apply_overrides, read_toml, set_dotted
 from ehcli.config.plugin_tables import (
@@ -24,6 +31,7 @@ from ehcli.config.plugin_tables import (
     plugin_params,
 )
 from ehcli.config.recording import Recording, read_recording
+from ehcli.config.sweeps import SweepTable
 from ehcli.config.tables import ExperimentFile, PlantTable
 from ehcli.errors import UserError
 from ehcli.plugin.contracts import Controller, ExperimentContext, FrictionModel
@@ -31,7 +39,9 @@ from ehcli.plugin.plant_params import PLANT_PARAMETERS, PRESETS
 from ehcli.plugin.registry import split_name
 
 __all__ = [
+    "VALIDATE_EVERY_CASE",
     "Case",
+    "CaseSequence",
     "Experiment",
     "build_case",
     "experiment_context",
@@ -63,14 +73,96 @@ class Case:
         return self.index if self.stream is None else self.stream
 
 
+#: Up to this many cases, loading an experiment validates (and keeps) every case.
+VALIDATE_EVERY_CASE = 10_000
+
+
+class CaseSequence(Sequence[Case]):
+    """An experiment's cases, each built and validated when first asked for.
+
+    Case ``i`` is the same whenever it is built (its sweep point is a
+    function of ``i``, :meth:`~ehcli.config.sweeps.SweepTable.point`). A case
+    is kept while anything else holds it (a weak cache), so a batch being
+    planned or run is not built twice and a finished one is freed.
+    """
+
+    def __init__(
+        self,
+        base: dict[str, Any],
+        sweep: SweepTable,
+        where: str,
+        duration: float,
+        override_values: dict[str, Any],
+    ) -> None:
+        self._base = base
+        self._sweep = sweep
+        self._where = where
+        self._duration = duration
+        self._overrides = override_values
+        self._count = sweep.count()
+        self._cache: weakref.WeakValueDictionary[int, Case] = weakref.WeakValueDictionary()
+        self._kept: list[Case] = []  # strong references, for small sweeps
+
+    def __len__(self) -> int:
+        return self._count
+
+    @overload
+    def __getitem__(self, index: int) -> Case: ...
+
+    @overload
+    def __getitem__(self, index: slice) -> list[Case]: ...
+
+    def __getitem__(self, index: int | slice) -> Case | list[Case]:
+        if isinstance(index, slice):
+            return [self[i] for i in range(*index.indices(self._count))]
+        if index < 0:
+            index += self._count
+        if not 0 <= index < self._count:
+            raise IndexError(f"case {index} of {self._count}")
+        case = self._cache.get(index)
+        if case is None:
+            case = self._build(index)
+            self._cache[index] = case
+        return case
+
+    def __iter__(self) -> Iterator[Case]:
+        for index in range(self._count):
+            yield self[index]
+
+    def keep_all(self) -> None:
+        """Build every case now and hold them (what loading a small sweep does)."""
+        self._kept = list(self)
+
+    def _build(self, index: int) -> Case:
+        assignment, replicate = self._sweep.point(index)
+        label = (
+            self._where
+            if not assignment
+            else (
+                f"{self._where}: case {index} ("
+                + ", ".join(f"{k}={v!r}" for k, v in assignment.items())
+                + ")"
+            )
+        )
+        replicate_column = {"sweep.replicate": replicate} if self._sweep.repeat > 1 else {}
+        return build_case(
+            self._base,
+            index,
+            assignment,
+            label,
+            self._duration,
+            {**self._overrides, **assignment, **replicate_column},
+        )
+
+
 @dataclass
 class Experiment:
-    """A loaded experiment file, with its overrides applied and its sweep expanded."""
+    """A loaded experiment file, with its overrides applied; its cases built on demand."""
 
     path: Path
     raw: dict[str, Any]  # the file as run (overrides applied)
     config: ExperimentFile  # the file without its sweep
-    cases: list[Case] = field(default_factory=list)
+    cases: Sequence[Case] = field(default_factory=list)
     varied_keys: list[str] = field(default_factory=list)
     recording: Recording | None = None  # the replayed recording, when source = "replay"
 
@@ -87,7 +179,8 @@ def resolved_plant(plant: PlantTable) -> dict[str, float]:
 
 def _validate(raw: dict[str, Any], where: str) -> ExperimentFile:
     try:
-        return ExperimentFile.model_validate(raw)
+        # strict at the call too: it reaches the tables defined outside config ([reference])
+        return ExperimentFile.model_validate(raw, strict=True)
     except ValidationError as exc:
         raise UserError(f"{where}: {describe(exc, ExperimentFile)}") from None
 
@@ -108,11 +201,13 @@ def validate_base(
         Of every case [s].
     """
     where = str(path)
+    check_values(raw, where, magnitude=False)  # before anything walks it: nesting, NaN, inf
     base = copy.deepcopy(raw)
     base.pop("sweep", None)
     base.pop("tune", None)
     config = _validate(raw, where)
     base_config = _validate(base, where)
+    check_values(raw, where)  # keys without a bound of their own (a plugin's) get the floor
     recording = None
     if config.experiment.source == "replay":
         assert config.replay is not None  # ExperimentFile's check: a replay has its table
@@ -257,7 +352,9 @@ def load_experiment(path: str | Path, overrides: Sequence[str] = ()) -> Experime
     Returns
     -------
     Experiment
-        With one :class:`Case` per point of the sweep, each fully validated.
+        With one :class:`Case` per point of the sweep (a :class:`CaseSequence`);
+        every case validated when there are at most :data:`VALIDATE_EVERY_CASE`,
+        the sweep's probes otherwise.
 
     Raises
     ------
@@ -286,25 +383,11 @@ def load_experiment(path: str | Path, overrides: Sequence[str] = ()) -> Experime
         + (["sweep.replicate"] if repeat > 1 else []),
     )
     _check_model_keys(config, keys + list(override_values), where)
-    for index, (assignment, replicate) in enumerate(sweep.points()):
-        label = (
-            where
-            if not assignment
-            else (
-                f"{where}: case {index} ("
-                + ", ".join(f"{k}={v!r}" for k, v in assignment.items())
-                + ")"
-            )
-        )
-        replicate_column = {"sweep.replicate": replicate} if repeat > 1 else {}
-        experiment.cases.append(
-            build_case(
-                base,
-                index,
-                assignment,
-                label,
-                duration,
-                {**override_values, **assignment, **replicate_column},
-            )
-        )
+    cases = CaseSequence(base, sweep, where, duration, override_values)
+    if len(cases) <= VALIDATE_EVERY_CASE:
+        cases.keep_all()
+    else:
+        for index in sweep.probes():
+            cases[index]  # validates it; a larger sweep is checked by its probes
+    experiment.cases = cases
     return experiment

@@ -1,19 +1,27 @@
-"""``[sweep]``: grid, zip, random draws and replicates, expanded lazily into points."""
+"""``[sweep]``: grid, zip, random draws and replicates, expanded lazily into points.
+
+The number of cases is a product of lengths (:meth:`SweepTable.count`);
+case ``i``'s assignment is computed from ``i`` alone (:meth:`SweepTable.point`),
+so that no sweep is expanded to be counted, validated or run. A sweep of
+more than :data:`~ehcli.config.limits.MAX_CASES` cases is refused.
+"""
 
 from __future__ import annotations
 
-import itertools
+import math
 from collections.abc import Iterator
 from typing import Any, Literal, Self
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+from pydantic import BaseModel, ConfigDict, Field, PrivateAttr, field_validator, model_validator
+
+from ehcli.config.limits import MAX_CASES
 
 __all__ = ["Distribution", "RandomTable", "SweepTable", "check_sweep_key"]
 
 
 class _Table(BaseModel):
-    model_config = ConfigDict(extra="forbid")
+    model_config = ConfigDict(extra="forbid", strict=True, allow_inf_nan=False)
 
 
 def check_sweep_key(key: str) -> None:
@@ -63,10 +71,10 @@ class Distribution(_Table):
 class RandomTable(BaseModel):
     """``[sweep.random]``: ``n`` Monte Carlo draws with their own ``seed``."""
 
-    model_config = ConfigDict(extra="allow")
+    model_config = ConfigDict(extra="allow", strict=True, allow_inf_nan=False)
 
     n: int = Field(ge=1, le=10_000_000)
-    seed: int = Field(default=0, ge=0)
+    seed: int = Field(default=0, ge=0, le=2**63 - 1)
 
     def distributions(self) -> dict[str, Distribution]:
         """The keys to draw, validated."""
@@ -119,6 +127,8 @@ class SweepTable(_Table):
                 raise ValueError(f"key {key!r} has an empty list")
         return table
 
+    _draws: dict[str, np.ndarray] | None = PrivateAttr(default=None)
+
     @model_validator(mode="after")
     def _check_zip(self) -> Self:
         lengths = {len(v) for v in self.zip.values()}
@@ -131,26 +141,91 @@ class SweepTable(_Table):
         )
         if len(keys) != len(set(keys)):
             raise ValueError("a key appears in more than one of grid, zip and random")
+        count = self.count()
+        if count > MAX_CASES:
+            raise ValueError(
+                f"[sweep]: {self.describe_count()} = {count:.3g} cases; at most "
+                f"{MAX_CASES:.0e} (split it into several experiments, or sample it with "
+                "[sweep.random])"
+            )
         return self
+
+    def dimensions(self) -> list[int]:
+        """Sizes of the sweep's axes, slowest first: grid keys, zip, random, repeat."""
+        sizes = [len(values) for values in self.grid.values()]
+        sizes.append(len(next(iter(self.zip.values()))) if self.zip else 1)
+        sizes.append(self.random.n if self.random is not None else 1)
+        sizes.append(self.repeat)
+        return sizes
+
+    def count(self) -> int:
+        """The number of cases, computed without expanding them."""
+        return math.prod(self.dimensions())
+
+    def describe_count(self) -> str:
+        """How the count is made, e.g. ``grid 10 x 10 x random 1000 x repeat 4``."""
+        parts = []
+        if self.grid:
+            parts.append("grid " + " x ".join(str(len(v)) for v in self.grid.values()))
+        if self.zip:
+            parts.append(f"zip {len(next(iter(self.zip.values())))}")
+        if self.random is not None:
+            parts.append(f"random {self.random.n}")
+        if self.repeat > 1:
+            parts.append(f"repeat {self.repeat}")
+        return " x ".join(parts) or "1"
+
+    def draws(self) -> dict[str, np.ndarray]:
+        """Every random key's ``n`` draws (drawn once, in the file's key order)."""
+        if self._draws is None:
+            draws: dict[str, np.ndarray] = {}
+            if self.random is not None:
+                rng = np.random.default_rng(np.random.SeedSequence(self.random.seed))
+                draws = {
+                    k: d.draw(rng, self.random.n) for k, d in self.random.distributions().items()
+                }
+            self._draws = draws
+        return self._draws
+
+    def point(self, index: int) -> tuple[dict[str, Any], int]:
+        """Case ``index``'s assignment {dotted key: value} and its replicate.
+
+        The same as the ``index``-th of :meth:`points`: grid keys vary
+        slowest (the last grid key fastest among them), then zip, then the
+        random draws, then the replicates.
+        """
+        if not 0 <= index < self.count():
+            raise IndexError(f"case {index} of {self.count()}")
+        positions = []
+        for size in reversed(self.dimensions()):
+            index, position = divmod(index, size)
+            positions.append(position)
+        replicate, draw, zipped, *grid = positions
+        assignment: dict[str, Any] = {
+            key: values[i]
+            for (key, values), i in zip(self.grid.items(), reversed(grid), strict=True)
+        }
+        assignment.update({key: values[zipped] for key, values in self.zip.items()})
+        assignment.update({key: float(column[draw]) for key, column in self.draws().items()})
+        return assignment, replicate
 
     def points(self) -> Iterator[tuple[dict[str, Any], int]]:
         """Every case's assignment {dotted key: value}, in case order, and its replicate."""
-        grid = list(itertools.product(*self.grid.values())) if self.grid else [()]
-        zipped = list(zip(*self.zip.values(), strict=True)) if self.zip else [()]
-        draws: list[dict[str, float]] = [{}]
-        if self.random is not None:
-            rng = np.random.default_rng(np.random.SeedSequence(self.random.seed))
-            columns = {
-                k: d.draw(rng, self.random.n) for k, d in self.random.distributions().items()
-            }
-            draws = [{k: float(v[i]) for k, v in columns.items()} for i in range(self.random.n)]
-        for g in grid:
-            for z in zipped:
-                for d in draws:
-                    assignment = {
-                        **dict(zip(self.grid, g, strict=True)),
-                        **dict(zip(self.zip, z, strict=True)),
-                        **d,
-                    }
-                    for replicate in range(self.repeat):
-                        yield assignment, replicate
+        for index in range(self.count()):
+            yield self.point(index)
+
+    def probes(self) -> list[int]:
+        """Cases that together take every grid and zip value and each draw's extremes.
+
+        What ``ehcli validate`` checks of a sweep too large to validate case
+        by case: each value of each axis with the other axes at their first,
+        each random key at its smallest and largest draw, and the last case.
+        """
+        sizes = self.dimensions()
+        strides = [math.prod(sizes[i + 1 :]) for i in range(len(sizes))]
+        chosen = {0, self.count() - 1}
+        for axis, size in enumerate(sizes[:-2]):  # grid keys and zip
+            chosen.update(p * strides[axis] for p in range(size))
+        for column in self.draws().values():
+            chosen.update(int(i) * strides[-2] for i in (np.argmin(column), np.argmax(column)))
+        return sorted(chosen)
