@@ -19,22 +19,21 @@ recorded as ``u``, the recording's as ``u_recorded``.
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Self
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, model_validator
+from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
+from ehcli.config.limits import MAX_SAMPLES, clip
 from ehcli.errors import UserError
 
 if TYPE_CHECKING:  # pandas only when a recording is read: `ehcli validate` starts faster
     import pandas as pd
 
 __all__ = ["MAX_SAMPLES", "SIGNALS", "ColumnMap", "Recording", "ReplayTable", "read_recording"]
-
-#: Longest recording, in controller samples, that a replay accepts.
-MAX_SAMPLES = 1e8
 
 #: Signals a recording may carry, with their SI units.
 SIGNALS: dict[str, str] = {
@@ -48,12 +47,16 @@ SIGNALS: dict[str, str] = {
 }
 
 
+#: Strict values, as in every table (see :mod:`ehcli.config.tables`).
+_STRICT = ConfigDict(extra="forbid", strict=True, allow_inf_nan=False)
+
+
 class ColumnMap(BaseModel):
     """One recorded column and its conversion to SI: ``SI = raw * scale + offset``."""
 
-    model_config = ConfigDict(extra="forbid")
+    model_config = _STRICT
 
-    column: str = Field(min_length=1)
+    column: str = Field(min_length=1, max_length=1000)
     scale: float = 1.0
     offset: float = 0.0
 
@@ -61,11 +64,14 @@ class ColumnMap(BaseModel):
 class ReplayTable(BaseModel):
     """``[replay]``: the recording and how its columns map to the rig's signals."""
 
-    model_config = ConfigDict(extra="forbid")
+    model_config = _STRICT
 
     file: str = Field(min_length=1, description="path, relative to the experiment file")
     delimiter: str | None = Field(
-        default=None, description="for text files; default by the ending: .csv comma, .tsv/.txt tab"
+        default=None,
+        min_length=1,
+        max_length=8,
+        description="for text files; default by the ending: .csv comma, .tsv/.txt tab",
     )
     time: ColumnMap | None = Field(default=None, description="time column, scaled to s")
     sample_rate: float | None = Field(
@@ -80,6 +86,17 @@ class ReplayTable(BaseModel):
     x_spool: ColumnMap | None = None
     u: ColumnMap | None = None
     force: ColumnMap | None = None
+
+    @field_validator("file")
+    @classmethod
+    def _check_file(cls, value: str) -> str:
+        if "\0" in value:
+            raise ValueError("a path cannot hold a NUL character")
+        if len(value) > 4096 or any(len(part) > 255 for part in value.split("/")):
+            raise ValueError(
+                f"a path of {len(value)} characters; at most 4096, and 255 a folder or file name"
+            )
+        return value
 
     @model_validator(mode="after")
     def _check(self) -> Self:
@@ -113,37 +130,67 @@ def _read_table(path: Path, delimiter: str | None) -> pd.DataFrame:
     import pandas as pd
 
     where = str(path)
-    if not path.is_file():
-        raise UserError(f"{where}: no such file ([replay] file)")
     try:
-        if path.suffix.lower() == ".parquet":
-            return pd.read_parquet(path)
-        sep = delimiter or ("," if path.suffix.lower() == ".csv" else "\t")
-        return pd.read_csv(path, sep=sep)
+        if not path.exists():
+            raise UserError(f"{where}: no such file ([replay] file)")
+        if path.is_dir():
+            raise UserError(f"{where}: is a folder; [replay] file must name a recording")
+        if not path.is_file():
+            # a FIFO or a device (/dev/zero) would block or never end
+            raise UserError(
+                f"{where}: not a regular file; [replay] file must name a recording "
+                "(CSV, TSV or Parquet)"
+            )
+    except OSError as exc:
+        raise UserError(f"{where}: cannot read ([replay] file): {exc.strerror}") from None
+    try:
+        # pandas warns (ParserWarning, DtypeWarning) on stderr: not in a one-line error
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            if path.suffix.lower() == ".parquet":
+                return pd.read_parquet(path)
+            sep = delimiter or ("," if path.suffix.lower() == ".csv" else "\t")
+            # the C engine takes a one-character separator only
+            return pd.read_csv(path, sep=sep, engine="c" if len(sep) == 1 else "python")
     except pd.errors.EmptyDataError:
         raise UserError(f"{where}: the file is empty") from None
     except Exception as exc:
-        raise UserError(f"{where}: cannot read it as a table: {exc}".splitlines()[0]) from None
+        message = " ".join(str(exc).split()) or type(exc).__name__
+        raise UserError(f"{where}: cannot read it as a table: {clip(message, 200)}") from None
 
 
 def _numeric(frame: pd.DataFrame, mapping: ColumnMap, where: str, key: str) -> np.ndarray:
     if mapping.column not in frame.columns:
         shown = ", ".join(map(str, list(frame.columns)[:20]))
         raise UserError(
-            f"{where}: [replay] {key}: no column {mapping.column!r}; the file has {shown}"
+            f"{where}: [replay] {key}: no column {clip(repr(mapping.column))}; "
+            f"the file has {clip(shown, 200)}"
         )
     raw = frame[mapping.column]
     import pandas as pd
 
-    values = pd.to_numeric(raw, errors="coerce")
-    bad = values.isna() & raw.notna() & (raw.astype(str).str.strip() != "")
+    name = f"column {clip(repr(mapping.column))} ([replay] {key})"
+    binary = raw.map(lambda v: isinstance(v, bytes | bytearray)) if raw.dtype == object else None
+    if binary is not None and binary.any():
+        row = int(np.argmax(binary.to_numpy()))
+        raise UserError(
+            f"{where}: {name}: binary data, not numbers, in data row {row + 1} "
+            f"({clip(repr(raw.iloc[row]))})"
+        )
+    try:
+        values = pd.to_numeric(raw, errors="coerce")
+        bad = values.isna() & raw.notna() & (raw.astype(str).str.strip() != "")
+    except (TypeError, ValueError) as exc:  # a nested or otherwise odd Parquet column
+        raise UserError(
+            f"{where}: {name}: not a column of numbers ({clip(str(exc), 80)})"
+        ) from None
     if bad.any():
         row = int(np.argmax(bad.to_numpy()))
         raise UserError(
-            f"{where}: column {mapping.column!r} ([replay] {key}): non-numeric value "
-            f"{raw.iloc[row]!r} in data row {row + 1}"
+            f"{where}: {name}: non-numeric value {clip(repr(raw.iloc[row]))} in data row {row + 1}"
         )
-    return values.to_numpy(dtype=float) * mapping.scale + mapping.offset
+    with np.errstate(over="ignore", invalid="ignore"):
+        return values.to_numpy(dtype=float) * mapping.scale + mapping.offset
 
 
 def read_recording(
