@@ -5,6 +5,7 @@
       timeseries/          case-<id>.parquet, one part per case
       experiment.toml      the file as run, overrides applied
       run.json             versions, config hash, git commit, seed, timings
+      units.parquet        file, column, unit: the units of both tables, for SQL joins
 
 :class:`RunFolder` reads a finished run; :class:`RunWriter` builds one, holding
 the folder's lock (:class:`RunLock`) while it writes.

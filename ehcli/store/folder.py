@@ -37,6 +37,7 @@ from ehcli.store.files import (
     write_parquet,
 )
 from ehcli.store.lock import LOCK, FolderBusy
+from ehcli.store.schema import UNITS, unify_parts, write_units_table
 
 __all__ = [
     "CASES",
@@ -139,11 +140,18 @@ class RunFolder:
         }
 
     def read_timeseries(self) -> pd.DataFrame:
-        """Every stored case's time series, sorted by case and time."""
-        parts = [self.part(case) for case in self.stored_cases()]
+        """Every stored case's time series, sorted by case and time.
+
+        One dataset (``pyarrow.dataset``): the parts share one schema, a
+        signal a case does not have being null there.
+        """
+        import pyarrow.dataset as ds
+
+        parts = [str(self.part(case)) for case in self.stored_cases()]
         if not parts:
             return pd.DataFrame()
-        return pd.concat([pd.read_parquet(p) for p in parts], ignore_index=True)
+        table = ds.dataset(parts, format="parquet").to_table()
+        return table.to_pandas().sort_values(["case", "t"], kind="stable", ignore_index=True)
 
     def experiment(self) -> dict[str, Any]:
         """``experiment.toml``: the file as run, overrides applied."""
@@ -265,6 +273,12 @@ class RunWriter:
             written).
         """
         try:
+            # one schema for every time-series part (a sweep over controllers records
+            # different signals per case), and the units as a table beside
+            series = unify_parts(self.staging / "timeseries")
+            write_units_table(
+                self.staging / UNITS, {c: units.get(c, "") for c in cases.columns}, series
+            )
             write_parquet(cases, self.staging / CASES, units)
             atomic_write_bytes(self.staging / EXPERIMENT, tomli_w.dumps(experiment).encode())
             atomic_write_bytes(
