@@ -17,18 +17,16 @@ import json
 import math
 import os
 import platform
-import subprocess
 import sys
 import time
 from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass
-from importlib.metadata import PackageNotFoundError, packages_distributions, version
+from importlib.metadata import packages_distributions, version
 from pathlib import Path
 from typing import Any, Protocol
 
 import pandas as pd
 
-from ehcli import __version__
 from ehcli.analysis.metrics import ESTIMATE_METRIC_UNITS, METRIC_UNITS
 from ehcli.config import Case, Experiment
 from ehcli.config.recording import Recording
@@ -46,6 +44,7 @@ from ehcli.run.batch import (
     write_parts,
 )
 from ehcli.run.progress import Progress
+from ehcli.run.provenance import file_sha256, git_commit, library_versions, source_state
 from ehcli.store import RunWriter, StoreError
 
 __all__ = [
@@ -145,30 +144,6 @@ def config_hash(experiment: Experiment) -> str:
     return hashlib.sha256(canonical.encode()).hexdigest()
 
 
-def git_commit(folder: Path) -> str | None:
-    try:
-        out = subprocess.run(
-            ["git", "-C", str(folder), "rev-parse", "HEAD"],
-            capture_output=True,
-            text=True,
-            timeout=5,
-        )
-    except (OSError, subprocess.SubprocessError):
-        return None
-    return out.stdout.strip() or None if out.returncode == 0 else None
-
-
-def library_versions() -> dict[str, str]:
-    names = ["numpy", "scipy", "numba", "pandas", "pyarrow", "pydantic", "filterpy"]
-    found = {"ehcli": __version__, "python": platform.python_version()}
-    for name in names:
-        try:
-            found[name] = version(name)
-        except PackageNotFoundError:
-            found[name] = "absent"
-    return found
-
-
 @functools.cache
 def _distributions_by_package() -> Mapping[str, list[str]]:
     # a scan of every installed distribution (~0.2 s): once per process
@@ -204,8 +179,23 @@ def _plugin_versions(experiment: Experiment) -> dict[str, dict]:
             "version": installed,
             "class": f"{cls.__module__}:{cls.__qualname__}",
             "api_version": getattr(cls, "api_version", None),
+            # the checkout the plugin's code ran from (an editable install), else null
+            "source": _source_of(cls),
         }
     return found
+
+
+def _source_of(cls: type) -> dict[str, Any] | None:
+    """Commit and dirty flag of the checkout holding ``cls``'s package (None: not in one)."""
+    module = sys.modules.get(cls.__module__)
+    file = getattr(module, "__file__", None)
+    if file is None:
+        return None
+    package = Path(file).resolve().parent
+    top = cls.__module__.split(".")[0]
+    while package.name != top and package.parent != package:
+        package = package.parent
+    return source_state(package)
 
 
 def analysis_notes(experiment: Experiment) -> list[str]:
@@ -823,13 +813,19 @@ def run_info(
     jobs: int,
 ) -> dict:
     """run.json: what ran, where, with which versions and plugins, how long it took."""
+    import ehcli
+
+    experiment_repository = source_state(experiment.path.resolve(), whole_repository=True)
     info = {
         "ehcli_command": sys.argv,
-        "versions": library_versions(),
+        "versions": library_versions(("dask",) if executor == "dask" else ()),
+        # the code that ran: ehcli's checkout (an editable install), else null
+        "code": source_state(Path(ehcli.__file__).resolve().parent),
         "plugins": _plugin_versions(experiment),
         "config_hash": identity,
         "experiment_file": str(experiment.path),
-        "git_commit": git_commit(experiment.path.resolve().parent),
+        "experiment_repository": experiment_repository,
+        "git_commit": None if experiment_repository is None else experiment_repository["commit"],
         "seed": experiment.config.experiment.seed,
         "n_cases": len(experiment.cases),
         "resumed_cases": resumed,
@@ -843,6 +839,7 @@ def run_info(
     if experiment.recording is not None:
         info["replay"] = {
             "file": str(experiment.recording.path),
+            "sha256": file_sha256(experiment.recording.path),
             "samples": int(experiment.recording.t.size),
             "missing_samples": experiment.recording.missing,
         }

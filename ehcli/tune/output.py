@@ -170,7 +170,7 @@ def run_info(
     problem: TuneProblem, result: TuneResult, command: list[str], started: float
 ) -> dict[str, Any]:
     """tune.json: what ran, on what, how it ended (``best`` None when no candidate ran ok)."""
-    from ehcli.run.runner import git_commit, library_versions
+    from ehcli.run.provenance import git_commit, library_versions
 
     spec = problem.spec
     return {
