@@ -76,6 +76,7 @@ def test_second_run_to_a_folder_is_refused_and_the_first_finishes_whole(
         "experiment.toml",
         "run.json",
         "timeseries",
+        "units.parquet",
     ], "the lock file leaves with the run"
     assert not (tmp_path / ".X.partial").exists()
 
@@ -314,7 +315,12 @@ def test_a_raise_fails_only_its_own_cases(write_experiment, cli, tmp_path, monke
         .all()
     )
     assert (raised.loc[~failed, "status"] == "ok").all()
-    pd.testing.assert_frame_equal(raised[~failed], clean[~failed], check_exact=True)
+    # (the error column is text where a case failed, all null where none did)
+    pd.testing.assert_frame_equal(
+        raised[~failed].astype({"error": object}),
+        clean[~failed].astype({"error": object}),
+        check_exact=True,
+    )
     for case in raised.loc[~failed, "case"]:
         pd.testing.assert_frame_equal(
             RunFolder(tmp_path / "raised").read_case(case)[0],

@@ -30,6 +30,7 @@ def test_layout_and_columns(stored_run):
         "experiment.toml",
         "run.json",
         "timeseries",
+        "units.parquet",
     ]
     assert sorted(p.name for p in (run_dir / "timeseries").iterdir()) == [
         "case-000000.parquet",

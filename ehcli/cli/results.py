@@ -6,7 +6,7 @@ from pathlib import Path
 
 import click
 
-__all__ = ["compare", "export", "plot"]
+__all__ = ["compare", "export", "plot", "runs"]
 
 
 @click.command()
@@ -134,3 +134,50 @@ def export(run_dir, case, output):
     click.echo(
         f'wrote {output}; replay it with [experiment] source = "replay" and:\n{table}', nl=False
     )
+
+
+@click.command()
+@click.argument("root", default="results", type=click.Path(path_type=Path))
+@click.option(
+    "--format",
+    "fmt",
+    type=click.Choice(["table", "json"]),
+    default="table",
+    show_default=True,
+)
+def runs(root, fmt):
+    """List the stored runs under ROOT (default results/), newest first.
+
+    Each with its start, whether it is the newest of its name (a rerun keeps
+    the run it replaces in <name>.history/<started>/), its cases, how many
+    failed or diverged, the mean rms error of the ok cases, and the command
+    that made it.
+
+    \b
+    Examples:
+      ehcli runs
+      ehcli runs results --format json
+      ehcli compare results/fig14-c2 results/fig14-c2.history/2026-12-14T10-20-44+0000
+    """
+    import json
+
+    from ehcli.analysis.runs import list_runs
+
+    frame = list_runs(root)
+    if fmt == "json":
+        records = [
+            {k: (None if isinstance(v, float) and v != v else v) for k, v in r.items()}
+            for r in frame.to_dict("records")
+        ]
+        click.echo(json.dumps(records, indent=2, default=str))
+        return
+    if frame.empty:
+        click.echo(f"no runs under {root}")
+        return
+    for row in frame.itertuples(index=False):
+        mark = "" if row.latest else "  (kept)"
+        rms = "nan" if row.rms_error_mean != row.rms_error_mean else f"{row.rms_error_mean:.4g} N"
+        click.echo(
+            f"{row.started_at}  {row.run}{mark}\n    {row.cases} case(s), {row.failed} failed, "
+            f"{row.diverged} diverged, mean rms_error {rms}\n    {row.command}"
+        )

@@ -161,7 +161,7 @@ def case_rows(
     """
     rows = []
     for i, case in enumerate(batch):
-        row = {"case": case.index, "status": "ok", "error": ""}
+        row = {"case": case.index, "status": "ok", "error": None}  # null when the case ran
         row.update({key: case.values.get(key) for key in varied})
         metrics = dict.fromkeys(METRIC_UNITS, np.nan)
         if result is None:

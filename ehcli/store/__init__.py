@@ -6,6 +6,7 @@
       experiment.toml      the file as run, overrides applied
       run.json             versions, config hash, git commit, seed, timings
       units.parquet        file, column, unit: the units of both tables, for SQL joins
+    results/<name>.history/<started at>/   the earlier runs a rerun replaced
 
 :class:`RunFolder` reads a finished run; :class:`RunWriter` builds one, holding
 the folder's lock (:class:`RunLock`) while it writes.
@@ -20,7 +21,7 @@ from ehcli.store.files import (
     read_units,
     write_parquet,
 )
-from ehcli.store.folder import RunFolder, RunWriter, StoreError, part_name
+from ehcli.store.folder import RunFolder, RunWriter, StoreError, history_folder, part_name
 from ehcli.store.lock import FolderBusy, RunLock
 
 __all__ = [
@@ -33,6 +34,7 @@ __all__ = [
     "move_into_place",
     "open_locked_staging",
     "open_staging",
+    "history_folder",
     "part_name",
     "read_units",
     "write_parquet",

@@ -208,12 +208,24 @@ def _holds_more_than(staging: Path, lock: str) -> bool:
     return any(entry.name != lock for entry in staging.iterdir())
 
 
-def move_into_place(staging: Path, destination: Path) -> Path:
-    """Replace ``destination`` by the finished ``staging`` folder (the old one removed after)."""
+def move_into_place(staging: Path, destination: Path, keep_as: Path | None = None) -> Path:
+    """Replace ``destination`` by the finished ``staging`` folder.
+
+    Parameters
+    ----------
+    staging, destination : Path
+    keep_as : Path, optional
+        Where the folder ``destination`` held goes (made with its parents);
+        None: it is removed once the new one is in place.
+    """
     old = None
     if destination.exists():
-        old = destination.parent / f".{destination.name}.old-{os.getpid()}"
-        os.replace(destination, old)
+        if keep_as is not None:
+            keep_as.parent.mkdir(parents=True, exist_ok=True)
+            os.replace(destination, keep_as)
+        else:
+            old = destination.parent / f".{destination.name}.old-{os.getpid()}"
+            os.replace(destination, old)
     os.replace(staging, destination)
     if old is not None:
         shutil.rmtree(old, ignore_errors=True)

@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import json
 import shutil
+import time
 import tomllib
 from pathlib import Path
 from typing import Any
@@ -47,6 +48,7 @@ __all__ = [
     "RunFolder",
     "RunWriter",
     "StoreError",
+    "history_folder",
     "part_name",
 ]
 
@@ -286,12 +288,35 @@ class RunWriter:
             )
             shutil.rmtree(self.staging / "rows")
             (self.staging / "meta.json").unlink()
-            path = move_into_place(self.staging, self.run_dir)
+            path = move_into_place(self.staging, self.run_dir, self._history_place())
         except OSError as exc:
             raise StoreError(f"writing {self.run_dir}: {_oserror(exc)}") from None
         # the lock file moved in with the folder: out of it, then unlocked
         self.lock.release(remove=path / LOCK)
         return path
+
+    def _history_place(self) -> Path | None:
+        """Where the run this one replaces is kept: ``<name>.history/<its start>``.
+
+        None when the folder holds no earlier run. A rerun so never loses the
+        previous run, and ``<name>`` is always the newest (what compare, plot
+        and the docs' paths mean); ``ehcli runs`` lists both.
+        """
+        if not (self.run_dir / CASES).exists():
+            return None
+        try:
+            started = json.loads((self.run_dir / INFO).read_text(encoding="utf-8"))["started_at"]
+        except (OSError, ValueError, KeyError, TypeError):
+            started = time.strftime(
+                "%Y-%m-%dT%H:%M:%S%z", time.localtime((self.run_dir / CASES).stat().st_mtime)
+            )
+        stamp = "".join(c if c.isalnum() or c in "-+" else "-" for c in str(started))
+        history = history_folder(self.run_dir)
+        place, n = history / stamp, 1
+        while place.exists():
+            n += 1
+            place = history / f"{stamp}-{n}"
+        return place
 
     def close(self) -> None:
         """Release the folder's lock, leaving the rest of the staging folder (for a resume).
@@ -299,6 +324,11 @@ class RunWriter:
         Does nothing after :meth:`finish`.
         """
         self.lock.release()
+
+
+def history_folder(run_dir: Path) -> Path:
+    """The folder that keeps the earlier runs of ``run_dir``: ``<name>.history`` beside it."""
+    return run_dir.parent / f"{run_dir.name}.history"
 
 
 def _oserror(exc: OSError) -> str:
