@@ -111,7 +111,22 @@ def _experiment_options(command: Callable[..., Any]) -> Callable[..., Any]:
     "--strict", is_flag=True, help="Refuse to run while any installed plugin is broken (exit 2)."
 )
 def run(file, out, overrides, batch_size, jobs, executor, scheduler, resume, with_plot, strict):
-    """Run the experiment FILE and store its results."""
+    """Run the experiment FILE and store its results.
+
+    The store is results/<[experiment] name>/ (or --out): cases.parquet,
+    timeseries/, units.parquet, experiment.toml, run.json; a rerun keeps the
+    run it replaces in <name>.history/. Exit 0 when every case ran, 1 when a
+    case failed (a plugin raised) or the filesystem failed during the run, 2
+    on bad input (nothing written), 130 on Ctrl-C (resume with the printed
+    command).
+
+    \b
+    Examples:
+      ehcli run experiments/paper/fig14-c2.toml --plot
+      ehcli run sweep.toml --set controller.K3=2e-11 --jobs 2
+      ehcli run sweep.toml --out results/k3 --resume
+      ehcli run sweep.toml --executor dask --scheduler tcp://host:8786
+    """
     if strict:
         _refuse_broken_plugins()
     from ehcli.config import load_experiment
@@ -277,6 +292,11 @@ def tune(file, out, overrides, jobs, executor, scheduler, resume, apply_best):
     every noise replicate); diverged or failed candidates are penalized.
     Writes trials.parquet, best.toml (runnable as is), convergence.png and
     tune.json, and prints a line per generation.
+
+    \b
+    Examples:
+      ehcli tune experiments/paper/tune/fig14-c2.toml --jobs 2
+      ehcli tune experiments/paper/tune/fig14-c2.toml --set tune.budget=100 --apply
     """
     from ehcli.tune.cli import run_tuning
 
@@ -296,7 +316,17 @@ def tune(file, out, overrides, jobs, executor, scheduler, resume, apply_best):
 )
 @click.option("--strict", is_flag=True, help="Also fail when any installed plugin is broken.")
 def validate(file, overrides, strict):
-    """Check the experiment FILE without running it."""
+    """Check the experiment FILE without running it: exit 0 valid, 2 not (one line why).
+
+    Reads the file, its plugins' parameters and any replayed recording, and
+    counts the cases; imports nothing numerical it does not need, so it
+    answers at once.
+
+    \b
+    Examples:
+      ehcli validate experiments/paper/fig14-c2.toml
+      ehcli validate sweep.toml --set sweep.random.n=1000 --strict
+    """
     from ehcli.config import load_experiment
 
     if strict:
@@ -307,7 +337,13 @@ def validate(file, overrides, strict):
 
 @click.command()
 def schema():
-    """Print the experiment file's JSON Schema (for editors: see docs/plugins.md)."""
+    """Print the experiment file's JSON Schema (for editors: see docs/plugins.md).
+
+    \b
+    Examples:
+      ehcli schema > ehcli.schema.json
+      ehcli schema | jq '.properties.controller'
+    """
     from ehcli.config.json_schema import experiment_schema
 
     click.echo(json.dumps(experiment_schema(), indent=2))
