@@ -26,7 +26,5 @@ def __getattr__(name: str) -> object:
     if name in ("Run", "run_file", "open"):
         from ehcli import notebook
 
-        return {"Run": notebook.Run, "run_file": notebook.run_file, "open": notebook.open_run}[
-            name
-        ]
+        return {"Run": notebook.Run, "run_file": notebook.run_file, "open": notebook.open_run}[name]
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
