@@ -107,19 +107,21 @@ class FrictionFit:
     problem: str | None = None  # when the fitted values break the model's own rules
 
     def table(self) -> str:
-        """The fit as aligned text."""
-        lines = [f"{'parameter':<12} {'value':>12} {'95% CI':>22}  unit"]
+        """The fit as aligned text: every column as wide as its widest cell."""
+        rows = [("parameter", "value", "95% CI", "unit")]
         for name in self.fitted:
             value, half = self.values[name], self.half_widths[name]
-            lines.append(
-                f"{name:<12} {value:12.4g} {value - half:10.4g} .. {value + half:<9.4g}"
-                f"  {self.units.get(name, '')}"
-            )
+            interval = f"{value - half:.4g} .. {value + half:.4g}"
+            rows.append((name, f"{value:.4g}", interval, self.units.get(name, "")))
         for name, why in self.held.items():
-            lines.append(
-                f"{name:<12} {self.values[name]:12.4g} {'held: ' + why:>22}"
-                f"  {self.units.get(name, '')}"
+            rows.append(
+                (name, f"{self.values[name]:.4g}", f"held: {why}", self.units.get(name, ""))
             )
+        widths = [max(len(row[j]) for row in rows) for j in range(4)]
+        lines = [
+            f"{r[0]:<{widths[0]}}  {r[1]:>{widths[1]}}  {r[2]:>{widths[2]}}  {r[3]}".rstrip()
+            for r in rows
+        ]
         lines.append(
             f"{self.model}: {self.samples} sliding samples, rms residual {self.rms_residual:.3g} N"
         )
