@@ -4,7 +4,7 @@ VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 
-.PHONY: run test test-template bench lint docs paper tune-paper tune-beyond setup clean
+.PHONY: run test test-template bench lint docs paper tune-paper tune-beyond setup clean fuzz
 
 setup: $(STAMP)
 
@@ -25,6 +25,10 @@ test: $(STAMP)
 test-template: $(STAMP)
 	$(BIN)/python -m pip install --quiet --disable-pip-version-check -e plugins/ehcli-plugin-template
 	$(BIN)/python -m pytest -q plugins/ehcli-plugin-template/tests
+
+# every generated bad experiment file and recording through the CLI (make test runs 100)
+fuzz: $(STAMP)
+	$(BIN)/python tools/fuzz.py
 
 bench: $(STAMP)
 	$(BIN)/python bench/bench.py

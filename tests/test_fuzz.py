@@ -1,0 +1,78 @@
+"""A seeded sample of tools/fuzz.py's bad inputs through the real CLI (``make fuzz``: all).
+
+Each must exit 2 with one line naming the file and key or column, no
+traceback, nothing written, within 10 s and 1 GB. Subprocesses, not
+CliRunner: a traceback or a warning on stderr is what a user would see.
+"""
+
+import functools
+import importlib.util
+import os
+import random
+import subprocess
+import sys
+from pathlib import Path
+
+from tests.conftest import REPO
+
+_spec = importlib.util.spec_from_file_location("ehcli_fuzz", REPO / "tools" / "fuzz.py")
+assert _spec is not None and _spec.loader is not None
+fuzz = importlib.util.module_from_spec(_spec)
+sys.modules["ehcli_fuzz"] = fuzz  # dataclasses look their module up
+_spec.loader.exec_module(fuzz)
+
+#: How many of the suite's inputs ``make test`` runs.
+SAMPLE = 100
+
+
+@functools.cache
+def mutations():
+    return fuzz.generate(16)
+
+
+def test_the_suite_is_as_large_as_promised():
+    recordings = [m for m in mutations() if m.kind.startswith("rec-")]
+    assert len(mutations()) - len(recordings) >= 500
+    assert len(recordings) >= 100
+    assert any(m.command == "run" for m in mutations())
+
+
+def test_the_unmutated_recordings_replay(tmp_path):
+    """The bases are good: a mutation's refusal is the mutation's doing."""
+    rng = random.Random(0)
+    frame = fuzz.small_frame(rng)
+    source = sorted(fuzz.DATA.glob("vtnsi_Act_*.txt"))[0]
+    head = "".join(source.read_text(encoding="utf-8").splitlines(keepends=True)[:400])
+    cases = [
+        ("good.csv", frame.to_csv(index=False).encode(), fuzz.SMALL),
+        ("good.parquet", fuzz.parquet_bytes(frame), fuzz.SMALL),
+        (source.name, head.encode(), fuzz.VTNSI),
+    ]
+    for name, data, replay in cases:
+        folder = tmp_path / name.replace(".", "_")
+        folder.mkdir()
+        (folder / name).write_bytes(data)
+        (folder / "replay.toml").write_bytes(fuzz.replay_experiment(name, replay))
+        result = subprocess.run(
+            [sys.executable, "-m", "ehcli", "validate", "replay.toml"],
+            cwd=folder,
+            capture_output=True,
+            text=True,
+        )
+        assert result.returncode == 0, (name, result.stderr)
+
+
+def test_a_seeded_sample_is_refused_cleanly():
+    sample = random.Random(16).sample(mutations(), SAMPLE)
+    counts, failures = fuzz.run_all(sample, max(2, os.cpu_count() or 2), report=lambda _: None)
+    assert sum(counts.values()) == SAMPLE
+    assert not failures, "\n".join(
+        f"{m.kind} [{m.command}] {m.label}: {problem}" for m, problem in failures[:10]
+    )
+
+
+def test_the_fuzz_tool_reports_counts(capsys):
+    assert fuzz.main(["--sample", "3", "--jobs", "2"]) == 0
+    out = capsys.readouterr().out
+    assert "refused cleanly" in out and "checked, 0 failed" in out
+    assert Path(fuzz.__file__).name == "fuzz.py"
