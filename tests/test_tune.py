@@ -185,7 +185,7 @@ def test_a_tune_file_may_name_its_experiment_and_apply_writes_back(write_experim
         ({"keys": {"controller.K3": {"low": "a", "high": 1e-11}}}, ["must be a number"]),
         (
             {"keys": {"controller.friction_feedforward": {"low": 0.0, "high": 1.0}}},
-            ["not a number setting"],
+            ["friction_feedforward", "true or false"],  # strict values: a bool is no number
         ),
         ({"keys": {"experiment.duration": {"low": 1.0, "high": 2.0}}}, ["cannot be tuned"]),
         ({"objective": "speed"}, ["[tune] objective", "unknown metric"]),

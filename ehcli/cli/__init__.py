@@ -1,7 +1,8 @@
 """The ``ehcli`` command line.
 
-Exit status: 0 when every case ran, 1 when a case failed, 2 on bad input
-(one line on stderr, no traceback, nothing written).
+Exit status: 0 when every case ran, 1 when a case failed (or the filesystem
+during a run), 2 on bad input (one line on stderr, no traceback, nothing
+written), 130 on Ctrl-C.
 """
 
 from __future__ import annotations
@@ -45,12 +46,32 @@ class _Group(click.Group):
             ctx.exit(130)
 
 
-@click.group(cls=_Group)
+@click.group(cls=_Group, context_settings={"help_option_names": ["-h", "--help"]})
 @click.version_option(__version__, prog_name="ehcli")
 def main():
     """Force-control experiments on a simulated electro-hydraulic actuator.
 
-    Reproduces Alleyne & Liu (2000). Start with `ehcli run experiments/paper/fig14-c2.toml`.
+    Reproduces Alleyne & Liu (2000). Start with `ehcli run experiments/paper/fig14-c2.toml`;
+    `ehcli COMMAND -h` shows each command's options and examples.
+
+    \b
+    Examples:
+      ehcli run experiments/paper/fig14-c2.toml --plot
+      ehcli compare results/fig14-c2 results/fig15-c2ff
+      ehcli runs
+
+    \b
+    Exit status:
+      0    every case ran (diverged cases included: a result)
+      1    a case failed (a plugin raised), or the filesystem failed during a run
+      2    bad input: one line on stderr naming the file and key, nothing written
+      130  interrupted (Ctrl-C); the finished batches are kept for --resume
+
+    \b
+    Shell completion (click's):
+      bash: eval "$(_EHCLI_COMPLETE=bash_source ehcli)"   in ~/.bashrc
+      zsh:  eval "$(_EHCLI_COMPLETE=zsh_source ehcli)"    in ~/.zshrc
+      fish: _EHCLI_COMPLETE=fish_source ehcli > ~/.config/fish/completions/ehcli.fish
     """
 
 
@@ -62,6 +83,7 @@ for _command in (
     results.compare,
     results.plot,
     results.export,
+    results.runs,
     identify.identify,
     running.schema,
 ):

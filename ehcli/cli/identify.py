@@ -65,6 +65,11 @@ def identify_friction(target, case, min_speed, output, write_toml, model, keys):
     F_f = A p_load - m x'' - k x - b x', the derivatives RTS-smoothed from the
     measured position, fitted through the friction plugin's own estimate(v);
     prints the fit with 95% confidence intervals.
+
+    \b
+    Examples:
+      ehcli identify friction results/fig14-c2 --write-toml friction.toml
+      ehcli identify friction results/sweep --case 3 --model lugre --fit Fs,Fc,sigma2
     """
     from ehcli.analysis.identify import eq4_friction, fit_friction, scatter_figure
     from ehcli.plugin.registry import load_plugin

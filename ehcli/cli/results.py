@@ -23,6 +23,7 @@ __all__ = ["compare", "export", "plot", "runs"]
     type=click.Choice(["table", "markdown", "csv", "json"]),
     default="table",
     show_default=True,
+    help="table/markdown: units in the headers; csv/json: cases.parquet's names, units apart.",
 )
 @click.option(
     "--sort", metavar="[-]METRIC", help="Sort rows by this metric, ascending; -METRIC descending."
@@ -144,6 +145,7 @@ def export(run_dir, case, output):
     type=click.Choice(["table", "json"]),
     default="table",
     show_default=True,
+    help="A readable list, or JSON records.",
 )
 def runs(root, fmt):
     """List the stored runs under ROOT (default results/), newest first.

@@ -1,0 +1,48 @@
+"""Help for every command (issue 15 item 7): text for every option, an example per
+command, -h, and the exit codes and shell completion in `ehcli --help`."""
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import click
+import pytest
+
+from ehcli.cli import main
+
+
+def _commands(group: click.Group, prefix: tuple[str, ...] = ()):
+    for name, command in group.commands.items():
+        yield (*prefix, name), command
+        if isinstance(command, click.Group):
+            yield from _commands(command, (*prefix, name))
+
+
+COMMANDS = list(_commands(main))
+
+
+@pytest.mark.parametrize("path, command", COMMANDS, ids=[" ".join(p) for p, _ in COMMANDS])
+def test_every_command_has_examples_and_every_option_help(path, command, cli):
+    result = cli(*path, "-h")
+    assert result.exit_code == 0, result.output
+    assert "Examples:" in result.output and "ehcli " in result.output.split("Examples:")[1]
+    for parameter in command.params:
+        if isinstance(parameter, click.Option) and parameter.name != "help":
+            assert parameter.help, f"ehcli {' '.join(path)} {parameter.opts[0]} has no help"
+    assert (
+        command.get_short_help_str(limit=200).endswith((".", ")"))
+        or len(command.get_short_help_str(limit=200)) > 20
+    )
+
+
+def test_main_help_says_exit_codes_and_completion(cli):
+    text = cli("-h").output
+    assert "Exit status:" in text and "130" in text and "_EHCLI_COMPLETE=bash_source" in text
+
+
+def test_shell_completion_script_is_generated():
+    env = {**os.environ, "_EHCLI_COMPLETE": "bash_source"}
+    script = Path(sys.executable).parent / "ehcli"  # the installed command, as a shell runs it
+    out = subprocess.run([str(script)], env=env, capture_output=True, text=True, check=True)
+    assert "complete" in out.stdout and "_ehcli_completion" in out.stdout
