@@ -108,6 +108,10 @@ def test_compare_sort_descending_limit_only_changed_and_baseline_plugin_warning(
     values = [r["rms_error"] for r in document["rows"]]
     everything = pd.concat([stored(grid), stored(c1)])["rms_error"]
     assert values == sorted(everything, reverse=True)[:2]
+    chosen = json.loads(
+        cli("compare", grid, c1, "--params", "controller.model", "--format", "json").output
+    )
+    assert chosen["columns"][:3] == ["run", "case", "controller.model"]
     changed = json.loads(cli("compare", grid, "--only-changed", "--format", "json").output)
     assert "saturation_fraction" not in changed["columns"]  # 0 in both cases
     assert "rms_error" in changed["columns"]

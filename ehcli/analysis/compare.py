@@ -183,11 +183,9 @@ def compare(
     rows = _rows(runs, chosen)
     # swept keys first (what a reader looks for), then the rest in the file's order
     swept = [p for run in runs for p in run.varied]
-    parameters = list(dict.fromkeys([*swept, *(p for row in rows for p in row["_parameters"])]))
+    keys = list(dict.fromkeys([*swept, *(p for row in rows for p in row["_parameters"])]))
     varying = [
-        p
-        for p in parameters
-        if len({json.dumps(r["_parameters"].get(p), default=str) for r in rows}) > 1
+        p for p in keys if len({json.dumps(r["_parameters"].get(p), default=str) for r in rows}) > 1
     ]
     if parameters is not None:
         varying = [p for p in varying if p in parameters]
