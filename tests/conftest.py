@@ -87,3 +87,22 @@ def run_cli(*args, cwd=None) -> subprocess.CompletedProcess:
     return subprocess.run(
         [*EHCLI, *map(str, args)], capture_output=True, text=True, cwd=cwd, timeout=300
     )
+
+
+def interrupt_second_batch(monkeypatch):
+    """Make the second batch of the next run raise KeyboardInterrupt (Ctrl-C mid-run).
+
+    Returns a function that puts the real batch back, for the resume.
+    """
+    from ehcli.run import batch
+
+    real, calls = batch.simulate_batch, []
+
+    def second_batch_interrupted(*args, **kwargs):
+        calls.append(1)
+        if len(calls) == 2:
+            raise KeyboardInterrupt
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(batch, "simulate_batch", second_batch_interrupted)
+    return lambda: monkeypatch.setattr(batch, "simulate_batch", real)

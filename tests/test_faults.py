@@ -17,7 +17,7 @@ import pytest
 from ehcli.analysis.metrics import tracking_metrics
 from ehcli.plugin.waveforms import WaveformParams
 from ehcli.store import RunFolder, RunWriter
-from tests.conftest import EHCLI, base_experiment
+from tests.conftest import EHCLI, base_experiment, interrupt_second_batch
 
 K3_GRID = [1.0e-11, 1.2e-11, 1.4e-11, 1.6e-11, 1.8e-11, 2.0e-11]
 
@@ -244,25 +244,16 @@ def test_full_disk_during_a_run_is_one_line_exit_1_and_resumes(write_experiment,
 def test_interrupted_run_prints_the_command_that_resumes_it(
     write_experiment, cli, tmp_path, monkeypatch
 ):
-    from ehcli.run import batch
 
     doc = base_experiment(
         experiment={"duration": 0.2}, sweep={"grid": {"controller.K3": K3_GRID[:4]}}
     )
     path = write_experiment(doc)
     args = ["--out", "out dir", "--set", "plant.c_neg=7e9", "--batch-size", "2"]
-    real, calls = batch.simulate_batch, []
-
-    def second_batch_interrupted(*a, **k):
-        calls.append(1)
-        if len(calls) == 2:
-            raise KeyboardInterrupt
-        return real(*a, **k)
-
-    monkeypatch.setattr(batch, "simulate_batch", second_batch_interrupted)
+    restore = interrupt_second_batch(monkeypatch)
     first = cli("run", path, *args)
     assert first.exit_code == 130
-    monkeypatch.setattr(batch, "simulate_batch", real)
+    restore()
     again = re.search(r"Resume with: (.*)$", first.stderr, re.M).group(1)
     assert again == (
         f"ehcli run {path} --out 'out dir' --set plant.c_neg=7e9 --batch-size 2 --resume"

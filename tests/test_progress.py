@@ -11,7 +11,7 @@ import time
 import pytest
 
 from ehcli.run.progress import BAR_INTERVAL, LOG_INTERVAL, Progress
-from tests.conftest import EHCLI, base_experiment
+from tests.conftest import EHCLI, base_experiment, interrupt_second_batch
 from tests.fakes import install
 
 CASES = 24  # more than CASE_LINES: the progress alone, no line per case
@@ -150,21 +150,12 @@ def test_bar_on_a_terminal_while_the_batch_runs(write_experiment, tmp_path, pace
 
 
 def test_resumed_run_counts_the_stored_cases(write_experiment, cli, tmp_path, monkeypatch):
-    from ehcli.run import batch
 
     path = write_experiment(one_batch_doc(2.0))
     args = ["--out", tmp_path / "run", "--batch-size", 8]
-    real, calls = batch.simulate_batch, []
-
-    def second_batch_interrupted(*a, **k):
-        calls.append(1)
-        if len(calls) == 2:
-            raise KeyboardInterrupt
-        return real(*a, **k)
-
-    monkeypatch.setattr(batch, "simulate_batch", second_batch_interrupted)
+    restore = interrupt_second_batch(monkeypatch)
     assert cli("run", path, *args).exit_code == 130
-    monkeypatch.setattr(batch, "simulate_batch", real)
+    restore()
     monkeypatch.setenv("EHCLI_PROGRESS_INTERVAL", "0.2")
     result = cli("run", path, *args, "--resume")
     assert result.exit_code == 0, result.output

@@ -22,6 +22,20 @@ def fig14(duration=3.0):
     return doc
 
 
+def rig_replay():
+    """fig14 replaying rig.csv: time in ms, position in um, p1 and p2 in bar."""
+    doc = fig14(duration=2.0)
+    doc["experiment"]["source"] = "replay"
+    doc["replay"] = {
+        "file": "rig.csv",
+        "time": {"column": "time_ms", "scale": 1e-3},
+        "position": {"column": "x_um", "scale": 1e-6},
+        "p1": {"column": "p1_bar", "scale": 1e5},
+        "p2": {"column": "p2_bar", "scale": 1e5},
+    }
+    return doc
+
+
 def test_round_trip_replay_reproduces_the_simulated_commands(write_experiment, cli, tmp_path):
     sim = write_experiment(fig14(), "sim.toml")
     assert cli("run", sim, "--out", tmp_path / "sim").exit_code == 0
@@ -63,15 +77,7 @@ def test_a_sweep_over_controller_parameters_on_one_recording(write_experiment, c
     frame.loc[500:505, "x_um"] = np.nan
     csv = tmp_path / "rig.csv"
     frame.to_csv(csv, index=False)
-    doc = fig14(duration=2.0)
-    doc["experiment"]["source"] = "replay"
-    doc["replay"] = {
-        "file": "rig.csv",
-        "time": {"column": "time_ms", "scale": 1e-3},
-        "position": {"column": "x_um", "scale": 1e-6},
-        "p1": {"column": "p1_bar", "scale": 1e5},
-        "p2": {"column": "p2_bar", "scale": 1e5},
-    }
+    doc = rig_replay()
     doc["sweep"] = {"grid": {"controller.K3": [1e-11, 2e-11]}}
     result = cli("run", write_experiment(doc, "sweep.toml"), "--out", tmp_path / "r")
     assert result.exit_code == 0, result.output
@@ -103,15 +109,7 @@ def test_blank_and_infinite_readings_are_missing_samples_not_nan_commands(
             p1 = "inf"
         lines.append(f"{tk * 1e3:.3f},{x},{p1},10.0")
     (tmp_path / "rig.csv").write_text("\n".join(lines) + "\n")
-    doc = fig14(duration=2.0)
-    doc["experiment"]["source"] = "replay"
-    doc["replay"] = {
-        "file": "rig.csv",
-        "time": {"column": "time_ms", "scale": 1e-3},
-        "position": {"column": "x_um", "scale": 1e-6},
-        "p1": {"column": "p1_bar", "scale": 1e5},
-        "p2": {"column": "p2_bar", "scale": 1e5},
-    }
+    doc = rig_replay()
     result = cli("run", write_experiment(doc, "gaps.toml"), "--out", tmp_path / "r")
     assert result.exit_code == 0, result.output
     assert "position 1" in result.output and "p_load 2" in result.output, result.output
