@@ -336,8 +336,28 @@ def _execute_in_worker(job: BatchJob, index: int | None) -> list[dict]:
     return execute(job, _Throttled(lambda samples: queue.put((index, samples)), job.samples))
 
 
+def _start_method() -> str:
+    """``fork`` when forking is safe here, else ``spawn``.
+
+    A forked worker inherits this process's imports (numba, filterpy, pandas:
+    about 1.5 s of each worker's start), but forking is safe only while this
+    process runs no other thread and numba has not started its thread pool
+    (OpenMP's threads do not survive a fork); ``ehcli run --jobs N`` forks
+    before it computes anything. Elsewhere (Windows, macOS, after a
+    threaded batch) workers are spawned.
+    """
+    import threading
+
+    if sys.platform != "linux" or threading.active_count() > 1:
+        return "spawn"
+    parallel = sys.modules.get("numba.np.ufunc.parallel")
+    if parallel is not None and getattr(parallel, "_is_initialized", True):
+        return "spawn"
+    return "fork"
+
+
 class _ProcessPool:
-    """Runs batches on local processes (spawned: no forked numba threads).
+    """Runs batches on local processes (forked while that is safe, else spawned).
 
     Workers write their batches' time series themselves (the store is on
     this machine, and the parts need not cross a pipe); their progress comes
@@ -348,7 +368,8 @@ class _ProcessPool:
         import multiprocessing
         from concurrent.futures import ProcessPoolExecutor
 
-        context = multiprocessing.get_context("spawn")
+        self.start_method = _start_method()
+        context = multiprocessing.get_context(self.start_method)
         threads = max(1, _usable_cores() // workers)
         self.kind, self.processes, self.threads, self.slots = "processes", workers, threads, workers
         self.queue = context.Queue()
@@ -690,6 +711,9 @@ def run_experiment(
         info["executor"] = runner.kind
         info["processes"] = runner.processes
         info["threads_per_process"] = runner.threads
+        method = getattr(runner, "start_method", None)  # local processes: fork or spawn
+        if method is not None:
+            info["start_method"] = method
         if scheduler is not None:
             info["scheduler"] = scheduler
         if runner is not None:
