@@ -73,6 +73,33 @@ def test_same_cases_whatever_batch_size_jobs_or_executor(write_experiment, cli, 
     assert np.isfinite(reference["rms_error"]).all() and len(reference) == 12
 
 
+def test_a_sweep_planned_window_by_window_gives_the_same_store(
+    write_experiment, cli, tmp_path, monkeypatch
+):
+    # issue 16 item 5: a sweep larger than PLAN_WINDOW is planned as it runs, a window
+    # of cases at a time, with a few batches in flight per worker: the same cases
+    # whatever the executor, and no more cases held than the window's
+    from ehcli.run import runner
+
+    path = write_experiment(sweep_doc())
+    reference = run_cases(cli, path, tmp_path / "whole", "--batch-size", 4)
+    monkeypatch.setattr(runner, "PLAN_WINDOW", 5)
+    monkeypatch.setattr(runner, "IN_FLIGHT", 1)
+    built = []
+    real = runner._batch_jobs
+
+    def counted(experiment, todo, *args, **kwargs):
+        built.append(len(todo))
+        return real(experiment, todo, *args, **kwargs)
+
+    monkeypatch.setattr(runner, "_batch_jobs", counted)
+    for args in (["--batch-size", 4], ["--jobs", 2, "--batch-size", 2]):
+        other = run_cases(cli, path, tmp_path / f"windows{len(args)}", *args)
+        pd.testing.assert_frame_equal(reference, other, check_exact=True)
+        assert max(built) <= 5 and sum(built) == 12, built
+        built.clear()
+
+
 def test_resume_after_sigkill_equals_an_uninterrupted_run(write_experiment, cli, tmp_path):
     path = write_experiment(sweep_doc(n=24, duration=1.0))
     args = ["--batch-size", "4", "--set", 'output.timeseries="first 10"']

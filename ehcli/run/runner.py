@@ -19,7 +19,7 @@ import os
 import platform
 import sys
 import time
-from collections.abc import Callable, Iterator, Mapping, Sequence
+from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from dataclasses import dataclass
 from importlib.metadata import packages_distributions, version
 from pathlib import Path
@@ -162,13 +162,47 @@ def _distribution_of(kind: str, model: str, prefer: Sequence[str], cls: type) ->
     return names[0], version(names[0])
 
 
+@dataclass
+class _CaseSummary:
+    """What run.json and the run's notes need of every case, from one pass over them."""
+
+    used: dict[tuple[str, str], type]  # (kind, model) -> the class that ran
+    true_state: dict[str, list[int]]  # the key asking for the true state -> its cases
+
+    def add(self, case: Case) -> None:
+        """Count one case in."""
+        self.used["controller", case.config.controller.model] = case.controller_cls
+        self.used["friction", case.config.friction.model] = case.friction_cls
+        key = case.controller_cls.needs(case.controller_params).get("true_state")
+        if key is not None:  # the key that asks for it ("" when the controller always does)
+            self.true_state.setdefault(key, []).append(case.index)
+
+
+#: One summary per experiment object (a large sweep's cases are built again per pass).
+_SUMMARIES: dict[int, tuple[Experiment, _CaseSummary]] = {}
+
+
+def _case_summary(experiment: Experiment) -> _CaseSummary:
+    """The plugins the cases hold and the cases that feed back the true state (cached)."""
+    cached = _SUMMARIES.get(id(experiment))
+    if cached is not None and cached[0] is experiment:
+        return cached[1]
+    summary = _CaseSummary({}, {})
+    for case in experiment.cases:
+        summary.add(case)
+    _remember(experiment, summary)
+    return summary
+
+
+def _remember(experiment: Experiment, summary: _CaseSummary) -> None:
+    _SUMMARIES.clear()  # the newest experiment only
+    _SUMMARIES[id(experiment)] = (experiment, summary)
+
+
 def _plugin_versions(experiment: Experiment) -> dict[str, dict]:
     """The plugins that ran: by the classes the cases hold, so a name two
     distributions offer is recorded as the one that actually ran."""
-    used: dict[tuple[str, str], type] = {}
-    for case in experiment.cases:
-        used["controller", case.config.controller.model] = case.controller_cls
-        used["friction", case.config.friction.model] = case.friction_cls
+    used = _case_summary(experiment).used
     found = {}
     prefer = experiment.config.plugins.prefer
     for (kind, model), cls in sorted(used.items()):
@@ -200,11 +234,7 @@ def _source_of(cls: type) -> dict[str, Any] | None:
 
 def analysis_notes(experiment: Experiment) -> list[str]:
     """Warnings that a run used what a real rig cannot have (controllers' ``true_state`` need)."""
-    keys: dict[str, list[int]] = {}
-    for case in experiment.cases:
-        key = case.controller_cls.needs(case.controller_params).get("true_state")
-        if key is not None:  # the key that asks for it ("" when the controller always does)
-            keys.setdefault(key, []).append(case.index)
+    keys = _case_summary(experiment).true_state
     notes = []
     for key, indices in keys.items():
         shown = ", ".join(map(str, indices[:10])) + (" ..." if len(indices) > 10 else "")
@@ -271,7 +301,7 @@ class Executor(Protocol):
         ...
 
     def run(
-        self, jobs: list[BatchJob], progress: BatchProgress | None = None
+        self, jobs: Iterable[BatchJob], progress: BatchProgress | None = None
     ) -> Iterator[list[dict]]:
         """Each job's rows as it finishes, in any order, its time series written.
 
@@ -296,7 +326,7 @@ class _Inline:
         return int(numba.get_num_threads())
 
     def run(
-        self, jobs: list[BatchJob], progress: BatchProgress | None = None
+        self, jobs: Iterable[BatchJob], progress: BatchProgress | None = None
     ) -> Iterator[list[dict]]:
         for index, job in enumerate(jobs):
             hook = None if progress is None else functools.partial(progress, index)
@@ -356,6 +386,11 @@ def _start_method() -> str:
     return "fork"
 
 
+#: Batches in flight per worker process (or Dask thread): the next is ready when
+#: one ends, and no more are planned ahead (a large sweep's memory stays flat).
+IN_FLIGHT = 2
+
+
 class _ProcessPool:
     """Runs batches on local processes (forked while that is safe, else spawned).
 
@@ -389,26 +424,34 @@ class _ProcessPool:
                 progress(index, samples)
 
     def run(
-        self, jobs: list[BatchJob], progress: BatchProgress | None = None
+        self, jobs: Iterable[BatchJob], progress: BatchProgress | None = None
     ) -> Iterator[list[dict]]:
         from concurrent.futures import FIRST_COMPLETED, wait
 
         report = progress is not None
-        futures = {
-            self.pool.submit(_execute_in_worker, job, index if report else None): job
-            for index, job in enumerate(jobs)
-        }
-        pending = set(futures)
-        while pending:
-            finished, pending = wait(pending, timeout=MESSAGE_INTERVAL, return_when=FIRST_COMPLETED)
+        planned = enumerate(jobs)
+        futures: dict[Any, BatchJob] = {}
+
+        def submit() -> None:
+            # the next batch, if any: a few at a time, so a large sweep is planned as it runs
+            for index, job in planned:
+                futures[self.pool.submit(_execute_in_worker, job, index if report else None)] = job
+                return
+
+        for _ in range(IN_FLIGHT * self.processes):
+            submit()
+        while futures:
+            finished, _ = wait(list(futures), timeout=MESSAGE_INTERVAL, return_when=FIRST_COMPLETED)
             self._drain(progress)
             for future in finished:
+                job = futures.pop(future)
                 try:
                     rows = future.result()
                 except StoreError:  # the worker could not write the store: the run stops
                     raise
                 except Exception as exc:  # a worker died (a plugin crashed it): fail its batch
-                    rows = _failed_rows(futures[future], "worker process", exc)
+                    rows = _failed_rows(job, "worker process", exc)
+                submit()
                 yield rows
 
     def close(self) -> None:
@@ -525,7 +568,7 @@ class _Dask:
         }
 
     def run(
-        self, jobs: list[BatchJob], progress: BatchProgress | None = None
+        self, jobs: Iterable[BatchJob], progress: BatchProgress | None = None
     ) -> Iterator[list[dict]]:
         import queue
         import uuid
@@ -535,16 +578,25 @@ class _Dask:
         if progress is not None:
             topic = f"ehcli-progress-{uuid.uuid4().hex}"
             self.client.subscribe_topic(topic, lambda event: events.put(("progress", event[1])))
-        futures = {}
-        for index, job in enumerate(jobs):
-            # the worker gets no path of this machine: the client writes the parts
-            remote = dataclasses.replace(job, timeseries_dir=Path("."))
-            future = self.client.submit(_dask_task, remote, index, topic, self.share, pure=False)
-            future.add_done_callback(lambda f: events.put(("done", f)))
-            futures[future.key] = (future, job)
+        futures: dict[Any, tuple[Any, BatchJob]] = {}
+        planned = enumerate(jobs)
+
+        def submit() -> None:
+            # the next batch, if any: a few per worker thread in flight at a time
+            for index, job in planned:
+                # the worker gets no path of this machine: the client writes the parts
+                remote = dataclasses.replace(job, timeseries_dir=Path("."))
+                future = self.client.submit(
+                    _dask_task, remote, index, topic, self.share, pure=False
+                )
+                future.add_done_callback(lambda f: events.put(("done", f)))
+                futures[future.key] = (future, job)
+                return
+
+        for _ in range(IN_FLIGHT * max(self.slots, 1)):
+            submit()
         try:
-            left = len(futures)
-            while left:
+            while futures:
                 try:
                     what, item = events.get(timeout=MESSAGE_INTERVAL)
                 except queue.Empty:
@@ -553,8 +605,8 @@ class _Dask:
                     if progress is not None:
                         progress(int(item[0]), int(item[1]))
                     continue
-                future, job = futures[item.key]
-                left -= 1
+                future, job = futures.pop(item.key)
+                submit()
                 try:
                     rows, parts = future.result()
                 except Exception as exc:  # the worker died or the task could not run
@@ -667,44 +719,52 @@ def run_experiment(
         rows = writer.done_rows()
         resumed = len(rows)
         done = {row["case"] for row in rows}
-        jobs_list = _batch_jobs(
+        todo = len(experiment.cases) - len(done)
+        planned_jobs = _planned_jobs(
             experiment,
-            [c for c in experiment.cases if c.index not in done],
+            done,
             writer.timeseries_dir,
             batch_size,
             runner.slots if runner is not None else jobs,
+            PLAN_WINDOW,
         )
+        # a sweep of one window is planned whole (every batch known, as ever); a
+        # larger one batch by batch as the executor takes them: its memory stays flat
+        jobs_list: list[BatchJob] | None = list(planned_jobs) if todo <= PLAN_WINDOW else None
+        batches = len(jobs_list) if jobs_list is not None else todo
         if runner is None:
             # no more local processes than batches: an idle one would only take its share of threads
-            runner = open_executor(
-                executor, min(jobs, max(len(jobs_list), 1)), None, len(jobs_list)
-            )
+            runner = open_executor(executor, min(jobs, max(batches, 1)), None, batches)
         startup = time.perf_counter()
-        if runner.kind == "inline":
+        if runner.kind == "inline" and jobs_list is not None:
             _load_compiled_code(jobs_list, experiment.recording)
         t0 = time.perf_counter()
-        tracker = None
+        tracker = _Tracker(progress)
+        feed = tracker.register(jobs_list if jobs_list is not None else planned_jobs)
         if progress is not None:
-            tracker = _Tracker(progress, jobs_list)
             stored = sum(
                 batch_samples([c], experiment.recording)
                 for c in experiment.cases
                 if c.index in done
             )
-            planned = sum(job.samples * len(job.cases) for job in jobs_list)
+            if jobs_list is not None:
+                planned = sum(job.samples * len(job.cases) for job in jobs_list)
+            else:  # every case as long as the first still to run (exact unless duration is swept)
+                first = next(i for i in range(len(experiment.cases)) if i not in done)
+                planned = todo * batch_samples([experiment.cases[first]], experiment.recording)
             progress.begin(stored + planned, resumed, stored)
-        for batch_rows in runner.run(jobs_list, None if tracker is None else tracker.running):
+        running = None if progress is None else tracker.running
+        for batch_rows in runner.run(feed, running):
             writer.commit_rows(batch_rows, ROW_UNITS)
             rows.extend(batch_rows)
             for row in batch_rows:
                 report(row)
-            if tracker is not None:
-                tracker.finished(batch_rows)
+            tracker.finished(batch_rows)
         timings = {
             "wall_seconds": time.time() - started,
             "compute_seconds": time.perf_counter() - t0,
             "startup_seconds": t0 - startup,
-            "batches": len(jobs_list),
+            "batches": len(tracker.jobs),
         }
         cases = pd.DataFrame(rows).sort_values("case", ignore_index=True)
         info = run_info(experiment, identity, started, timings, resumed, executor, jobs)
@@ -746,24 +806,39 @@ def stale_note(writer: RunWriter) -> str | None:
 
 
 class _Tracker:
-    """Turns the executors' per-batch reports into a :class:`Progress` of samples × cases."""
+    """Turns the executors' per-batch reports into a :class:`Progress` of samples × cases.
 
-    def __init__(self, progress: Progress, jobs: list[BatchJob]) -> None:
-        self.progress, self.jobs = progress, jobs
-        self.first_case = {job.cases[0].index: index for index, job in enumerate(jobs)}
-        self.ended: set[int] = set()
+    Batches are registered as the executor takes them (:meth:`register`), by
+    their position in the plan, which is the index the executors report.
+    """
+
+    def __init__(self, progress: Progress | None) -> None:
+        self.progress = progress
+        self.jobs: list[BatchJob | None] = []  # None once finished: its cases let go
+        self.first_case: dict[int, int] = {}
+
+    def register(self, jobs: Iterable[BatchJob]) -> Iterator[BatchJob]:
+        """``jobs``, each recorded as it is taken."""
+        for job in jobs:
+            self.first_case[job.cases[0].index] = len(self.jobs)
+            self.jobs.append(job)
+            yield job
 
     def running(self, index: int, samples: int) -> None:
         """Batch ``index`` has ``samples`` samples of each of its cases done."""
-        if index not in self.ended:  # a late message of a finished batch counts no more
-            self.progress.advance(index, samples * len(self.jobs[index].cases))
+        job = self.jobs[index]
+        if self.progress is not None and job is not None:
+            # (a late message of a finished batch counts no more)
+            self.progress.advance(index, samples * len(job.cases))
 
     def finished(self, rows: list[dict]) -> None:
-        """The batch these rows are of is done."""
-        index = self.first_case[min(row["case"] for row in rows)]
+        """The batch these rows are of is done (its cases are let go)."""
+        index = self.first_case.pop(min(row["case"] for row in rows))
         job = self.jobs[index]
-        self.ended.add(index)
-        self.progress.finish_batch(index, len(job.cases), job.samples * len(job.cases))
+        assert job is not None  # each batch finishes once
+        self.jobs[index] = None
+        if self.progress is not None:
+            self.progress.finish_batch(index, len(job.cases), job.samples * len(job.cases))
 
 
 def _load_compiled_code(jobs: list[BatchJob], recording: Recording | None) -> None:
@@ -796,6 +871,38 @@ ROW_UNITS: dict[str, str] = {
     **METRIC_UNITS,
     **ESTIMATE_METRIC_UNITS,
 }
+
+
+#: Cases planned into batches at a time: a sweep up to this size is planned whole,
+#: a larger one window by window, so that only a window's cases are held at once
+#: (the cases of different windows never share a batch; their numbers do not change).
+PLAN_WINDOW = 10_000
+
+
+def _planned_jobs(
+    experiment: Experiment,
+    done: set[int],
+    timeseries_dir: Path,
+    batch_size: int | None,
+    jobs: int,
+    window: int,
+) -> Iterator[BatchJob]:
+    """The batch jobs of the cases not in ``done``, planned ``window`` cases at a time.
+
+    Each case is built once here; the summary run.json needs is taken on the
+    way (when every case is planned), so that no pass builds them all again.
+    """
+    n = len(experiment.cases)
+    summary = _CaseSummary({}, {})
+    for start in range(0, n, window):
+        cases = [experiment.cases[i] for i in range(start, min(n, start + window))]
+        for case in cases:
+            summary.add(case)
+        todo = [case for case in cases if case.index not in done]
+        if todo:
+            yield from _batch_jobs(experiment, todo, timeseries_dir, batch_size, jobs)
+    if _SUMMARIES.get(id(experiment), (None,))[0] is not experiment:
+        _remember(experiment, summary)
 
 
 def _batch_jobs(
