@@ -30,10 +30,10 @@ def test_every_command_has_examples_and_every_option_help(path, command, cli):
     for parameter in command.params:
         if isinstance(parameter, click.Option) and parameter.name != "help":
             assert parameter.help, f"ehcli {' '.join(path)} {parameter.opts[0]} has no help"
-    assert (
-        command.get_short_help_str(limit=200).endswith((".", ")"))
-        or len(command.get_short_help_str(limit=200)) > 20
-    )
+    # the summary in `ehcli -h` is the whole first sentence, not cut short (identify's
+    # was "Fit a friction model by eq.")
+    summary = command.get_short_help_str(limit=200)
+    assert len(summary.split()) >= 4 and not summary.endswith(("...", "eq.")), summary
 
 
 def test_main_help_says_exit_codes_and_completion(cli):

@@ -21,7 +21,7 @@ from __future__ import annotations
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
 
 import numba as nb
 import numpy as np
@@ -121,124 +121,119 @@ def _differentiate(x, rate, p, s, at):
     return _lowpass(difference, p, s, at + 2)
 
 
-def _make_block(parallel: bool) -> Any:
-    """The block loop over cases; ``parallel``: on numba's threads (``prange``)."""
-    loop = nb.prange if parallel else range
-
-    # fmt: off
-    # (numba types the 50 arguments; run_compiled_blocks documents them)
-    def run_block(  # type: ignore[no-untyped-def]
-                  k0, k1, dt, substeps, state, fstate, u_now, params, fparams, kernel_address,
-                  stick_band, alive, diverged_at, friction_now, z_all, zt_all, kz_all, work_all,
-                  noisy, sigma, noise, quantum, ref_values, ref_derivatives, est_kind, est_s,
-                  gains, gain_lengths, group_of, coefficients, filter_params, filter_state,
-                  controller_address, cparams, cstate, estimate_address, inputs_all, out_all,
-                  record_all, states, readings, pressures, frictions, fstates, estimates,
-                  estimated_force, commands, references, signals, signal_slots) -> None:
-        n = state.shape[0]
-        # the friction kernel and the controller step, called through their addresses
-        kernel = kernel_from_address(kernel_address)
-        controller = controller_from_address(controller_address)
-        # every case on its own for the block: one task a case on numba's threads
-        for i in loop(n):
-            inputs, out = inputs_all[i], out_all[i]
-            inputs_ptr, out_ptr = inputs.ctypes, out.ctypes
-            cparams_ptr, cstate_ptr = cparams[i].ctypes, cstate[i].ctypes
-            fparams_ptr = fparams[i].ctypes
-            p_row = params[i]
-            m, k_spring, b = p_row[0], p_row[1], p_row[2]  # PLANT_PARAMETERS' m, k, b
-            h = dt / substeps
-            s = est_s[i]
-            d = s.shape[0]
-            n_fstates = fstates.shape[2]
-            rate = 1.0 / dt
-            for k in range(k0, k1):
-                t = k * dt
-                F_d, dF_d = ref_values[k - k0, i], ref_derivatives[k - k0, i]
-                # the sensors (Sensors.read): true value + sigma * noise, then quantized
-                x1, x2, x3, x4 = state[i, 0], state[i, 1], state[i, 2], state[i, 3]
-                if record_all:
-                    for j in range(4):
-                        states[k, i, j] = state[i, j]
+# every case on its own for a block, one task a case of numba's parallel loop (also
+# for a single case: the loop's outlined body compiles about twice as fast as the
+# same loop in a plain function; measured: 128 cases, 4 s, one thread, 0.62 s
+# against 1.05 s)
+# fmt: off
+# (numba types the 50 arguments; run_compiled_blocks documents them)
+@nb.njit(cache=True, parallel=True)
+def _run_block(  # type: ignore[no-untyped-def]
+              k0, k1, dt, substeps, state, fstate, u_now, params, fparams, kernel_address,
+              stick_band, alive, diverged_at, friction_now, z_all, zt_all, kz_all, work_all,
+              noisy, sigma, noise, quantum, ref_values, ref_derivatives, est_kind, est_s,
+              gains, gain_lengths, group_of, coefficients, filter_params, filter_state,
+              controller_address, cparams, cstate, estimate_address, inputs_all, out_all,
+              record_all, states, readings, pressures, frictions, fstates, estimates,
+              estimated_force, commands, references, signals, signal_slots) -> None:
+    """Samples k0..k1-1 of every case (the arguments: :func:`run_compiled_blocks`'s arrays)."""
+    n = state.shape[0]
+    # the friction kernel and the controller step, called through their addresses
+    kernel = kernel_from_address(kernel_address)
+    controller = controller_from_address(controller_address)
+    for i in nb.prange(n):
+        inputs, out = inputs_all[i], out_all[i]
+        inputs_ptr, out_ptr = inputs.ctypes, out.ctypes
+        cparams_ptr, cstate_ptr = cparams[i].ctypes, cstate[i].ctypes
+        fparams_ptr = fparams[i].ctypes
+        p_row = params[i]
+        m, k_spring, b = p_row[0], p_row[1], p_row[2]  # PLANT_PARAMETERS' m, k, b
+        h = dt / substeps
+        s = est_s[i]
+        d = s.shape[0]
+        n_fstates = fstates.shape[2]
+        rate = 1.0 / dt
+        for k in range(k0, k1):
+            t = k * dt
+            F_d, dF_d = ref_values[k - k0, i], ref_derivatives[k - k0, i]
+            # the sensors (Sensors.read): true value + sigma * noise, then quantized
+            x1, x2, x3, x4 = state[i, 0], state[i, 1], state[i, 2], state[i, 3]
+            if record_all:
+                for j in range(4):
+                    states[k, i, j] = state[i, j]
+            else:
+                pressures[k, i] = x3
+            frictions[k, i] = friction_now[i]
+            for j in range(n_fstates):
+                fstates[k, i, j] = fstate[i, j]
+            meas0, meas1, meas2 = x1, x3, x4
+            if noisy:
+                row = k - k0
+                meas0 += sigma[0, i] * noise[row, 0, i]
+                meas1 += sigma[1, i] * noise[row, 1, i]
+                meas2 += sigma[2, i] * noise[row, 2, i]
+            if quantum[0, i] > 0.0:
+                meas0 = np.rint(meas0 / quantum[0, i]) * quantum[0, i]
+            if quantum[1, i] > 0.0:
+                meas1 = np.rint(meas1 / quantum[1, i]) * quantum[1, i]
+            if quantum[2, i] > 0.0:
+                meas2 = np.rint(meas2 / quantum[2, i]) * quantum[2, i]
+            if record_all:
+                readings[k, 0, i], readings[k, 1, i], readings[k, 2, i] = meas0, meas1, meas2
+            # the estimator (KalmanBank.step / ButterworthEstimator.step)
+            x_hat = v_hat = a_hat = force_hat = np.nan
+            if est_kind == 1:
+                z = meas0
+                if k == 0:
+                    for j in range(d):
+                        s[j] = 0.0
+                    s[0] = 0.0 if np.isnan(z) else z
                 else:
-                    pressures[k, i] = x3
-                frictions[k, i] = friction_now[i]
-                for j in range(n_fstates):
-                    fstates[k, i, j] = fstate[i, j]
-                meas0, meas1, meas2 = x1, x3, x4
-                if noisy:
-                    row = k - k0
-                    meas0 += sigma[0, i] * noise[row, 0, i]
-                    meas1 += sigma[1, i] * noise[row, 1, i]
-                    meas2 += sigma[2, i] * noise[row, 2, i]
-                if quantum[0, i] > 0.0:
-                    meas0 = np.rint(meas0 / quantum[0, i]) * quantum[0, i]
-                if quantum[1, i] > 0.0:
-                    meas1 = np.rint(meas1 / quantum[1, i]) * quantum[1, i]
-                if quantum[2, i] > 0.0:
-                    meas2 = np.rint(meas2 / quantum[2, i]) * quantum[2, i]
+                    # s- = F s, in place: s_j takes the higher s_{j+p}, not yet updated
+                    for j in range(d):
+                        acc = s[j]
+                        for power in range(1, d - j):
+                            acc += coefficients[power] * s[j + power]
+                        s[j] = acc
+                if not np.isnan(z):  # a missing position is a predict-only step
+                    gain = gains[group_of[i], min(k, gain_lengths[group_of[i]] - 1)]
+                    innovation = z - s[0]
+                    for j in range(d):
+                        s[j] += gain[j] * innovation
+                x_hat, v_hat, a_hat = s[0], s[1], s[2]
+            elif est_kind == 2:
+                fp, fs = filter_params[i], filter_state[i]
+                v_hat = _differentiate(meas0, rate, fp, fs, _BW_VELOCITY)
+                x_hat = _lowpass(meas0, fp, fs, _BW_POSITION)
+                a_hat = _differentiate(v_hat, rate, fp, fs, _BW_ACCELERATION)
+            if est_kind != 0:
+                # F^ = m a^ + k x^ + b v^ (force_from_motion)
+                force_hat = m * a_hat + k_spring * x_hat + b * v_hat
                 if record_all:
-                    readings[k, 0, i], readings[k, 1, i], readings[k, 2, i] = meas0, meas1, meas2
-                # the estimator (KalmanBank.step / ButterworthEstimator.step)
-                x_hat = v_hat = a_hat = force_hat = np.nan
-                if est_kind == 1:
-                    z = meas0
-                    if k == 0:
-                        for j in range(d):
-                            s[j] = 0.0
-                        s[0] = 0.0 if np.isnan(z) else z
-                    else:
-                        # s- = F s, in place: s_j takes the higher s_{j+p}, not yet updated
-                        for j in range(d):
-                            acc = s[j]
-                            for power in range(1, d - j):
-                                acc += coefficients[power] * s[j + power]
-                            s[j] = acc
-                    if not np.isnan(z):  # a missing position is a predict-only step
-                        gain = gains[group_of[i], min(k, gain_lengths[group_of[i]] - 1)]
-                        innovation = z - s[0]
-                        for j in range(d):
-                            s[j] += gain[j] * innovation
-                    x_hat, v_hat, a_hat = s[0], s[1], s[2]
-                elif est_kind == 2:
-                    fp, fs = filter_params[i], filter_state[i]
-                    v_hat = _differentiate(meas0, rate, fp, fs, _BW_VELOCITY)
-                    x_hat = _lowpass(meas0, fp, fs, _BW_POSITION)
-                    a_hat = _differentiate(v_hat, rate, fp, fs, _BW_ACCELERATION)
-                if est_kind != 0:
-                    # F^ = m a^ + k x^ + b v^ (force_from_motion)
-                    force_hat = m * a_hat + k_spring * x_hat + b * v_hat
-                    if record_all:
-                        estimates[k, i, 0] = x_hat
-                        estimates[k, i, 1] = v_hat
-                        estimates[k, i, 2] = a_hat
-                    else:
-                        estimated_force[k, i] = force_hat
-                # the controller's compiled step
-                inputs[0], inputs[1], inputs[2] = meas0, meas1, meas2
-                inputs[3], inputs[4], inputs[5], inputs[6] = x_hat, v_hat, a_hat, force_hat
-                inputs[7] = 0.0 if est_kind == 0 else 1.0
-                inputs[8], inputs[9], inputs[10] = x2, F_d, dF_d
-                controller(t, inputs_ptr, cparams_ptr, cstate_ptr, out_ptr, estimate_address,
-                           fparams_ptr)
-                u = out[0]
-                commands[k, i] = u
-                references[k, i] = F_d
-                if record_all:
-                    for j in range(signal_slots.shape[0]):
-                        signals[j, k, i] = out[signal_slots[j]]
-                # hold u over the period while the plant integrates
-                u_now[i] = u
-                advance_case(i, state, fstate, u_now, params, fparams, kernel, stick_band,
-                             substeps, h, t + dt, alive, diverged_at, friction_now, z_all,
-                             zt_all, kz_all, work_all)
-    # fmt: on
-
-    run_block.__name__ = run_block.__qualname__ = "run_block_parallel" if parallel else "run_block"
-    return nb.njit(cache=True, parallel=parallel)(run_block)
-
-
-_run_block = _make_block(parallel=True)
+                    estimates[k, i, 0] = x_hat
+                    estimates[k, i, 1] = v_hat
+                    estimates[k, i, 2] = a_hat
+                else:
+                    estimated_force[k, i] = force_hat
+            # the controller's compiled step
+            inputs[0], inputs[1], inputs[2] = meas0, meas1, meas2
+            inputs[3], inputs[4], inputs[5], inputs[6] = x_hat, v_hat, a_hat, force_hat
+            inputs[7] = 0.0 if est_kind == 0 else 1.0
+            inputs[8], inputs[9], inputs[10] = x2, F_d, dF_d
+            controller(t, inputs_ptr, cparams_ptr, cstate_ptr, out_ptr, estimate_address,
+                       fparams_ptr)
+            u = out[0]
+            commands[k, i] = u
+            references[k, i] = F_d
+            if record_all:
+                for j in range(signal_slots.shape[0]):
+                    signals[j, k, i] = out[signal_slots[j]]
+            # hold u over the period while the plant integrates
+            u_now[i] = u
+            advance_case(i, state, fstate, u_now, params, fparams, kernel, stick_band,
+                         substeps, h, t + dt, alive, diverged_at, friction_now, z_all,
+                         zt_all, kz_all, work_all)
+# fmt: on
 
 
 @dataclass
@@ -309,10 +304,7 @@ def run_compiled_blocks(
         cstate = np.zeros((n, 1))
     inputs = np.zeros((n, len(CONTROLLER_INPUTS)))
     out = np.zeros((n, step.outputs))
-    # numba's parallel loop for any batch, a single case too: its outlined body is
-    # compiled about twice as fast as the same loop in a plain function (measured:
-    # 128 cases, 4 s, one thread: 0.62 s against 1.05 s), and it is entered once a block
-    block = _run_block
+    block = _run_block  # entered once a block
     u_now = np.zeros(n)
     told = time.monotonic()
     for k0 in range(0, samples, NOISE_BLOCK):
