@@ -3,6 +3,7 @@
 import csv
 import io
 import json
+import re
 
 import matplotlib
 import pandas as pd
@@ -151,8 +152,18 @@ def test_compare_table_and_markdown(runs, cli):
     markdown = cli(
         "compare", grid, "--format", "markdown", "--metrics", "rms_error,u_rms"
     ).output.splitlines()
-    assert markdown[0] == "| run | case | controller.K3 | rms_error [N] | u_rms [V] |"
-    assert markdown[1] == "|---|---:|---:|---:|---:|"
+    header = [c.strip() for c in markdown[0].strip("|").split("|")]
+    assert header == ["run", "case", "controller.K3", "rms_error [N]", "u_rms [V]"]
+    # a pipe table: text left-aligned, numbers right-aligned, every row as wide
+    rule = markdown[1].strip("|").split("|")
+    assert [re.fullmatch(r":-+|-+:", c) and c[-1] == ":" for c in rule] == [
+        False,
+        True,
+        True,
+        True,
+        True,
+    ]
+    assert len({len(line) for line in markdown}) == 1, markdown
     cells = [c.strip() for c in markdown[3].strip("|").split("|")]
     assert cells == [
         "grid",

@@ -329,19 +329,14 @@ def format_rows(comparison: Comparison, fmt: str) -> str:
         return json.dumps(document, indent=2, default=str) + "\n"
     header = [_header(c, units.get(c, "")) for c in frame.columns]
     body = [[_cell(v) for v in row] for row in frame.itertuples(index=False)]
-    numeric = [pd.api.types.is_numeric_dtype(frame[c]) for c in frame.columns]
-    if fmt == "markdown":
-        align = ["---:" if n else "---" for n in numeric]
-        lines = ["| " + " | ".join(header) + " |", "|" + "|".join(align) + "|"]
-        lines += ["| " + " | ".join(row) + " |" for row in body]
-        return "\n".join(lines) + "\n"
-    widths = [
-        max(len(h), *(len(r[j]) for r in body)) if body else len(h) for j, h in enumerate(header)
-    ]
+    align = ["right" if pd.api.types.is_numeric_dtype(frame[c]) else "left" for c in frame.columns]
+    from tabulate import tabulate  # only the text formats need it
 
-    def line(cells: list[str]) -> str:
-        return "  ".join(
-            c.rjust(w) if n else c.ljust(w) for c, w, n in zip(cells, widths, numeric, strict=True)
-        ).rstrip()
-
-    return "\n".join([line(header), *(line(r) for r in body)]) + "\n"
+    text = tabulate(
+        body,
+        headers=header,
+        tablefmt="pipe" if fmt == "markdown" else "plain",
+        colalign=align,
+        disable_numparse=True,  # cells are already formatted to six digits
+    )
+    return text + "\n"

@@ -117,11 +117,16 @@ class FrictionFit:
             rows.append(
                 (name, f"{self.values[name]:.4g}", f"held: {why}", self.units.get(name, ""))
             )
-        widths = [max(len(row[j]) for row in rows) for j in range(4)]
-        lines = [
-            f"{r[0]:<{widths[0]}}  {r[1]:>{widths[1]}}  {r[2]:>{widths[2]}}  {r[3]}".rstrip()
-            for r in rows
-        ]
+        from tabulate import tabulate
+
+        table = tabulate(
+            rows[1:],
+            headers=rows[0],
+            tablefmt="plain",
+            colalign=("left", "right", "right", "left"),
+            disable_numparse=True,
+        )
+        lines = table.splitlines()
         lines.append(
             f"{self.model}: {self.samples} sliding samples, rms residual {self.rms_residual:.3g} N"
         )

@@ -13,6 +13,7 @@ import re
 import tomllib
 import typing
 import warnings
+from collections.abc import Sequence
 from typing import TYPE_CHECKING, Any
 
 import click
@@ -81,9 +82,7 @@ def plugins(ctx: click.Context, as_json: bool) -> None:
         return
     header = ("name", "kind", "distribution", "version", "status")
     rows = [(i.name, i.kind, i.distribution, i.version, _status_text(i)) for i in infos]
-    widths = [max(len(str(r[j])) for r in [header, *rows]) for j in range(4)]
-    for r in [header, *rows]:
-        click.echo("  ".join(str(r[j]).ljust(widths[j]) for j in range(4)) + "  " + r[4])
+    click.echo(_plain_table(rows, header))
 
 
 def _find(name: str, kind: str | None, single: bool) -> list[PluginInfo]:
@@ -262,13 +261,16 @@ def _details(info: PluginInfo) -> dict[str, Any]:
     return out
 
 
+def _plain_table(rows: Sequence[Sequence[Any]], header: Sequence[str]) -> str:
+    """Text columns, each as wide as its widest cell (none left as numbers: versions stay)."""
+    from tabulate import tabulate
+
+    return tabulate(rows, headers=header, tablefmt="plain", disable_numparse=True)
+
+
 def _table(rows: list[dict[str, Any]], columns: list[str]) -> list[str]:
-    cells = [[str(r.get(c, "")) if r.get(c) is not None else "" for c in columns] for r in rows]
-    widths = [max(len(x) for x in col) for col in zip(columns, *cells, strict=True)]
-    return [
-        "  " + "  ".join(v.ljust(w) for v, w in zip(line, widths, strict=True)).rstrip()
-        for line in [columns, *cells]
-    ]
+    cells = [["" if r.get(c) is None else str(r[c]) for c in columns] for r in rows]
+    return ["  " + line for line in _plain_table(cells, columns).splitlines()]
 
 
 def _show_text(d: dict[str, Any]) -> list[str]:
