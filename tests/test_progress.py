@@ -16,7 +16,9 @@ from tests.fakes import install
 
 CASES = 24  # more than CASE_LINES: the progress alone, no line per case
 #: "3/24 cases (42%)", as the bar and the plain lines both write it
-COUNT = re.compile(r"(\d+)/(\d+) cases \((\d+)%\)")
+# "3/24 cases (42%)" in a log, "3/24 cases  42%|###" on tqdm's bar
+COUNT = re.compile(r"(\d+)/(\d+) cases[ (]+(\d+)%")
+INSIDE = re.compile(r"\b0/24 cases[ (]+[1-9]")  # a report of the running batch
 #: Seconds a sample of the paced controller takes at least, whatever the engine's speed.
 PACE = 0.0005
 PACED = f"""
@@ -96,9 +98,10 @@ def test_plain_lines_while_the_batch_runs(write_experiment, tmp_path, paced):
     lines = [line for _, line in arrived]
     assert all(line.startswith("progress: ") for line in lines), lines
     assert_moves_inside_the_batch(counts(lines))
-    first_inside = next(t for t, line in arrived if re.search(r"\b0/24 cases \([1-9]", line))
+    first_inside = next(t for t, line in arrived if INSIDE.search(line))
     assert arrived[-1][0] - first_inside > 0.5, "the lines came only at the end"
-    assert re.search(r"rate unknown|cases/s \([\d.e+]+ samples/s\), \d+ s left", lines[1])
+    rate = r"(\? samples/s, \? left|[\d.]+[kMG]? samples/s, (\d+:)?\d\d:\d\d left)"
+    assert re.fullmatch(rf"progress: 0/24 cases \(\d+%\), {rate}", lines[1]), lines
     assert re.fullmatch(r"progress: 24/24 cases in \d+ s, [\d.]+ cases/s", lines[-1]), lines
 
 
@@ -138,13 +141,14 @@ def test_bar_on_a_terminal_while_the_batch_runs(write_experiment, tmp_path, pace
     finally:
         os.close(leader)
     text = "".join(data for _, data in chunks)
-    # the bar redraws its line: carriage return, erase, bar
-    draws = [part for part in re.split(r"[\r\n]", text) if part.startswith("\x1b[K[")]
+    # tqdm redraws its line: carriage return, then cases, percent and bar
+    draws = [part for part in re.split(r"[\r\n]", text) if "%|" in part]
     assert_moves_inside_the_batch(counts(draws))
-    assert re.search(r"\] 24/24 cases in \d+ s, [\d.]+ cases/s", text), text
+    assert re.search(r"samples/s, (\d+:)?\d\d:\d\d left", text), text
+    assert re.search(r"(^|[\r\n])24/24 cases in \d+ s, [\d.]+ cases/s", text), text
     assert "results: out/" in text
     # drawn while the batch ran: the first partial bar came well before the last one
-    times = [t for t, data in chunks if re.search(r"\b0/24 cases \([1-9]", data)]
+    times = [t for t, data in chunks if INSIDE.search(data)]
     ends = [t for t, data in chunks if "24/24 cases" in data]
     assert times and ends and ends[-1] - times[0] > 0.5, chunks
 
@@ -212,7 +216,7 @@ def test_updates_at_least_every_second_or_few_seconds_and_rate_and_time_left(tty
     gaps = [b - a for a, b in zip([100.0, *shown], shown, strict=False)]
     assert shown and max(gaps) <= (1.0 if tty else 5.0), gaps
     # 3000 samples × cases since the first report, 400 a second: 0 s left at 100 %
-    assert "1/4 cases (" in stream.text and "samples/s" in stream.text and " s left" in stream.text
+    assert re.search(r"1/4 cases[ (]+\d+%.*400 samples/s, 00:0\d left", stream.text), stream.text
     clock.now += 0.25
     progress.finish_batch(0, 3, 3000)
     progress.close()

@@ -1,4 +1,4 @@
-"""Progress of a run: a bar on a terminal, plain periodic lines elsewhere.
+"""Progress of a run: a tqdm bar on a terminal, plain periodic lines elsewhere.
 
 Work is counted in samples × cases, so the bar moves while a batch runs:
 the runner tells :meth:`Progress.advance` how far each running batch is
@@ -6,19 +6,27 @@ the runner tells :meth:`Progress.advance` how far each running batch is
 when one ends. A resumed run starts with the stored cases counted as done;
 rate and time left count only the work of this run.
 
-Plain lines come every :data:`LOG_INTERVAL` seconds (the environment
-variable ``EHCLI_PROGRESS_INTERVAL`` sets another, in seconds); the bar is
-redrawn at most every :data:`BAR_INTERVAL` seconds.
+The bar, its rate (smoothed) and its time left are tqdm's. In a log, tqdm's
+line is written as a plain line (``progress: ...``) every
+:data:`LOG_INTERVAL` seconds (the environment variable
+``EHCLI_PROGRESS_INTERVAL`` sets another, in seconds): tqdm alone would
+redraw one line with carriage returns, which a log file keeps as one long
+line. On a terminal the bar is redrawn at most every :data:`BAR_INTERVAL`
+seconds. The last line (cases, elapsed time, cases a second) is ours.
 """
 
 from __future__ import annotations
 
 import math
 import os
+import shutil
 import sys
+import threading
 import time
 from collections.abc import Callable, Hashable
-from typing import TextIO
+from typing import Any, TextIO
+
+from tqdm import tqdm
 
 __all__ = ["BAR_INTERVAL", "INTERVAL_VARIABLE", "LOG_INTERVAL", "Progress"]
 
@@ -28,6 +36,34 @@ LOG_INTERVAL = 3.0
 BAR_INTERVAL = 0.2
 #: Environment variable that sets the plain lines' interval, in seconds.
 INTERVAL_VARIABLE = "EHCLI_PROGRESS_INTERVAL"
+
+_TERMINAL_FORMAT = "{desc} {percentage:3.0f}%|{bar}| {rate_fmt}, {remaining} left"
+_LOG_FORMAT = "{desc} ({percentage:.0f}%), {rate_fmt}, {remaining} left"
+
+
+class _Bar(tqdm):
+    """tqdm without its monitor thread and multiprocessing lock: a thread in the
+    parent would keep the runner from forking its workers (see ``_start_method``)."""
+
+    monitor_interval = 0
+
+
+_Bar.set_lock(threading.RLock())
+
+
+class _LogLines:
+    """A file for tqdm that turns each redraw (``\\r`` + padded text) into one line."""
+
+    def __init__(self, stream: TextIO) -> None:
+        self.stream = stream
+
+    def write(self, text: str) -> None:
+        line = text.replace("\r", "").rstrip()
+        if line:
+            self.stream.write(f"progress: {line}\n")
+
+    def flush(self) -> None:
+        self.stream.flush()
 
 
 def _log_interval() -> float:
@@ -63,7 +99,7 @@ class Progress:
         Seconds between plain lines when the stream is not a terminal
         (default: ``EHCLI_PROGRESS_INTERVAL``, else :data:`LOG_INTERVAL`).
     clock : callable, optional
-        Monotonic clock in seconds (for tests).
+        Monotonic clock in seconds (for tests; tqdm is given it too).
 
     Notes
     -----
@@ -82,13 +118,12 @@ class Progress:
         self.tty = bool(getattr(self.stream, "isatty", lambda: False)())
         self.interval = _log_interval() if interval is None else interval
         self.clock = clock
-        self.total_samples = max(total, 1)
         self.done = self.start_done = 0
-        self.done_samples = self.start_samples = 0
+        self.done_samples = 0
         self.running: dict[Hashable, int] = {}
-        self.origin: tuple[float, int] | None = None  # (time, samples) of the first report
-        self.started = self.last = clock()
-        self.drawn = False  # the bar is on the terminal's current line
+        self.started = clock()
+        self.bar: _Bar | None = None
+        self.cleared = False  # the bar was taken off its line and is to come back
 
     @property
     def samples(self) -> int:
@@ -107,104 +142,107 @@ class Progress:
         done_samples : int
             Their samples × cases.
         """
-        self.total_samples = max(total_samples, 1)
+        self._close_bar()
         self.done = self.start_done = done
-        self.done_samples = self.start_samples = done_samples
+        self.done_samples = done_samples
         self.running.clear()
-        self.origin = None
-        self.started = self.last = self.clock()
+        self.started = self.clock()
         if done:
-            self._write(f"{done}/{self.total} cases ({self._percent():.0f}%) already stored")
+            percent = 100.0 * min(done_samples / max(total_samples, 1), 1.0)
+            self._line(f"{done}/{self.total} cases ({percent:.0f}%) already stored")
+        self.bar = self._new_bar(max(total_samples, 1), done_samples)
 
     def advance(self, batch: Hashable, samples: int) -> None:
         """A running batch has ``samples`` samples × cases done (cumulative)."""
-        if self.origin is None:
-            self.origin = (self.clock(), self.samples)
         self.running[batch] = samples
-        self._draw()
+        self._update()
 
     def finish_batch(self, batch: Hashable, cases: int, samples: int) -> None:
         """A batch of ``cases`` cases and ``samples`` samples × cases is done."""
-        if self.origin is None:
-            self.origin = (self.clock(), self.samples)
         self.running.pop(batch, None)
         self.done += cases
         self.done_samples += samples
-        self._draw(force=self.done >= self.total)
+        self._update(force=self.done >= self.total)
 
     def clear(self) -> None:
-        """Take the bar off the terminal's line (before other output is written there)."""
-        if self.tty and self.drawn:
-            self.stream.write("\r\033[K")
+        """Take the bar off the terminal's line (before other output is written there);
+        it comes back at the next report."""
+        if self.tty and self.bar is not None:
+            self.bar.clear()
             self.stream.flush()
-            self.drawn = False
+            self.cleared = True
 
     def close(self, summary: bool = True) -> None:
-        """End the bar's line; with ``summary``, say how long the run took.
+        """End the bar; with ``summary``, say how long the run took.
 
         The last line reads ``N/N cases in 12 s, 3.4 cases/s`` (the cases run
         now, not those stored before).
         """
+        self._close_bar()
         if summary:
             elapsed = self.clock() - self.started
             new = self.done - self.start_done
             rate = f", {new / elapsed:.3g} cases/s" if elapsed > 0 and new else ""
             stored = f" ({self.start_done} were stored)" if self.start_done else ""
-            self._write(f"{self.done}/{self.total} cases in {_duration(elapsed)}{rate}{stored}")
-        elif self.drawn:
-            self.stream.write("\n")
-            self.stream.flush()
-        self.drawn = False
+            self._line(f"{self.done}/{self.total} cases in {_duration(elapsed)}{rate}{stored}")
 
-    def _percent(self) -> float:
-        return 100.0 * min(self.samples / self.total_samples, 1.0)
-
-    def _rate(self, samples: int) -> float:
-        """Samples × cases a second: since the first report of work once it is a second
-        old (worker start-up is not work), else since :meth:`begin`."""
-        now = self.clock()
-        if self.origin is not None:
-            at, before = self.origin
-            if now - at >= 1.0 and samples > before:
-                return (samples - before) / (now - at)
-        elapsed = now - self.started
-        return (samples - self.start_samples) / elapsed if elapsed > 0 else 0.0
-
-    def _text(self) -> str:
-        samples = self.samples
-        per_case = self.total_samples / max(self.total, 1)
-        rate = self._rate(samples)
-        if rate > 0:
-            left = f"{_duration((self.total_samples - samples) / rate)} left"
-            speed = f"{rate / per_case:.3g} cases/s ({rate:.3g} samples/s)"
+    def _new_bar(self, total_samples: int, done_samples: int) -> _Bar:
+        options: dict[str, Any] = dict(
+            total=total_samples,
+            initial=done_samples,
+            desc=self._cases(),
+            unit=" samples",
+            unit_scale=True,
+            miniters=1,  # look at the clock on every report: a slow batch still shows
+            leave=False,  # the summary line replaces the bar
+        )
+        if self.tty:
+            options |= dict(
+                file=self.stream,
+                bar_format=_TERMINAL_FORMAT,
+                mininterval=BAR_INTERVAL,
+                # the terminal's size once (a pseudo-terminal may report 0 x 0, on
+                # which tqdm's own query hides the bar): 80 x 24 when unknown
+                ncols=shutil.get_terminal_size().columns,
+                nrows=shutil.get_terminal_size().lines,
+            )
         else:
-            left, speed = "time left unknown", "rate unknown"
-        return f"{self.done}/{self.total} cases ({self._percent():.0f}%), {speed}, {left}"
+            options |= dict(
+                file=_LogLines(self.stream),
+                bar_format=_LOG_FORMAT,
+                mininterval=self.interval,
+            )
+        bar = _Bar(**options)
+        # tqdm reads time.time(); the tests give a clock of their own
+        bar._time = self.clock
+        bar.start_t = bar.last_print_t = self.clock()
+        return bar
 
-    def _write(self, text: str) -> None:
+    def _cases(self) -> str:
+        return f"{self.done}/{self.total} cases"
+
+    def _update(self, force: bool = False) -> None:
+        if self.bar is None:
+            self.bar = self._new_bar(max(self.total, 1), 0)
+        self.bar.set_description_str(self._cases(), refresh=False)
+        step = min(self.samples, self.bar.total) - self.bar.n
+        if step > 0:
+            self.bar.update(step)
+        if force or self.cleared:
+            self.bar.refresh()
+            self.bar.last_print_t = self.clock()
+            self.cleared = False
+
+    def _close_bar(self) -> None:
+        if self.bar is not None:
+            self.bar.close()
+            self.bar = None
+
+    def _line(self, text: str) -> None:
         """One finished line: over the bar on a terminal, a plain line elsewhere."""
         if self.tty:
-            self.stream.write(f"\r\033[K{self._bar()} {text}\n")
+            self.clear()
+            self.stream.write(f"{text}\n")
         else:
             self.stream.write(f"progress: {text}\n")
         self.stream.flush()
-        self.last = self.clock()
-        self.drawn = False
-
-    def _bar(self, width: int = 30) -> str:
-        filled = int(width * self._percent() / 100)
-        return f"[{'#' * filled}{'.' * (width - filled)}]"
-
-    def _draw(self, force: bool = False) -> None:
-        now = self.clock()
-        # a bar taken off its line (by clear) comes back at once
-        due = now - self.last >= (BAR_INTERVAL if self.tty else self.interval)
-        if not (force or due or (self.tty and not self.drawn)):
-            return
-        if self.tty:
-            self.stream.write(f"\r\033[K{self._bar()} {self._text()}")
-            self.drawn = True
-        else:
-            self.stream.write(f"progress: {self._text()}\n")
-        self.stream.flush()
-        self.last = now
