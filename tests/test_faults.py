@@ -141,7 +141,8 @@ def test_a_metric_that_raises_fails_its_case_only(write_experiment, cli, tmp_pat
     real = batch.tracking_metrics
 
     def broken_for_one(t, force, force_ref, u, *args):
-        if abs(args[-2].amplitude - 100.0) < 1e-9:
+        # the batch's cases together, then (after this raised) one at a time
+        if any(abs(reference.amplitude - 100.0) < 1e-9 for reference in args[-2]):
             raise ZeroDivisionError("float division by zero")
         return real(t, force, force_ref, u, *args)
 

@@ -62,14 +62,18 @@ def test_metrics_without_a_sine_have_nan_phase_and_gain():
     assert m["rms_error"] == 1.0
 
 
-def test_fft_correlation_equals_scipy_correlate():
-    from ehcli.analysis.metrics import correlate_full
+def test_lag_correlation_equals_scipy_correlate():
+    # the short circular FFT against scipy's direct full correlation, at every lag kept
+    from ehcli.analysis.metrics import correlate_lags
 
     rng = np.random.default_rng(1)
-    for n in (4, 5, 1000, 1023):
-        a, b = rng.standard_normal(n), rng.standard_normal(n)
-        expected = signal.correlate(a, b, mode="full", method="direct")
-        np.testing.assert_allclose(correlate_full(a, b), expected, rtol=0, atol=1e-10 * n)
+    for n, span in ((4, 2), (5, 2), (1000, 50), (1023, 511), (9001, 50)):
+        a, b = rng.standard_normal((3, n)), rng.standard_normal((3, n))
+        found = correlate_lags(a, b, span)
+        for row in range(3):
+            full = signal.correlate(a[row], b[row], mode="full", method="direct")
+            expected = full[n - 1 - span : n + span]
+            np.testing.assert_allclose(found[row], expected, rtol=0, atol=1e-10 * n)
 
 
 def test_best_lag_equals_a_direct_search():
@@ -88,3 +92,54 @@ def test_best_lag_equals_a_direct_search():
         lag, found_rms = best_lag(t, estimate, truth)
         assert round(lag * 1e3) == d == shift
         assert found_rms == pytest.approx(rms, rel=1e-9)
+
+
+def test_a_batch_gives_the_single_cases_metrics():
+    # every metric of 150 varied cases (three chunks) computed together, against each
+    # case on its own, and the rms and the lag against direct numpy formulas
+    from ehcli.analysis.metrics import best_lag, estimate_metrics
+
+    rng = np.random.default_rng(7)
+    t = np.arange(0, 3, 1e-3)
+    n = 150
+    amplitudes = rng.uniform(50, 150, n)
+    frequencies = np.where(np.arange(n) % 3 == 0, 2.0, 1.0)
+    kinds = ["square" if j % 5 == 0 else "sine" for j in range(n)]
+    refs = [
+        WaveformParams(kind=k, offset=1000.0, amplitude=a, frequency=f)
+        for k, a, f in zip(kinds, amplitudes, frequencies, strict=True)
+    ]
+    force_ref = np.column_stack(
+        [evaluate_waveform(r.kind, 1000.0, r.amplitude, r.frequency, 0.0, t)[0] for r in refs]
+    )
+    shift = rng.integers(-30, 30, n)
+    force = np.column_stack([np.roll(force_ref[:, j], shift[j]) for j in range(n)])
+    force += rng.normal(0, 5, force.shape)
+    force[:, 4] = np.nan  # a case that does not finish: NaN metrics, the others unchanged
+    u = rng.normal(0, 4, force.shape)
+    u_max = rng.uniform(5, 10, n)
+    hat = force_ref + rng.normal(0, 3, force.shape)
+    batch = tracking_metrics(t, force, force_ref, u, u_max, 0.5, refs, settle=0.05)
+    estimated = estimate_metrics(t, force, {"force_hat": hat}, 0.5)
+    window = t >= 0.5
+    for j in range(n):
+        one = tracking_metrics(
+            t, force[:, j], force_ref[:, j], u[:, j], u_max[j], 0.5, refs[j], 0.05
+        )
+        alone = estimate_metrics(t, force[:, j], {"force_hat": hat[:, j]}, 0.5)
+        for key, value in {**one, **alone}.items():
+            together = {**batch, **estimated}[key][j]
+            # bit for bit: a case's numbers do not depend on the cases beside it
+            np.testing.assert_array_equal(together, value, err_msg=key)
+        if j == 4:
+            assert np.isnan(batch["rms_error"][j]) and np.isnan(estimated["force_hat_lag_ms"][j])
+            continue
+        error = (force_ref - force)[window, j]
+        assert batch["rms_error"][j] == pytest.approx(np.sqrt(np.mean(error**2)), rel=1e-12)
+    lag, _ = best_lag(t, force, force_ref)
+    finite = np.isfinite(lag)
+    assert finite.sum() == n - 1
+    alone = [best_lag(t, force[:, j], force_ref[:, j])[0] for j in range(n)]
+    np.testing.assert_array_equal(lag, alone)
+    # the roll found again, to a sample (the noise blurs the lowest amplitudes' minimum)
+    assert np.max(np.abs(np.round(lag[finite] * 1e3) - shift[finite])) <= 1

@@ -14,22 +14,29 @@
   to ``rms_error`` for other references or ``settle = 0``.
 - ``u_rms`` [V]: of the command; ``saturation_fraction`` [-]: share of
   samples with ``|u| >= u_max``.
+
+Every function takes one case (arrays of shape ``(samples,)``, floats back)
+or a batch of them (``(samples, n)``, arrays of shape ``(n,)`` back). A batch
+is computed in chunks of :data:`CHUNK` cases, each case's samples one
+contiguous row, and every sum runs along a row: a case gets the same numbers
+whatever cases share its batch, at a fraction of the calls of one at a time.
 """
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 
 import numpy as np
 
 from ehcli.plugin.waveforms import WaveformParams
 
 __all__ = [
+    "CHUNK",
     "ESTIMATE_METRIC_UNITS",
     "FLAT",
     "METRIC_UNITS",
     "best_lag",
-    "correlate_full",
+    "correlate_lags",
     "estimate_metrics",
     "tracking_metrics",
 ]
@@ -54,24 +61,47 @@ _MAX_LAG = 0.05  # s: the alignment search spans +-50 ms
 #: An amplitude at most this share of the one it is compared with is none: the
 #: least-squares fit's rounding (a flat signal fits about 1e-15 of the sine).
 FLAT = 1e-6
+#: Cases a batch's metrics take at a time (a chunk of 10 s at 1 kHz is 5 MB a signal).
+CHUNK = 64
 
 
-def _sine_fit(t: np.ndarray, y: np.ndarray, omega: float) -> tuple[float, float]:
-    """Amplitude and phase [rad] of the component of ``y`` at ``omega`` [rad/s]."""
-    basis = np.column_stack([np.ones_like(t), np.sin(omega * t), np.cos(omega * t)])
-    (_, s, c), *_ = np.linalg.lstsq(basis, y, rcond=None)
+def _rows(values: np.ndarray, window: np.ndarray, columns: slice) -> np.ndarray:
+    """The window of some cases, one contiguous row a case: shape (cases, window)."""
+    return np.ascontiguousarray(values[window, columns].T)
+
+
+def _batch(*arrays: np.ndarray) -> tuple[bool, list[np.ndarray]]:
+    """Whether the arrays are one case, and each as (samples, n)."""
+    one = np.ndim(arrays[0]) == 1
+    return one, [np.asarray(a, dtype=float).reshape(len(a), -1) for a in arrays]
+
+
+def _sine_fit(projection: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Amplitude and phase [rad] of the component at ``w`` of each row of ``y``.
+
+    ``projection`` is the pseudo-inverse (3, window) of the basis [1, sin(w t),
+    cos(w t)]: the least-squares coefficients are its rows' dot products with
+    ``y`` (cases, window), each summed along its own row, so that a case's
+    numbers do not depend on the cases beside it (a solve with many right-hand
+    sides does, in the last bits).
+    """
+    s = np.sum(y * projection[1], axis=1)
+    c = np.sum(y * projection[2], axis=1)
     # s sin + c cos = R sin(w t + phi)
-    return float(np.hypot(s, c)), float(np.arctan2(c, s))
+    return np.hypot(s, c), np.arctan2(c, s)
 
 
-def _settled(t: np.ndarray, force_ref: np.ndarray, kind: str, settle: float) -> np.ndarray:
-    """Samples at least ``settle`` seconds after the last jump of the reference."""
-    if settle <= 0.0 or kind not in ("square", "step"):
-        return np.ones(t.size, dtype=bool)
-    jumps = np.flatnonzero(np.diff(force_ref) != 0.0) + 1
-    last_jump = np.full(t.size, -np.inf)
-    last_jump[jumps] = t[jumps]
-    return t - np.maximum.accumulate(last_jump) >= settle
+def _settled(t: np.ndarray, force_ref: np.ndarray, settle: float) -> np.ndarray:
+    """Per row of ``force_ref`` (cases, samples): samples at least ``settle`` seconds
+    after its last jump."""
+    jumps = np.diff(force_ref, axis=1) != 0.0
+    last_jump = np.where(jumps, t[1:], -np.inf)
+    last_jump = np.concatenate([np.full((len(force_ref), 1), -np.inf), last_jump], axis=1)
+    return t - np.maximum.accumulate(last_jump, axis=1) >= settle
+
+
+def _root_mean_square(values: np.ndarray, axis: int = -1) -> np.ndarray:
+    return np.sqrt(np.mean(values**2, axis=axis))
 
 
 def tracking_metrics(
@@ -79,24 +109,24 @@ def tracking_metrics(
     force: np.ndarray,
     force_ref: np.ndarray,
     u: np.ndarray,
-    u_max: float,
+    u_max: float | np.ndarray,
     start: float,
-    reference: WaveformParams,
+    reference: WaveformParams | Sequence[WaveformParams],
     settle: float = 0.0,
-) -> dict[str, float]:
-    """Metrics of one case.
+) -> dict[str, float] | dict[str, np.ndarray]:
+    """Metrics of one case, or of a batch of cases that share the metrics window.
 
     Parameters
     ----------
     t : ndarray, shape (samples,)
         Time [s].
-    force, force_ref, u : ndarray, shape (samples,)
+    force, force_ref, u : ndarray, shape (samples,) or (samples, n)
         Force and desired force [N], command [V].
-    u_max : float
+    u_max : float or ndarray, shape (n,)
         Command limit [V].
     start : float
         Start of the metrics window [s].
-    reference : ehcli.plugin.waveforms.WaveformParams
+    reference : WaveformParams, or a sequence of n
         The reference, for the frequency of the sine fit.
     settle : float
         Seconds after each jump of a square or step reference left out of
@@ -105,112 +135,217 @@ def tracking_metrics(
     Returns
     -------
     dict
-        Keys of :data:`METRIC_UNITS`.
+        Keys of :data:`METRIC_UNITS`: floats for one case, arrays (n,) for a batch.
     """
+    one, (force, force_ref, u) = _batch(force, force_ref, u)
+    n = force.shape[1]
+    references = [reference] * n if isinstance(reference, WaveformParams) else list(reference)
+    limits = np.broadcast_to(np.asarray(u_max, dtype=float), (n,))
+    out = {key: np.full(n, np.nan) for key in METRIC_UNITS}
     window = t >= start
-    tw, fw, rw, uw = t[window], force[window], force_ref[window], u[window]
-    if tw.size == 0:
-        return dict.fromkeys(METRIC_UNITS, np.nan)
+    tw = t[window]
+    if tw.size:
+        for first in range(0, n, CHUNK):
+            cases = slice(first, min(first + CHUNK, n))
+            _tracking_chunk(out, cases, t, window, force, force_ref, u, limits, references, settle)
+    if one:
+        return {key: float(values[0]) for key, values in out.items()}
+    return out
+
+
+def _tracking_chunk(out, cases, t, window, force, force_ref, u, limits, references, settle):
+    """:func:`tracking_metrics` of the cases ``cases`` into ``out``'s rows."""
+    tw = t[window]
+    fw, rw, uw = (_rows(a, window, cases) for a in (force, force_ref, u))
     error = rw - fw
-    finite = bool(np.all(np.isfinite(error)))
-    flat = _settled(t, force_ref, reference.kind, settle)[window]
-    result = {
-        "rms_error": float(np.sqrt(np.mean(error**2))) if finite else np.nan,
-        "max_error": float(np.max(np.abs(error))) if finite else np.nan,
-        "phase_lag_deg": np.nan,
-        "gain_ratio": np.nan,
-        "settled_rms_error": (
-            float(np.sqrt(np.mean(error[flat] ** 2))) if finite and flat.any() else np.nan
-        ),
-        "u_rms": float(np.sqrt(np.mean(uw**2))),
-        "saturation_fraction": float(np.mean(np.abs(uw) >= u_max)),
-    }
-    is_sine = reference.kind == "sine" and reference.amplitude != 0.0 and reference.frequency > 0.0
-    if finite and is_sine and tw.size >= 3:
-        omega = 2.0 * np.pi * reference.frequency
-        ref_amplitude, ref_phase = _sine_fit(tw, rw, omega)
-        amplitude, phase = _sine_fit(tw, fw, omega)
+    finite = np.all(np.isfinite(error), axis=1)
+    out["rms_error"][cases] = np.where(finite, _root_mean_square(error), np.nan)
+    out["max_error"][cases] = np.where(finite, np.max(np.abs(error), axis=1), np.nan)
+    out["u_rms"][cases] = _root_mean_square(uw)
+    out["saturation_fraction"][cases] = np.mean(np.abs(uw) >= limits[cases, None], axis=1)
+    chosen = references[cases]
+    # the flat parts: only a square or a step has jumps to leave out
+    jumpy = np.array([r.kind in ("square", "step") for r in chosen]) & (settle > 0.0)
+    flat = np.ones(error.shape, dtype=bool)
+    if jumpy.any():
+        flat[jumpy] = _settled(t, np.ascontiguousarray(force_ref[:, cases].T[jumpy]), settle)[
+            :, window
+        ]
+    counted = flat.sum(axis=1)
+    if jumpy.any():
+        squares = np.where(flat, error**2, 0.0).sum(axis=1)
+        settled = np.sqrt(squares / np.maximum(counted, 1))
+    else:  # every sample counts: the rms error itself
+        settled = out["rms_error"][cases]
+    out["settled_rms_error"][cases] = np.where(finite & (counted > 0), settled, np.nan)
+    # gain and lag at the reference's frequency, one least-squares solve per frequency
+    frequencies = np.array([r.frequency if _is_sine(r) else np.nan for r in chosen])
+    if tw.size < 3:
+        return
+    for frequency in np.unique(frequencies[np.isfinite(frequencies) & finite]):
+        rows = np.flatnonzero((frequencies == frequency) & finite)
+        omega = 2.0 * np.pi * frequency
+        basis = np.column_stack([np.ones_like(tw), np.sin(omega * tw), np.cos(omega * tw)])
+        projection = np.linalg.pinv(basis)
+        ref_amplitude, ref_phase = _sine_fit(projection, rw[rows])
+        amplitude, phase = _sine_fit(projection, fw[rows])
+        declared = np.abs([chosen[j].amplitude for j in rows])
         # no sine in the window (it starts after the end): neither gain nor lag
-        if ref_amplitude > FLAT * abs(reference.amplitude):
-            result["gain_ratio"] = amplitude / ref_amplitude
-            if amplitude > FLAT * ref_amplitude:  # else a still force: no phase
-                lag = np.degrees(ref_phase - phase)
-                result["phase_lag_deg"] = float(-((-lag + 180.0) % 360.0 - 180.0))
-    return result
+        present = ref_amplitude > FLAT * declared
+        moving = present & (amplitude > FLAT * ref_amplitude)  # else a still force: no phase
+        lag = np.degrees(ref_phase - phase)
+        at = np.arange(cases.start, cases.stop)[rows]
+        out["gain_ratio"][at] = np.where(
+            present, amplitude / np.where(present, ref_amplitude, 1.0), np.nan
+        )
+        out["phase_lag_deg"][at] = np.where(moving, -((-lag + 180.0) % 360.0 - 180.0), np.nan)
 
 
-def correlate_full(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """``scipy.signal.correlate(a, b, "full")`` by numpy's FFT (scipy.signal takes a
-    second to import).
+def _is_sine(reference: WaveformParams) -> bool:
+    return reference.kind == "sine" and reference.amplitude != 0.0 and reference.frequency > 0.0
+
+
+def _fast_length(size: int) -> int:
+    """The smallest 2^a 3^b 5^c >= size: a length pocketfft transforms fast."""
+    best = 1 << (size - 1).bit_length()
+    five = 1
+    while five < best:
+        three = five
+        while three < best:
+            two = three
+            while two < size:
+                two *= 2
+            best = min(best, two)
+            three *= 3
+        five *= 5
+    return best
+
+
+def correlate_lags(a: np.ndarray, b: np.ndarray, span: int) -> np.ndarray:
+    """Cross sums ``sum_k a[k] b[k - d]`` for d = -span..span, per row, by FFT.
 
     Parameters
     ----------
-    a, b : ndarray, shape (n,) and (m,)
+    a, b : ndarray, shape (rows, samples)
+    span : int
+        Largest |d|, below ``samples``.
 
     Returns
     -------
-    ndarray, shape (n + m - 1,)
-        ``a`` convolved with ``b`` reversed: index ``m - 1 + d`` is ``sum_k a[k] b[k - d]``.
+    ndarray, shape (rows, 2 span + 1)
+        Column ``span + d`` is delay d (``scipy.signal.correlate(a, b)[samples - 1 + d]``).
+
+    Notes
+    -----
+    A circular correlation of length L >= samples + span equals the linear one
+    for |d| <= span (the wrapped terms meet the zero padding): about half the
+    length of the full correlation's FFT.
     """
-    size = a.size + b.size - 1
-    nfft = 1 << (size - 1).bit_length()
-    product = np.fft.rfft(a, nfft) * np.fft.rfft(b[::-1], nfft)
-    return np.fft.irfft(product, nfft)[:size]
+    samples = a.shape[1]
+    size = _fast_length(samples + span)
+    product = np.fft.rfft(a, size, axis=1) * np.conj(np.fft.rfft(b, size, axis=1))
+    circular = np.fft.irfft(product, size, axis=1)  # index d mod size: sum a[k] b[k - d]
+    return np.concatenate([circular[:, size - span :], circular[:, : span + 1]], axis=1)
 
 
-def best_lag(t: np.ndarray, estimate: np.ndarray, truth: np.ndarray) -> tuple[float, float]:
+def best_lag(
+    t: np.ndarray, estimate: np.ndarray, truth: np.ndarray
+) -> tuple[float, float] | tuple[np.ndarray, np.ndarray]:
     """The delay [s] that best aligns ``estimate`` with ``truth``, and the rms [N] there.
 
     Searches whole samples in +-50 ms (at most half the record); a positive
     delay means the estimate lags: ``estimate[k]`` matches ``truth[k - d]``.
     For every delay d the mean square of the overlap is
     ``(sum a^2 + sum b^2 - 2 sum a b) / m`` over the overlapping m samples,
-    the cross sums from one FFT correlation.
+    the cross sums from one FFT correlation. NaN where a signal is not finite.
+
+    Parameters
+    ----------
+    t : ndarray, shape (samples,)
+    estimate, truth : ndarray, shape (samples,) or (samples, n)
+
+    Returns
+    -------
+    lag, rms : floats, or ndarrays of shape (n,) for a batch
     """
-    if t.size < 4:
-        return np.nan, np.nan
+    one, (estimate, truth) = _batch(estimate, truth)
+    n_cases = estimate.shape[1]
+    lag, rms = np.full(n_cases, np.nan), np.full(n_cases, np.nan)
+    if t.size >= 4:
+        every = np.ones(t.size, dtype=bool)
+        for first in range(0, n_cases, CHUNK):
+            cases = slice(first, min(first + CHUNK, n_cases))
+            found = _best_lag_rows(t, _rows(estimate, every, cases), _rows(truth, every, cases))
+            lag[cases], rms[cases] = found
+    if one:
+        return float(lag[0]), float(rms[0])
+    return lag, rms
+
+
+def _best_lag_rows(t: np.ndarray, a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`best_lag` of rows of estimates ``a`` and truths ``b`` (rows, samples)."""
     dt = t[1] - t[0]
     n = t.size
     span = min(int(round(_MAX_LAG / dt)), n // 2)
-    a, b = np.asarray(estimate, float), np.asarray(truth, float)
-    cross = correlate_full(a, b)  # index n - 1 + d: sum a[k] b[k-d]
-    a2 = np.concatenate([[0.0], np.cumsum(a * a)])
-    b2 = np.concatenate([[0.0], np.cumsum(b * b)])
+    cross = correlate_lags(a, b, span)  # column span + d: sum a[k] b[k-d]
+    zero = np.zeros((len(a), 1))
+    a2 = np.concatenate([zero, np.cumsum(a * a, axis=1)], axis=1)
+    b2 = np.concatenate([zero, np.cumsum(b * b, axis=1)], axis=1)
     lags = np.arange(-span, span + 1)
     m = n - np.abs(lags)
     # d >= 0: a[d:] with b[:n-d]; d < 0: a[:n+d] with b[-d:]
-    sum_a2 = np.where(lags >= 0, a2[n] - a2[np.maximum(lags, 0)], a2[n + np.minimum(lags, 0)])
-    sum_b2 = np.where(lags >= 0, b2[n - np.maximum(lags, 0)], b2[n] - b2[-np.minimum(lags, 0)])
-    mean_square = (sum_a2 + sum_b2 - 2.0 * cross[n - 1 + lags]) / m
-    best = int(np.argmin(mean_square))
-    return lags[best] * dt, float(np.sqrt(max(mean_square[best], 0.0)))
+    ahead, behind = np.maximum(lags, 0), np.minimum(lags, 0)
+    sum_a2 = np.where(lags >= 0, a2[:, [n]] - a2[:, ahead], a2[:, n + behind])
+    sum_b2 = np.where(lags >= 0, b2[:, n - ahead], b2[:, [n]] - b2[:, -behind])
+    mean_square = (sum_a2 + sum_b2 - 2.0 * cross) / m
+    best = np.argmin(mean_square, axis=1)
+    lowest = mean_square[np.arange(len(a)), best]
+    found = np.all(np.isfinite(mean_square), axis=1)  # NaN for a row that is not finite
+    return np.where(found, lags[best] * dt, np.nan), np.sqrt(np.maximum(lowest, 0.0))
 
 
 def estimate_metrics(
     t: np.ndarray, force: np.ndarray, columns: Mapping[str, np.ndarray], start: float
-) -> dict[str, float]:
+) -> dict[str, float] | dict[str, np.ndarray]:
     """RMS error [N] and best-aligning lag [ms] of force_hat (and force_hat_smooth).
 
     Parameters
     ----------
-    t, force : ndarray, shape (samples,)
-        Time [s] and the true force [N].
+    t : ndarray, shape (samples,)
+        Time [s].
+    force : ndarray, shape (samples,) or (samples, n)
+        The true force [N].
     columns : dict of ndarray
-        ``force_hat`` and, when smoothed, ``force_hat_smooth`` for this case.
+        ``force_hat`` and, when smoothed, ``force_hat_smooth``, shaped as ``force``.
     start : float
         Start of the metrics window [s].
+
+    Returns
+    -------
+    dict
+        Keys of :data:`ESTIMATE_METRIC_UNITS` for the estimates given: floats
+        for one case, arrays (n,) for a batch.
     """
+    one, (force,) = _batch(force)
+    n_cases = force.shape[1]
     window = t >= start
     out = {}
     for name in ("force_hat", "force_hat_smooth"):
         if name not in columns:
             continue
-        estimate = columns[name][window]
-        if not (np.all(np.isfinite(estimate)) and np.all(np.isfinite(force[window]))):
-            # no true or measured force to compare with (a replay without a load cell)
-            out[f"{name}_rms_error"] = out[f"{name}_lag_ms"] = np.nan
-            continue
-        out[f"{name}_rms_error"] = float(np.sqrt(np.mean((estimate - force[window]) ** 2)))
-        lag, _ = best_lag(t[window], estimate, force[window])
-        out[f"{name}_lag_ms"] = 1e3 * lag if np.isfinite(lag) else np.nan
+        estimate = np.asarray(columns[name], dtype=float).reshape(force.shape)
+        error, lag = np.full(n_cases, np.nan), np.full(n_cases, np.nan)
+        for first in range(0, n_cases, CHUNK):
+            cases = slice(first, min(first + CHUNK, n_cases))
+            a, b = _rows(estimate, window, cases), _rows(force, window, cases)
+            # NaN where there is no true or measured force to compare with (a
+            # replay without a load cell)
+            rows = np.flatnonzero(np.all(np.isfinite(a), axis=1) & np.all(np.isfinite(b), axis=1))
+            at = rows + first
+            error[at] = _root_mean_square(a[rows] - b[rows])
+            if rows.size and window.sum() >= 4:
+                lag[at] = _best_lag_rows(t[window], a[rows], b[rows])[0]
+        out[f"{name}_rms_error"], out[f"{name}_lag_ms"] = error, 1e3 * lag
+    if one:
+        return {key: float(values[0]) for key, values in out.items()}
     return out

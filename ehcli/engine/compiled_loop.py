@@ -169,9 +169,9 @@ def _run_block(  # type: ignore[no-untyped-def]
             meas0, meas1, meas2 = x1, x3, x4
             if noisy:
                 row = k - k0
-                meas0 += sigma[0, i] * noise[row, 0, i]
-                meas1 += sigma[1, i] * noise[row, 1, i]
-                meas2 += sigma[2, i] * noise[row, 2, i]
+                meas0 += sigma[0, i] * noise[i, row, 0]
+                meas1 += sigma[1, i] * noise[i, row, 1]
+                meas2 += sigma[2, i] * noise[i, row, 2]
             if quantum[0, i] > 0.0:
                 meas0 = np.rint(meas0 / quantum[0, i]) * quantum[0, i]
             if quantum[1, i] > 0.0:
@@ -316,7 +316,7 @@ def run_compiled_blocks(
         block(k0, k1, source.dt, source.substeps, source.state, source.fstate, u_now,
               source.plant.matrix, source.fparams, source.kernel, source.stick_band, source.alive,
               source.diverged_at, source.friction_now, *scratch, sensors.noisy, sensors.sigma,
-              sensors._noise, sensors.quantum, values, derivatives, arrays.kind, arrays.s,
+              sensors.draws, sensors.quantum, values, derivatives, arrays.kind, arrays.s,
               arrays.gains, arrays.lengths, arrays.group_of, arrays.coefficients,
               arrays.filter_params, arrays.filter_state, step.kernel.address, cparams, cstate,
               estimate_address, inputs, out, record_all, states, readings, pressures,

@@ -97,7 +97,12 @@ class ReferenceBlocks:
     BLOCK = 1024
 
     def __init__(self, ref_args: _RefArgs, t_axis: np.ndarray) -> None:
-        self.kind, self.keys = ref_args[0], ref_args[1:]
+        self.kind, keys = ref_args[0], ref_args[1:]
+        # one reference for every case (a sweep that varies no reference key): evaluated
+        # once and broadcast, the same numbers at 1/n of the sines
+        self.n = max(np.size(key) for key in keys)
+        shared = all(np.all(np.asarray(key) == np.asarray(key).flat[0]) for key in keys)
+        self.keys = tuple(np.asarray(key).flat[:1] for key in keys) if shared else keys
         self.t_axis = t_axis
         self._evaluate(0)
 
@@ -123,7 +128,10 @@ class ReferenceBlocks:
         """F_d and dF_d at sample ``k``, each shape (n,)."""
         if not self.start <= k < self.start + self.BLOCK:
             self._evaluate(k)
-        return self.values[k - self.start], self.derivatives[k - self.start]
+        row = k - self.start
+        if self.values.shape[1] == self.n:
+            return self.values[row], self.derivatives[row]
+        return np.full(self.n, self.values[row, 0]), np.full(self.n, self.derivatives[row, 0])
 
 
 def _estimate_columns(estimates: np.ndarray, plant: PlantParams) -> dict[str, np.ndarray]:

@@ -60,12 +60,15 @@ class Sensors:
         self.quantized = [bool(np.any(q > 0.0)) for q in self.quantum]
         self._safe_quantum = np.where(self.quantum > 0.0, self.quantum, 1.0)
         self.rngs = [case_stream(seed, case, SENSOR_STREAM) for case in case_ids]
-        self._noise = np.zeros((NOISE_BLOCK, 3, len(tables)))
+        #: a block of draws, case by case: (n, NOISE_BLOCK, 3), each case's contiguous,
+        #: so that its generator writes them in place
+        self.draws = np.zeros((len(tables), NOISE_BLOCK, 3))
+        self._noise = self.draws.transpose(1, 2, 0)  # the same, sample by sample: (block, 3, n)
         self._used = NOISE_BLOCK
 
     def _refill(self) -> None:
         for i, rng in enumerate(self.rngs):
-            self._noise[:, :, i] = rng.standard_normal((NOISE_BLOCK, 3))
+            rng.standard_normal((NOISE_BLOCK, 3), out=self.draws[i])
         self._used = 0
 
     def read(self, t: float, state: np.ndarray) -> Measurement:

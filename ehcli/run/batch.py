@@ -116,38 +116,75 @@ def failure_reason(stage: str, case: Case, exc: BaseException) -> str:
     return _one_line(f"{stage} failed ({_plugins(case)}): {type(exc).__name__}: {exc}")
 
 
-def _case_metrics(result: BatchResult, i: int, case: Case) -> dict[str, float]:
-    """The metrics of case ``i`` of ``result``."""
-    config = case.config
+#: The recorded columns the metrics read.
+_METRIC_INPUTS = ("force", "force_ref", "u", "u_recorded", "force_hat", "force_hat_smooth")
+
+
+def _metrics(result: BatchResult, at: list[int], cases: list[Case]) -> list[dict[str, float]]:
+    """The metrics of the cases ``cases`` (columns ``at`` of ``result``), computed
+    together; they share their metrics window (see :func:`_metric_groups`)."""
+    config = cases[0].config
+    every = at == list(range(result.columns["u"].shape[1]))
+    columns = {
+        name: values if every else values[:, at]
+        for name, values in result.columns.items()
+        if name in _METRIC_INPUTS
+    }
     metrics = tracking_metrics(
         result.t,
-        result.columns["force"][:, i],
-        result.columns["force_ref"][:, i],
-        result.columns["u"][:, i],
-        resolved_plant(config.plant)["u_max"],
+        columns["force"],
+        columns["force_ref"],
+        columns["u"],
+        np.array([resolved_plant(case.config.plant)["u_max"] for case in cases]),
         config.metrics.start,
-        config.reference,
+        [case.config.reference for case in cases],
         config.metrics.settle,
     )
-    if "u_recorded" in result.columns:
-        difference = result.columns["u"][:, i] - result.columns["u_recorded"][:, i]
+    if "u_recorded" in columns:
+        difference = columns["u"] - columns["u_recorded"]
         finite = np.isfinite(difference)
-        metrics["u_rms_difference"] = (
-            float(np.sqrt(np.mean(difference[finite] ** 2))) if finite.any() else np.nan
+        counted = finite.sum(axis=0)
+        squares = np.where(finite, difference, 0.0) ** 2
+        metrics["u_rms_difference"] = np.where(
+            counted > 0, np.sqrt(squares.sum(axis=0) / np.maximum(counted, 1)), np.nan
         )
-    metrics.update(
-        estimate_metrics(
-            result.t,
-            result.columns["force"][:, i],
-            {
-                name: result.columns[name][:, i]
-                for name in ("force_hat", "force_hat_smooth")
-                if name in result.columns
-            },
-            config.metrics.start,
-        )
-    )
-    return metrics
+    estimates = {n: columns[n] for n in ("force_hat", "force_hat_smooth") if n in columns}
+    metrics.update(estimate_metrics(result.t, columns["force"], estimates, config.metrics.start))
+    return [{key: float(values[j]) for key, values in metrics.items()} for j in range(len(at))]
+
+
+def _metric_groups(batch: list[Case], at: list[int]) -> dict[tuple[float, float], list[int]]:
+    """The columns ``at`` by their cases' metrics window (start, settle) [s]."""
+    groups: dict[tuple[float, float], list[int]] = {}
+    for i in at:
+        window = batch[i].config.metrics
+        groups.setdefault((window.start, window.settle), []).append(i)
+    return groups
+
+
+def _all_metrics(
+    result: BatchResult, batch: list[Case], at: list[int]
+) -> dict[int, dict[str, float] | str]:
+    """Every case's metrics, or the one-line error of a case whose metrics raise.
+
+    Cases are computed a window at a time; when that raises, case by case, so
+    that the case that breaks fails alone.
+    """
+    found: dict[int, dict[str, float] | str] = {}
+    for group in _metric_groups(batch, at).values():
+        try:
+            found.update(
+                zip(group, _metrics(result, group, [batch[i] for i in group]), strict=True)
+            )
+            continue
+        except Exception:  # find the case that raises
+            pass
+        for i in group:
+            try:
+                found[i] = _metrics(result, [i], [batch[i]])[0]
+            except Exception as exc:  # a metric that breaks fails its case, labelled
+                found[i] = failure_reason("metrics", batch[i], exc)
+    return found
 
 
 def case_rows(
@@ -159,6 +196,12 @@ def case_rows(
     and numbers over the frozen rest would describe no response (its error
     says when it diverged). A case whose metrics raise is failed, labelled.
     """
+    ran = (
+        []
+        if result is None
+        else [i for i in range(len(batch)) if not np.isfinite(result.diverged_at[i])]
+    )
+    found = {} if result is None else _all_metrics(result, batch, ran)
     rows = []
     for i, case in enumerate(batch):
         row = {"case": case.index, "status": "ok", "error": None}  # null when the case ran
@@ -166,7 +209,7 @@ def case_rows(
         metrics = dict.fromkeys(METRIC_UNITS, np.nan)
         if result is None:
             row.update(status="failed", error=error)
-        elif np.isfinite(result.diverged_at[i]):
+        elif i not in found:
             row.update(
                 status="diverged",
                 error=(
@@ -174,12 +217,10 @@ def case_rows(
                     "(state non-finite or |p_load| > 2 Ps); frozen from then on, metrics NaN"
                 ),
             )
+        elif isinstance(found[i], str):
+            row.update(status="failed", error=found[i])
         else:
-            try:
-                metrics = _case_metrics(result, i, case)
-            except Exception as exc:  # a metric that breaks fails its case, labelled
-                metrics = dict.fromkeys(METRIC_UNITS, np.nan)
-                row.update(status="failed", error=failure_reason("metrics", case, exc))
+            metrics = found[i]
         row.update(metrics)
         rows.append(row)
     return rows
