@@ -5,24 +5,28 @@ control for electro-hydraulic systems". See README.md for the user guide and
 ``ehcli.api`` for the plugin contracts.
 """
 
-from importlib import metadata as _metadata
-
 __all__ = ["API_VERSION", "Run", "__version__", "open", "run_file"]
-
-
-try:
-    __version__ = _metadata.version("ehcli")
-except _metadata.PackageNotFoundError:  # a source tree that was never installed
-    __version__ = "0+unknown"
 
 #: Version of the plugin contract (``ehcli.api``; CHANGELOG.md). Every plugin
 #: class declares ``api_version``; the loader refuses one whose major part differs.
 API_VERSION = "2.1"
 
 
+def _version() -> str:
+    from importlib import metadata
+
+    try:
+        return metadata.version("ehcli")
+    except metadata.PackageNotFoundError:  # a source tree that was never installed
+        return "0+unknown"
+
+
 def __getattr__(name: str) -> object:
-    # the notebook API (ehcli.notebook), imported when first used: `import ehcli`
-    # stays as light as the CLI's start needs (PEP 562)
+    # the version and the notebook API (ehcli.notebook), found when first used:
+    # `import ehcli` stays as light as the CLI's start needs (PEP 562)
+    if name == "__version__":
+        globals()["__version__"] = version = _version()
+        return version
     if name in ("Run", "run_file", "open"):
         from ehcli import notebook
 

@@ -13,7 +13,11 @@ from ehcli.cli import main
 
 
 def _commands(group: click.Group, prefix: tuple[str, ...] = ()):
-    for name, command in group.commands.items():
+    # list_commands and get_command: ehcli's group loads its commands when asked
+    context = click.Context(group)
+    for name in group.list_commands(context):
+        command = group.get_command(context, name)
+        assert command is not None, name
         yield (*prefix, name), command
         if isinstance(command, click.Group):
             yield from _commands(command, (*prefix, name))
@@ -34,6 +38,21 @@ def test_every_command_has_examples_and_every_option_help(path, command, cli):
     # was "Fit a friction model by eq.")
     summary = command.get_short_help_str(limit=200)
     assert len(summary.split()) >= 4 and not summary.endswith(("...", "eq.")), summary
+
+
+def test_validate_loads_no_other_command():
+    # `ehcli validate` starts fast: the plotting, comparing, plugin-listing and
+    # identifying commands' modules stay unimported
+    code = (
+        "import sys; from ehcli.cli import main\n"
+        "try:\n    main(['validate', sys.argv[1]])\nexcept SystemExit:\n    pass\n"
+        "print(sorted(m for m in sys.modules if m.startswith('ehcli.cli.')))"
+    )
+    experiment = Path(__file__).parents[1] / "experiments/paper/fig14-c2.toml"
+    out = subprocess.run(
+        [sys.executable, "-c", code, str(experiment)], capture_output=True, text=True, check=True
+    ).stdout.splitlines()[-1]
+    assert out == "['ehcli.cli.running']", out
 
 
 def test_main_help_says_exit_codes_and_completion(cli):

@@ -7,11 +7,11 @@ written), 130 on Ctrl-C.
 
 from __future__ import annotations
 
+import importlib
+import os
+
 import click
 
-from ehcli import __version__
-from ehcli.cli import identify, results, running
-from ehcli.cli import plugins as plugins_command
 from ehcli.errors import UserError
 
 __all__ = ["MAX_ERROR_LINE", "main", "one_line"]
@@ -32,8 +32,41 @@ def one_line(message: str, limit: int = MAX_ERROR_LINE) -> str:
     return f"{text[:head]} ... [{len(text) - head - tail} characters cut] ... {text[-tail:]}"
 
 
+#: Each command: the module that defines it and its function there. A module is
+#: imported when its command runs (or help lists it): `ehcli validate` loads no
+#: plotting, comparing or identifying code.
+COMMANDS = {
+    "run": ("running", "run"),
+    "tune": ("running", "tune"),
+    "validate": ("running", "validate"),
+    "plugins": ("plugins", "plugins"),
+    "compare": ("results", "compare"),
+    "plot": ("results", "plot"),
+    "export": ("results", "export"),
+    "runs": ("results", "runs"),
+    "identify": ("identify", "identify"),
+    "schema": ("running", "schema"),
+}
+
+
 class _Group(click.Group):
-    """Turns a UserError anywhere below into one line on stderr and exit 2."""
+    """Loads its commands when used; turns a UserError anywhere below into one line on
+    stderr and exit 2."""
+
+    def list_commands(self, ctx):
+        return list(COMMANDS)
+
+    def get_command(self, ctx, cmd_name):
+        if cmd_name not in COMMANDS:
+            return None
+        module, name = COMMANDS[cmd_name]
+        return getattr(importlib.import_module(f"ehcli.cli.{module}"), name)
+
+    def main(self, *args, **kwargs):
+        # pydantic looks for its own plugins with a second scan of every installed
+        # distribution (about 20 ms); ehcli uses none. A user's setting wins.
+        os.environ.setdefault("PYDANTIC_DISABLE_PLUGINS", "__all__")
+        return super().main(*args, **kwargs)
 
     def invoke(self, ctx):
         try:
@@ -47,7 +80,7 @@ class _Group(click.Group):
 
 
 @click.group(cls=_Group, context_settings={"help_option_names": ["-h", "--help"]})
-@click.version_option(__version__, prog_name="ehcli")
+@click.version_option(package_name="ehcli", prog_name="ehcli")  # looked up when asked
 def main():
     """Force-control experiments on a simulated electro-hydraulic actuator.
 
@@ -73,18 +106,3 @@ def main():
       zsh:  eval "$(_EHCLI_COMPLETE=zsh_source ehcli)"    in ~/.zshrc
       fish: _EHCLI_COMPLETE=fish_source ehcli > ~/.config/fish/completions/ehcli.fish
     """
-
-
-for _command in (
-    running.run,
-    running.tune,
-    running.validate,
-    plugins_command.plugins,
-    results.compare,
-    results.plot,
-    results.export,
-    results.runs,
-    identify.identify,
-    running.schema,
-):
-    main.add_command(_command)

@@ -97,12 +97,16 @@ class ReferenceBlocks:
     BLOCK = 1024
 
     def __init__(self, ref_args: _RefArgs, t_axis: np.ndarray) -> None:
-        self.kind, keys = ref_args[0], ref_args[1:]
+        self.kind = ref_args[0]
+        keys: tuple[Any, Any, Any, Any] = ref_args[1:]
         # one reference for every case (a sweep that varies no reference key): evaluated
         # once and broadcast, the same numbers at 1/n of the sines
         self.n = max(np.size(key) for key in keys)
         shared = all(np.all(np.asarray(key) == np.asarray(key).flat[0]) for key in keys)
-        self.keys = tuple(np.asarray(key).flat[:1] for key in keys) if shared else keys
+        if shared:
+            offset, amplitude, frequency, start = (np.asarray(key).flat[:1] for key in keys)
+            keys = (offset, amplitude, frequency, start)
+        self.keys = keys
         self.t_axis = t_axis
         self._evaluate(0)
 

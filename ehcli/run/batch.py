@@ -21,6 +21,7 @@ from __future__ import annotations
 from collections.abc import Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pandas as pd
@@ -130,7 +131,8 @@ def _metrics(result: BatchResult, at: list[int], cases: list[Case]) -> list[dict
         for name, values in result.columns.items()
         if name in _METRIC_INPUTS
     }
-    metrics = tracking_metrics(
+    # arrays (n,) by metric: the batch form of the metrics
+    metrics: dict[str, Any] = tracking_metrics(
         result.t,
         columns["force"],
         columns["force_ref"],
@@ -148,7 +150,9 @@ def _metrics(result: BatchResult, at: list[int], cases: list[Case]) -> list[dict
         metrics["u_rms_difference"] = np.where(
             counted > 0, np.sqrt(squares.sum(axis=0) / np.maximum(counted, 1)), np.nan
         )
-    estimates = {n: columns[n] for n in ("force_hat", "force_hat_smooth") if n in columns}
+    estimates: dict[str, np.ndarray] = {
+        n: columns[n] for n in ("force_hat", "force_hat_smooth") if n in columns
+    }
     metrics.update(estimate_metrics(result.t, columns["force"], estimates, config.metrics.start))
     return [{key: float(values[j]) for key, values in metrics.items()} for j in range(len(at))]
 
@@ -217,10 +221,12 @@ def case_rows(
                     "(state non-finite or |p_load| > 2 Ps); frozen from then on, metrics NaN"
                 ),
             )
-        elif isinstance(found[i], str):
-            row.update(status="failed", error=found[i])
         else:
-            metrics = found[i]
+            outcome = found[i]
+            if isinstance(outcome, str):
+                row.update(status="failed", error=outcome)
+            else:
+                metrics = outcome
         row.update(metrics)
         rows.append(row)
     return rows
