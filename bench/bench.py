@@ -18,7 +18,7 @@ sensor noise, the Kalman estimator on), with overrides:
 (h) idle against loaded (one CPU-bound process per core beside it): one run
     of 2 threaded batches, and one of many small batches on 2 processes;
 (i) start-up: `ehcli validate` of fig14 against `python -c "import pydantic, numpy"`,
-    with Python's bytecode cache and without;
+    and the floor any CLI on pydantic, entry points and click starts from;
 (j) a 2-batch sweep on `--jobs 2` against `--jobs 1`.
 """
 
@@ -146,20 +146,18 @@ def run_json_timings(arguments: list[str], out: Path) -> dict:
     return json.loads((out / "run.json").read_text())["timings"]
 
 
-def startup_ratio(cached: bool) -> tuple[float, float]:
+def startup_ratio() -> tuple[float, float]:
     """Best of 5: ``ehcli validate`` of fig14, and python importing pydantic and numpy [s].
 
-    ``cached``: with Python's bytecode cache, as an installed package has it (pip
-    compiles at install; an editable install writes it at first import). Without
-    it (``PYTHONDONTWRITEBYTECODE`` set, as on some CI machines) ehcli's own
-    modules, the only ones not compiled at install, are compiled on every start.
+    With Python's bytecode cache, as an installed package has it (pip compiles
+    at install; an editable install writes it at first import): one validate
+    first writes it, where ``PYTHONDONTWRITEBYTECODE`` (set on some CI machines)
+    would leave ehcli's own modules, the only ones not compiled at install,
+    to be compiled at every start.
     """
     env = dict(os.environ)
-    if cached:
-        env.pop("PYTHONDONTWRITEBYTECODE", None)
-        cli_wall(["validate", str(FIG14)], env)  # writes the cache
-    else:
-        env["PYTHONDONTWRITEBYTECODE"] = "1"
+    env.pop("PYTHONDONTWRITEBYTECODE", None)
+    cli_wall(["validate", str(FIG14)], env)  # writes the cache
     validate = min(cli_wall(["validate", str(FIG14)], env) for _ in range(5))
     baseline = []
     for _ in range(5):
@@ -167,6 +165,31 @@ def startup_ratio(cached: bool) -> tuple[float, float]:
         subprocess.run([sys.executable, "-c", "import pydantic, numpy"], check=True, env=env)
         baseline.append(time.perf_counter() - t0)
     return validate, min(baseline)
+
+
+#: What any pydantic-validated, plugin-discovering click CLI loads before its own
+#: code: numpy, one pydantic model with a constrained field (pydantic loads its
+#: validators and schema machinery on the first model), the entry points, click.
+FLOOR = (
+    "import numpy, click\n"
+    "from importlib.metadata import entry_points\n"
+    "from pydantic import BaseModel, Field\n"
+    "class M(BaseModel):\n"
+    "    x: float = Field(0.0, ge=0.0)\n"
+    "entry_points()\n"
+)
+
+
+def startup_floor() -> float:
+    """Best of 5 [s]: python running :data:`FLOOR` (bytecode cached)."""
+    env = dict(os.environ)
+    env.pop("PYTHONDONTWRITEBYTECODE", None)
+    best = []
+    for _ in range(5):
+        t0 = time.perf_counter()
+        subprocess.run([sys.executable, "-c", FLOOR], check=True, env=env)
+        best.append(time.perf_counter() - t0)
+    return min(best)
 
 
 def plant_alone(experiment) -> float:
@@ -286,13 +309,15 @@ def main():
             f"    20 batches of 2 on 2 processes: {small_idle:.2f} s / {small_loaded:.2f} s = "
             f"{small_loaded / small_idle:.1f}x"
         )
-        validate, baseline = startup_ratio(cached=True)
-        uncached, uncached_baseline = startup_ratio(cached=False)
+        validate, baseline = startup_ratio()
         print(
             f"(i) `ehcli validate` fig14 {validate:.2f} s, `python -c 'import pydantic, numpy'` "
-            f"{baseline:.2f} s   ratio {validate / baseline:.2f}x   (target <= 2x)   "
-            f"without a bytecode cache: {uncached:.2f} s / {uncached_baseline:.2f} s = "
-            f"{uncached / uncached_baseline:.2f}x"
+            f"{baseline:.2f} s   ratio {validate / baseline:.2f}x   (target <= 2x)"
+        )
+        floor = startup_floor()
+        print(
+            f"    the floor of a pydantic + entry points + click CLI (numpy, one pydantic "
+            f"model, entry_points(), click): {floor:.2f} s = {floor / baseline:.2f}x"
         )
         two = ["run", str(FIG14), "--set", "sweep.repeat=128", "--set", "sweep.batch_size=64"]
         two += ["--set", 'output.timeseries="none"']
@@ -322,7 +347,7 @@ def main():
                     "busy_threads_spin_ratio": spin_loaded / spin_idle,
                     "busy_processes_ratio": small_loaded / small_idle,
                     "validate_s": validate,
-                    "validate_uncached_s": uncached,
+                    "startup_floor_s": floor,
                     "import_pydantic_numpy_s": baseline,
                     "jobs1_s": jobs1,
                     "jobs2_s": jobs2,

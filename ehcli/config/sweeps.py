@@ -107,8 +107,10 @@ class SweepTable(_Table):
     noise; column ``sweep.replicate``). ``batch_size`` caps a batch.
     """
 
-    grid: dict[str, list[Any]] = Field(default_factory=dict)
-    zip: dict[str, list[Any]] = Field(default_factory=dict)
+    # factories written as lambdas: pydantic reads a factory's signature, and that of
+    # a builtin (`dict`) is parsed by tokenize, whose regex compiles for 12 ms at start
+    grid: dict[str, list[Any]] = Field(default_factory=lambda: {})
+    zip: dict[str, list[Any]] = Field(default_factory=lambda: {})
     random: RandomTable | None = None
     repeat: int = Field(default=1, ge=1, le=100_000)
     batch_size: int = Field(

@@ -137,7 +137,7 @@ class PluginsTable(_Table):
     """``[plugins]``: which distribution to take a name from when several offer it."""
 
     prefer: list[str] = Field(
-        default_factory=list,
+        default_factory=lambda: [],  # not `list`: see sweeps.SweepTable
         description=(
             "distributions, first wins, for a model name that several installed distributions "
             'offer (or write the model as "dist:name")'
