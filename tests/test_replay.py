@@ -58,6 +58,18 @@ def test_round_trip_replay_reproduces_the_simulated_commands(write_experiment, c
     np.testing.assert_array_equal(replayed["force_hat"], simulated["force_hat"])
     cases = pd.read_parquet(tmp_path / "replay" / "cases.parquet")
     assert cases["u_rms_difference"][0] < 1e-12
+    # other gains on the recording: the same metrics to the bit, u_rms_difference
+    # included, whether the cases run together or one a batch
+    replay["sweep"] = {"grid": {"controller.K3": [2e-11, 3e-11, 4e-11]}}
+    swept = write_experiment(replay, "swept.toml")
+    for out, size in (("together", 3), ("alone", 1)):
+        result = cli("run", swept, "--out", tmp_path / out, "--batch-size", size)
+        assert result.exit_code == 0, result.output
+    together, alone = (
+        pd.read_parquet(tmp_path / r / "cases.parquet") for r in ("together", "alone")
+    )
+    assert (together["u_rms_difference"][1:] > 1e-3).all()
+    pd.testing.assert_frame_equal(together, alone, check_exact=True)
     # the load cell (the exported true force) is what the replay's force metrics use
     sim_cases = pd.read_parquet(tmp_path / "sim" / "cases.parquet")
     assert cases["rms_error"][0] == pytest.approx(sim_cases["rms_error"][0], rel=1e-12)

@@ -143,12 +143,13 @@ def _metrics(result: BatchResult, at: list[int], cases: list[Case]) -> list[dict
         config.metrics.settle,
     )
     if "u_recorded" in columns:
-        difference = columns["u"] - columns["u_recorded"]
+        # a case a contiguous row, summed along it: the same bits in any batch
+        difference = np.ascontiguousarray((columns["u"] - columns["u_recorded"]).T)
         finite = np.isfinite(difference)
-        counted = finite.sum(axis=0)
+        counted = finite.sum(axis=1)
         squares = np.where(finite, difference, 0.0) ** 2
         metrics["u_rms_difference"] = np.where(
-            counted > 0, np.sqrt(squares.sum(axis=0) / np.maximum(counted, 1)), np.nan
+            counted > 0, np.sqrt(squares.sum(axis=1) / np.maximum(counted, 1)), np.nan
         )
     estimates: dict[str, np.ndarray] = {
         n: columns[n] for n in ("force_hat", "force_hat_smooth") if n in columns
@@ -169,21 +170,24 @@ def _metric_groups(batch: list[Case], at: list[int]) -> dict[tuple[float, float]
 def _all_metrics(
     result: BatchResult, batch: list[Case], at: list[int]
 ) -> dict[int, dict[str, float] | str]:
-    """Every case's metrics, or the one-line error of a case whose metrics raise.
+    """The metrics of the cases ``at`` (those that ran to the end), or the one-line
+    error of a case whose metrics raise.
 
-    Cases are computed a window at a time; when that raises, case by case, so
-    that the case that breaks fails alone.
+    Cases are computed a window at a time, diverged ones with them (their
+    numbers are dropped) so that the usual batch, one window, is passed
+    without copying its columns; when that raises, the cases of ``at`` case by
+    case, so that the case that breaks fails alone.
     """
     found: dict[int, dict[str, float] | str] = {}
-    for group in _metric_groups(batch, at).values():
+    wanted = set(at)
+    for group in _metric_groups(batch, list(range(len(batch)))).values():
         try:
-            found.update(
-                zip(group, _metrics(result, group, [batch[i] for i in group]), strict=True)
-            )
+            computed = _metrics(result, group, [batch[i] for i in group])
+            found.update((i, m) for i, m in zip(group, computed, strict=True) if i in wanted)
             continue
         except Exception:  # find the case that raises
             pass
-        for i in group:
+        for i in (i for i in group if i in wanted):
             try:
                 found[i] = _metrics(result, [i], [batch[i]])[0]
             except Exception as exc:  # a metric that breaks fails its case, labelled

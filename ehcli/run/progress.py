@@ -195,6 +195,8 @@ class Progress:
             unit_scale=True,
             miniters=1,  # look at the clock on every report: a slow batch still shows
             leave=False,  # the summary line replaces the bar
+            position=0,  # the first line, whatever other tqdm bars the process has
+            disable=False,  # not TQDM_DISABLE's: ehcli's progress is its own
         )
         if self.tty:
             options |= dict(
@@ -228,7 +230,10 @@ class Progress:
         step = min(self.samples, self.bar.total) - self.bar.n
         if step > 0:
             self.bar.update(step)
-        if force or self.cleared:
+        # the last report drawn, or the bar back after clear(), unless update just drew it
+        if step > 0 and self.bar.last_print_n == self.bar.n:
+            self.cleared = False
+        elif force or self.cleared:
             self.bar.refresh()
             self.bar.last_print_t = self.clock()
             self.cleared = False
