@@ -213,6 +213,7 @@ class Progress:
                 file=_LogLines(self.stream),
                 bar_format=_LOG_FORMAT,
                 mininterval=self.interval,
+                delay=self.interval,  # no "0%, rate unknown" line: the first after a while
             )
         bar = _Bar(**options)
         # tqdm reads time.time(); the tests give a clock of their own
