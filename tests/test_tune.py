@@ -1,5 +1,7 @@
 """`ehcli tune`: CMA-ES against a grid whose optimum is known, resume, penalties, bad tables."""
 
+import re
+
 import numpy as np
 import pandas as pd
 import pytest
@@ -210,3 +212,25 @@ def test_empty_or_missing_tune_table(write_experiment, cli, tmp_path):
     assert_clean_refusal(cli("tune", write_experiment(doc)), tmp_path, "[tune] keys", "missing")
     del doc["tune"]
     assert_clean_refusal(cli("tune", write_experiment(doc)), tmp_path, "no [tune] table")
+
+
+def test_validate_checks_a_tune_file_and_its_experiment(write_experiment, cli, tmp_path):
+    # a file holding only [tune] is checked as a tuning, without running it
+    doc = tune_doc()
+    tune = doc.pop("tune")
+    write_experiment(doc, "exp.toml")
+    tune_file = tmp_path / "tune.toml"
+    tune_file.write_text(tomli_w.dumps({"tune": {**tune, "experiment": "exp.toml"}}))
+    result = cli("validate", tune_file)
+    assert result.exit_code == 0, result.output
+    assert re.search(r"valid tuning of \S*exp\.toml, 2 key\(s\), 1 scenario\(s\)", result.output)
+    assert not (tmp_path / "results").exists()
+    bad = {
+        "tune": {
+            **tune,
+            "experiment": "exp.toml",
+            "keys": {"controller.nope": tune["keys"]["controller.K3"]},
+        }
+    }
+    tune_file.write_text(tomli_w.dumps(bad))
+    assert_clean_refusal(cli("validate", tune_file), tmp_path, "controller.nope", "unknown key")

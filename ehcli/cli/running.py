@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import sys
 from collections.abc import Callable
 from pathlib import Path
@@ -323,14 +324,32 @@ def validate(file, overrides, strict):
     answers at once.
 
     \b
+    A file holding only a [tune] table is checked as a tuning (`ehcli tune`):
+    its keys, bounds and scenarios, and the experiment it names.
+
+    \b
     Examples:
       ehcli validate experiments/paper/fig14-c2.toml
       ehcli validate sweep.toml --set sweep.random.n=1000 --strict
+      ehcli validate experiments/paper/tune/fig14-c2.toml
     """
     from ehcli.config import load_experiment
+    from ehcli.config.overrides import read_toml
 
     if strict:
         _refuse_broken_plugins()
+    raw = read_toml(Path(file))
+    if "tune" in raw and "experiment" not in raw:  # a tuning file: its [tune] and experiment
+        from ehcli.tune.problem import load_problem
+
+        problem = load_problem(file, list(overrides))
+        spec = problem.spec
+        click.echo(
+            f"{file}: valid tuning of {os.path.normpath(problem.experiment_path)}, "
+            f"{len(spec.keys)} key(s), "
+            f"{len(spec.scenario_names)} scenario(s) x {spec.replicates} replicate(s)"
+        )
+        return
     experiment = load_experiment(file, list(overrides))
     click.echo(f"{file}: valid, {len(experiment.cases)} case(s)")
 
