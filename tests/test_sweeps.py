@@ -100,6 +100,42 @@ def test_a_sweep_planned_window_by_window_gives_the_same_store(
         built.clear()
 
 
+def test_a_large_sweep_builds_each_case_once_and_notes_come_at_its_end(
+    write_experiment, cli, tmp_path, monkeypatch
+):
+    # a sweep too large to hold (here: beyond 5 cases) is built as it runs: its cases
+    # once each (they were built three times: for the notes, for the progress count
+    # of stored cases, and to run), its analysis notes printed after the cases
+    from ehcli.config import experiment as experiment_module
+    from ehcli.run import runner
+
+    monkeypatch.setattr(experiment_module, "VALIDATE_EVERY_CASE", 5)
+    monkeypatch.setattr(runner, "PLAN_WINDOW", 5)
+    builds = []
+    real = experiment_module.CaseSequence._build
+
+    def counted(self, index):
+        builds.append(index)
+        return real(self, index)
+
+    monkeypatch.setattr(experiment_module.CaseSequence, "_build", counted)
+    doc = sweep_doc()
+    doc["controller"] = {"model": "alleyne-c2", "velocity": "true"}  # analysis only: a note
+    result = cli("run", write_experiment(doc), "--out", tmp_path / "large", "--batch-size", 4)
+    assert result.exit_code == 0, result.output
+    probed = set(builds[: builds.index(0, 1)])  # what loading built: the sweep's probes
+    assert sorted(set(builds)) == list(range(12))
+    others = [i for i in range(12) if i not in probed]
+    assert others and all(builds.count(i) == 1 for i in others), builds
+    lines = result.output.splitlines()
+    note = next(i for i, line in enumerate(lines) if line.startswith("note: analysis only"))
+    assert lines[note].startswith("note: analysis only: case(s) 0, 1, 2"), lines[note]
+    last_case = max(i for i, line in enumerate(lines) if line.startswith("case "))
+    assert last_case < note < next(i for i, line in enumerate(lines) if line.startswith("results"))
+    info = json.loads((tmp_path / "large" / "run.json").read_text())
+    assert info["notes"] == [lines[note].removeprefix("note: ")]
+
+
 def test_resume_after_sigkill_equals_an_uninterrupted_run(write_experiment, cli, tmp_path):
     path = write_experiment(sweep_doc(n=24, duration=1.0))
     args = ["--batch-size", "4", "--set", 'output.timeseries="first 10"']

@@ -146,6 +146,9 @@ def run(file, out, overrides, batch_size, jobs, executor, scheduler, resume, wit
     # the bar (a terminal) or plain lines every few seconds, on stderr, for every run;
     # the bar steps aside for the per-case lines of a small run
     progress = Progress(total)
+    # a large sweep's cases are built as it runs: its notes come at the end, from
+    # that pass, rather than from a pass of their own over every case first
+    early_notes = getattr(experiment.cases, "kept", True)
 
     def report(row):
         if total <= CASE_LINES:
@@ -154,7 +157,7 @@ def run(file, out, overrides, batch_size, jobs, executor, scheduler, resume, wit
 
     def opened(writer):
         # the folder is this run's (locked, checked): only now does the run speak
-        _announce(experiment)
+        _announce(experiment, notes=early_notes)
         line = stale_note(writer)
         if line is not None:
             click.echo(f"note: {line}", err=True)
@@ -191,6 +194,8 @@ def run(file, out, overrides, batch_size, jobs, executor, scheduler, resume, wit
         progress.close(summary=False)  # the error's line starts a line of its own
         raise
     progress.close()
+    if not early_notes:
+        _notes(experiment)
     _summarize(summary, total, with_plot)
     sys.exit(1 if summary.failed else 0)
 
@@ -224,12 +229,9 @@ def _resume_command(
     return shlex.join(words)
 
 
-def _announce(experiment: Experiment) -> None:
-    """The run's first lines: its cases, the replayed recording, analysis notes."""
-    import os
-
-    from ehcli.run.runner import analysis_notes
-
+def _announce(experiment: Experiment, notes: bool = True) -> None:
+    """The run's first lines: its cases, the replayed recording, analysis notes
+    (unless ``notes`` is False: a large sweep's come at its end)."""
     click.echo(f"{experiment.config.experiment.name}: {len(experiment.cases)} case(s)")
     if experiment.recording is not None:
         rec = experiment.recording
@@ -238,6 +240,14 @@ def _announce(experiment: Experiment) -> None:
             f"replay: {os.path.relpath(rec.path)} ({rec.t.size} samples at "
             f"{experiment.config.experiment.sample_rate:g} Hz; missing: {missing})"
         )
+    if notes:
+        _notes(experiment)
+
+
+def _notes(experiment: Experiment) -> None:
+    """The analysis notes (``note: ...`` lines), as run.json keeps them."""
+    from ehcli.run.runner import analysis_notes
+
     for note in analysis_notes(experiment):
         click.echo(f"note: {note}")
 

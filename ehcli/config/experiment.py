@@ -129,6 +129,11 @@ class CaseSequence(Sequence[Case]):
         for index in range(self._count):
             yield self[index]
 
+    @property
+    def kept(self) -> bool:
+        """Whether every case is built and held (a small sweep): a pass over them is free."""
+        return len(self._kept) == self._count
+
     def keep_all(self) -> None:
         """Build every case now and hold them (what loading a small sweep does)."""
         self._kept = list(self)

@@ -742,11 +742,8 @@ def run_experiment(
         tracker = _Tracker(progress)
         feed = tracker.register(jobs_list if jobs_list is not None else planned_jobs)
         if progress is not None:
-            stored = sum(
-                batch_samples([c], experiment.recording)
-                for c in experiment.cases
-                if c.index in done
-            )
+            # the stored cases only: iterating experiment.cases would build every case
+            stored = sum(batch_samples([experiment.cases[i]], experiment.recording) for i in done)
             if jobs_list is not None:
                 planned = sum(job.samples * len(job.cases) for job in jobs_list)
             else:  # every case as long as the first still to run (exact unless duration is swept)
