@@ -270,6 +270,19 @@ def _check_estimator_context(
         )
 
 
+def _copy_tables(value: Any) -> Any:
+    """A copy of parsed TOML: its tables and arrays new, its values (immutable) shared.
+
+    ``copy.deepcopy`` does the same for TOML's types at several times the cost
+    (its memo and dispatch): half of building a case, once per case of a sweep.
+    """
+    if isinstance(value, dict):
+        return {key: _copy_tables(item) for key, item in value.items()}
+    if isinstance(value, list):
+        return [_copy_tables(item) for item in value]
+    return value
+
+
 def build_case(
     base: dict[str, Any],
     index: int,
@@ -303,7 +316,7 @@ def build_case(
     UserError
         When the case does not validate.
     """
-    case_raw = copy.deepcopy(base)
+    case_raw = _copy_tables(base)
     for key, value in assignment.items():
         set_dotted(case_raw, key, value, f"{label}: [sweep] grid")
     case_config = _validate(case_raw, label)
