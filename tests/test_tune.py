@@ -234,3 +234,18 @@ def test_validate_checks_a_tune_file_and_its_experiment(write_experiment, cli, t
     }
     tune_file.write_text(tomli_w.dumps(bad))
     assert_clean_refusal(cli("validate", tune_file), tmp_path, "controller.nope", "unknown key")
+
+
+def test_set_takes_a_quoted_dotted_key(write_experiment, cli, tmp_path):
+    # --set tune.keys."controller.Ka_pos0"={...}: the quoted part is one key, as in TOML
+    doc = tune_doc()
+    tune = doc.pop("tune")
+    write_experiment(doc, "exp.toml")
+    path = tmp_path / "tune.toml"
+    path.write_text(tomli_w.dumps({"tune": {**tune, "experiment": "exp.toml"}}))
+    added = 'tune.keys."controller.Ka_pos0"={low=1e-4, high=1e-3, scale="log"}'
+    result = cli("validate", path, "--set", added)
+    assert result.exit_code == 0, result.output
+    assert "3 key(s)" in result.output
+    broken = 'tune.keys."controller.Ka_pos0={low=1e-4, high=1e-3}'
+    assert_clean_refusal(cli("validate", path, "--set", broken), tmp_path, "not a dotted key")

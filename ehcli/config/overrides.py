@@ -37,13 +37,32 @@ def parse_override(text: str) -> tuple[str, Any]:
     return key, parsed
 
 
+def _key_parts(key: str, where: str) -> list[str]:
+    """The tables and key of a dotted key, TOML's quoting honoured:
+    ``tune.keys."controller.K3"`` is ``["tune", "keys", "controller.K3"]``."""
+    if '"' not in key and "'" not in key:
+        return key.split(".")
+    try:
+        node: Any = tomllib.loads(f"{key} = 0")
+    except tomllib.TOMLDecodeError:
+        raise UserError(
+            f"{where}: {clip(key)}: not a dotted key; quote a part holding dots, "
+            'e.g. tune.keys."controller.K3"'
+        ) from None
+    parts = []
+    while isinstance(node, dict):
+        ((name, node),) = node.items()
+        parts.append(name)
+    return parts
+
+
 def set_dotted(raw: dict[str, Any], key: str, value: Any, where: str) -> None:
     """Set ``raw[a][b]... = value`` for ``key = "a.b..."``, making the tables on the way.
 
     A UserError (prefixed by ``where``) when a part on the way is not a table.
     """
     node = raw
-    parts = key.split(".")
+    parts = _key_parts(key, where)
     for part in parts[:-1]:
         child = node.setdefault(part, {})
         if not isinstance(child, dict):
