@@ -178,7 +178,7 @@ def _tracking_chunk(out, cases, t, window, force, force_ref, u, limits, referenc
     else:  # every sample counts: the rms error itself
         settled = out["rms_error"][cases]
     out["settled_rms_error"][cases] = np.where(finite & (counted > 0), settled, np.nan)
-    # gain and lag at the reference's frequency, one least-squares solve per frequency
+    # gain and lag at the reference's frequency: one pseudo-inverse of the basis a frequency
     frequencies = np.array([r.frequency if _is_sine(r) else np.nan for r in chosen])
     if tw.size < 3:
         return
