@@ -15,6 +15,13 @@ def assert_clean_refusal(result, tmp_path, *fragments):
     assert not (tmp_path / "results").exists(), "nothing may be written"
 
 
+@pytest.mark.parametrize("command", ["run", "validate", "tune"])
+def test_a_folder_for_the_file_is_one_line(cli, tmp_path, command):
+    (tmp_path / "experiments").mkdir()
+    result = cli(command, tmp_path / "experiments")
+    assert_clean_refusal(result, tmp_path, "is a folder, not an experiment file")
+
+
 def test_missing_file(cli, tmp_path):
     result = cli("run", "nope.toml")
     assert_clean_refusal(result, tmp_path, "nope.toml", "no such file")

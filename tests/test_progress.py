@@ -72,6 +72,8 @@ def assert_moves_inside_the_batch(updates):
     percents = [percent for _, percent in inside]
     assert percents == sorted(percents) and percents[0] < percents[-1], updates
     assert updates[-1][:2] == (CASES, CASES), updates
+    # 100 % only once every case is stored (a batch's samples all run is not yet stored)
+    assert all(percent < 100 for done, total, percent in updates if done < total), updates
 
 
 def env(site, **extra):

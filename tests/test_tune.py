@@ -234,6 +234,23 @@ def test_validate_checks_a_tune_file_and_its_experiment(write_experiment, cli, t
     }
     tune_file.write_text(tomli_w.dumps(bad))
     assert_clean_refusal(cli("validate", tune_file), tmp_path, "controller.nope", "unknown key")
+    # an experiment it cannot find: the tune file and its key named
+    tune_file.write_text(tomli_w.dumps({"tune": {**tune, "experiment": "gone.toml"}}))
+    assert_clean_refusal(
+        cli("validate", tune_file), tmp_path, "tune.toml: [tune] experiment: 'gone.toml'"
+    )
+
+
+def test_validate_checks_the_tune_table_of_an_experiment(write_experiment, cli, tmp_path):
+    # an experiment file with its own [tune]: both checked, both said; a bad [tune] exit 2
+    result = cli("validate", write_experiment(tune_doc()))
+    assert result.exit_code == 0, result.output
+    assert re.search(r"exp\.toml: valid, 1 case\(s\)\n.*exp\.toml: valid tuning of ", result.output)
+    doc = tune_doc()
+    doc["tune"] = {}
+    refused = cli("validate", write_experiment(doc))
+    assert_clean_refusal(refused, tmp_path, "[tune] keys", "missing")
+    assert ": valid" not in refused.output  # nothing said valid before the error
 
 
 def test_set_takes_a_quoted_dotted_key(write_experiment, cli, tmp_path):

@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import shutil
 import sys
 from collections.abc import Callable
 from pathlib import Path
@@ -47,7 +48,7 @@ def _experiment_options(command: Callable[..., Any]) -> Callable[..., Any]:
     What ``run`` and ``tune`` both take.
     """
     options = (
-        click.argument("file", type=click.Path(dir_okay=False, path_type=Path)),
+        click.argument("file", type=click.Path(path_type=Path)),  # a folder: read_toml's line
         click.option(
             "--out",
             "out",
@@ -214,7 +215,11 @@ def _resume_command(
     """The shell command that resumes a run: its options as given, ``--out`` its folder."""
     import shlex
 
-    words = ["ehcli", "run", str(file), "--out", str(run_dir)]
+    # ehcli as invoked when it is not on the PATH (.venv/bin/ehcli without the venv active)
+    program = "ehcli" if shutil.which("ehcli") else sys.argv[0]
+    if not program.endswith("ehcli"):  # python -m ehcli, or a test's runner
+        program = "ehcli"
+    words = [program, "run", str(file), "--out", str(run_dir)]
     for override in overrides:
         words += ["--set", override]
     if batch_size is not None:
@@ -317,7 +322,7 @@ def tune(file, out, overrides, jobs, executor, scheduler, resume, apply_best):
 
 
 @click.command()
-@click.argument("file", type=click.Path(dir_okay=False, path_type=Path))
+@click.argument("file", type=click.Path(path_type=Path))  # a folder: read_toml's one line
 @click.option(
     "--set",
     "overrides",
@@ -334,8 +339,8 @@ def validate(file, overrides, strict):
     answers at once.
 
     \b
-    A file holding only a [tune] table is checked as a tuning (`ehcli tune`):
-    its keys, bounds and scenarios, and the experiment it names.
+    A [tune] table is checked as a tuning (`ehcli tune`): its keys, bounds
+    and scenarios, and the experiment it names (or the one it is in).
 
     \b
     Examples:
@@ -349,19 +354,21 @@ def validate(file, overrides, strict):
     if strict:
         _refuse_broken_plugins()
     raw = read_toml(Path(file))
-    if "tune" in raw and "experiment" not in raw:  # a tuning file: its [tune] and experiment
+    found = []  # what is valid, said once everything is checked
+    if "experiment" in raw or "tune" not in raw:
+        experiment = load_experiment(file, list(overrides))
+        found.append(f"{file}: valid, {len(experiment.cases)} case(s)")
+    if "tune" in raw:  # a tuning (alone, or in its experiment): its keys, bounds, scenarios
         from ehcli.tune.problem import load_problem
 
         problem = load_problem(file, list(overrides))
         spec = problem.spec
-        click.echo(
+        found.append(
             f"{file}: valid tuning of {os.path.normpath(problem.experiment_path)}, "
             f"{len(spec.keys)} key(s), "
             f"{len(spec.scenario_names)} scenario(s) x {spec.replicates} replicate(s)"
         )
-        return
-    experiment = load_experiment(file, list(overrides))
-    click.echo(f"{file}: valid, {len(experiment.cases)} case(s)")
+    click.echo("\n".join(found))
 
 
 @click.command()

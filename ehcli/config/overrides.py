@@ -23,7 +23,8 @@ def parse_override(text: str) -> tuple[str, Any]:
         )
     if "." not in key:
         raise UserError(
-            f"--set {clip(text)!r}: the key must name its table, e.g. controller.{clip(key)}"
+            f"--set {clip(text)!r}: the key must name its table and key, "
+            "e.g. --set controller.K3=2e-11 or --set plant.c_neg=6e9"
         )
     try:
         parsed = tomllib.loads(f"v = {value.strip()}")["v"]

@@ -228,7 +228,10 @@ class Progress:
         if self.bar is None:
             self.bar = self._new_bar(max(self.total, 1), 0)
         self.bar.set_description_str(self._cases(), refresh=False)
-        step = min(self.samples, self.bar.total) - self.bar.n
+        # 100 % once every case is stored; until then at most 99 % (a batch whose
+        # samples have all run is still computing and storing; tqdm rounds 99.99 up)
+        ceiling = self.bar.total if self.done >= self.total else int(0.99 * self.bar.total)
+        step = min(self.samples, ceiling) - self.bar.n
         if step > 0:
             self.bar.update(step)
         # the last report drawn, or the bar back after clear(), unless update just drew it

@@ -12,6 +12,7 @@ from __future__ import annotations
 import copy
 import hashlib
 import json
+import os
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -158,6 +159,11 @@ def _experiment_raw(tune_path: Path, file_raw: dict[str, Any]) -> tuple[Path, di
             "holds [tune] only; change the experiment file, or --set the key"
         )
     experiment_path = tune_path.parent / target
+    if not experiment_path.exists():  # say which file names it, and where it was looked for
+        raise UserError(
+            f"{tune_path}: [tune] experiment: {target!r}: no such file "
+            f"({os.path.normpath(experiment_path)}; a path relative to the tune file)"
+        )
     return experiment_path, read_toml(experiment_path)
 
 
