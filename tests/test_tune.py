@@ -1,6 +1,7 @@
 """`ehcli tune`: CMA-ES against a grid whose optimum is known, resume, penalties, bad tables."""
 
 import re
+from pathlib import Path
 
 import numpy as np
 import pandas as pd
@@ -214,13 +215,19 @@ def test_empty_or_missing_tune_table(write_experiment, cli, tmp_path):
     assert_clean_refusal(cli("tune", write_experiment(doc)), tmp_path, "no [tune] table")
 
 
-def test_validate_checks_a_tune_file_and_its_experiment(write_experiment, cli, tmp_path):
-    # a file holding only [tune] is checked as a tuning, without running it
+def write_tune_file(write_experiment, tmp_path) -> tuple[Path, dict]:
+    """exp.toml (tune_doc's experiment) and tune.toml holding only its [tune]; both tables."""
     doc = tune_doc()
     tune = doc.pop("tune")
     write_experiment(doc, "exp.toml")
     tune_file = tmp_path / "tune.toml"
     tune_file.write_text(tomli_w.dumps({"tune": {**tune, "experiment": "exp.toml"}}))
+    return tune_file, tune
+
+
+def test_validate_checks_a_tune_file_and_its_experiment(write_experiment, cli, tmp_path):
+    # a file holding only [tune] is checked as a tuning, without running it
+    tune_file, tune = write_tune_file(write_experiment, tmp_path)
     result = cli("validate", tune_file)
     assert result.exit_code == 0, result.output
     assert re.search(r"valid tuning of \S*exp\.toml, 2 key\(s\), 1 scenario\(s\)", result.output)
@@ -255,11 +262,7 @@ def test_validate_checks_the_tune_table_of_an_experiment(write_experiment, cli, 
 
 def test_set_takes_a_quoted_dotted_key(write_experiment, cli, tmp_path):
     # --set tune.keys."controller.Ka_pos0"={...}: the quoted part is one key, as in TOML
-    doc = tune_doc()
-    tune = doc.pop("tune")
-    write_experiment(doc, "exp.toml")
-    path = tmp_path / "tune.toml"
-    path.write_text(tomli_w.dumps({"tune": {**tune, "experiment": "exp.toml"}}))
+    path, _ = write_tune_file(write_experiment, tmp_path)
     added = 'tune.keys."controller.Ka_pos0"={low=1e-4, high=1e-3, scale="log"}'
     result = cli("validate", path, "--set", added)
     assert result.exit_code == 0, result.output
