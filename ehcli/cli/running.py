@@ -215,11 +215,7 @@ def _resume_command(
     """The shell command that resumes a run: its options as given, ``--out`` its folder."""
     import shlex
 
-    # ehcli as invoked when it is not on the PATH (.venv/bin/ehcli without the venv active)
-    program = "ehcli" if shutil.which("ehcli") else sys.argv[0]
-    if not program.endswith("ehcli"):  # python -m ehcli, or a test's runner
-        program = "ehcli"
-    words = [program, "run", str(file), "--out", str(run_dir)]
+    words = [_program(), "run", str(file), "--out", str(run_dir)]
     for override in overrides:
         words += ["--set", override]
     if batch_size is not None:
@@ -232,6 +228,18 @@ def _resume_command(
         words += ["--scheduler", scheduler]
     words += ["--plot"] * with_plot + ["--strict"] * strict + ["--resume"]
     return shlex.join(words)
+
+
+def _program() -> str:
+    """How to call this ehcli again: ``ehcli`` when that is the one on the PATH, else
+    the path it was run by (``.venv/bin/ehcli`` without the venv active)."""
+    invoked = sys.argv[0]
+    if os.path.basename(invoked) != "ehcli":  # python -m ehcli, or a test's runner
+        return "ehcli"
+    found = shutil.which("ehcli")
+    if found is not None and os.path.exists(invoked) and os.path.samefile(found, invoked):
+        return "ehcli"
+    return invoked
 
 
 def _announce(experiment: Experiment, notes: bool = True) -> None:
