@@ -158,11 +158,11 @@ def _metrics(result: BatchResult, at: list[int], cases: list[Case]) -> list[dict
     return [{key: float(values[j]) for key, values in metrics.items()} for j in range(len(at))]
 
 
-def _metric_groups(batch: list[Case], at: list[int]) -> dict[tuple[float, float], list[int]]:
-    """The columns ``at`` by their cases' metrics window (start, settle) [s]."""
+def _metric_groups(batch: list[Case]) -> dict[tuple[float, float], list[int]]:
+    """The batch's columns by their cases' metrics window (start, settle) [s]."""
     groups: dict[tuple[float, float], list[int]] = {}
-    for i in at:
-        window = batch[i].config.metrics
+    for i, case in enumerate(batch):
+        window = case.config.metrics
         groups.setdefault((window.start, window.settle), []).append(i)
     return groups
 
@@ -180,7 +180,7 @@ def _all_metrics(
     """
     found: dict[int, dict[str, float] | str] = {}
     wanted = set(at)
-    for group in _metric_groups(batch, list(range(len(batch)))).values():
+    for group in _metric_groups(batch).values():
         try:
             computed = _metrics(result, group, [batch[i] for i in group])
             found.update((i, m) for i, m in zip(group, computed, strict=True) if i in wanted)
