@@ -171,7 +171,8 @@ def compare(
     Returns
     -------
     Comparison
-        ``frame`` with columns ``run, case``, the parameters that differ
+        ``frame`` with columns ``run, case`` (and ``status`` when a row is
+        not ``ok``: failed, diverged, unstable), the parameters that differ
         between rows, the metrics and, with a baseline, ``<metric>_ratio``
         and ``<metric>_diff``; ``units`` of those columns; ``warnings``.
     """
@@ -206,12 +207,14 @@ def compare(
     shown = chosen
     if only_changed:
         shown = [m for m in chosen if frame[m].nunique(dropna=False) > 1]
-    columns = ["run", "case", *varying, *shown]
+    # a case that failed, diverged or ran away (unstable) is said so beside its numbers
+    status = ["status"] if (frame["status"] != "ok").any() else []
+    columns = ["run", "case", *status, *varying, *shown]
     if baseline is not None:
         columns += [c for m in shown for c in (f"{m}_ratio", f"{m}_diff")]
     frame = frame[columns]
     column_units = {c: units.get(c, "") for c in ["case", *varying, *shown]}
-    column_units["run"] = ""
+    column_units["run"] = column_units["status"] = ""
     if baseline is not None:
         for m in shown:
             column_units[f"{m}_ratio"], column_units[f"{m}_diff"] = "", units.get(m, "")
@@ -245,6 +248,7 @@ def _rows(runs: list[RunTable], chosen: list[str]) -> list[dict]:
                 {
                     "run": run.name,
                     "case": int(record["case"]),
+                    "status": record.get("status", "ok"),
                     **{m: record.get(m, math.nan) for m in chosen},
                     "_run": run,
                     "_parameters": {**run.parameters, **{p: record.get(p) for p in run.varied}},

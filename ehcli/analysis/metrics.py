@@ -14,6 +14,15 @@
   to ``rms_error`` for other references or ``settle = 0``.
 - ``u_rms`` [V]: of the command; ``saturation_fraction`` [-]: share of
   samples with ``|u| >= u_max``.
+- ``relative_rms_error`` [-]: ``rms_error`` over the reference's own rms
+  about its mean in the window (1 is the error of a force held at the
+  reference's mean); NaN for a reference constant in the window.
+- ``error_growth`` [-]: the force error's rms over the window's last quarter
+  over that of its first quarter (above 1: the error envelope grows).
+- ``peak_error`` [N]: the largest ``|force_ref - force|`` of the whole run,
+  the transient before the window included.
+
+A loop that runs away is told by the last five (:mod:`ehcli.analysis.stability`).
 
 Every function takes one case (arrays of shape ``(samples,)``, floats back)
 or a batch of them (``(samples, n)``, arrays of shape ``(n,)`` back). A batch
@@ -49,6 +58,9 @@ METRIC_UNITS: dict[str, str] = {
     "settled_rms_error": "N",
     "u_rms": "V",
     "saturation_fraction": "",
+    "relative_rms_error": "",
+    "error_growth": "",
+    "peak_error": "N",
 }
 #: Metrics of the force estimate against the true force (simulation only).
 ESTIMATE_METRIC_UNITS: dict[str, str] = {
@@ -163,6 +175,23 @@ def _tracking_chunk(out, cases, t, window, force, force_ref, u, limits, referenc
     out["max_error"][cases] = np.where(finite, np.max(np.abs(error), axis=1), np.nan)
     out["u_rms"][cases] = _root_mean_square(uw)
     out["saturation_fraction"][cases] = np.mean(np.abs(uw) >= limits[cases, None], axis=1)
+    # the reference's rms about its own mean: the error of a force held at that mean
+    spread = _root_mean_square(rw - np.mean(rw, axis=1, keepdims=True))
+    varies = spread > FLAT * np.max(np.abs(rw), axis=1)
+    out["relative_rms_error"][cases] = np.where(
+        finite & varies, out["rms_error"][cases] / np.where(varies, spread, 1.0), np.nan
+    )
+    quarter = error.shape[1] // 4
+    if quarter:
+        first, last = (_root_mean_square(part) for part in (error[:, :quarter], error[:, -quarter:]))
+        out["error_growth"][cases] = np.where(
+            finite & (first > 0.0), last / np.where(first > 0.0, first, 1.0), np.nan
+        )
+    whole = np.ones(t.size, dtype=bool)
+    full_error = _rows(force_ref, whole, cases) - _rows(force, whole, cases)
+    out["peak_error"][cases] = np.where(
+        np.all(np.isfinite(full_error), axis=1), np.max(np.abs(full_error), axis=1), np.nan
+    )
     chosen = references[cases]
     # the flat parts: only a square or a step has jumps to leave out
     jumpy = np.array([r.kind in ("square", "step") for r in chosen]) & (settle > 0.0)

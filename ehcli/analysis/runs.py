@@ -1,8 +1,10 @@
-"""`ehcli runs`: the stored runs under a folder, newest first, with their headline numbers.
+"""`ehcli runs`: the stored runs and tunings under a folder, newest first, with their
+headline numbers.
 
-A run is a folder holding ``cases.parquet`` and ``run.json``: ``results/<name>``
-(the newest run of that name) and ``results/<name>.history/<started>`` (the
-runs a rerun replaced, kept).
+A run is a folder holding ``cases.parquet`` and ``run.json``, a tuning one
+holding ``trials.parquet`` and ``tune.json``: ``results/<name>`` (the newest
+of that name) and ``results/<name>.history/<started>`` (those a rerun
+replaced, kept).
 """
 
 from __future__ import annotations
@@ -17,68 +19,98 @@ import pandas as pd
 
 from ehcli.errors import UserError
 
-__all__ = ["list_runs"]
+__all__ = ["COLUMNS", "list_runs"]
 
 _DEPTH = 3  # results/<name>.history/<started>/cases.parquet
 
 
-def _runs_under(root: Path) -> list[Path]:
-    found = []
-    for depth in range(1, _DEPTH + 1):
-        pattern = "/".join(["*"] * depth) + "/cases.parquet"
-        found += [p.parent for p in root.glob(pattern) if (p.parent / "run.json").is_file()]
-    return sorted(set(found))
+#: Each kind of stored folder: the table of its rows and its provenance JSON.
+_KINDS = {"run": ("cases.parquet", "run.json"), "tuning": ("trials.parquet", "tune.json")}
+#: The statuses counted in a row of their own.
+_COUNTED = ("failed", "diverged", "unstable")
+COLUMNS = [
+    "kind",
+    "run",
+    "started_at",
+    "latest",
+    "cases",
+    *_COUNTED,
+    "rms_error_mean",
+    "best",
+    "command",
+]
 
 
-def _headline(folder: Path) -> dict[str, Any]:
-    """One run's row: when, what command, how many cases, how they went."""
-    info = json.loads((folder / "run.json").read_text(encoding="utf-8"))
-    cases = pd.read_parquet(folder / "cases.parquet", columns=None)
-    ok = cases[cases["status"] == "ok"] if "status" in cases else cases
-    rms = float(ok["rms_error"].mean()) if "rms_error" in ok and len(ok) else math.nan
+def _folders_under(root: Path) -> list[tuple[str, Path]]:
+    """(kind, folder) of every stored run and tuning under ``root``."""
+    found = set()
+    for kind, (table, info) in _KINDS.items():
+        for depth in range(1, _DEPTH + 1):
+            pattern = "/".join(["*"] * depth) + f"/{table}"
+            found.update(
+                (kind, p.parent) for p in root.glob(pattern) if (p.parent / info).is_file()
+            )
+    return sorted(found, key=lambda pair: (str(pair[1]), pair[0]))
+
+
+def _headline(kind: str, folder: Path) -> dict[str, Any]:
+    """One row: when, what command, how many cases (a tuning's: evaluations), how they went.
+
+    A run's ``rms_error_mean`` is over its ok cases; a tuning's ``best`` is its
+    best objective (in tune.json's objective and unit).
+    """
+    table, info_name = _KINDS[kind]
+    info = json.loads((folder / info_name).read_text(encoding="utf-8"))
+    rows = pd.read_parquet(folder / table)
+    status = rows["status"] if "status" in rows else pd.Series("ok", index=rows.index)
+    ok = rows[status == "ok"]
+    rms = math.nan
+    if kind == "run" and "rms_error" in ok and len(ok):
+        rms = float(ok["rms_error"].mean())
+    best = (info.get("best") or {}).get("objective", math.nan) if kind == "tuning" else math.nan
     command = info.get("ehcli_command") or []
     return {
+        "kind": kind,
         "run": str(folder),
         "started_at": info.get("started_at", ""),
         "latest": folder.parent.suffix != ".history",
-        "cases": len(cases),
-        "failed": int((cases.get("status") == "failed").sum()) if "status" in cases else 0,
-        "diverged": int((cases.get("status") == "diverged").sum()) if "status" in cases else 0,
+        "cases": len(rows),
+        **{name: int((status == name).sum()) for name in _COUNTED},
         "rms_error_mean": rms,
+        "best": math.nan if best is None else float(best),
         "command": shlex.join(["ehcli", *command[1:]]) if command else "",
     }
 
 
 def list_runs(root: str | Path = "results") -> pd.DataFrame:
-    """Every stored run under ``root``, newest first.
+    """Every stored run and tuning under ``root``, newest first.
 
     Returns
     -------
     DataFrame
-        ``run`` (its folder), ``started_at``, ``latest`` (False for a run
-        kept in ``<name>.history``), ``cases``, ``failed``, ``diverged``,
-        ``rms_error_mean`` [N] (over the ok cases), ``command``.
+        ``kind`` (``run`` or ``tuning``), ``run`` (its folder), ``started_at``,
+        ``latest`` (False for one kept in ``<name>.history``), ``cases`` (a
+        tuning's: its evaluations), ``failed``, ``diverged``, ``unstable``
+        (cases, or a tuning's candidates, of that status), ``rms_error_mean``
+        [N] (a run's, over its ok cases), ``best`` (a tuning's best
+        objective), ``command``.
     """
     root = Path(root)
     if not root.is_dir():
         raise UserError(f"{root}: no such folder; runs are stored under results/ by default")
     rows = []
-    for folder in _runs_under(root):
+    for kind, folder in _folders_under(root):
         try:
-            rows.append(_headline(folder))
-        except (OSError, ValueError, KeyError) as exc:  # a torn run: listed, not fatal
-            rows.append({"run": str(folder), "started_at": "", "command": f"unreadable: {exc}"})
-    frame = pd.DataFrame(
-        rows,
-        columns=[
-            "run",
-            "started_at",
-            "latest",
-            "cases",
-            "failed",
-            "diverged",
-            "rms_error_mean",
-            "command",
-        ],
-    )
+            rows.append(_headline(kind, folder))
+        except (OSError, ValueError, KeyError, TypeError, AttributeError) as exc:
+            # a torn folder: listed, not fatal
+            rows.append(
+                {
+                    "kind": kind,
+                    "run": str(folder),
+                    "started_at": "",
+                    "command": f"unreadable: {exc}",
+                }
+            )
+    frame = pd.DataFrame(rows, columns=COLUMNS)
     return frame.sort_values("started_at", ascending=False, kind="stable", ignore_index=True)

@@ -148,12 +148,13 @@ def export(run_dir, case, output):
     help="A readable list, or JSON records.",
 )
 def runs(root, fmt):
-    """List the stored runs under ROOT (default results/), newest first.
+    """List the stored runs and tunings under ROOT (default results/), newest first.
 
-    Each with its start, whether it is the newest of its name (a rerun keeps
-    the run it replaces in <name>.history/<started>/), its cases, how many
-    failed or diverged, the mean rms error of the ok cases, and the command
-    that made it.
+    Each with its kind (run or tuning), its start, whether it is the newest
+    of its name (a rerun keeps the one it replaces in <name>.history/<started>/),
+    its cases (a tuning's evaluations), how many failed, diverged or ran
+    away (unstable), the mean rms error of a run's ok cases or a tuning's
+    best objective, and the command that made it.
 
     \b
     Examples:
@@ -178,8 +179,13 @@ def runs(root, fmt):
         return
     for row in frame.itertuples(index=False):
         mark = "" if row.latest else "  (kept)"
-        rms = "nan" if row.rms_error_mean != row.rms_error_mean else f"{row.rms_error_mean:.4g} N"
-        click.echo(
-            f"{row.started_at}  {row.run}{mark}\n    {row.cases} case(s), {row.failed} failed, "
-            f"{row.diverged} diverged, mean rms_error {rms}\n    {row.command}"
-        )
+        counts = f"{row.failed} failed, {row.diverged} diverged, {row.unstable} unstable"
+        if row.kind == "tuning":
+            best = "nan" if row.best != row.best else f"{row.best:.4g}"
+            what = f"tuning: {row.cases} evaluation(s), {counts}, best objective {best}"
+        else:
+            rms = (
+                "nan" if row.rms_error_mean != row.rms_error_mean else f"{row.rms_error_mean:.4g} N"
+            )
+            what = f"{row.cases} case(s), {counts}, mean rms_error {rms}"
+        click.echo(f"{row.started_at}  {row.run}{mark}\n    {what}\n    {row.command}")

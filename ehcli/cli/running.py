@@ -286,6 +286,13 @@ def _summarize(summary: RunSummary, total: int, with_plot: bool) -> None:
     if total > CASE_LINES:
         counts = summary.cases["status"].value_counts().to_dict()
         click.echo("status: " + ", ".join(f"{k} {v}" for k, v in sorted(counts.items())))
+    unstable = int((summary.cases["status"] == "unstable").sum())
+    if unstable:
+        click.echo(
+            f"unstable: {unstable} of {total} case(s) ran away (the valve banging, or the "
+            "force error above the rule's limits: README, 'Unstable cases'); their error "
+            "column says why"
+        )
     click.echo(
         f"results: {summary.run_dir}/  (cases.parquet, timeseries/, experiment.toml, run.json)"
     )

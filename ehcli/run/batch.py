@@ -27,6 +27,7 @@ import numpy as np
 import pandas as pd
 
 from ehcli.analysis.metrics import METRIC_UNITS, estimate_metrics, tracking_metrics
+from ehcli.analysis.stability import unstable_reason
 from ehcli.config import Case, resolved_plant
 from ehcli.config.recording import Recording
 from ehcli.engine.loop import (
@@ -203,6 +204,8 @@ def case_rows(
     A diverged case's metrics are NaN too: its state froze at the divergence,
     and numbers over the frozen rest would describe no response (its error
     says when it diverged). A case whose metrics raise is failed, labelled.
+    A simulated case whose loop ran away (:mod:`ehcli.analysis.stability`)
+    is ``unstable``, its metrics kept and its error saying why.
     """
     ran = (
         []
@@ -231,9 +234,20 @@ def case_rows(
                 row.update(status="failed", error=outcome)
             else:
                 metrics = outcome
+                reason = _runaway(case, metrics)
+                if reason is not None:
+                    row.update(status="unstable", error=reason)
         row.update(metrics)
         rows.append(row)
     return rows
+
+
+def _runaway(case: Case, metrics: dict[str, float]) -> str | None:
+    """Why a simulated case's loop ran away (None: it did not, or a replay: open loop)."""
+    if case.config.experiment.source != "simulation":
+        return None
+    plant = resolved_plant(case.config.plant)
+    return unstable_reason(metrics, plant["A"] * plant["Ps"])
 
 
 def _timeseries_frame(result: BatchResult, i: int, every: int) -> pd.DataFrame:

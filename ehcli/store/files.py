@@ -14,21 +14,39 @@ import pyarrow.parquet as pq
 
 from ehcli.store.lock import LOCK, RunLock
 
+#: The file that marks each kind of store folder, and the kind's name.
+KINDS = {"cases.parquet": "run", "tune.json": "tuning"}
+
 __all__ = [
     "atomic_write_bytes",
     "move_into_place",
     "open_locked_staging",
-    "open_staging",
     "read_units",
     "write_parquet",
 ]
 
 
+@contextlib.contextmanager
+def _replacing(path: Path):
+    """A temporary name beside ``path``, renamed onto it when the block ends well.
+
+    When the block fails (a full disk), the temporary file is removed and
+    ``path`` is left as it was.
+    """
+    tmp = path.with_name(f".{path.name}.tmp")
+    try:
+        yield tmp
+        os.replace(tmp, path)
+    except BaseException:
+        with contextlib.suppress(OSError):
+            tmp.unlink()
+        raise
+
+
 def atomic_write_bytes(path: Path, data: bytes) -> None:
     """Write ``data`` to ``path`` under a temporary name, then rename it into place."""
-    tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_bytes(data)
-    os.replace(tmp, path)
+    with _replacing(path) as tmp:
+        tmp.write_bytes(data)
 
 
 def write_parquet(
@@ -60,13 +78,12 @@ def write_parquet(
         {name: units.get(name, "") for name in table.column_names}
     ).encode()
     table = table.cast(pa.schema(fields, metadata=metadata))
-    tmp = path.with_name(f".{path.name}.tmp")
-    pq.write_table(table, tmp)
-    os.replace(tmp, path)
+    with _replacing(path) as tmp:
+        pq.write_table(table, tmp)
 
 
-def _check_destination(destination: Path, marker: str | None) -> None:
-    """Refuse a destination that a run folder must not replace (UserError)."""
+def _check_destination(destination: Path, marker: str, kind: str) -> None:
+    """Refuse a destination that a folder of ``kind`` must not replace (UserError)."""
     from ehcli.errors import UserError
 
     where = destination.resolve()
@@ -78,11 +95,16 @@ def _check_destination(destination: Path, marker: str | None) -> None:
         )
     if os.path.ismount(where):  # it cannot be renamed (EBUSY)
         raise UserError(f"--out {destination}: is a mount point; give a folder inside it")
-    if marker is not None and destination.is_dir() and not (destination / marker).exists():
+    if destination.is_dir() and not (destination / marker).exists():
         if any(destination.iterdir()):
+            other = next((k for m, k in KINDS.items() if (destination / m).exists()), None)
+            what = (
+                f"holds an ehcli {other}, not a {kind}"
+                if other
+                else (f"exists and is not an ehcli {kind} (no {marker})")
+            )
             raise UserError(
-                f"--out {destination}: exists and is not an ehcli run (no {marker}), so "
-                "it would be replaced; give a new or empty folder"
+                f"--out {destination}: {what}, so it would be replaced; give a new or empty folder"
             )
 
 
@@ -97,20 +119,18 @@ def _clear(staging: Path, keep: str | None) -> None:
             entry.unlink()
 
 
-def open_staging(
-    destination: Path,
-    identity: str,
-    resume: bool,
-    made_by: str,
-    lock: bool = False,
-    marker: str | None = None,
-) -> Path:
-    """The hidden staging folder beside ``destination``, kept only for a matching resume.
+def open_locked_staging(
+    destination: Path, identity: str, resume: bool, made_by: str, marker: str, kind: str
+) -> tuple[Path, RunLock]:
+    """The hidden staging folder beside ``destination``, locked, kept only for a matching resume.
 
     ``.<name>.partial`` holds a ``meta.json`` with the identity of what is
-    being built. With ``resume`` a staging folder of another identity is a
-    UserError (``made_by`` says what differs, for the message); without it,
-    what one left behind is removed.
+    being built, and the lock file of the process building it
+    (:class:`~ehcli.store.lock.RunLock`). The lock is taken before the
+    staging folder is read or cleared, so nothing removes the staging
+    folder of another live run or tuning. With ``resume`` a staging folder
+    of another identity is a UserError (``made_by`` says what differs, for
+    the message); without it, what one left behind is removed.
 
     Parameters
     ----------
@@ -118,18 +138,20 @@ def open_staging(
     identity : str
     resume : bool
     made_by : str
-    lock : bool
-        Take the folder's :class:`~ehcli.store.lock.RunLock` (``lock`` in the
-        staging folder) before anything in it is read or removed; see
-        :func:`open_locked_staging`.
-    marker : str, optional
-        A file every folder of this kind has (``cases.parquet``): an existing,
-        non-empty ``destination`` without it is refused rather than replaced.
+    marker : str
+        A file every folder of this kind has (``cases.parquet``, ``tune.json``):
+        an existing, non-empty ``destination`` without it is refused rather
+        than replaced.
+    kind : str
+        What is being built, for the messages (``run``, ``tuning``).
 
     Returns
     -------
-    Path
+    staging : Path
         The staging folder (it exists).
+    lock : RunLock
+        Release it with :meth:`RunLock.release` (:func:`move_into_place`
+        moves the lock file with the folder).
 
     Raises
     ------
@@ -137,60 +159,36 @@ def open_staging(
         On a resume of another identity; a destination that is the current
         folder, one above it, or a folder of something else.
     ~ehcli.store.lock.FolderBusy
-        With ``lock``, when another live run holds the folder.
-    """
-    return open_locked_staging(destination, identity, resume, made_by, lock, marker)[0]
-
-
-def open_locked_staging(
-    destination: Path,
-    identity: str,
-    resume: bool,
-    made_by: str,
-    lock: bool = True,
-    marker: str | None = None,
-) -> tuple[Path, RunLock | None]:
-    """:func:`open_staging`, and the lock it holds (None without ``lock``).
-
-    The lock is taken before the staging folder is read or cleared, so a
-    run never removes the staging folder of another live run; release it
-    with :meth:`RunLock.release` (:func:`move_into_place` moves the lock file
-    with the folder).
+        When another live process holds the folder.
     """
     from ehcli.errors import UserError
 
     destination = Path(destination)
-    _check_destination(destination, marker)
+    _check_destination(destination, marker, kind)
     destination.parent.mkdir(parents=True, exist_ok=True)
     staging = destination.parent / f".{destination.name}.partial"
-    held = None
-    if lock:
-        made = not staging.exists()
-        staging.mkdir(exist_ok=True)
-        try:
-            held = RunLock(staging / LOCK)
-        except BaseException:
-            if made:  # refused or failed: leave nothing behind (only ever an empty folder)
-                with contextlib.suppress(OSError):
-                    staging.rmdir()
-            raise
+    made = not staging.exists()
+    staging.mkdir(exist_ok=True)
+    try:
+        held = RunLock(staging / LOCK)
+    except BaseException:
+        if made:  # refused or failed: leave nothing behind (only ever an empty folder)
+            with contextlib.suppress(OSError):
+                staging.rmdir()
+        raise
     try:
         meta = staging / "meta.json"
-        if staging.exists():
-            same = meta.is_file() and _identity(meta) == identity
-            if resume and not same and (not lock or _holds_more_than(staging, LOCK)):
-                raise UserError(
-                    f"--resume: {staging} was made from {made_by}; run without --resume to "
-                    "start afresh"
-                )
-            if not resume or not same:
-                _clear(staging, LOCK if lock else None)
-        staging.mkdir(parents=True, exist_ok=True)
+        same = meta.is_file() and _identity(meta) == identity
+        if resume and not same and _holds_more_than(staging, LOCK):
+            raise UserError(
+                f"--resume: {staging} was made from {made_by}; run without --resume to start afresh"
+            )
+        if not resume or not same:
+            _clear(staging, LOCK)
         if not meta.is_file():
             atomic_write_bytes(meta, json.dumps({"identity": identity}).encode())
     except BaseException:
-        if held is not None:
-            held.release()
+        held.release()
         raise
     return staging, held
 

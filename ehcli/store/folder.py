@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import json
 import shutil
-import time
 import tomllib
 from pathlib import Path
 from typing import Any
@@ -30,15 +29,9 @@ import pyarrow.parquet as pq
 import tomli_w
 
 from ehcli.errors import UserError
-from ehcli.store.files import (
-    atomic_write_bytes,
-    move_into_place,
-    open_locked_staging,
-    read_units,
-    write_parquet,
-)
-from ehcli.store.lock import LOCK, FolderBusy
+from ehcli.store.files import atomic_write_bytes, read_units, write_parquet
 from ehcli.store.schema import UNITS, unify_parts, write_units_table
+from ehcli.store.staged import StagedFolder, StoreError, history_folder, oserror_line
 
 __all__ = [
     "CASES",
@@ -54,13 +47,6 @@ __all__ = [
 
 #: The files of a run folder.
 CASES, TIMESERIES, EXPERIMENT, INFO = "cases.parquet", "timeseries", "experiment.toml", "run.json"
-
-
-class StoreError(Exception):
-    """The filesystem failed while a run wrote its folder (a full disk, a lost mount).
-
-    One line for the user; the staging folder stays as it is, for ``--resume``.
-    """
 
 
 def part_name(case: int) -> str:
@@ -170,7 +156,7 @@ class RunFolder:
             raise UserError(f"{self.path}: cannot read {INFO}: {exc}") from None
 
 
-class RunWriter:
+class RunWriter(StagedFolder):
     """Builds one run folder in a staging area and moves it into place at the end.
 
     The staging folder, ``.<name>.partial`` beside the destination, holds the
@@ -179,8 +165,9 @@ class RunWriter:
     interrupted run leaves it behind; :meth:`done_rows` reads what it holds,
     so a resumed run runs only the rest. The writer holds the folder's lock
     (``.<name>.partial/lock``) from its start to :meth:`finish` or
-    :meth:`close`: a second run to the same folder is refused meanwhile, and
-    the lock of a run that died is taken over (:attr:`stale` says whose).
+    :meth:`close`: a second run or a tuning to the same folder is refused
+    meanwhile, and the lock of a run that died is taken over (:attr:`stale`
+    says whose). See :class:`~ehcli.store.staged.StagedFolder`.
 
     Parameters
     ----------
@@ -200,35 +187,23 @@ class RunWriter:
         anything is written.
     """
 
+    KIND, MARKER, INFO = "run", CASES, INFO
+
     def __init__(self, run_dir: Path, config_hash: str, resume: bool = False) -> None:
-        self.run_dir = Path(run_dir)
-        try:
-            self.staging, lock = open_locked_staging(
-                self.run_dir,
-                config_hash,
-                resume,
-                "a different experiment or overrides",
-                marker=CASES,
-            )
-        except FolderBusy as exc:
-            raise UserError(
-                f"--out {self.run_dir}: {exc}; wait for it to end or give another --out"
-            ) from None
-        except OSError as exc:
-            raise UserError(f"--out {self.run_dir}: cannot write there: {_oserror(exc)}") from None
-        assert lock is not None
-        self.lock = lock
+        super().__init__(run_dir, config_hash, resume, "a different experiment or overrides")
         try:
             (self.staging / TIMESERIES).mkdir(exist_ok=True)
             (self.staging / "rows").mkdir(exist_ok=True)
         except OSError as exc:
             self.close()
-            raise UserError(f"--out {self.run_dir}: cannot write there: {_oserror(exc)}") from None
+            raise UserError(
+                f"--out {self.run_dir}: cannot write there: {oserror_line(exc)}"
+            ) from None
 
     @property
-    def stale(self) -> dict[str, Any] | None:
-        """What the lock file said of the run it was taken over from (a killed one), or None."""
-        return self.lock.stale
+    def run_dir(self) -> Path:
+        """The run's destination folder."""
+        return self.destination
 
     @property
     def timeseries_dir(self) -> Path:
@@ -256,7 +231,7 @@ class RunWriter:
                 pd.DataFrame(rows), self.staging / "rows" / f"batch-{first:09d}.parquet", units
             )
         except OSError as exc:
-            raise StoreError(f"writing {self.staging}: {_oserror(exc)}") from None
+            raise StoreError(f"writing {self.staging}: {oserror_line(exc)}") from None
 
     def finish(
         self,
@@ -287,52 +262,6 @@ class RunWriter:
                 self.staging / INFO, (json.dumps(run_info, indent=2, default=str) + "\n").encode()
             )
             shutil.rmtree(self.staging / "rows")
-            (self.staging / "meta.json").unlink()
-            path = move_into_place(self.staging, self.run_dir, self._history_place())
+            return self.move_into_place()
         except OSError as exc:
-            raise StoreError(f"writing {self.run_dir}: {_oserror(exc)}") from None
-        # the lock file moved in with the folder: out of it, then unlocked
-        self.lock.release(remove=path / LOCK)
-        return path
-
-    def _history_place(self) -> Path | None:
-        """Where the run this one replaces is kept: ``<name>.history/<its start>``.
-
-        None when the folder holds no earlier run. A rerun so never loses the
-        previous run, and ``<name>`` is always the newest (what compare, plot
-        and the docs' paths mean); ``ehcli runs`` lists both.
-        """
-        if not (self.run_dir / CASES).exists():
-            return None
-        try:
-            started = json.loads((self.run_dir / INFO).read_text(encoding="utf-8"))["started_at"]
-        except (OSError, ValueError, KeyError, TypeError):
-            started = time.strftime(
-                "%Y-%m-%dT%H:%M:%S%z", time.localtime((self.run_dir / CASES).stat().st_mtime)
-            )
-        stamp = "".join(c if c.isalnum() or c in "-+" else "-" for c in str(started))
-        history = history_folder(self.run_dir)
-        place, n = history / stamp, 1
-        while place.exists():
-            n += 1
-            place = history / f"{stamp}-{n}"
-        return place
-
-    def close(self) -> None:
-        """Release the folder's lock, leaving the rest of the staging folder (for a resume).
-
-        Does nothing after :meth:`finish`.
-        """
-        self.lock.release()
-
-
-def history_folder(run_dir: Path) -> Path:
-    """The folder that keeps the earlier runs of ``run_dir``: ``<name>.history`` beside it."""
-    return run_dir.parent / f"{run_dir.name}.history"
-
-
-def _oserror(exc: OSError) -> str:
-    """An OSError in one line: its text and the file it names."""
-    text = exc.strerror or str(exc) or type(exc).__name__
-    name = exc.filename
-    return f"{text}: {name}" if name else text
+            raise StoreError(f"writing {self.run_dir}: {oserror_line(exc)}") from None
