@@ -131,9 +131,7 @@ def test_the_resume_command_calls_ehcli_as_it_was_run(tmp_path, monkeypatch):
     program.write_text("")
 
     def resume_line():
-        return running._resume_command(
-            Path("e.toml"), Path("out"), (), None, 1, "local", None, False, False
-        )
+        return running._resume_command("run", Path("e.toml"), Path("out"), (), 1, "local", None, [])
 
     monkeypatch.setattr(sys, "argv", [str(program), "run"])
     monkeypatch.setattr(running.shutil, "which", lambda name: None)

@@ -40,7 +40,7 @@ def test_tuned_objective_is_within_5_percent_of_a_fine_grid_with_fewer_evaluatio
     assert sum(line.startswith("generation ") for line in result.output.splitlines()) == 8
     folder = tmp_path / "results" / "t-tune"
     trials = pd.read_parquet(folder / "trials.parquet")
-    assert len(trials) == 64 and trials["status"].eq("ok").all()
+    assert len(trials) == 65 and trials["status"].eq("ok").all()  # 64 and the file's values
     best = trials["objective"].min()
 
     grid_doc = tune_doc(noise=False)
@@ -79,7 +79,7 @@ def test_resume_equals_an_uninterrupted_tuning(write_experiment, cli, tmp_path, 
     path = write_experiment(tune_doc(budget=32))
     assert cli("tune", path, "--out", "results/whole").exit_code == 0
 
-    real = search._evaluate
+    real = search._generation
     calls = []
 
     def interrupted(*args, **kwargs):
@@ -88,13 +88,13 @@ def test_resume_equals_an_uninterrupted_tuning(write_experiment, cli, tmp_path, 
             raise KeyboardInterrupt
         return real(*args, **kwargs)
 
-    monkeypatch.setattr(search, "_evaluate", interrupted)
+    monkeypatch.setattr(search, "_generation", interrupted)
     first = cli("tune", path, "--out", "results/resumed")
     assert first.exit_code == 130
     assert not (tmp_path / "results" / "resumed").exists()
     staged = pd.read_parquet(tmp_path / "results" / ".resumed.partial" / "trials.parquet")
     assert staged["generation"].nunique() == 2
-    monkeypatch.setattr(search, "_evaluate", real)
+    monkeypatch.setattr(search, "_generation", real)
     second = cli("tune", path, "--out", "results/resumed", "--resume")
     assert second.exit_code == 0, second.output
     assert "resumed: 2 generation(s)" in second.output
@@ -131,24 +131,40 @@ def test_a_tuning_where_every_candidate_diverges_exits_2_and_leaves_nothing(
     doc["experiment"]["substeps"] = 1
     result = cli("tune", write_experiment(doc))
     assert result.exit_code == 2
-    assert "every candidate diverged or failed (first: diverged at t=" in result.stderr
+    assert "every candidate diverged, ran away or failed (first: diverged at t=" in result.stderr
     assert list((tmp_path / "results").iterdir()) == []
 
 
-def test_scenarios_mean_and_worst(write_experiment, cli, tmp_path):
-    """The objective is the mean, or the worst, of the per-scenario replicate means."""
+def test_scenarios_mean_worst_and_cvar_over_scenarios_times_replicates(
+    write_experiment, cli, tmp_path
+):
+    """The objective aggregates every scenario x replicate value. With two replicates the
+    pair is recovered exactly from its mean and sample sd (mean +- sd / sqrt 2): the mean
+    of all four, the largest, and (cvar, alpha 0.5) the mean of the largest two."""
     scenarios = [{"name": "stiff"}, {"name": "soft", "plant.c_neg": 6e9}]
-    for aggregate in ("mean", "worst"):
+    for aggregate in ("mean", "worst", "cvar"):
         path = write_experiment(
             tune_doc(
-                scenarios=scenarios, aggregate=aggregate, budget=8, population=4, name=aggregate
+                scenarios=scenarios,
+                aggregate=aggregate,
+                alpha=0.5,
+                budget=8,
+                population=4,
+                name=aggregate,
             )
         )
         assert cli("tune", path).exit_code == 0
         trials = pd.read_parquet(tmp_path / "results" / aggregate / "trials.parquet")
-        both = trials[["stiff.rms_error", "soft.rms_error"]]
-        expected = both.mean(axis=1) if aggregate == "mean" else both.max(axis=1)
-        np.testing.assert_allclose(trials["objective"], expected, rtol=1e-12)
+        means = trials[["stiff.rms_error", "soft.rms_error"]].to_numpy()
+        half = trials[["stiff.rms_error_sd", "soft.rms_error_sd"]].to_numpy() / np.sqrt(2)
+        values = np.sort(np.concatenate([means - half, means + half], axis=1), axis=1)
+        expected = {
+            "mean": values.mean(axis=1),
+            "worst": values[:, -1],
+            "cvar": values[:, -2:].mean(axis=1),
+        }[aggregate]
+        np.testing.assert_allclose(trials["objective"], expected, rtol=1e-9)
+        assert (values[:, -1] > means.max(axis=1)).all()  # noise: the worst replicate is worse
 
 
 def test_a_tune_file_may_name_its_experiment_and_apply_writes_back(write_experiment, cli, tmp_path):

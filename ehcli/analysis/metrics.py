@@ -183,7 +183,9 @@ def _tracking_chunk(out, cases, t, window, force, force_ref, u, limits, referenc
     )
     quarter = error.shape[1] // 4
     if quarter:
-        first, last = (_root_mean_square(part) for part in (error[:, :quarter], error[:, -quarter:]))
+        first, last = (
+            _root_mean_square(part) for part in (error[:, :quarter], error[:, -quarter:])
+        )
         out["error_growth"][cases] = np.where(
             finite & (first > 0.0), last / np.where(first > 0.0, first, 1.0), np.nan
         )

@@ -43,7 +43,7 @@ COLUMNS = [
 
 def _folders_under(root: Path) -> list[tuple[str, Path]]:
     """(kind, folder) of every stored run and tuning under ``root``."""
-    found = set()
+    found: set[tuple[str, Path]] = set()
     for kind, (table, info) in _KINDS.items():
         for depth in range(1, _DEPTH + 1):
             pattern = "/".join(["*"] * depth) + f"/{table}"

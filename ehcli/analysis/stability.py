@@ -90,7 +90,9 @@ def unstable_reason(metrics: Mapping[str, float], capacity: float) -> str | None
     follows = math.isfinite(relative) and relative <= ERROR_LIMIT
     if _above(rms, CAPACITY_SHARE * capacity) and not follows:
         against = (
-            f"{relative:.3g}x the reference's rms about its mean, " if math.isfinite(relative) else ""
+            f"{relative:.3g}x the reference's rms about its mean, "
+            if math.isfinite(relative)
+            else ""
         )
         reasons.append(
             f"force error {rms:.4g} N rms ({against}{rms / capacity:.2g} of A Ps = "

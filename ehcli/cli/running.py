@@ -164,9 +164,9 @@ def run(file, out, overrides, batch_size, jobs, executor, scheduler, resume, wit
             click.echo(f"note: {line}", err=True)
 
     # what resumes this run: every option as given, --out the folder it writes
-    again = _resume_command(
-        file, run_dir, overrides, batch_size, jobs, executor, scheduler, with_plot, strict
-    )
+    flags = ["--batch-size", str(batch_size)] if batch_size is not None else []
+    flags += ["--plot"] * with_plot + ["--strict"] * strict
+    again = _resume_command("run", file, run_dir, overrides, jobs, executor, scheduler, flags)
     try:
         summary = run_experiment(
             experiment,
@@ -202,32 +202,31 @@ def run(file, out, overrides, batch_size, jobs, executor, scheduler, resume, wit
 
 
 def _resume_command(
+    command: str,
     file: Path,
-    run_dir: Path,
+    out: Path | None,
     overrides: tuple[str, ...],
-    batch_size: int | None,
     jobs: int,
     executor: str,
     scheduler: str | None,
-    with_plot: bool,
-    strict: bool,
+    flags: list[str],
 ) -> str:
-    """The shell command that resumes a run: its options as given, ``--out`` its folder."""
+    """The shell command that resumes a run or a tuning: every option as given, then
+    ``--resume`` (``--out`` only when given: a run's is its folder, always)."""
     import shlex
 
-    words = [_program(), "run", str(file), "--out", str(run_dir)]
+    words = [_program(), command, str(file)]
+    if out is not None:
+        words += ["--out", str(out)]
     for override in overrides:
         words += ["--set", override]
-    if batch_size is not None:
-        words += ["--batch-size", str(batch_size)]
     if jobs != 1:
         words += ["--jobs", str(jobs)]
     if executor != "local":
         words += ["--executor", executor]
     if scheduler is not None:
         words += ["--scheduler", scheduler]
-    words += ["--plot"] * with_plot + ["--strict"] * strict + ["--resume"]
-    return shlex.join(words)
+    return shlex.join([*words, *flags, "--resume"])
 
 
 def _program() -> str:
@@ -314,26 +313,53 @@ def _summarize(summary: RunSummary, total: int, with_plot: bool) -> None:
     "--apply",
     "apply_best",
     is_flag=True,
-    help="Also write the best values into the experiment file (comments kept).",
+    help="Also write the best values into the experiment file (comments kept), when they "
+    "beat the file's own and are not worse on the validation.",
 )
-def tune(file, out, overrides, jobs, executor, scheduler, resume, apply_best):
+@click.option(
+    "--force", is_flag=True, help="With --apply: write the best values even when they do not."
+)
+def tune(file, out, overrides, jobs, executor, scheduler, resume, apply_best, force):
     """Tune the keys of FILE's [tune] table by CMA-ES.
 
-    Each generation's candidates run as one set of batches (every scenario,
-    every noise replicate); diverged or failed candidates are penalized.
-    Writes trials.parquet, best.toml (runnable as is), convergence.png and
-    tune.json, and prints a line per generation.
+    The first generation also runs the file's own values, on the same noise:
+    the result says how much the best improves on them. Each generation's
+    candidates run as one set of batches (every scenario, every noise
+    replicate); a candidate that diverged, ran away (unstable) or failed in
+    any scenario is penalized. The search stops when it converges or its
+    budget is spent; a [tune.validation] set then runs the best and the
+    file's values on held-out scenarios, side by side. Writes
+    trials.parquet, best.toml (runnable as is), convergence.png,
+    validation.parquet and tune.json; a rerun keeps the tuning it replaces in
+    <name>.history/. --resume continues an interrupted tuning, or a finished
+    one with a larger budget.
 
     \b
     Examples:
       ehcli tune experiments/paper/tune/fig14-c2.toml --jobs 2
       ehcli tune experiments/paper/tune/fig14-c2.toml --set tune.budget=100 --apply
+      ehcli tune experiments/paper/tune/fig14-c2.toml --set tune.budget=600 --resume
     """
-    from ehcli.tune.cli import run_tuning
+    from ehcli.tune.cli import TuneOptions, run_tuning
 
     if scheduler and executor != "dask":
         raise UserError("--scheduler goes with --executor dask")
-    run_tuning(file, out, list(overrides), jobs, executor, scheduler, resume, apply_best)
+    if force and not apply_best:
+        raise UserError("--force goes with --apply")
+    options = TuneOptions(
+        file, out, list(overrides), jobs, executor, scheduler, resume, apply_best, force
+    )
+    again = _resume_command(
+        "tune",
+        file,
+        out,
+        overrides,
+        jobs,
+        executor,
+        scheduler,
+        ["--apply"] * apply_best + ["--force"] * force,
+    )
+    run_tuning(options, again)
 
 
 @click.command()
@@ -382,6 +408,12 @@ def validate(file, overrides, strict):
             f"{file}: valid tuning of {os.path.normpath(problem.experiment_path)}, "
             f"{len(spec.keys)} key(s), "
             f"{len(spec.scenario_names)} scenario(s) x {spec.replicates} replicate(s)"
+            + (
+                f", {len(spec.held_out)} held-out scenario(s) x "
+                f"{spec.validation_replicates} replicate(s)"
+                if spec.held_out
+                else ""
+            )
         )
     click.echo("\n".join(found))
 

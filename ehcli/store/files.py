@@ -6,6 +6,7 @@ import contextlib
 import json
 import os
 import shutil
+from collections.abc import Iterator
 from pathlib import Path
 
 import pandas as pd
@@ -27,7 +28,7 @@ __all__ = [
 
 
 @contextlib.contextmanager
-def _replacing(path: Path):
+def _replacing(path: Path) -> Iterator[Path]:
     """A temporary name beside ``path``, renamed onto it when the block ends well.
 
     When the block fails (a full disk), the temporary file is removed and

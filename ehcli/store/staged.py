@@ -148,6 +148,12 @@ class StagedFolder:
                 shutil.rmtree(self.staging)
         self.lock.release()
 
+    def remove(self) -> None:
+        """Remove the staging folder whole (a tuning with nothing to keep), then unlock."""
+        with contextlib.suppress(OSError):
+            shutil.rmtree(self.staging)
+        self.lock.release()
+
     def close(self) -> None:
         """Release the lock, leaving the rest of the staging folder (for a resume).
 

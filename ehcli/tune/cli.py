@@ -1,124 +1,356 @@
-"""The ``ehcli tune`` command's work: load, search with a line per generation, store."""
+"""The ``ehcli tune`` command's work: load, search with a line per generation, validate, store."""
 
 from __future__ import annotations
 
+import contextlib
 import os
-import shutil
+import signal
 import sys
 import time
+from collections.abc import Iterator
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import click
 import numpy as np
+import pandas as pd
 
 from ehcli.errors import UserError
-from ehcli.store import atomic_write_bytes
-from ehcli.tune.output import TuneWriter, best_document, convergence_figure, run_info
-from ehcli.tune.problem import OBJECTIVE_UNITS, load_problem
-from ehcli.tune.search import tune
+from ehcli.store import StoreError, TuneWriter
+from ehcli.tune.apply import refusal, write_back
+from ehcli.tune.output import (
+    best_document,
+    convergence_figure,
+    figure_png,
+    run_info,
+    trial_units,
+)
+from ehcli.tune.problem import OBJECTIVE_UNITS, TuneProblem, load_problem
+from ehcli.tune.search import Generation, TuneResult, population_of, tune
+from ehcli.tune.spec import TuneTable
+from ehcli.tune.validation import ValidationResult, validate
 
-__all__ = ["run_tuning"]
+__all__ = ["TuneOptions", "run_tuning"]
+
+
+@dataclass
+class TuneOptions:
+    """How ``ehcli tune`` was asked to run (the command's options)."""
+
+    file: Path
+    out: Path | None
+    overrides: list[str]
+    jobs: int = 1
+    executor: str = "local"
+    scheduler: str | None = None
+    resume: bool = False
+    apply_best: bool = False
+    force: bool = False
+
+
+class Terminated(KeyboardInterrupt):
+    """SIGTERM, handled as Ctrl-C is: the finished generations kept, a resume hint."""
+
+
+@contextlib.contextmanager
+def _terminate_as_interrupt() -> Iterator[None]:
+    """Turn SIGTERM into :class:`Terminated` while the block runs (main thread only)."""
+
+    def handler(signum: int, frame: object) -> None:
+        raise Terminated
+
+    try:
+        previous = signal.signal(signal.SIGTERM, handler)
+    except ValueError:  # not the main thread (a notebook's worker): leave it
+        yield
+        return
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
 
 
 def _fmt(value: float) -> str:
     return "nan" if not np.isfinite(value) else f"{value:.4g}"
 
 
-def run_tuning(
-    file: Path,
-    out: Path | None,
-    overrides: list[str],
-    jobs: int,
-    executor: str,
-    scheduler: str | None,
-    resume: bool,
-    apply_best: bool,
-) -> None:
-    """Run ``ehcli tune``: see :func:`ehcli.tune.search.tune` and :mod:`ehcli.tune.output`."""
-    started = time.time()
-    problem = load_problem(file, overrides)
+def _spread(mean: float, sd: float, unit: str) -> str:
+    """``9.61 ± 0.32 N``, or ``9.61 N`` for one replicate (no sd to give)."""
+    if not np.isfinite(sd):
+        return f"{_fmt(mean)} {unit}".rstrip()
+    return f"{_fmt(mean)} ± {_fmt(sd)} {unit}".rstrip()
+
+
+def _relative(best: float, start: float) -> str:
+    """The change from ``start`` to ``best``, in percent of ``start``."""
+    if not (np.isfinite(best) and np.isfinite(start)) or start == 0:
+        return ""
+    return f" ({100 * (best - start) / abs(start):+.1f} %)"
+
+
+def _announce(problem: TuneProblem) -> None:
     spec = problem.spec
-    out = out or Path("results") / problem.name
+    search = problem.search_set
+    click.echo(
+        f"{problem.name}: tuning {', '.join(spec.keys)} for the {spec.aggregate} "
+        f"{spec.objective} over {len(search.scenarios)} scenario(s) x {spec.replicates} "
+        f"replicate(s) ({search.per_candidate} case(s) a candidate), budget {spec.budget}"
+    )
+    held_out = problem.validation_set
+    if held_out is not None:
+        click.echo(
+            f"validation: {len(held_out.scenarios)} held-out scenario(s) x "
+            f"{len(held_out.streams)} replicate(s) of noise the search never draws, run "
+            "after it on the best and on the file's values"
+        )
+
+
+def run_tuning(options: TuneOptions, again: str) -> None:
+    """Run ``ehcli tune``: see :func:`ehcli.tune.search.tune` and :mod:`ehcli.store.tuning`.
+
+    Parameters
+    ----------
+    options : TuneOptions
+    again : str
+        The shell command that resumes this tuning (every option as given).
+    """
+    started = time.time()
+    problem = load_problem(options.file, options.overrides)
+    spec = problem.spec
+    out = options.out or Path("results") / problem.name
     if out.exists() and not out.is_dir():
         raise UserError(f"--out {out}: exists and is not a folder")
     unit = OBJECTIVE_UNITS[spec.objective]
-    per_candidate = len(spec.scenarios) * spec.replicates
-    click.echo(
-        f"{problem.name}: tuning {', '.join(spec.keys)} for the {spec.aggregate} "
-        f"{spec.objective} over {len(spec.scenarios)} scenario(s) x {spec.replicates} "
-        f"replicate(s) ({per_candidate} case(s) a candidate), budget {spec.budget}"
-    )
-    writer = TuneWriter(out, problem.identity, resume)
-    done = writer.done() if resume else None
-    if done is not None:
-        click.echo(f"resumed: {done['generation'].nunique()} generation(s) already stored")
+    _announce(problem)
+    writer = TuneWriter(out, problem.identity, options.resume)
+    try:
+        with _terminate_as_interrupt():
+            _tune_into(problem, writer, options, again, started, unit)
+    finally:
+        writer.close()
 
-    def report(generation, trials):
-        writer.save_trials(trials, problem)
-        ok = trials[trials["status"] == "ok"]["objective"]
-        mine = [row["objective"] for row in generation.trials if row["status"] == "ok"]
-        failed = sum(row["status"] != "ok" for row in generation.trials)
-        best = (ok.min() if spec.direction == "minimize" else ok.max()) if len(ok) else np.nan
-        mine_best = (min(mine) if spec.direction == "minimize" else max(mine)) if mine else np.nan
+
+def _tune_into(
+    problem: TuneProblem,
+    writer: TuneWriter,
+    options: TuneOptions,
+    again: str,
+    started: float,
+    unit: str,
+) -> None:
+    spec = problem.spec
+    done = writer.done() if options.resume else None
+    if done is not None:
+        generations = done.loc[done["role"] == "search", "generation"].nunique()
+        where = f" of {writer.extends}" if writer.extends is not None else ""
+        click.echo(f"resumed: {generations} generation(s){where} already stored")
+    population = population_of(spec)
+    if spec.budget < population:
         click.echo(
-            f"generation {generation.number:>3}: {len(trials):>5} evaluations  "
-            f"best {_fmt(best)} {unit}  this generation {_fmt(mine_best)} "
-            f"(median {_fmt(float(np.median(mine)) if mine else np.nan)})"
-            + (f"  {failed} penalized" if failed else "")
-            + f"  {generation.seconds:.1f} s"
+            f"budget {spec.budget} is below one population ({population}): running one "
+            f"generation of {population} candidate(s)"
         )
+    saved = trial_units(problem)
+
+    def report(generation: Generation, trials: pd.DataFrame) -> None:
+        writer.save_trials(trials, saved)
+        _generation_line(spec, generation, trials, unit)
 
     try:
-        result = tune(problem, done, report, jobs, executor, scheduler)
-    except KeyboardInterrupt:
-        again = " ".join(["ehcli tune", str(file), *(f"--set {o}" for o in overrides)])
+        result = tune(problem, done, report, options.jobs, options.executor, options.scheduler)
+        if result.best is None:
+            first = result.trials["error"].iloc[0]
+            writer.remove()
+            raise UserError(
+                f"{options.file}: every candidate diverged, ran away or failed (first: "
+                f"{first}); narrow the [tune] keys' bounds"
+            )
+        held_out = validate(
+            problem,
+            {key: result.best[key] for key in spec.keys},
+            options.jobs,
+            options.executor,
+            options.scheduler,
+        )
+        _report(problem, result, held_out, unit)
+        folder = _finish(problem, writer, result, held_out, started, unit)
+    except KeyboardInterrupt as exc:
+        what = "terminated (SIGTERM)" if isinstance(exc, Terminated) else "interrupted"
+        click.echo(f"{what}; the finished generations are kept. Resume with: {again}", err=True)
+        sys.exit(143 if isinstance(exc, Terminated) else 130)
+    except StoreError as exc:
         click.echo(
-            f"interrupted; the finished generations are kept. Resume with: {again} --resume",
+            f"error: --out {writer.destination}: {exc}; the finished generations are kept. "
+            f"Resume with: {again}",
             err=True,
         )
-        sys.exit(130)
-    best = result.best
-    if best is None:
-        first = result.trials["error"].iloc[0]
-        shutil.rmtree(writer.staging, ignore_errors=True)
-        raise UserError(
-            f"{file}: every candidate diverged or failed (first: {first}); narrow "
-            "the [tune] keys' bounds"
+        sys.exit(1)
+    click.echo(f"results: {folder}/  (trials.parquet, best.toml, convergence.png, tune.json)")
+    if options.apply_best:
+        _apply(problem, result, held_out, options.force)
+
+
+def _generation_line(
+    spec: TuneTable, generation: Generation, trials: pd.DataFrame, unit: str
+) -> None:
+    ok = trials[trials["status"] == "ok"]["objective"]
+    mine = [
+        r["objective"] for r in generation.trials if r["status"] == "ok" and r["role"] == "search"
+    ]
+    failed = sum(r["status"] != "ok" for r in generation.trials)
+    pick = min if spec.direction == "minimize" else max
+    best = pick(ok) if len(ok) else np.nan
+    mine_best = pick(mine) if mine else np.nan
+    file_row = next((r for r in generation.trials if r["role"] == "file"), None)
+    click.echo(
+        f"generation {generation.number:>3}: {len(trials):>5} evaluations  "
+        f"best {_fmt(best)} {unit}  this generation {_fmt(mine_best)} "
+        f"(median {_fmt(float(np.median(mine)) if mine else np.nan)})"
+        + (f"  {failed} penalized" if failed else "")
+        + f"  {generation.seconds:.1f} s"
+        + (
+            f"\n  the file's values: {_fmt(file_row['objective'])} {unit}"
+            + (f" ({file_row['status']})" if file_row["status"] != "ok" else "")
+            if file_row is not None
+            else ""
         )
+    )
+
+
+def _report(
+    problem: TuneProblem, result: TuneResult, held_out: ValidationResult | None, unit: str
+) -> None:
+    """The tuning's result: why it stopped, the best against the file's values, per scenario,
+    and the validation side by side."""
+    spec = problem.spec
+    best, start = result.best, result.start
+    assert best is not None
+    click.echo(f"stopped: {result.stop}")
+    values = ", ".join(f"{k} = {best[k]:.4g}" for k in spec.keys)
+    if best["role"] == "file":
+        click.echo(
+            f"best: the file's own values, {spec.objective} {_fmt(best['objective'])} "
+            f"{unit}: {values}"
+        )
+    else:
+        click.echo(
+            f"best {spec.objective} {_fmt(best['objective'])} {unit}"
+            f"{_relative(best['objective'], start['objective'])} against the file's values' "
+            f"{_fmt(start['objective'])} {unit}"
+            + (f" ({start['status']})" if start["status"] != "ok" else "")
+            + f": {values}"
+        )
+    for name in problem.search_set.names:
+        column = f"{name}.{spec.objective}"
+        click.echo(
+            f"  scenario {name}: {spec.objective} "
+            f"{_spread(best[column], best.get(f'{column}_sd', np.nan), unit)}"
+        )
+    if held_out is None:
+        return
+    click.echo(
+        f"validation ({len(problem.spec.held_out)} held-out scenario(s) x "
+        f"{held_out.replicates} replicate(s)): {spec.objective} [{unit}]"
+    )
+    table = held_out.table
+    rows = []
+    for scenario, overrides in problem.spec.held_out:
+        cells = []
+        for candidate in ("file", "best"):
+            row = table[(table["candidate"] == candidate) & (table["scenario"] == scenario)].iloc[0]
+            cell = _spread(row["objective"], row["objective_sd"], "")
+            cells.append(cell + ("" if row["status"] == "ok" else f" {row['status']}"))
+        described = ", ".join(
+            f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}" for k, v in overrides.items()
+        )
+        rows.append([scenario, *cells, described])
+    rows.append(
+        [
+            spec.aggregate,
+            *(
+                _fmt(held_out.objectives[c])
+                + ("" if held_out.statuses[c] == "ok" else f" {held_out.statuses[c]}")
+                for c in ("file", "best")
+            ),
+            "",
+        ]
+    )
+    from tabulate import tabulate
+
+    text = tabulate(
+        rows,
+        headers=["scenario", "file's values", "best", "overrides"],
+        tablefmt="plain",
+        disable_numparse=True,
+    )
+    for line in text.splitlines():
+        click.echo(f"  {line}")
+    if held_out.best_is_worse(spec.direction):
+        click.echo(
+            f"WARNING: the best is WORSE than the file's own values on the held-out "
+            f"validation ({spec.aggregate} {spec.objective} {_fmt(held_out.objectives['best'])}"
+            f" against {_fmt(held_out.objectives['file'])} {unit}): the tuning does not "
+            "generalize; widen [tune.conditions] or the replicates",
+            err=True,
+        )
+
+
+def _finish(
+    problem: TuneProblem,
+    writer: TuneWriter,
+    result: TuneResult,
+    held_out: ValidationResult | None,
+    started: float,
+    unit: str,
+) -> Path:
+    spec = problem.spec
+    best = result.best
+    assert best is not None
     values = {key: best[key] for key in spec.keys}
     header = (
-        f"Tuned by `ehcli tune {file}` ({time.strftime('%Y-%m-%d')}): {spec.aggregate} "
-        f"{spec.objective} = {best['objective']:.4g} {unit} over "
-        f"{len(spec.scenarios)} scenario(s) x {spec.replicates} noise replicate(s), "
-        f"evaluation {int(best['evaluation'])} of {len(result.trials)}."
+        f"Tuned by `ehcli tune {problem.tune_path}` ({time.strftime('%Y-%m-%d')}): "
+        f"{spec.aggregate} {spec.objective} = {best['objective']:.4g} {unit} over "
+        f"{len(problem.search_set.scenarios)} scenario(s) x {spec.replicates} noise "
+        f"replicate(s), evaluation {int(best['evaluation'])} of {len(result.trials)} "
+        f"(the file's values: {_fmt(result.start['objective'])} {unit})."
     )
     text = best_document(problem, values, header)
     figure = convergence_figure(
         result.trials,
         spec.objective,
         spec.direction,
-        f"{problem.name}: CMA-ES, population {len(result.trials) // max(result.generations, 1)}",
+        f"{problem.name}: CMA-ES, population {result.population}, {spec.aggregate} over "
+        f"{problem.search_set.per_candidate} case(s)",
     )
-    folder = writer.finish(text, figure, run_info(problem, result, sys.argv, started))
-    click.echo(
-        f"stopped: {result.stop}; best {spec.objective} {best['objective']:.4g} {unit}: "
-        + ", ".join(f"{k} = {v:.4g}" for k, v in values.items())
+    tables = {}
+    if held_out is not None:
+        tables["validation.parquet"] = (held_out.table, held_out.units(spec.objective))
+    return writer.finish(
+        {"best.toml": text.encode(), "convergence.png": figure_png(figure)},
+        tables,
+        run_info(problem, result, held_out, sys.argv, started),
     )
-    for name in spec.scenario_names:
-        column = f"{name}.{spec.objective}"
-        sd = best.get(f"{column}_sd", np.nan)
-        click.echo(f"  scenario {name}: {spec.objective} {_fmt(best[column])} ± {_fmt(sd)} {unit}")
-    click.echo(f"results: {folder}/  (trials.parquet, best.toml, convergence.png, tune.json)")
-    if apply_best:
-        target = problem.experiment_path
-        keep = target == problem.tune_path
-        applied = best_document(_without_overrides(problem), values, "", keep_tune=keep)
-        atomic_write_bytes(target, applied.encode("utf-8"))
-        click.echo(f"applied: {os.path.normpath(target)}")
 
 
-def _without_overrides(problem):
-    """The problem as it is in its file: --set overrides are not written back."""
-    from dataclasses import replace
-
-    return replace(problem, overrides={})
+def _apply(
+    problem: TuneProblem, result: TuneResult, held_out: ValidationResult | None, force: bool
+) -> None:
+    """``--apply``: write the best values into the experiment file, or say why not."""
+    spec = problem.spec
+    best, start = result.best, result.start
+    assert best is not None
+    sign = 1.0 if spec.direction == "minimize" else -1.0
+    improved = best["role"] != "file" and sign * best["objective"] < sign * start["objective"]
+    worse = held_out is not None and held_out.best_is_worse(spec.direction)
+    why = refusal(improved, worse, start["status"] != "ok", force)
+    target = problem.experiment_path
+    if why is not None:
+        click.echo(
+            f"not applied: {why}; {os.path.normpath(target)} is unchanged (--force writes anyway)"
+        )
+        return
+    values = {key: best[key] for key in spec.keys}
+    keep = target == problem.tune_path
+    applied = best_document(replace(problem, overrides={}), values, "", keep_tune=keep)
+    written = write_back(target, applied, problem.text)
+    click.echo(f"applied: {os.path.normpath(written)}")

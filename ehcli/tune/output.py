@@ -1,87 +1,33 @@
-"""What a tuning leaves: ``results/<name>/`` with the trials, the best experiment, a plot.
+"""What a tuning leaves, made: best.toml's text, the convergence figure, tune.json's content.
 
-    results/<name>/
-      trials.parquet     every evaluation: generation, values, objective, status,
-                         per-scenario metrics (the mean over its replicates)
-      best.toml          the experiment with the best values written in, runnable as is
-      convergence.png    objective against evaluations, best so far
-      tune.json          the table as run, versions, stop reason, timings, the best
-
-Like a run, a tuning is built in ``.<name>.partial`` beside its destination
-(trials.parquet rewritten after every generation) and moved into place when
-it ends, so an interruption leaves the last finished generation for
-``ehcli tune --resume`` and never harms an earlier tuning's folder.
+The folder itself (``results/<name>/``, its staging, lock and history) is
+the store's: :mod:`ehcli.store.tuning`.
 """
 
 from __future__ import annotations
 
-import json
 import time
 from collections.abc import MutableMapping
-from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import pandas as pd
 
-from ehcli.store import atomic_write_bytes, move_into_place, open_staging, write_parquet
 from ehcli.tune.problem import OBJECTIVE_UNITS, TuneProblem
 
 if TYPE_CHECKING:  # matplotlib is imported when a figure is drawn
     from matplotlib.figure import Figure
 
     from ehcli.tune.search import TuneResult
+    from ehcli.tune.validation import ValidationResult
 
 __all__ = [
-    "TuneWriter",
     "best_document",
     "convergence_figure",
+    "figure_png",
     "run_info",
     "set_dotted_toml",
+    "trial_units",
 ]
-
-
-class TuneWriter:
-    """The staging folder of a tuning, and its move into place.
-
-    Parameters
-    ----------
-    out : Path
-        Destination folder.
-    identity : str
-        :attr:`TuneProblem.identity`; a resume must match it.
-    resume : bool
-        Keep a matching staging folder's trials.
-    """
-
-    def __init__(self, out: Path, identity: str, resume: bool) -> None:
-        self.out = Path(out)
-        self.staging = open_staging(
-            self.out, identity, resume, "another [tune] table, experiment or overrides"
-        )
-
-    def done(self) -> pd.DataFrame | None:
-        """The trials of the generations already finished (on a resume)."""
-        path = self.staging / "trials.parquet"
-        return pd.read_parquet(path) if path.is_file() else None
-
-    def save_trials(self, trials: pd.DataFrame, problem: TuneProblem) -> None:
-        """Replace trials.parquet with every trial so far (atomically), units in its metadata."""
-        spec = problem.spec
-        units = {"objective": OBJECTIVE_UNITS[spec.objective]}
-        for name in spec.scenario_names:
-            units.update({f"{name}.{m}": u for m, u in OBJECTIVE_UNITS.items()})
-            units[f"{name}.{spec.objective}_sd"] = OBJECTIVE_UNITS[spec.objective]
-        write_parquet(trials, self.staging / "trials.parquet", units)
-
-    def finish(self, best_toml: str, figure: Figure, info: dict[str, Any]) -> Path:
-        """Write best.toml, convergence.png and tune.json; move the folder into place."""
-        atomic_write_bytes(self.staging / "best.toml", best_toml.encode())
-        figure.savefig(self.staging / "convergence.png", dpi=110)
-        atomic_write_bytes(
-            self.staging / "tune.json", (json.dumps(info, indent=2, default=str) + "\n").encode()
-        )
-        (self.staging / "meta.json").unlink()
-        return move_into_place(self.staging, self.out)
 
 
 def set_dotted_toml(document: MutableMapping[str, Any], key: str, value: Any) -> None:
@@ -114,7 +60,7 @@ def best_document(
     """
     import tomlkit
 
-    document = tomlkit.parse(problem.experiment_path.read_text(encoding="utf-8"))
+    document = tomlkit.parse(problem.text)  # the text tuned, whatever the file holds now
     if not keep_tune and "tune" in document:
         del document["tune"]
     for key, value in {**problem.overrides, **values}.items():
@@ -125,8 +71,31 @@ def best_document(
     return text
 
 
+def trial_units(problem: TuneProblem) -> dict[str, str]:
+    """The unit of each column of trials.parquet."""
+    spec = problem.spec
+    units = {"objective": OBJECTIVE_UNITS[spec.objective]}
+    for name in spec.scenario_names:
+        units.update({f"{name}.{m}": u for m, u in OBJECTIVE_UNITS.items()})
+        units[f"{name}.{spec.objective}_sd"] = OBJECTIVE_UNITS[spec.objective]
+    return units
+
+
+def figure_png(figure: Figure) -> bytes:
+    """A figure as PNG bytes."""
+    import io
+
+    buffer = io.BytesIO()
+    figure.savefig(buffer, format="png", dpi=110)
+    return buffer.getvalue()
+
+
 def convergence_figure(trials: pd.DataFrame, objective: str, direction: str, title: str) -> Figure:
-    """Objective of every evaluation (penalized ones marked at the top) and the best so far."""
+    """Objective of every evaluation, the best so far, and the file's values marked.
+
+    A log axis when every objective is positive (the part near the optimum
+    is what matters); penalized evaluations are marked along the top.
+    """
     import matplotlib
 
     matplotlib.use("Agg")
@@ -135,9 +104,10 @@ def convergence_figure(trials: pd.DataFrame, objective: str, direction: str, tit
     unit = OBJECTIVE_UNITS.get(objective, "")
     fig, ax = plt.subplots(figsize=(7.5, 4.2), layout="constrained")
     ok = trials["status"] == "ok"
+    search = trials["role"] == "search"
     ax.plot(
-        trials.loc[ok, "evaluation"],
-        trials.loc[ok, "objective"],
+        trials.loc[ok & search, "evaluation"],
+        trials.loc[ok & search, "objective"],
         ".",
         ms=4,
         color="0.55",
@@ -146,34 +116,56 @@ def convergence_figure(trials: pd.DataFrame, objective: str, direction: str, tit
     measured = trials["objective"].where(ok)
     best = measured.cummin() if direction == "minimize" else measured.cummax()
     ax.step(trials["evaluation"], best, where="post", color="C0", lw=2, label="best so far")
+    start = trials[~search]
+    if len(start) and ok[start.index[0]]:
+        value = float(start["objective"].iloc[0])
+        ax.axhline(value, color="C1", lw=1, ls="--")
+        ax.plot([0], [value], "D", color="C1", ms=7, label=f"the file's values ({value:.4g})")
+    finite = trials.loc[ok, "objective"]
+    if len(finite) and (finite > 0).all():
+        from matplotlib.ticker import FuncFormatter
+
+        ax.set_yscale("log")
+        plain = FuncFormatter(lambda value, _: f"{value:g}")  # 30, not 3 x 10^1
+        ax.yaxis.set_major_formatter(plain)
+        ax.yaxis.set_minor_formatter(plain)
     if (~ok).any():
-        top = trials.loc[ok, "objective"].max() if ok.any() else 1.0
+        top = finite.max() if len(finite) else 1.0
         ax.plot(
             trials.loc[~ok, "evaluation"],
             [top] * int((~ok).sum()),
             "x",
             color="C3",
-            label="diverged or failed (penalized)",
+            label="diverged, unstable or failed (penalized)",
         )
-    finite = trials.loc[ok, "objective"]
-    if len(finite) and (finite > 0).all() and finite.max() / finite.min() > 20:
-        ax.set_yscale("log")
-    ax.set_xlabel("evaluation")
+    ax.set_xlabel("evaluation (0: the file's values)")
     ax.set_ylabel(f"{objective} [{unit}]" if unit else objective)
     ax.set_title(title)
-    ax.grid(True, alpha=0.3)
-    ax.legend(loc="center right")  # penalized evaluations sit along the top
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend(loc="upper right")
     return fig
 
 
 def run_info(
-    problem: TuneProblem, result: TuneResult, command: list[str], started: float
+    problem: TuneProblem,
+    result: TuneResult,
+    validation: ValidationResult | None,
+    command: list[str],
+    started: float,
 ) -> dict[str, Any]:
     """tune.json: what ran, on what, how it ended (``best`` None when no candidate ran ok)."""
     from ehcli.run.provenance import git_commit, library_versions
 
     spec = problem.spec
+
+    def trial(row: dict | None) -> dict | None:
+        if row is None:
+            return None
+        keep = ("evaluation", "generation", "objective", "status", *spec.keys)
+        return {k: row[k] for k in keep if k in row}
+
     return {
+        "kind": "tuning",
         "ehcli_command": command,
         "versions": library_versions(),
         "identity": problem.identity,
@@ -182,19 +174,23 @@ def run_info(
         "git_commit": git_commit(problem.experiment_path.resolve().parent),
         "tune": spec.model_dump(),
         "overrides": problem.overrides,
+        "scenarios": dict(problem.search_set.scenarios),
         "evaluations": int(len(result.trials)),
+        "population": result.population,
         "generations": result.generations,
         "resumed_generations": result.resumed_generations,
         "stop": result.stop,
-        "best": (
-            None
-            if result.best is None
-            else {
-                k: v
-                for k, v in result.best.items()
-                if k in ("evaluation", "generation", "objective", *spec.keys)
-            }
-        ),
+        "start": trial(result.start),
+        "best": trial(result.best),
+        "validation": None
+        if validation is None
+        else {
+            "replicates": validation.replicates,
+            "scenarios": dict(problem.spec.held_out),
+            "objective": validation.objectives,
+            "status": validation.statuses,
+            "best_is_worse": validation.best_is_worse(spec.direction),
+        },
         "started_at": time.strftime("%Y-%m-%dT%H:%M:%S%z", time.localtime(started)),
         "timings": {"wall_seconds": time.time() - started, "generation_seconds": result.timings},
     }

@@ -5,6 +5,8 @@ replicates are common random numbers: replicate r of every candidate draws
 the sensor noise of case r of the experiment (``Case.stream = r``), so two
 candidates differ by their gains only, and ``ehcli run best.toml --set
 sweep.repeat=R`` reproduces the tuned objective of a one-scenario tuning.
+The held-out validation draws streams ``R, R + 1, ...``: noise the search
+never saw.
 """
 
 from __future__ import annotations
@@ -33,7 +35,7 @@ from ehcli.config.recording import Recording
 from ehcli.errors import UserError
 from ehcli.tune.spec import TuneTable, describe_error
 
-__all__ = ["OBJECTIVE_UNITS", "TuneProblem", "load_problem"]
+__all__ = ["OBJECTIVE_UNITS", "ScenarioSet", "TuneProblem", "load_problem"]
 
 #: Metrics of cases.parquet an objective may name, with their units.
 OBJECTIVE_UNITS: dict[str, str] = {**METRIC_UNITS, **ESTIMATE_METRIC_UNITS, "u_rms_difference": "V"}
@@ -61,7 +63,14 @@ class TuneProblem:
     duration : float
         Of every case [s].
     starts : dict
-        Initial value of each key (the file's value when inside the bounds).
+        Initial value of each key for the search (``start``, else the file's
+        value when inside the bounds, else the middle of the range).
+    file_values : dict
+        Each key's value in the experiment as it is (the file's, else the
+        default): what the user has, evaluated first on the same replicates.
+    text : str
+        The experiment file's text as read at the start: best.toml and
+        ``--apply`` are built from it.
     """
 
     tune_path: Path
@@ -74,6 +83,8 @@ class TuneProblem:
     recording: Recording | None
     duration: float
     starts: dict[str, float]
+    file_values: dict[str, float]
+    text: str
 
     @property
     def name(self) -> str:
@@ -82,16 +93,48 @@ class TuneProblem:
 
     @property
     def identity(self) -> str:
-        """SHA-256 of the experiment and the table as tuned: a resume must match it."""
+        """SHA-256 of the experiment and the study as tuned (:meth:`TuneTable.study`):
+        a resume must match it."""
         canonical = json.dumps(
-            {"experiment": self.raw, "tune": self.spec.model_dump()}, sort_keys=True, default=str
+            {"experiment": self.raw, "tune": self.spec.study()}, sort_keys=True, default=str
         )
         return hashlib.sha256(canonical.encode()).hexdigest()
 
+    @property
+    def search_set(self) -> ScenarioSet:
+        """The scenarios and noise streams the search scores candidates on."""
+        spec = self.spec
+        scenarios = [(n, spec.scenario_overrides(i)) for i, n in enumerate(spec.scenario_names)]
+        return ScenarioSet(scenarios, list(range(spec.replicates)))
+
+    @property
+    def validation_set(self) -> ScenarioSet | None:
+        """The held-out scenarios, on noise streams the search never drew (None: none)."""
+        spec = self.spec
+        if not spec.held_out:
+            return None
+        first = spec.replicates
+        return ScenarioSet(spec.held_out, list(range(first, first + spec.validation_replicates)))
+
     def cases(
-        self, candidates: list[dict[str, float]], first_index: int, label: str
+        self,
+        candidates: list[dict[str, float]],
+        first_index: int,
+        label: str,
+        scenarios: ScenarioSet | None = None,
     ) -> tuple[list[Case], dict[int, str]]:
         """The cases of a generation, candidate-major, then scenario, then replicate.
+
+        Parameters
+        ----------
+        candidates : list of dict
+            Each candidate's dotted keys and values.
+        first_index : int
+            The first case's id.
+        label : str
+            Names the generation in messages.
+        scenarios : ScenarioSet, optional
+            Where to run them (default: :attr:`search_set`).
 
         Returns
         -------
@@ -100,16 +143,16 @@ class TuneProblem:
         invalid : dict
             Candidate number -> the reason it did not validate.
         """
+        chosen = scenarios or self.search_set
         cases: list[Case] = []
         invalid: dict[int, str] = {}
-        spec = self.spec
         index = first_index
         for c, values in enumerate(candidates):
             built: list[Case] = []
             try:
-                for s in range(len(spec.scenarios)):
-                    assignment = {**spec.scenario_overrides(s), **values}
-                    for r in range(spec.replicates):
+                for _, overrides in chosen.scenarios:
+                    assignment = {**overrides, **values}
+                    for stream in chosen.streams:
                         built.append(
                             build_case(
                                 self.base,
@@ -118,15 +161,33 @@ class TuneProblem:
                                 f"{label} candidate {c}",
                                 self.duration,
                                 {},
-                                stream=r,
+                                stream=stream,
                             )
                         )
             except UserError as exc:
                 invalid[c] = str(exc)
                 built = []
             cases.extend(built)
-            index += len(spec.scenarios) * spec.replicates
+            index += chosen.per_candidate
         return cases, invalid
+
+
+@dataclass
+class ScenarioSet:
+    """Scenarios and the noise streams each runs: a candidate's cases."""
+
+    scenarios: list[tuple[str, dict[str, Any]]]  # (name, dotted overrides)
+    streams: list[int]  # Case.stream of each replicate
+
+    @property
+    def names(self) -> list[str]:
+        """Each scenario's name."""
+        return [name for name, _ in self.scenarios]
+
+    @property
+    def per_candidate(self) -> int:
+        """Cases per candidate: scenarios x replicates."""
+        return len(self.scenarios) * len(self.streams)
 
 
 def _validated_value(case: Case, key: str) -> Any:
@@ -192,6 +253,8 @@ def load_problem(path: str | Path, overrides: Sequence[str] = ()) -> TuneProblem
             'scale = "log" }'
         )
     experiment_path, raw = _experiment_raw(tune_path, file_raw)
+    # read again: best.toml and --apply are built from this text, whatever changes later
+    text = _read_text(experiment_path)
     raw = copy.deepcopy(raw)
     raw["tune"] = copy.deepcopy(file_raw["tune"])
     raw["tune"].pop("experiment", None)
@@ -226,15 +289,41 @@ def load_problem(path: str | Path, overrides: Sequence[str] = ()) -> TuneProblem
         recording,
         duration,
         {},
+        {},
+        text,
     )
-    problem.starts = _check_keys(problem)
+    problem.starts, problem.file_values = _check_keys(problem)
     return problem
 
 
-def _check_keys(problem: TuneProblem) -> dict[str, float]:
-    """Every key, at both bounds in every scenario, must validate as a float setting."""
+def _read_text(path: Path) -> str:
+    try:
+        return path.read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError) as exc:
+        raise UserError(f"{path}: cannot read: {exc}") from None
+
+
+def _check_keys(problem: TuneProblem) -> tuple[dict[str, float], dict[str, float]]:
+    """Every key, at both bounds in every scenario, must validate as a float setting;
+    every validation scenario must validate.
+
+    Returns
+    -------
+    starts : dict
+        Where the search starts.
+    file_values : dict
+        The experiment's own values of the keys.
+    """
     spec, where = problem.spec, problem.tune_path
-    starts = {}
+    starts, file_values = {}, {}
+    for scenario_name, scenario in spec.held_out:
+        build_case(
+            problem.base,
+            0,
+            scenario,
+            f"{where}: [tune.validation] scenario {scenario_name!r}",
+            problem.duration,
+        )
     for s, scenario_name in enumerate(spec.scenario_names):
         scenario = spec.scenario_overrides(s)
         plain = build_case(
@@ -267,4 +356,6 @@ def _check_keys(problem: TuneProblem) -> dict[str, float]:
                     if bounds.start is not None
                     else (current if inside else bounds.from_unit(0.5, spec.digits))
                 )
-    return starts
+                # what the user has: the file's value (or the default), inside the bounds or not
+                file_values[key] = current if isinstance(current, float) else starts[key]
+    return starts, file_values

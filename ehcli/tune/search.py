@@ -24,24 +24,17 @@ import pandas as pd
 from ehcli.errors import UserError
 from ehcli.run.batch import BatchJob
 from ehcli.run.runner import Executor, open_executor, plan_batches
-from ehcli.tune.problem import TuneProblem
+from ehcli.tune.problem import ScenarioSet, TuneProblem
+from ehcli.tune.scoring import score
+from ehcli.tune.spec import TuneTable
 
 if TYPE_CHECKING:  # pycma is imported when a tuning starts
     from cma import CMAEvolutionStrategy
 
-__all__ = ["Generation", "TuneResult", "score", "tune"]
+__all__ = ["FILE", "Generation", "TuneResult", "evaluate", "population_of", "tune"]
 
-#: Metrics recorded per scenario in trials.parquet (the mean over its replicates).
-_SCENARIO_METRICS = (
-    "rms_error",
-    "max_error",
-    "phase_lag_deg",
-    "gain_ratio",
-    "u_rms",
-    "saturation_fraction",
-    "settled_rms_error",
-    "force_hat_rms_error",
-)
+#: The trials row of the file's own values: its ``candidate``.
+FILE = -1
 
 
 @dataclass
@@ -50,85 +43,36 @@ class Generation:
 
     number: int
     unit_points: list[np.ndarray]  # what CMA-ES asked, in the unit box
-    trials: list[dict]  # one row per candidate, for trials.parquet
+    trials: list[dict]  # one row per candidate, for trials.parquet (the file's values last)
     seconds: float = 0.0
 
     @property
     def fitness(self) -> list[float]:
-        """What the optimizer is told: minimized, penalty where a candidate failed."""
-        return [row["fitness"] for row in self.trials]
+        """What the optimizer is told of its own candidates: minimized, penalty where one
+        failed."""
+        return [row["fitness"] for row in self.trials if row["role"] == "search"]
 
 
 @dataclass
 class TuneResult:
-    """The whole tuning: every trial, the best one, why it stopped."""
+    """The whole tuning: every trial, the best one, the file's values, why it stopped."""
 
     trials: pd.DataFrame
     best: dict | None  # None when no candidate ran ok
+    start: dict  # the trial of the file's own values
     stop: str
     generations: int
+    population: int
     resumed_generations: int = 0
     seconds: float = 0.0
     timings: list[float] = field(default_factory=list)
 
 
-def score(
-    problem: TuneProblem,
-    rows_by_case: dict[int, dict],
-    first_index: int,
-    candidates: list[dict[str, float]],
-    invalid: dict[int, str],
-) -> list[dict]:
-    """One trials row per candidate from its cases' rows.
-
-    A scenario's value is the mean of the objective over its replicates; the
-    candidate's objective is the mean or the worst of its scenarios. A
-    candidate with any case not ``ok`` (diverged, failed), a non-finite
-    objective, or values that do not validate gets ``fitness = penalty``.
-    """
-    spec = problem.spec
-    sign = 1.0 if spec.direction == "minimize" else -1.0
-    per_candidate = len(spec.scenarios) * spec.replicates
-    out = []
-    for c, values in enumerate(candidates):
-        row: dict = {"candidate": c, **values}
-        status, error = "ok", ""
-        scenario_values = []
-        if c in invalid:
-            status, error = "invalid", invalid[c]
-        for s, name in enumerate(spec.scenario_names):
-            start = first_index + c * per_candidate + s * spec.replicates
-            rows = [rows_by_case.get(start + r) for r in range(spec.replicates)]
-            found = [r for r in rows if r is not None]
-            for metric in dict.fromkeys((spec.objective, *_SCENARIO_METRICS)):
-                column = np.array([r.get(metric, np.nan) for r in found], dtype=float)
-                finite = column[np.isfinite(column)]
-                row[f"{name}.{metric}"] = float(np.mean(finite)) if finite.size else np.nan
-                if metric == spec.objective:
-                    row[f"{name}.{metric}_sd"] = (
-                        float(np.std(finite, ddof=1)) if finite.size > 1 else np.nan
-                    )
-                    value = float(np.mean(column)) if column.size else np.nan
-            bad = [r for r in found if r["status"] != "ok"]
-            if status == "ok" and bad:
-                status, error = bad[0]["status"], bad[0]["error"] or ""
-            scenario_values.append(value)
-        objective = np.nan
-        if status == "ok" and scenario_values and all(map(math.isfinite, scenario_values)):
-            if spec.aggregate == "mean":
-                objective = float(np.mean(scenario_values))
-            else:
-                objective = float(max(scenario_values, key=lambda v: sign * v))
-        elif status == "ok":
-            status, error = "non-finite", f"objective {spec.objective} is not finite"
-        row.update(
-            objective=objective,
-            status=status,
-            error=error,
-            fitness=sign * objective if status == "ok" else spec.penalty,
-        )
-        out.append(row)
-    return out
+def population_of(spec: TuneTable) -> int:
+    """Candidates a generation: ``[tune] population``, else CMA-ES's 4 + 3 ln n for n keys."""
+    if spec.population is not None:
+        return spec.population
+    return 4 + int(3 * math.log(len(spec.keys)))
 
 
 def _optimizer(problem: TuneProblem) -> CMAEvolutionStrategy:
@@ -144,12 +88,12 @@ def _optimizer(problem: TuneProblem) -> CMAEvolutionStrategy:
         "seed": np.nan,
         "verbose": -9,
         "randn": lambda lam, n: rng.standard_normal((lam, n)),
-        "tolfun": 0.0,
+        # converged when the step in the unit box is below the values' rounding (the
+        # candidates would repeat); a penalized, flat generation is no reason to stop
+        "tolx": 10.0**-spec.digits,
         "tolflatfitness": 10**6,
-        "tolfunhist": 0.0,
     }
-    if spec.population is not None:
-        options["popsize"] = spec.population
+    options["popsize"] = population_of(spec)
     if len(keys) == 1:
         # pycma cannot cap the step of a one-dimensional problem at the bound range
         # (its diagonal scaling needs a dimension > 1); the box bounds it anyway
@@ -167,20 +111,39 @@ def _values(problem: TuneProblem, unit_point: Iterable[float]) -> dict[str, floa
     }
 
 
-def _evaluate(
+def evaluate(
     problem: TuneProblem,
     executor: Executor,
     jobs: int,
-    number: int,
-    points: Sequence[np.ndarray],
+    candidates: list[dict[str, float]],
     first_index: int,
-) -> Generation:
-    """Run one generation's candidates as batches and score them."""
-    t0 = time.perf_counter()
-    candidates = [_values(problem, p) for p in points]
-    cases, invalid = problem.cases(
-        candidates, first_index, f"{problem.tune_path}: generation {number}"
-    )
+    label: str,
+    scenarios: ScenarioSet | None = None,
+) -> list[dict]:
+    """Run candidates as batches (every scenario, every replicate) and score them.
+
+    Parameters
+    ----------
+    problem : TuneProblem
+    executor : Executor
+        Open, as for ``ehcli run``.
+    jobs : int
+        Local processes: the cases are split in that many batches.
+    candidates : list of dict
+        Each candidate's dotted keys and values.
+    first_index : int
+        Id of the first case.
+    label : str
+        Names the evaluation in messages.
+    scenarios : ScenarioSet, optional
+        Where they run (default: the search's scenarios and replicates).
+
+    Returns
+    -------
+    list of dict
+        A trials row per candidate (:func:`ehcli.tune.scoring.score`).
+    """
+    cases, invalid = problem.cases(candidates, first_index, label, scenarios)
     rows_by_case: dict[int, dict] = {}
     if cases:
         size = math.ceil(len(cases) / jobs) if jobs > 1 else problem.config.sweep.batch_size
@@ -191,8 +154,37 @@ def _evaluate(
         ]
         for rows in executor.run(job_list):
             rows_by_case.update((row["case"], row) for row in rows)
-    trials = score(problem, rows_by_case, first_index, candidates, invalid)
-    return Generation(number, [np.asarray(p) for p in points], trials, time.perf_counter() - t0)
+    return score(problem, rows_by_case, first_index, candidates, invalid, scenarios)
+
+
+def _generation(
+    problem: TuneProblem, executor: Executor, jobs: int, number: int, points: Sequence[np.ndarray]
+) -> Generation:
+    """One generation: CMA-ES's candidates, and in the first one the file's own values."""
+    t0 = time.perf_counter()
+    candidates = [_values(problem, p) for p in points]
+    with_file = number == 0
+    if with_file:  # what the user has, on the same replicates, beside the first candidates
+        candidates.append(dict(problem.file_values))
+    per_candidate = problem.search_set.per_candidate
+    first_index = number * len(points) * per_candidate
+    rows = evaluate(
+        problem,
+        executor,
+        jobs,
+        candidates,
+        first_index,
+        f"{problem.tune_path}: generation {number}",
+    )
+    population = len(points)
+    for offset, row in enumerate(rows):
+        if offset < population:
+            row.update(
+                role="search", generation=number, evaluation=number * population + offset + 1
+            )
+        else:
+            row.update(role="file", candidate=FILE, generation=0, evaluation=0)
+    return Generation(number, [np.asarray(p) for p in points], rows, time.perf_counter() - t0)
 
 
 def tune(
@@ -203,16 +195,26 @@ def tune(
     executor: str = "local",
     scheduler: str | None = None,
 ) -> TuneResult:
-    """Run CMA-ES on ``problem`` until its budget is spent.
+    """Run CMA-ES on ``problem`` until it converges or its budget is spent.
+
+    The first generation also evaluates the file's own values
+    (:attr:`TuneProblem.file_values`) on the same replicates: the trial
+    every result is measured against, a candidate for the best like any
+    other. The search stops at the first of: the budget (at most ``budget``
+    evaluations of CMA-ES's, in whole generations, at least one), no
+    relative improvement of the best beyond ``tolerance`` over ``patience``
+    generations, or CMA-ES's own criteria (its step below the values'
+    rounding, ``tolx``; flat or stagnating fitness).
 
     Parameters
     ----------
     problem : TuneProblem
     done : DataFrame, optional
-        trials.parquet of an interrupted tuning of the same problem: its
-        generations are replayed into the optimizer instead of run again.
+        The trials of an interrupted (or, for a larger budget, a finished)
+        tuning of the same study: its generations are replayed into the
+        optimizer instead of run again, as far as this tuning would run them.
     on_generation : callable
-        Called after each generation with it and every trial so far (to
+        Called after each generation run with it and every trial so far (to
         store them and print a line).
     jobs, executor, scheduler
         As for ``ehcli run``: each generation's cases are split into
@@ -226,59 +228,120 @@ def tune(
     es = _optimizer(problem)
     population = es.popsize
     generations = max(1, spec.budget // population)
-    per_candidate = len(spec.scenarios) * spec.replicates
     trials: list[dict] = []
     number = 0
-    resumed = 0
+    stop = None
     t0 = time.perf_counter()
     if done is not None and len(done):
-        for number, stored in done.groupby("generation", sort=True):
-            points = es.ask()
-            asked = [_values(problem, p) for p in points]
-            stored_values = stored.sort_values("candidate")[list(spec.keys)].to_dict("records")
-            if len(stored) != population or asked != stored_values:
-                raise UserError(
-                    f"--resume: generation {number} of the stored trials is not "
-                    "what this tuning asks; run without --resume to start afresh"
-                )
-            es.tell(points, stored.sort_values("candidate")["fitness"].tolist())
-            trials.extend(stored.sort_values("candidate").to_dict("records"))
-            resumed += 1
-        number = resumed
+        number, stop = _replay(problem, es, done, generations, trials)
+    resumed = number
     timings = []
-    runner = open_executor(executor, jobs, scheduler, batches=2)
+    runner = None if stop is not None else open_executor(executor, jobs, scheduler, batches=2)
     try:
-        while number < generations and not _stopped(es):
+        while stop is None:
+            assert runner is not None
             points = es.ask()
-            first_index = number * population * per_candidate
-            generation = _evaluate(problem, runner, jobs, number, points, first_index)
-            for offset, row in enumerate(generation.trials):
-                row.update(generation=number, evaluation=number * population + offset)
+            generation = _generation(problem, runner, jobs, number, points)
             es.tell(points, generation.fitness)
             trials.extend(generation.trials)
             timings.append(generation.seconds)
             on_generation(generation, _frame(problem, trials))
             number += 1
+            stop = _stop_reason(es, trials, number, generations, population, spec)
     finally:
-        runner.close()
+        if runner is not None:
+            runner.close()
     frame = _frame(problem, trials)
     ok = frame[frame["status"] == "ok"]
     best = ok.loc[ok["fitness"].idxmin()].to_dict() if len(ok) else None
-    stop = "budget" if number >= generations else ", ".join(sorted(_stopped(es)))
-    return TuneResult(frame, best, stop, number, resumed, time.perf_counter() - t0, timings)
+    start = frame[frame["role"] == "file"].iloc[0].to_dict()
+    return TuneResult(
+        frame, best, start, stop, number, population, resumed, time.perf_counter() - t0, timings
+    )
 
 
-def _stopped(es: CMAEvolutionStrategy) -> dict[str, Any]:
-    """CMA-ES's own termination criteria, less the budget (which the loop counts)."""
-    return {k: v for k, v in es.stop().items() if k not in ("maxfevals", "maxiter")}
+def _replay(
+    problem: TuneProblem,
+    es: CMAEvolutionStrategy,
+    done: pd.DataFrame,
+    generations: int,
+    trials: list[dict],
+) -> tuple[int, str | None]:
+    """Tell the optimizer the stored generations (checking each asks what was stored).
+
+    Returns how many were replayed and the stop reason they already reach.
+    """
+    spec = problem.spec
+    population = es.popsize
+    stored = done.sort_values(["generation", "role", "candidate"], kind="stable")
+    number, stop = 0, None
+    for number, generation in stored[stored["role"] == "search"].groupby("generation", sort=True):
+        if number >= generations or stop is not None:
+            return number, stop
+        points = es.ask()
+        asked = [_values(problem, p) for p in points]
+        rows = generation.sort_values("candidate")
+        if len(rows) != population or asked != rows[list(spec.keys)].to_dict("records"):
+            raise UserError(
+                f"--resume: generation {number} of the stored trials is not "
+                "what this tuning asks; run without --resume to start afresh"
+            )
+        es.tell(points, rows["fitness"].tolist())
+        records = rows.to_dict("records")
+        if number == 0:
+            records += stored[stored["role"] == "file"].to_dict("records")
+        trials.extend(records)
+        stop = _stop_reason(es, trials, number + 1, generations, population, spec)
+    return (number + 1 if trials else 0), stop
+
+
+def _stop_reason(
+    es: CMAEvolutionStrategy,
+    trials: list[dict],
+    number: int,
+    generations: int,
+    population: int,
+    spec: TuneTable,
+) -> str | None:
+    """Why the search stops after ``number`` generations (None: it goes on)."""
+    if number >= generations:
+        return f"budget: {number * population} evaluations of at most {spec.budget}"
+    if spec.tolerance > 0.0 and number > spec.patience:
+        best = _best_by_generation(trials, number)
+        then, now = best[number - 1 - spec.patience], best[number - 1]
+        if np.isfinite(then) and then - now <= spec.tolerance * abs(then):
+            return (
+                f"converged: the best improved by at most {spec.tolerance:.3g} of itself "
+                f"over the last {spec.patience} generations ([tune] tolerance, patience)"
+            )
+    own = {k: v for k, v in es.stop().items() if k not in ("maxfevals", "maxiter")}
+    if own:
+        named = ", ".join(sorted(own))
+        why = " (its step is below the values' rounding, [tune] digits)" if "tolx" in own else ""
+        return f"converged: CMA-ES's {named}{why}"
+    return None
+
+
+def _best_by_generation(trials: list[dict], number: int) -> np.ndarray:
+    """The best fitness (minimized) of the ok trials up to each generation; inf before any."""
+    best = np.full(number, np.inf)
+    for row in trials:
+        if row["status"] == "ok":
+            g = int(row["generation"])
+            best[g] = min(best[g], row["fitness"])
+    return np.minimum.accumulate(best)
 
 
 def _frame(problem: TuneProblem, trials: list[dict]) -> pd.DataFrame:
-    """The trials as a table: evaluation, generation, candidate, keys, objective, the rest."""
+    """The trials as a table: evaluation, generation, role, candidate, keys, objective, ...
+
+    Sorted by evaluation: the file's values (evaluation 0) first.
+    """
     frame = pd.DataFrame(trials)
     first = [
         "evaluation",
         "generation",
+        "role",
         "candidate",
         *problem.spec.keys,
         "objective",
@@ -286,4 +349,5 @@ def _frame(problem: TuneProblem, trials: list[dict]) -> pd.DataFrame:
         "status",
         "error",
     ]
-    return frame[first + [c for c in frame.columns if c not in first]]
+    frame = frame[first + [c for c in frame.columns if c not in first]]
+    return frame.sort_values("evaluation", kind="stable", ignore_index=True)

@@ -1,16 +1,19 @@
-"""The ``[tune]`` table: what ``ehcli tune`` optimizes, and how.
+"""The ``[tune]`` table: what ``ehcli tune`` optimizes, over which conditions, and how.
 
     [tune]
     objective = "rms_error"      # any metric of cases.parquet
     direction = "minimize"       # or "maximize"
-    aggregate = "mean"           # over scenarios: "mean" or "worst"
+    aggregate = "mean"           # over scenarios x replicates: "mean", "worst" or "cvar"
+    alpha = 0.25                 # cvar: the mean of the worst 25 % of them
     replicates = 4               # noise seeds per candidate and scenario
-    budget = 240                 # evaluations (candidates) in all
+    budget = 240                 # at most this many evaluations (candidates)
     population = 12              # candidates per generation (default: CMA-ES's 4 + 3 ln n)
+    tolerance = 1e-3             # converged: no relative improvement beyond this ...
+    patience = 10                # ... over this many generations
     seed = 1                     # of the optimizer
     sigma0 = 0.25                # initial step, as a fraction of each key's range
     digits = 4                   # significant digits of every value tried
-    penalty = 1e6                # objective of a diverged or failed candidate
+    penalty = 1e6                # objective of a diverged, unstable or failed candidate
     experiment = "../fig10.toml" # optional: tune that file (this one then holds [tune] only)
 
     [tune.keys]                  # dotted keys of float settings, with their bounds
@@ -23,8 +26,22 @@
     name = "no-friction"
     "friction.model" = "none"
 
-Values are searched in a unit box per key (``log10`` of the value for
-``scale = "log"``), which makes one ``sigma0`` fit keys of any magnitude.
+    [tune.conditions]            # more scenarios, compactly: grid x zip x random, as [sweep]
+    grid = { "reference.frequency" = [0.5, 1.0, 2.0] }
+    random = { n = 8, seed = 3, "plant.c_neg" = { dist = "uniform", mean = 6.5e9, spread = 1.5e9 } }
+
+    [tune.validation]            # held out: never seen by the search, run after it on the
+    replicates = 4               # best and on the file's values, with noise seeds of their own
+    [tune.validation.random]
+    n = 12
+    seed = 9
+    "reference.frequency" = { dist = "uniform", mean = 1.25, spread = 0.75 }
+
+The scenarios of the search are ``scenarios`` (default: the file as it is)
+crossed with the points of ``conditions``; those of the validation are its
+own ``scenarios`` crossed with its points. Values are searched in a unit box
+per key (``log10`` of the value for ``scale = "log"``), which makes one
+``sigma0`` fit keys of any magnitude.
 """
 
 from __future__ import annotations
@@ -32,9 +49,24 @@ from __future__ import annotations
 import math
 from typing import Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Field,
+    PrivateAttr,
+    ValidationError,
+    field_validator,
+    model_validator,
+)
 
-__all__ = ["KeyRange", "TuneTable", "describe_error"]
+from ehcli.config.sweeps import RandomTable, SweepTable
+
+__all__ = ["Conditions", "KeyRange", "TuneTable", "Validation", "describe_error"]
+
+#: At most this many scenarios in the search or the validation.
+MAX_SCENARIOS = 10_000
+#: Tables whose keys neither a tuning nor a scenario may set.
+_FIXED_TABLES = ("experiment", "sweep", "output", "replay", "tune", "metrics")
 
 
 class _Strict(BaseModel):
@@ -98,16 +130,150 @@ def _one_plain_scenario() -> list[dict[str, Any]]:
     return [{}]
 
 
+def _check_scenarios(scenarios: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """Named, dotted override sets with distinct names (ValueError else)."""
+    if not scenarios:
+        raise ValueError("give at least one scenario (an empty table is the file as it is)")
+    names = []
+    for i, scenario in enumerate(scenarios):
+        name = scenario.get("name", f"s{i}")
+        if not isinstance(name, str) or not name or "." in name:
+            raise ValueError(f"scenarios[{i}] name: must be a non-empty string without dots")
+        names.append(name)
+        for key in scenario:
+            if key != "name" and "." not in key:
+                raise ValueError(
+                    f"scenarios[{i}] key {key!r}: must be dotted, like "
+                    '"friction.model" (or be the scenario\'s name)'
+                )
+    if len(set(names)) != len(names):
+        raise ValueError(f"scenario names must differ (got {names})")
+    return scenarios
+
+
+class Conditions(_Strict):
+    """``[tune.conditions]``: scenarios as the points of a grid x zip x random sample.
+
+    The same tables as ``[sweep]`` (its ``grid``, ``zip`` and ``random``),
+    expanded the same way; each point is one scenario.
+    """
+
+    model_config = ConfigDict(extra="forbid", strict=True, allow_inf_nan=False)
+
+    grid: dict[str, list[Any]] = Field(default_factory=lambda: {})
+    zip: dict[str, list[Any]] = Field(default_factory=lambda: {})
+    random: RandomTable | None = None
+
+    _points: list[dict[str, Any]] = PrivateAttr(default_factory=list)
+
+    @model_validator(mode="after")
+    def _expand(self) -> Conditions:
+        if not (self.grid or self.zip or self.random):
+            raise ValueError("give a grid, zip or random table of dotted keys")
+        for key in [*self.grid, *self.zip, *(self.random.distributions() if self.random else ())]:
+            if key.split(".")[0] in _FIXED_TABLES:
+                raise ValueError(
+                    f"key {key!r}: [{key.split('.')[0]}] cannot vary between scenarios"
+                )
+        try:
+            sweep = SweepTable(grid=self.grid, zip=self.zip, random=self.random)
+        except ValidationError as exc:
+            message = exc.errors()[0]["msg"].removeprefix("Value error, ")
+            raise ValueError(message.replace("[sweep]", "the conditions")) from None
+        if sweep.count() > MAX_SCENARIOS:
+            raise ValueError(
+                f"{sweep.describe_count()} = {sweep.count()} scenarios; at most {MAX_SCENARIOS}"
+            )
+        self._points = [assignment for assignment, _ in sweep.points()]
+        return self
+
+    @property
+    def points(self) -> list[dict[str, Any]]:
+        """Each point's dotted keys and values, in ``[sweep]``'s case order."""
+        return self._points
+
+
+class Validation(_Strict):
+    """``[tune.validation]``: held-out scenarios, run after the search on the best and on
+    the file's values (never seen by the search).
+
+    Its ``scenarios`` (default: the file as it is) crossed with the points of
+    ``grid``, ``zip`` and ``random`` (as :class:`Conditions`); ``replicates``
+    noise seeds each (default: the search's), none of them a seed the
+    search drew.
+    """
+
+    model_config = ConfigDict(extra="forbid", strict=True, allow_inf_nan=False)
+
+    scenarios: list[dict[str, Any]] = Field(default_factory=_one_plain_scenario)
+    grid: dict[str, list[Any]] = Field(default_factory=lambda: {})
+    zip: dict[str, list[Any]] = Field(default_factory=lambda: {})
+    random: RandomTable | None = None
+    replicates: int | None = Field(None, ge=1, le=1000)
+
+    @field_validator("scenarios")
+    @classmethod
+    def _scenarios(cls, scenarios: list[dict[str, Any]]) -> list[dict[str, Any]]:
+        return _check_scenarios(scenarios)
+
+    def conditions(self) -> Conditions | None:
+        """The grid, zip and random tables as conditions (None when there are none)."""
+        if not (self.grid or self.zip or self.random):
+            return None
+        return Conditions(grid=self.grid, zip=self.zip, random=self.random)
+
+
+def crossed(
+    scenarios: list[dict[str, Any]], conditions: Conditions | None, prefix: str
+) -> list[tuple[str, dict[str, Any]]]:
+    """(name, overrides) of every scenario crossed with every point of ``conditions``.
+
+    A scenario's name is its own (``s<i>`` when it gives none); a point's is
+    ``<prefix><j>``, after its scenario's (``karnopp-c3``) unless the
+    scenarios are the one default.
+    """
+    named = [
+        (scenario.get("name", f"s{i}"), {k: v for k, v in scenario.items() if k != "name"})
+        for i, scenario in enumerate(scenarios)
+    ]
+    if conditions is None:
+        return named
+    plain = len(scenarios) == 1 and scenarios[0] == {}
+    out = []
+    for name, overrides in named:
+        for j, point in enumerate(conditions.points):
+            label = f"{prefix}{j}" if plain else f"{name}-{prefix}{j}"
+            out.append((label, {**overrides, **point}))
+    if len(out) > MAX_SCENARIOS:
+        raise ValueError(f"{len(out)} scenarios; at most {MAX_SCENARIOS}")
+    return out
+
+
 class TuneTable(_Strict):
     """The ``[tune]`` table, validated."""
 
     keys: dict[str, KeyRange] = Field(min_length=1)
     objective: str = "rms_error"
     direction: Literal["minimize", "maximize"] = "minimize"
-    aggregate: Literal["mean", "worst"] = "mean"
+    aggregate: Literal["mean", "worst", "cvar"] = Field(
+        "mean",
+        description="over every scenario x replicate value: their mean, the worst, or the "
+        "mean of the worst alpha share (CVaR)",
+    )
+    alpha: float = Field(
+        0.25, gt=0.0, le=1.0, description="cvar: the share of the worst values averaged"
+    )
     replicates: int = Field(4, ge=1, le=1000)
-    budget: int = Field(200, ge=2, le=1_000_000)
+    budget: int = Field(200, ge=1, le=1_000_000, description="at most this many evaluations")
     population: int | None = Field(None, ge=2, le=10_000)
+    tolerance: float = Field(
+        1e-3,
+        ge=0.0,
+        lt=1.0,
+        description="converged: the best improved by no more than this share over "
+        "`patience` generations (0: never)",
+    )
+    patience: int = Field(10, ge=1, le=100_000)
     seed: int = Field(0, ge=0, le=2**32 - 1)
     sigma0: float = Field(
         0.25,
@@ -124,6 +290,8 @@ class TuneTable(_Strict):
         '(for direction = "maximize": its negative)',
     )
     scenarios: list[dict[str, Any]] = Field(default_factory=_one_plain_scenario)
+    conditions: Conditions | None = None
+    validation: Validation | None = None
     experiment: str | None = None
     name: str | None = Field(None, pattern=r"^[A-Za-z0-9][A-Za-z0-9._-]*$", max_length=120)
 
@@ -134,39 +302,52 @@ class TuneTable(_Strict):
             table = key.split(".")[0]
             if "." not in key:
                 raise ValueError(f'key {key!r} must be dotted, like "controller.K3"')
-            if table in ("experiment", "sweep", "output", "replay", "tune", "metrics"):
+            if table in _FIXED_TABLES:
                 raise ValueError(f"key {key!r}: [{table}] cannot be tuned")
         return keys
 
     @field_validator("scenarios")
     @classmethod
-    def _scenarios(cls, scenarios):
-        if not scenarios:
-            raise ValueError("give at least one scenario (an empty table is the file as it is)")
-        names = []
-        for i, scenario in enumerate(scenarios):
-            name = scenario.get("name", f"s{i}")
-            if not isinstance(name, str) or not name or "." in name:
-                raise ValueError(f"scenarios[{i}] name: must be a non-empty string without dots")
-            names.append(name)
-            for key in scenario:
-                if key != "name" and "." not in key:
-                    raise ValueError(
-                        f"scenarios[{i}] key {key!r}: must be dotted, like "
-                        '"friction.model" (or be the scenario\'s name)'
-                    )
-        if len(set(names)) != len(names):
-            raise ValueError(f"scenario names must differ (got {names})")
-        return scenarios
+    def _scenarios(cls, scenarios: list[dict[str, Any]]) -> list[dict[str, Any]]:
+        return _check_scenarios(scenarios)
+
+    _search: list[tuple[str, dict[str, Any]]] = PrivateAttr(default_factory=list)
+    _held_out: list[tuple[str, dict[str, Any]]] = PrivateAttr(default_factory=list)
+
+    @model_validator(mode="after")
+    def _expand(self) -> TuneTable:
+        self._search = crossed(self.scenarios, self.conditions, "c")
+        if self.validation is not None:
+            self._held_out = crossed(self.validation.scenarios, self.validation.conditions(), "v")
+        return self
 
     @property
     def scenario_names(self) -> list[str]:
-        """Each scenario's name (``s<i>`` when it gives none)."""
-        return [s.get("name", f"s{i}") for i, s in enumerate(self.scenarios)]
+        """Each scenario's name (``s<i>`` when it gives none; ``c<j>`` for a condition)."""
+        return [name for name, _ in self._search]
 
     def scenario_overrides(self, i: int) -> dict[str, Any]:
         """Scenario ``i``'s dotted keys and values."""
-        return {k: v for k, v in self.scenarios[i].items() if k != "name"}
+        return self._search[i][1]
+
+    @property
+    def held_out(self) -> list[tuple[str, dict[str, Any]]]:
+        """(name, overrides) of each validation scenario (empty: no validation)."""
+        return self._held_out
+
+    @property
+    def validation_replicates(self) -> int:
+        """Noise seeds per validation scenario."""
+        chosen = self.validation.replicates if self.validation is not None else None
+        return self.replicates if chosen is None else chosen
+
+    def study(self) -> dict[str, Any]:
+        """What the trials depend on: the table less when to stop and the validation.
+
+        A resume must match it; so ``--resume`` with another budget, tolerance,
+        patience or validation set continues the same study.
+        """
+        return self.model_dump(exclude={"budget", "tolerance", "patience", "validation"})
 
 
 def describe_error(error: ValidationError) -> str:
