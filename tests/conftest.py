@@ -22,6 +22,9 @@ METRICS = [
     "settled_rms_error",
     "u_rms",
     "saturation_fraction",
+    "relative_rms_error",
+    "error_growth",
+    "peak_error",
 ]
 EHCLI = [sys.executable, "-m", "ehcli"]
 

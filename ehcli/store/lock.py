@@ -32,7 +32,10 @@ class FolderBusy(Exception):
         pid, started = holder.get("pid", "?"), holder.get("started_at", "?")
         host = holder.get("host")
         where = f" on {host}" if host and host != platform.node() else ""
-        super().__init__(f"another run (pid {pid}{where}, started {started}) is writing it")
+        command = holder.get("command")
+        # what holds it: `ehcli run` or `ehcli tune` (a run's word for either, as before)
+        what = "tuning" if isinstance(command, list) and "tune" in command[1:2] else "run"
+        super().__init__(f"another {what} (pid {pid}{where}, started {started}) is writing it")
 
 
 def _read_holder(fd: int) -> dict[str, Any]:

@@ -176,18 +176,24 @@ def _tune_into(
         folder = _finish(problem, writer, result, held_out, started, unit)
     except KeyboardInterrupt as exc:
         what = "terminated (SIGTERM)" if isinstance(exc, Terminated) else "interrupted"
-        click.echo(f"{what}; the finished generations are kept. Resume with: {again}", err=True)
+        click.echo(f"{what}; {_what_is_kept(writer, again)}", err=True)
         sys.exit(143 if isinstance(exc, Terminated) else 130)
     except StoreError as exc:
         click.echo(
-            f"error: --out {writer.destination}: {exc}; the finished generations are kept. "
-            f"Resume with: {again}",
-            err=True,
+            f"error: --out {writer.destination}: {exc}; {_what_is_kept(writer, again)}", err=True
         )
         sys.exit(1)
     click.echo(f"results: {folder}/  (trials.parquet, best.toml, convergence.png, tune.json)")
     if options.apply_best:
         _apply(problem, result, held_out, options.force)
+
+
+def _what_is_kept(writer: TuneWriter, again: str) -> str:
+    """What an interrupted tuning leaves, and the command that goes on from there."""
+    if writer.done() is not None:
+        return f"the finished generations are kept. Resume with: {again}"
+    first = again.removesuffix(" --resume")
+    return f"no generation had finished, nothing is kept. Start again with: {first}"
 
 
 def _generation_line(
@@ -335,7 +341,11 @@ def _finish(
 def _apply(
     problem: TuneProblem, result: TuneResult, held_out: ValidationResult | None, force: bool
 ) -> None:
-    """``--apply``: write the best values into the experiment file, or say why not."""
+    """``--apply``: write the best values into the experiment file, or say why not.
+
+    With ``--force`` the values written are the best of the search's own
+    candidates, even when the file's values did better.
+    """
     spec = problem.spec
     best, start = result.best, result.start
     assert best is not None
@@ -349,8 +359,12 @@ def _apply(
             f"not applied: {why}; {os.path.normpath(target)} is unchanged (--force writes anyway)"
         )
         return
-    values = {key: best[key] for key in spec.keys}
+    chosen = result.best_search if force and best["role"] == "file" else best
+    if chosen is None:
+        click.echo("not applied: no candidate of the search ran ok")
+        return
+    values = {key: chosen[key] for key in spec.keys}
     keep = target == problem.tune_path
     applied = best_document(replace(problem, overrides={}), values, "", keep_tune=keep)
     written = write_back(target, applied, problem.text)
-    click.echo(f"applied: {os.path.normpath(written)}")
+    click.echo(f"applied{' (--force)' if force else ''}: {os.path.normpath(written)}")

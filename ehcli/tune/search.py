@@ -58,8 +58,9 @@ class TuneResult:
     """The whole tuning: every trial, the best one, the file's values, why it stopped."""
 
     trials: pd.DataFrame
-    best: dict | None  # None when no candidate ran ok
+    best: dict | None  # None when no candidate ran ok (the file's values may be it)
     start: dict  # the trial of the file's own values
+    best_search: dict | None  # the best of CMA-ES's candidates (None: none ran ok)
     stop: str
     generations: int
     population: int
@@ -254,9 +255,20 @@ def tune(
     frame = _frame(problem, trials)
     ok = frame[frame["status"] == "ok"]
     best = ok.loc[ok["fitness"].idxmin()].to_dict() if len(ok) else None
+    searched = ok[ok["role"] == "search"]
+    best_search = searched.loc[searched["fitness"].idxmin()].to_dict() if len(searched) else None
     start = frame[frame["role"] == "file"].iloc[0].to_dict()
     return TuneResult(
-        frame, best, start, stop, number, population, resumed, time.perf_counter() - t0, timings
+        frame,
+        best,
+        start,
+        best_search,
+        stop,
+        number,
+        population,
+        resumed,
+        time.perf_counter() - t0,
+        timings,
     )
 
 
