@@ -19,7 +19,10 @@ sensor noise, the Kalman estimator on), with overrides:
     of 2 threaded batches, and one of many small batches on 2 processes;
 (i) start-up: `ehcli validate` of fig14 against `python -c "import pydantic, numpy"`,
     and the floor any CLI on pydantic, entry points and click starts from;
-(j) a 2-batch sweep on `--jobs 2` against `--jobs 1`.
+(j) a 2-batch sweep on `--jobs 2` against `--jobs 1`;
+(k) a robust tuning of fig14 over 24 scenarios x 4 replicates (bench/robust-fig14.toml,
+    96 cases a candidate) on 2 processes, to convergence: its generations against the
+    budget's, and the wall time a generation idle and with one busy process per core.
 """
 
 from __future__ import annotations
@@ -93,12 +96,57 @@ def timed_tuning(tmp: Path) -> tuple[float, float]:
             "tune.population=10",
             "--set",
             "tune.replicates=4",
+            "--set",
+            "tune.tolerance=0.0",  # all 40 generations, converged or not
         ],
         check=True,
         capture_output=True,
     )
     wall = time.perf_counter() - t0
     return wall, wall / 40
+
+
+ROBUST = REPO / "bench" / "robust-fig14.toml"
+
+
+def _tuning_info(arguments: list[str], loaded: bool = False) -> dict:
+    """tune.json of ``ehcli tune ARGUMENTS`` run in a fresh process (beside one CPU-bound
+    process per core when ``loaded``)."""
+    spinners = [
+        subprocess.Popen([sys.executable, "-c", "while True: pass"])
+        for _ in range((os.cpu_count() or 1) if loaded else 0)
+    ]
+    try:
+        cli_wall(["tune", *arguments])
+    finally:
+        for spinner in spinners:
+            spinner.kill()
+    out = Path(arguments[arguments.index("--out") + 1])
+    return json.loads((out / "tune.json").read_text())
+
+
+def robust_tuning(tmp: Path) -> dict:
+    """(k): the robust tuning to convergence, then 4 generations of it loaded.
+
+    A generation's time is the median of its generations after the first (which
+    also starts the processes and loads numba's cache).
+    """
+    import statistics
+
+    whole = _tuning_info([str(ROBUST), "--jobs", "2", "--out", str(tmp / "robust")])
+    short = [str(ROBUST), "--jobs", "2", "--set", "tune.budget=40"]
+    idle = _tuning_info([*short, "--out", str(tmp / "robust-idle")])
+    busy = _tuning_info([*short, "--out", str(tmp / "robust-busy")], loaded=True)
+    return {
+        "generations": whole["generations"],
+        "budget_generations": whole["tune"]["budget"] // whole["population"],
+        "stop": whole["stop"],
+        "evaluations": whole["evaluations"],
+        "wall_s": whole["timings"]["wall_seconds"],
+        "idle_s": statistics.median(idle["timings"]["generation_seconds"][1:]),
+        "busy_s": statistics.median(busy["timings"]["generation_seconds"][1:]),
+        "cases_per_generation": 96 * whole["population"],
+    }
 
 
 BUSY_SWEEP = [
@@ -328,6 +376,17 @@ def main():
             f"(j) 128 cases of 10 s in 2 batches: --jobs 1 {jobs1:.2f} s (threads), --jobs 2 "
             f"{jobs2:.2f} s (processes)   ratio jobs1/jobs2 {jobs1 / jobs2:.2f}x"
         )
+        robust = robust_tuning(tmp)
+        print(
+            f"(k) robust tuning of fig14, 24 scenarios x 4 replicates "
+            f"({robust['cases_per_generation']} cases of 10 s a generation), jobs = 2:\n"
+            f"    {robust['generations']} generations of at most "
+            f"{robust['budget_generations']} ({robust['evaluations']} evaluations, "
+            f"{robust['wall_s']:.0f} s), stopped: {robust['stop']}\n"
+            f"    a generation idle {robust['idle_s']:.2f} s, with one busy process per core "
+            f"{robust['busy_s']:.2f} s   ratio {robust['busy_s'] / robust['idle_s']:.2f}x   "
+            "(target <= 2.5x)"
+        )
         print(
             json.dumps(
                 {
@@ -351,6 +410,10 @@ def main():
                     "import_pydantic_numpy_s": baseline,
                     "jobs1_s": jobs1,
                     "jobs2_s": jobs2,
+                    "robust_tune_generations": robust["generations"],
+                    "robust_tune_budget_generations": robust["budget_generations"],
+                    "robust_tune_generation_idle_s": robust["idle_s"],
+                    "robust_tune_generation_busy_s": robust["busy_s"],
                 }
             )
         )

@@ -82,11 +82,14 @@ def trial_units(problem: TuneProblem) -> dict[str, str]:
 
 
 def figure_png(figure: Figure) -> bytes:
-    """A figure as PNG bytes."""
+    """A figure as PNG bytes; the figure is closed (pyplot keeps every open one)."""
     import io
+
+    import matplotlib.pyplot as plt
 
     buffer = io.BytesIO()
     figure.savefig(buffer, format="png", dpi=110)
+    plt.close(figure)
     return buffer.getvalue()
 
 
