@@ -212,6 +212,28 @@ def test_a_tune_file_may_name_its_experiment_and_apply_writes_back(write_experim
         ({"colour": "red"}, ["[tune] colour", "unknown key"]),
         ({"scenarios": [{"friction.model": "nope"}]}, ["friction", "nope"]),
         ({"scenarios": [{"model": "x"}]}, ["must be dotted"]),
+        ({"aggregate": "median"}, ["[tune] aggregate", "'cvar'"]),
+        ({"alpha": 0.0}, ["[tune] alpha", "greater than 0"]),
+        ({"conditions": {}}, ["[tune] conditions", "give a grid, zip or random"]),
+        (
+            {"conditions": {"grid": {"experiment.duration": [1.0, 2.0]}}},
+            ["[experiment] cannot vary between scenarios"],
+        ),
+        (
+            {"conditions": {"zip": {"reference.frequency": [1.0, 2.0], "plant.c_neg": [6e9]}}},
+            ["[tune] conditions", "equally long"],
+        ),
+        (
+            {"conditions": {"grid": {"controller.K33": [1.0]}}},
+            ["[tune] scenario 'c0'", "K33", "unknown key"],
+        ),
+        ({"validation": {"colour": 1}}, ["[tune] validation.colour", "allowed: scenarios, grid"]),
+        (
+            {"validation": {"grid": {"reference.kind": ["nope"]}}},
+            ["[tune.validation] scenario 'v0'", "[reference] kind"],
+        ),
+        ({"validation": {"replicates": 0}}, ["[tune] validation.replicates"]),
+        ({"patience": 0}, ["[tune] patience"]),
     ],
 )
 def test_bad_tune_tables_exit_2_with_one_line_and_write_nothing(
