@@ -72,29 +72,37 @@ def test_best_toml_reproduces_the_tuned_objective_with_its_noise(write_experimen
     assert rerun["rms_error"].std() == pytest.approx(best_row["s0.rms_error_sd"], rel=1e-9)
 
 
-def test_resume_equals_an_uninterrupted_tuning(write_experiment, cli, tmp_path, monkeypatch):
-    """Ctrl-C after two generations, then --resume: the same trials and best.toml."""
+def interrupt_generation(monkeypatch, n: int):
+    """Make the n-th generation of the next tuning raise KeyboardInterrupt (Ctrl-C).
+
+    Returns a function that puts the real generation back, for the resume.
+    """
     from ehcli.tune import search
 
-    path = write_experiment(tune_doc(budget=32))
-    assert cli("tune", path, "--out", "results/whole").exit_code == 0
-
-    real = search._generation
-    calls = []
+    real, calls = search._generation, []
 
     def interrupted(*args, **kwargs):
         calls.append(1)
-        if len(calls) == 3:
+        if len(calls) == n:
             raise KeyboardInterrupt
         return real(*args, **kwargs)
 
     monkeypatch.setattr(search, "_generation", interrupted)
+    return lambda: monkeypatch.setattr(search, "_generation", real)
+
+
+def test_resume_equals_an_uninterrupted_tuning(write_experiment, cli, tmp_path, monkeypatch):
+    """Ctrl-C after two generations, then --resume: the same trials and best.toml."""
+    path = write_experiment(tune_doc(budget=32))
+    assert cli("tune", path, "--out", "results/whole").exit_code == 0
+
+    restore = interrupt_generation(monkeypatch, 3)
     first = cli("tune", path, "--out", "results/resumed")
     assert first.exit_code == 130
     assert not (tmp_path / "results" / "resumed").exists()
     staged = pd.read_parquet(tmp_path / "results" / ".resumed.partial" / "trials.parquet")
     assert staged["generation"].nunique() == 2
-    monkeypatch.setattr(search, "_generation", real)
+    restore()
     second = cli("tune", path, "--out", "results/resumed", "--resume")
     assert second.exit_code == 0, second.output
     assert "resumed: 2 generation(s)" in second.output

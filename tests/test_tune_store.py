@@ -16,7 +16,7 @@ import pytest
 
 from ehcli.store import RunWriter, TuneWriter
 from tests.conftest import EHCLI, base_experiment
-from tests.test_tune import tune_doc
+from tests.test_tune import interrupt_generation, tune_doc
 
 
 def _frames_equal(a, b):
@@ -325,28 +325,18 @@ def test_a_larger_budget_resumes_the_finished_tuning_as_an_uninterrupted_one(
 def test_the_interrupt_hint_repeats_every_option_and_resumes(
     write_experiment, cli, tmp_path, monkeypatch
 ):
-    from ehcli.tune import search
-
     path = write_experiment(tune_doc(budget=24))
     # first, as it ends uninterrupted (before --apply below changes the file)
     assert cli("tune", path, "--out", "results/whole", "--set", "tune.seed=7").exit_code == 0
     options = ("--out", "results/mine", "--set", "tune.seed=7", "--jobs", "2", "--apply")
-    real, calls = search._generation, []
-
-    def interrupted(*args, **kwargs):
-        calls.append(1)
-        if len(calls) == 2:
-            raise KeyboardInterrupt
-        return real(*args, **kwargs)
-
-    monkeypatch.setattr(search, "_generation", interrupted)
+    restore = interrupt_generation(monkeypatch, 2)
     first = cli("tune", path, *options)
     assert first.exit_code == 130
     hint = first.stderr.strip().splitlines()[-1]
     command = shlex.split(hint.split("Resume with: ")[1])
     for option in ("--out", "results/mine", "--set", "tune.seed=7", "--jobs", "2", "--apply"):
         assert option in command, hint
-    monkeypatch.setattr(search, "_generation", real)
+    restore()
     resumed = cli(*command[1:])
     assert resumed.exit_code == 0, resumed.output
     assert "resumed: 1 generation(s)" in resumed.output
@@ -356,19 +346,26 @@ def test_the_interrupt_hint_repeats_every_option_and_resumes(
     )
 
 
-def test_sigterm_keeps_the_finished_generations_with_a_resume_hint(write_experiment, tmp_path):
-    path = write_experiment(tune_doc(budget=400, population=4, tolerance=0.0))
+def _running_tuning(tmp_path, path, out: str, generation: int) -> subprocess.Popen:
+    """A long `ehcli tune` process, returned once it has printed generation ``generation``
+    (each generation is stored before its line)."""
     process = subprocess.Popen(
-        [*EHCLI, "tune", str(path), "--out", "results/term"],
+        [*EHCLI, "tune", str(path), "--out", out],
         cwd=tmp_path,
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
     )
     assert process.stdout is not None
-    for line in process.stdout:  # the first generation is stored before its line
-        if line.startswith("generation   1"):
+    for line in process.stdout:
+        if line.startswith(f"generation {generation:>3}"):
             break
+    return process
+
+
+def test_sigterm_keeps_the_finished_generations_with_a_resume_hint(write_experiment, tmp_path):
+    path = write_experiment(tune_doc(budget=400, population=4, tolerance=0.0))
+    process = _running_tuning(tmp_path, path, "results/term", 1)
     process.send_signal(signal.SIGTERM)
     _, stderr = process.communicate()
     assert process.returncode == 143, stderr
@@ -429,17 +426,7 @@ def test_two_tunings_as_two_processes_the_second_is_refused_at_once(write_experi
     """Two tunings as two processes: the second, started while the first runs, is
     refused at once and the first finishes untouched."""
     path = write_experiment(tune_doc(budget=400, population=4, tolerance=0.0))
-    first = subprocess.Popen(
-        [*EHCLI, "tune", str(path), "--out", "results/two"],
-        cwd=tmp_path,
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        text=True,
-    )
-    assert first.stdout is not None
-    for line in first.stdout:
-        if line.startswith("generation   0"):
-            break
+    first = _running_tuning(tmp_path, path, "results/two", 0)
     second = _subprocess_tune(tmp_path, path, "--out", "results/two")
     first.send_signal(signal.SIGINT)
     first.communicate()
