@@ -325,7 +325,7 @@ def test_a_larger_budget_resumes_the_finished_tuning_as_an_uninterrupted_one(
 def test_the_interrupt_hint_repeats_every_option_and_resumes(
     write_experiment, cli, tmp_path, monkeypatch
 ):
-    path = write_experiment(tune_doc(budget=24))
+    path = write_experiment(tune_doc(budget=12, population=4))
     # first, as it ends uninterrupted (before --apply below changes the file)
     assert cli("tune", path, "--out", "results/whole", "--set", "tune.seed=7").exit_code == 0
     options = ("--out", "results/mine", "--set", "tune.seed=7", "--jobs", "2", "--apply")
@@ -346,11 +346,11 @@ def test_the_interrupt_hint_repeats_every_option_and_resumes(
     )
 
 
-def _running_tuning(tmp_path, path, out: str, generation: int) -> subprocess.Popen:
+def _running_tuning(tmp_path, path, out: str, generation: int, *more: str) -> subprocess.Popen:
     """A long `ehcli tune` process, returned once it has printed generation ``generation``
     (each generation is stored before its line)."""
     process = subprocess.Popen(
-        [*EHCLI, "tune", str(path), "--out", out],
+        [*EHCLI, "tune", str(path), "--out", out, *more],
         cwd=tmp_path,
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
@@ -364,13 +364,16 @@ def _running_tuning(tmp_path, path, out: str, generation: int) -> subprocess.Pop
 
 
 def test_sigterm_keeps_the_finished_generations_with_a_resume_hint(write_experiment, tmp_path):
+    """On 2 processes: the forked workers die of the signal quietly (no handler of the
+    parent's left in them), the parent says what is kept and how to resume."""
     path = write_experiment(tune_doc(budget=400, population=4, tolerance=0.0))
-    process = _running_tuning(tmp_path, path, "results/term", 1)
+    process = _running_tuning(tmp_path, path, "results/term", 1, "--jobs", "2")
     process.send_signal(signal.SIGTERM)
     _, stderr = process.communicate()
     assert process.returncode == 143, stderr
     assert "terminated (SIGTERM); the finished generations are kept. Resume with: " in stderr
-    assert "Traceback" not in stderr
+    assert "--jobs 2" in stderr
+    assert "Traceback" not in stderr and len(stderr.strip().splitlines()) == 1, stderr
     stored = pd.read_parquet(tmp_path / "results" / ".term.partial" / "trials.parquet")
     assert stored["generation"].nunique() >= 2
 
@@ -387,18 +390,34 @@ def test_one_replicate_prints_no_nan_and_a_small_budget_says_what_it_runs(
 
 def test_a_converged_search_stops_before_its_budget(write_experiment, cli, tmp_path):
     """With no noise the objective of a point is exact: once the best stops improving by
-    1e-3 of itself for 5 generations, the search ends, and says why."""
+    5e-3 of itself for 5 generations, the search ends, and says why."""
     path = write_experiment(tune_doc(noise=False, budget=2000, patience=5, replicates=1))
     result = cli("tune", path)
     assert result.exit_code == 0, result.output
-    assert "stopped: converged" in result.output
+    assert "stopped: converged: the best improved by at most 0.005" in result.output
     trials = pd.read_parquet(tmp_path / "results" / "t-tune" / "trials.parquet")
     assert len(trials) < 2000
     info = json.loads((tmp_path / "results" / "t-tune" / "tune.json").read_text())
     assert info["stop"].startswith("converged")
     best = trials.loc[trials["status"] == "ok"].groupby("generation")["fitness"].min().cummin()
     last = best.iloc[-1]
-    assert best.iloc[-6] - last <= 1e-3 * abs(best.iloc[-6])
+    assert best.iloc[-6] - last <= 5e-3 * abs(best.iloc[-6])
+
+
+def test_a_search_whose_candidates_repeat_stops_on_cma_es_own_criteria(
+    write_experiment, cli, tmp_path
+):
+    """No tolerance of ours: a one-key, noise-free search stops when its candidates round
+    to the same values (the issue's 600-evaluation budget spent on 2 distinct points)."""
+    keys = {"controller.K3": {"low": 5e-12, "high": 4.5e-11, "scale": "log"}}
+    doc = tune_doc(noise=False, budget=3000, tolerance=0.0, replicates=1, digits=3, keys=keys)
+    result = cli("tune", write_experiment(doc))
+    assert result.exit_code == 0, result.output
+    assert "stopped: converged: CMA-ES's tol" in result.output
+    trials = pd.read_parquet(tmp_path / "results" / "t-tune" / "trials.parquet")
+    assert len(trials) < 300
+    last = trials[trials["generation"] == trials["generation"].max()]
+    assert last["controller.K3"].nunique() <= 2
 
 
 def test_the_convergence_figure_has_a_log_axis_and_marks_the_file_values(tmp_path):

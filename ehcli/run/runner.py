@@ -341,11 +341,16 @@ _worker_queue: Any = None
 
 
 def _worker_setup(threads: int, queue: Any = None) -> None:
-    """A local worker process: leave Ctrl-C to the parent, share the cores, report progress."""
+    """A local worker process: leave Ctrl-C to the parent, share the cores, report progress.
+
+    SIGTERM gets its default action back: a forked worker would otherwise run
+    the handler its parent set (``ehcli tune`` turns SIGTERM into an interrupt).
+    """
     import signal
 
     global _worker_queue
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
     _set_numba_threads(threads)
     _worker_queue = queue
 

@@ -54,9 +54,17 @@ class Terminated(KeyboardInterrupt):
 
 @contextlib.contextmanager
 def _terminate_as_interrupt() -> Iterator[None]:
-    """Turn SIGTERM into :class:`Terminated` while the block runs (main thread only)."""
+    """Turn SIGTERM into :class:`Terminated` while the block runs (main thread only).
+
+    Only in this process: a worker forked meanwhile that still has the handler
+    dies of SIGTERM as usual.
+    """
+    me = os.getpid()
 
     def handler(signum: int, frame: object) -> None:
+        if os.getpid() != me:
+            signal.signal(signal.SIGTERM, signal.SIG_DFL)
+            os.kill(os.getpid(), signal.SIGTERM)
         raise Terminated
 
     try:

@@ -328,10 +328,25 @@ def _stop_reason(
             )
     own = {k: v for k, v in es.stop().items() if k not in ("maxfevals", "maxiter")}
     if own:
-        named = ", ".join(sorted(own))
-        why = " (its step is below the values' rounding, [tune] digits)" if "tolx" in own else ""
-        return f"converged: CMA-ES's {named}{why}"
+        named = "; ".join(
+            f"{key} ({_CMA_STOPS.get(key, 'its own criterion')})" for key in sorted(own)
+        )
+        return f"converged: CMA-ES's {named}"
     return None
+
+
+#: pycma's termination criteria, in words.
+_CMA_STOPS = {
+    "tolx": "its step is below the values' rounding, [tune] digits",
+    "tolfun": "the objective no longer varies among its candidates",
+    "tolfunhist": "the best objective no longer changes",
+    "tolstagnation": "no progress in its median objective",
+    "tolflatfitness": "every candidate scores the same",
+    "tolupsigma": "its step grew out of bounds",
+    "conditioncov": "its covariance became singular",
+    "noeffectaxis": "a step along an axis changes nothing",
+    "noeffectcoord": "a step in a coordinate changes nothing",
+}
 
 
 def _best_by_generation(trials: list[dict], number: int) -> np.ndarray:

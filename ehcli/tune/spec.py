@@ -8,7 +8,7 @@
     replicates = 4               # noise seeds per candidate and scenario
     budget = 240                 # at most this many evaluations (candidates)
     population = 12              # candidates per generation (default: CMA-ES's 4 + 3 ln n)
-    tolerance = 1e-3             # converged: no relative improvement beyond this ...
+    tolerance = 5e-3             # converged: no relative improvement beyond this ...
     patience = 10                # ... over this many generations
     seed = 1                     # of the optimizer
     sigma0 = 0.25                # initial step, as a fraction of each key's range
@@ -267,7 +267,7 @@ class TuneTable(_Strict):
     budget: int = Field(200, ge=1, le=1_000_000, description="at most this many evaluations")
     population: int | None = Field(None, ge=2, le=10_000)
     tolerance: float = Field(
-        1e-3,
+        5e-3,
         ge=0.0,
         lt=1.0,
         description="converged: the best improved by no more than this share over "
