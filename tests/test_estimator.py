@@ -63,7 +63,7 @@ def documented_filter(order, dt, sigma, bandwidth=8.0, process_noise=None):
     [x, x', x'', x'''] (constant-jerk, d = 4), z = x + noise of variance R = sigma^2;
     filterpy's discrete white-noise process model, Q = var G G' with G the effect on the
     state of one step's increment of the highest derivative; var = process_noise, or from
-    the bandwidth f as var = R (2 pi f)^(2d) dt (README, estimator docstring); and
+    the bandwidth f as var = R (2 pi f)^(2d) dt^2 (README, estimator docstring); and
     P0 = diag(R, 0.1^2, 10^2, 1000^2), x0 = [z0, 0, ...] (position from the first
     measurement, generous spreads on the derivatives)."""
     from filterpy.kalman import KalmanFilter
@@ -85,7 +85,7 @@ def documented_filter(order, dt, sigma, bandwidth=8.0, process_noise=None):
     var = (
         process_noise
         if process_noise is not None
-        else (R * (2 * np.pi * bandwidth) ** (2 * order) * dt)
+        else (R * (2 * np.pi * bandwidth) ** (2 * order) * dt**2)
     )
     kf = KalmanFilter(dim_x=order, dim_z=1)
     kf.F = F
@@ -158,34 +158,26 @@ def test_kalman_bank_equals_filterpy_on_the_documented_model(model, order, missi
                 )
 
 
-@pytest.mark.xfail(
-    strict=True,
-    raises=AssertionError,
-    reason=(
-        "ehcli.engine.estimator: bandwidth -> var = R (2 pi f)^(2d) dt puts the steady-state "
-        "poles at f dt^(-1/(2d)), not at f: 3.16 f at 1 kHz (d = 3), 4.64 f at 10 kHz, 2.37 f "
-        "for constant-jerk at 1 kHz; the docstring's own argument (poles at (q/r)^(1/(2d)), "
-        "q = var/dt, with the measurement's noise density r = R dt) gives "
-        "var = R (2 pi f)^(2d) dt^2, which puts them at f (to 1%) at every rate"
-    ),
-)
 @pytest.mark.parametrize(
     "model, order, dt",
     [
         ("constant-acceleration", 3, 1e-3),
         ("constant-acceleration", 3, 1e-4),
+        ("constant-acceleration", 3, 4e-3),
         ("constant-jerk", 4, 1e-3),
+        ("constant-jerk", 4, 1e-4),
     ],
 )
 def test_bandwidth_is_where_the_steady_state_poles_are(model, order, dt):
     """The docstring: a bandwidth f gives a filter with steady-state poles of magnitude
-    about 2 pi f rad/s; measured on the bank's settled gain, as the poles of (I - K H) F."""
-    for f in (2.0, 8.0, 20.0):
+    2 pi f rad/s, within 2 %, at every rate; measured on the bank's settled gain, as the
+    poles of (I - K H) F (their log over dt: the continuous-time poles)."""
+    for f in (2.0, 8.0, 20.0, 60.0):
         bank = KalmanBank([EstimatorTable(model=model, bandwidth=f)], [1e-6], dt, 100_000)
         K = bank.groups[0].gains[-1]
         closed = (np.eye(order) - np.outer(K, bank.H[0])) @ bank.F
         poles = np.abs(np.log(np.linalg.eigvals(closed).astype(complex))) / dt / (2 * np.pi)
-        np.testing.assert_allclose(poles, f, rtol=0.05, err_msg=f"bandwidth {f} Hz, dt {dt}")
+        np.testing.assert_allclose(poles, f, rtol=0.02, err_msg=f"bandwidth {f} Hz, dt {dt}")
 
 
 def test_rts_smoother_equals_filterpy():
@@ -242,7 +234,9 @@ def test_sine_errors_stay_within_the_noise_derived_bounds():
     x, v, a = 0.01 * np.sin(w * t), 0.01 * w * np.cos(w * t), -0.01 * w * w * np.sin(w * t)
     rng = np.random.default_rng(3)
     z = x[:, None] + sigma * rng.standard_normal((N, n))
-    bank = KalmanBank([EstimatorTable(bandwidth=20.0)] * n, [sigma] * n, DT, N, True)
+    # poles at 63 Hz: fast enough that the sine's jerk (2.5 m/s^3) biases the estimate
+    # well inside the band (a 20 Hz filter lags it by more)
+    bank = KalmanBank([EstimatorTable(bandwidth=63.25)] * n, [sigma] * n, DT, N, True)
     states = run_bank(bank, z)
     within_v, within_a = [], []
     for k in range(1000, N, 25):

@@ -52,7 +52,7 @@ def eq4_friction(
     p_load: np.ndarray,
     plant: dict[str, float],
     position_noise: float,
-    bandwidth: float = 8.0,
+    bandwidth: float = 25.0,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Velocity [m/s] and friction [N] by eq. 4 from measured position and pressure.
 

@@ -224,7 +224,12 @@ class EstimatorTable(BaseModel):
     model: Literal["constant-acceleration", "constant-jerk", "butterworth", "none"] = (
         "constant-acceleration"
     )
-    bandwidth: float = Field(default=8.0, gt=0.0, le=1e5, description="Hz, sets the process noise")
+    bandwidth: float = Field(
+        default=25.0,
+        gt=0.0,
+        le=1e5,
+        description="Hz, where the filter's steady-state poles are (sets the process noise)",
+    )
     process_noise: float | None = Field(
         default=None,
         gt=0.0,

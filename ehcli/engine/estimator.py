@@ -13,10 +13,19 @@ Models, state ``s`` of dimension d, measurement ``z = x + noise``:
 
 with filterpy's discrete white-noise process model
 (``Q_discrete_white_noise(d, dt, var)``). ``var`` is given directly
-(``process_noise``) or from a stated bandwidth f [Hz]: a filter whose
-derivative of order d is driven by white noise of density q = var/dt has
-steady-state poles of magnitude about (q/R)^(1/(2d)) rad/s, so
-var = R (2 pi f)^(2d) dt.
+(``process_noise``) or from a stated bandwidth f [Hz], the magnitude of the
+filter's steady-state poles: a chain whose derivative of order d is driven
+by white noise of density q = var/dt, measured with noise of density
+r = R dt (variance R a sample), has poles of magnitude about
+(q/r)^(1/(2d)) rad/s, so
+
+    var = R (2 pi f)^(2d) dt^2
+
+which puts them at f, to 1 %, at any sample rate (tests/test_estimator.py
+measures them). Before ehcli 0.3 the formula had ``dt`` for ``dt^2``, which
+put the poles at f dt^(-1/(2d)): an old value converts to the new as
+f_new = f_old (1/dt)^(1/(2d)), 3.16 f at 1 kHz for constant-acceleration
+(d = 3), 2.37 f for constant-jerk.
 
 Batched over cases: cases that share the model and the noise levels share
 the covariance and the gain, so those are computed once per group with
@@ -99,7 +108,8 @@ def process_variance(table: EstimatorTable, order: int, R: float, dt: float) -> 
     if table.process_noise is not None:
         return table.process_noise
     omega = 2.0 * np.pi * table.bandwidth
-    return R * omega ** (2 * order) * dt
+    # var = R (2 pi f)^(2d) dt^2: steady-state poles at f (module docstring)
+    return R * omega ** (2 * order) * dt**2
 
 
 def reference_filter(order: int, dt: float, R: float, var: float) -> KalmanFilter:
