@@ -1,4 +1,4 @@
-"""`ehcli compare` and `ehcli plot` on small runs the tests make themselves."""
+"""`ehcli compare` on small runs the tests make themselves (plots: tests/test_plot.py)."""
 
 import csv
 import io
@@ -10,7 +10,6 @@ import pandas as pd
 import pytest
 
 from ehcli.analysis.compare import compare
-from ehcli.analysis.plot import make_figure
 from tests.conftest import base_experiment
 
 matplotlib.use("Agg")
@@ -207,88 +206,3 @@ def test_compare_refuses_bad_input(runs, cli, args, fragment):
     result = cli("compare", *[a.format(grid=grid) for a in args])
     assert result.exit_code == 2 and fragment in result.stderr
     assert len(result.stderr.strip().splitlines()) == 1
-
-
-def test_default_plot_has_the_papers_panels(runs):
-    grid, c1 = runs
-    fig = make_figure([grid])
-    labels = [ax.get_ylabel() for ax in fig.axes]
-    # symbols and units on every axis; the controller's signals in one panel, labelled
-    # as the plugin declares them (unit s)
-    assert labels == ["force [N]", "F_d - F [N]", "u [V]", "K̂a+, K̂a- [s]"]
-    force_ax = fig.axes[0]
-    # desired force once, then the force and its estimate for each case
-    lines = force_ax.get_lines()
-    assert len(lines) == 5
-    legend = force_ax.get_legend()
-    assert [t.get_text() for t in legend.get_texts()] == [
-        "F_d",
-        "grid: controller.K3=1e-11: F",
-        "grid: controller.K3=1e-11: F̂",
-        "grid: controller.K3=2e-11: F",
-        "grid: controller.K3=2e-11: F̂",
-    ]
-    # measured and estimated force in colours of their own
-    colors = [line.get_color() for line in lines[1:]]
-    assert len(set(colors)) == 4
-    # the legend sits outside the axes: it never covers data
-    fig.canvas.draw()
-    box, axes_box = legend.get_window_extent(), force_ax.get_window_extent()
-    assert box.x0 >= axes_box.x1
-    assert len(fig.axes[3].get_lines()) == 4  # Ka_pos and Ka_neg for both cases
-    assert fig.axes[-1].get_xlabel() == "t [s]"
-
-
-def test_plot_shades_the_metrics_window_and_labels_a_one_case_run_with_its_value(
-    runs, write_experiment, cli, tmp_path
-):
-    grid, _ = runs
-    fig = make_figure([grid], cases=[1])
-    # one case of a sweep: its swept value is in its label
-    assert fig.axes[0].get_lines()[1].get_label() == "grid: controller.K3=2e-11: F"
-    doc = base_experiment(experiment={"duration": 0.6}, metrics={"start": 0.25})
-    assert cli("run", write_experiment(doc, "m.toml"), "--out", tmp_path / "m").exit_code == 0
-    fig = make_figure([tmp_path / "m"])
-    spans = [p for p in fig.axes[0].patches if p.get_x() == 0.25]
-    assert spans, "the metrics window from [metrics] start is shaded"
-    assert "metrics window" in fig._suptitle.get_text()
-    # many series: the legend summarises beyond a few entries
-    many = base_experiment(
-        experiment={"duration": 0.2},
-        sweep={"grid": {"controller.K3": [1e-11 * k for k in range(1, 9)]}},
-    )
-    assert (
-        cli("run", write_experiment(many, "many.toml"), "--out", tmp_path / "many").exit_code == 0
-    )
-    texts = [
-        t.get_text() for t in make_figure([tmp_path / "many"]).axes[2].get_legend().get_texts()
-    ]
-    assert len(texts) == 6 and texts[-1] == "... and 3 more"  # 8 cases, 5 shown
-
-
-def test_plot_overlays_runs_signals_and_window(runs, cli, tmp_path):
-    grid, c1 = runs
-    fig = make_figure([grid, c1], cases=[0], signals=["p_load", "ctrl.Ka_pos"], window=(0.2, 0.4))
-    # pressure in MPa (its offset of several MPa is unreadable in Pa)
-    assert [ax.get_ylabel() for ax in fig.axes] == ["P_L [MPa]", "K̂a+ [s]"]
-    lines = fig.axes[0].get_lines()
-    assert [line.get_label() for line in lines] == [
-        "grid: controller.K3=1e-11",
-        "c1: controller.model=alleyne-c1, controller.K3=2e-11",  # its --set values
-    ]
-    stored_p = pd.read_parquet(grid / "timeseries" / "case-000000.parquet")
-    assert lines[0].get_ydata().max() == stored_p[stored_p.t <= 0.4]["p_load"].max() * 1e-6
-    t = lines[0].get_xdata()
-    assert t.min() >= 0.2 and t.max() <= 0.4
-    out = tmp_path / "fig.svg"
-    result = cli("plot", grid, c1, "--case", 0, "-o", out)
-    assert result.exit_code == 0 and out.read_text().startswith("<?xml")
-    assert (grid / "plot.png").stat().st_size > 10_000  # written by run --plot
-    for bad, fragment in [
-        (["--window", "5"], "--window"),
-        (["--signals", "nope"], "--signals"),
-        (["-o", tmp_path / "x.gif"], ".png, .svg or .pdf"),
-        (["--case", 7], "no time series stored for case 7"),
-    ]:
-        result = cli("plot", grid, *bad)
-        assert result.exit_code == 2 and fragment in result.stderr, result.stderr

@@ -44,6 +44,7 @@ COMMANDS = {
     "plot": ("results", "plot"),
     "export": ("results", "export"),
     "runs": ("results", "runs"),
+    "report": ("report", "report"),
     "identify": ("identify", "identify"),
     "schema": ("running", "schema"),
 }

@@ -69,40 +69,128 @@ def compare(runs, baseline, metrics, fmt, sort, limit, only_changed, params):
 @click.command()
 @click.argument("runs", nargs=-1, required=True, type=click.Path(path_type=Path))
 @click.option(
+    "--kind",
+    type=click.Choice(["auto", "timeseries", "sweep"]),
+    default="auto",
+    show_default=True,
+    help="timeseries: signals against time; sweep: a metric against the swept keys (a Monte "
+    "Carlo: its histogram and scatter), from cases.parquet alone; auto: sweep when a run's "
+    "cases differ in a parameter, else timeseries (an option of one kind chooses it).",
+)
+@click.option(
     "--case",
     "cases",
     type=int,
     multiple=True,
-    help="Case to draw (repeatable; default: every stored case, at most 8).",
+    help="Time series: case to draw (repeatable; default: every stored case, at most 20, "
+    "else an even selection the figure says).",
 )
 @click.option(
-    "--signals", help="Comma-separated columns, one panel each (default: the paper's layout)."
+    "--signals",
+    help="Time series: comma-separated columns, one panel each (default: the paper's layout).",
 )
-@click.option("--window", help="Time window T0:T1 in seconds.")
+@click.option("--window", help="Time series: time window T0:T1 in seconds.")
+@click.option(
+    "--metric",
+    "metrics",
+    help="Sweep: comma-separated metrics of cases.parquet, a row of panels each "
+    "(default: rms_error).",
+)
+@click.option(
+    "--x",
+    "x_key",
+    metavar="KEY",
+    help="Sweep: the key on the x axis (default: the numeric swept key with the most "
+    "values); a Monte Carlo's drawn key: the scatter against it alone.",
+)
+@click.option(
+    "--by",
+    "by_key",
+    metavar="KEY",
+    help="Sweep: a line per value of this key, or the heat map's y axis (default: the other "
+    "swept key).",
+)
+@click.option(
+    "--heatmap/--lines",
+    "heatmap",
+    default=None,
+    help="Sweep: a heat map of --x against --by, or a line per --by value (default: a heat "
+    "map when --by has more than 6 values).",
+)
+@click.option(
+    "--ecdf", is_flag=True, default=None, help="Monte Carlo: an ECDF instead of a histogram."
+)
 @click.option(
     "-o",
     "--output",
     type=click.Path(dir_okay=False, path_type=Path),
-    help="Figure file, .png, .svg or .pdf (default: <first run>/plot.png).",
+    help="Figure file, .png, .svg or .pdf (default: <first run>/plot.png, or sweep.png for "
+    "a sweep figure).",
 )
-def plot(runs, cases, signals, window, output):
-    """Plot stored RUNS: desired and actual force, error, command, adapted parameters.
+def plot(runs, kind, cases, signals, window, metrics, x_key, by_key, heatmap, ecdf, output):
+    """Plot stored RUNS: their signals against time, or a sweep's metrics against its keys.
 
-    One panel per signal group, symbols and units on each axis (pressure in
-    MPa), runs and cases overlaid with their swept values in the legend
-    (outside the axes), the metrics window shaded. Reads the store only.
+    Time series: desired and actual force, error, command, adapted parameters,
+    one panel per signal group, symbols and units on each axis (pressure in
+    MPa); one colour per case in every panel, named in the figure's legend
+    by the values that tell the cases apart (a colour bar for many values
+    of one key); the metrics window shaded.
+
+    Sweep (grid, zip): a metric against a swept key, mean ± sd over the
+    replicates of each point (a band), a line per value of a second key or a
+    heat map of two. Monte Carlo: the metric's histogram and its scatter
+    against each drawn key. Cases not ok are red crosses, in no statistic.
+    Reads the store only.
 
     \b
     Examples:
       ehcli plot results/fig14-c2
-      ehcli plot results/fig14-c2 results/fig15-c2ff --window 4:7 -o overlay.svg
-      ehcli plot results/sweep --case 0 --case 3 --signals force,ctrl.Ka_pos
+      ehcli plot results/fig14-c2 results/fig12-c1 --window 4:7 -o overlay.svg
+      ehcli plot results/compare-models --case 0 --case 3 --signals force,ctrl.Ka_pos
+      ehcli plot results/k3-friction                      # rms_error against K3
+      ehcli plot results/k3-friction --metric rms_error,u_rms --heatmap
+      ehcli plot results/plant-monte-carlo --x plant.a --ecdf
     """
-    from ehcli.analysis.plot import make_figure, parse_window, save_figure
+    from ehcli.analysis.plot import parse_window, save_figure, timeseries_figure
+    from ehcli.analysis.sweep_plot import default_kind, sweep_figure
+    from ehcli.errors import UserError
 
-    chosen = [s.strip() for s in signals.split(",") if s.strip()] if signals else None
-    figure = make_figure(list(runs), list(cases) or None, chosen, parse_window(window))
-    path = save_figure(figure, output or Path(runs[0]) / "plot.png")
+    series_options = [
+        n for n, v in (("--case", cases), ("--signals", signals), ("--window", window)) if v
+    ]
+    sweep_options = [
+        n
+        for n, v in (
+            ("--metric", metrics),
+            ("--x", x_key),
+            ("--by", by_key),
+            ("--heatmap/--lines", heatmap is not None),
+            ("--ecdf", ecdf),
+        )
+        if v
+    ]
+    if series_options and sweep_options:
+        raise UserError(
+            f"{series_options[0]} draws time series and {sweep_options[0]} a sweep figure: "
+            "give the options of one kind"
+        )
+    if kind == "auto":
+        kind = "timeseries" if series_options else "sweep" if sweep_options else default_kind(runs)
+    wrong = sweep_options if kind == "timeseries" else series_options
+    if wrong:
+        raise UserError(f"{wrong[0]}: not an option of --kind {kind}")
+    if kind == "timeseries":
+        chosen = [s.strip() for s in signals.split(",") if s.strip()] if signals else None
+        drawn = timeseries_figure(list(runs), list(cases) or None, chosen, parse_window(window))
+        figure, notes, default = drawn.figure, drawn.notes, "plot.png"
+    else:
+        names = [m.strip() for m in metrics.split(",") if m.strip()] if metrics else None
+        style = "auto" if heatmap is None else "heatmap" if heatmap else "lines"
+        swept = sweep_figure(list(runs), names, x_key, by_key, style, bool(ecdf))
+        figure, notes, default = swept.figure, swept.notes, "sweep.png"
+    for note in notes:
+        click.echo(f"note: {note}", err=True)
+    path = save_figure(figure, output or Path(runs[0]) / default)
     click.echo(f"plot: {path}")
 
 
