@@ -33,10 +33,11 @@ fuzz: $(STAMP)
 bench: $(STAMP)
 	$(BIN)/python bench/bench.py
 
-# docs/friction.md, docs/replay.md and their figures
+# docs/friction.md, docs/replay.md and their figures; the sweep figures of docs/sweeps/
 docs: $(STAMP)
 	$(BIN)/python tools/docs_friction.py
 	$(BIN)/python tools/docs_replay.py
+	$(BIN)/python tools/docs_sweeps.py
 
 # every experiment of experiments/paper, docs/paper/*.png and docs/paper/RESULTS.md
 paper: $(STAMP)

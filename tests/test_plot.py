@@ -183,6 +183,9 @@ def test_plot_shades_the_metrics_window_and_names_a_one_case_run(cli, write_expe
     spans = [p for p in panels(fig)[0].patches if p.get_x() == 0.25]
     assert spans, "the metrics window from [metrics] start is shaded"
     assert "metrics window" in fig._suptitle.get_text()
+    # in a window that starts inside the metrics window, the shading starts with the window
+    inside = panels(make_figure([run], window=(0.3, 0.5)))[0]
+    assert [p.get_x() for p in inside.patches] == [0.3] and inside.get_xlim()[0] > 0.28
     assert not fig.legends  # one series: nothing to tell apart
     labels = [ax.get_ylabel() for ax in panels(fig)]
     assert labels == ["force [N]", "F_d - F [N]", "u [V]", "K̂a+, K̂a- [s]"]

@@ -276,6 +276,7 @@ def timeseries_figure(
         figsize=(8.6, 2.1 * len(panels) + 0.9),
         layout="constrained",
     )
+    begin = min(float(s.frame["t"].iloc[0]) for s in series)
     end = max(float(s.frame["t"].iloc[-1]) for s in series)
     starts = {_metrics_start(run) for run in tables}
     every = set(range(len(series)))
@@ -284,8 +285,8 @@ def timeseries_figure(
         _panel_legend(ax, panel, series, drawn if drawn != every and scale is None else set())
         for start in starts:
             if start is not None and start < end:
-                # the metrics window (from [metrics] start): shaded behind the data
-                ax.axvspan(start, end, color="0.93", lw=0, zorder=0)
+                # the metrics window (from [metrics] start): shaded behind the data, within it
+                ax.axvspan(max(start, begin), end, color="0.93", lw=0, zorder=0)
     axes[-1, 0].set_xlabel("t [s]")
     if scale is not None:
         fig.colorbar(scale[0], ax=axes[:, 0].tolist(), label=scale[1], pad=0.01, aspect=40)
@@ -488,6 +489,11 @@ def _symbol(name: str, series: list[_Series]) -> str:
     return _SYMBOLS.get(name, name)
 
 
+def _is_measured(name: str) -> bool:
+    """An estimate or a measurement of another signal (F̂, meas.*, u recorded)."""
+    return name in _MEASURED or name.startswith("meas.")
+
+
 def _signal_colour(series: _Series, name: str, signals: list[str], count: int) -> Any:
     """The series' colour; when it is alone, a colour per signal (F against F̂, u against
     the recorded u), which line styles alone tell apart badly."""
@@ -501,6 +507,10 @@ def _draw_panel(ax: Axes, panel: list[str], series: list[_Series]) -> set[int]:
     is dashed on top, once when the series share it.
     """
     signals = [n for n in panel if n != "force_ref"]
+    # an estimate is faded only where it would hide the true signal it estimates
+    beside_truth = any(
+        not _is_measured(n) and any(_values(s, n)[0] is not None for s in series) for n in signals
+    )
     unit = ""
     drawn: set[int] = set()
     references: list[np.ndarray] = []
@@ -527,7 +537,7 @@ def _draw_panel(ax: Axes, panel: list[str], series: list[_Series]) -> set[int]:
                     gid=f"{s.run.name}/{s.case}/{name}",
                 )
                 continue
-            measured = name in _MEASURED or name.startswith("meas.")
+            measured = beside_truth and _is_measured(name)
             ax.plot(
                 s.frame["t"],
                 values * scale,
@@ -566,7 +576,7 @@ def _panel_legend(ax: Axes, panel: list[str], series: list[_Series], subset: set
             if name == "force_ref":
                 handles.append(Line2D([], [], ls="--", lw=0.9, color="0.15"))
             else:
-                measured = name in _MEASURED or name.startswith("meas.")
+                measured = _is_measured(name)
                 style = _STYLES[signals.index(name) % len(_STYLES)]
                 colour = "0.35" if len(series) > 1 else f"C{signals.index(name) % 10}"
                 handles.append(Line2D([], [], ls=style, lw=0.8 if measured else 1.2, color=colour))
