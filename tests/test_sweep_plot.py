@@ -203,3 +203,23 @@ def test_a_run_without_a_sweep_has_no_sweep_figure(cli, write_experiment, tmp_pa
     assert drawn.kind == "montecarlo" and len(drawn.figure.axes) == 1
     assert sum(p.get_height() for p in drawn.figure.axes[0].patches) == 5
     assert cli("plot", reps).exit_code == 0 and (reps / "sweep.png").is_file()
+
+
+def test_several_runs_draw_a_line_each(grid, cli, write_experiment, tmp_path):
+    doc = base_experiment(
+        experiment={"duration": 0.4},
+        metrics={"start": 0.1},
+        sweep={"grid": {"controller.K3": K3[:2]}},
+    )
+    other = tmp_path / ran(cli, write_experiment, doc, "other")
+    drawn = sweep_figure([grid, other])
+    (ax,) = drawn.figure.axes
+    assert ax.get_legend().get_title().get_text() == "run"
+    lines = {line.get_label(): line for line in ax.get_lines() if line.get_label()[0] != "_"}
+    assert set(lines) == {"grid", "other"}
+    stored = pd.read_parquet(other / "cases.parquet")
+    np.testing.assert_allclose(lines["other"].get_ydata(), stored["rms_error"], rtol=1e-12)
+    # the grid run's friction models are pooled, and the figure says so; the other run's
+    # friction (not swept there) is its experiment's, so it is a key of the table too
+    (pooled,) = drawn.notes
+    assert pooled.startswith("pooled over friction.model (2 values)")

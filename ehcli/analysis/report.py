@@ -31,7 +31,7 @@ import numpy as np
 import pandas as pd
 
 from ehcli.analysis.compare import compare, read_run
-from ehcli.analysis.sweep_plot import point_statistics, read_sweep
+from ehcli.analysis.sweep_table import point_statistics, read_sweep
 from ehcli.errors import UserError
 from ehcli.store import RunFolder
 from ehcli.store.folder import EXPERIMENT

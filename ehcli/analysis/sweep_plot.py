@@ -1,9 +1,8 @@
 """Sweep and Monte Carlo figures: a metric against the parameters, from cases.parquet alone.
 
-A run's keys are the columns of its cases.parquet that name parameters
-(dotted names) and differ between its cases; ``sweep.replicate`` is not a
-key but the replicates a point's statistics are over. Several runs are
-read as one table, with ``run`` a key when they are more than one.
+The runs' cases are read as one table with its keys
+(:mod:`ehcli.analysis.sweep_table`): the swept parameters, ``run`` for
+several runs; ``sweep.replicate`` is what a point's statistics are over.
 
 - **Grid** (``[sweep] grid`` or ``zip``): the metric against a key (``x``),
   mean ± sd over the ok cases of each point (a band; each case a dot), a
@@ -23,7 +22,7 @@ on the axis when it is NaN); the figure's note counts them by status.
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -37,24 +36,20 @@ from matplotlib.axes import Axes  # noqa: E402
 from matplotlib.figure import Figure  # noqa: E402
 from matplotlib.transforms import blended_transform_factory  # noqa: E402
 
-from ehcli.analysis.compare import read_run  # noqa: E402
 from ehcli.analysis.plot import format_value  # noqa: E402
+from ehcli.analysis.sweep_table import (  # noqa: E402
+    REPLICATE,
+    SweepTable,
+    is_numeric,
+    ordered_values,
+    point_statistics,
+    read_sweep,
+)
 from ehcli.errors import UserError  # noqa: E402
-from ehcli.store import RunFolder  # noqa: E402
 
-__all__ = [
-    "DEFAULT_METRIC",
-    "SweepFigure",
-    "SweepTable",
-    "default_kind",
-    "is_sweep",
-    "point_statistics",
-    "read_sweep",
-    "sweep_figure",
-]
+__all__ = ["DEFAULT_METRIC", "SweepFigure", "sweep_figure"]
 
 DEFAULT_METRIC = "rms_error"
-REPLICATE = "sweep.replicate"
 #: A key with more values than this is a heat map's axis rather than a line each.
 MAX_LINES = 6
 #: Random keys scattered against by default (``x`` picks another).
@@ -62,29 +57,6 @@ MAX_SCATTERS = 4
 #: Points with at most this many cases show each case as a dot.
 MAX_DOTS = 30
 _NOT_OK = "tab:red"
-
-
-@dataclass
-class SweepTable:
-    """The cases of one or more runs as one table, and what their columns are."""
-
-    frame: pd.DataFrame  # run, case, status, the keys, the metrics
-    units: dict[str, str]
-    metrics: list[str]
-    grid: list[str]  # keys set per case by a grid, a zip or --set (and ``run``), varying
-    random: list[str]  # keys drawn by [sweep.random], varying
-    runs: list[str]
-    seeds: dict[str, Any] = field(default_factory=dict)  # run -> [sweep.random] seed
-
-    @property
-    def keys(self) -> list[str]:
-        """Every key, grid ones first."""
-        return [*self.grid, *self.random]
-
-    @property
-    def replicated(self) -> bool:
-        """Whether the runs repeat their points (``[sweep] repeat`` > 1)."""
-        return REPLICATE in self.frame and self.frame[REPLICATE].nunique() > 1
 
 
 @dataclass
@@ -104,103 +76,14 @@ class SweepFigure:
         return [line for line in self.caption if line.startswith(("pooled", "not ok"))]
 
 
-def _random_keys(folder: RunFolder) -> list[str]:
-    sweep = folder.experiment().get("sweep", {})
-    drawn = sweep.get("random", {}) if isinstance(sweep, dict) else {}
-    return [k for k in drawn if k not in ("n", "seed")] if isinstance(drawn, dict) else []
-
-
-def read_sweep(runs: Sequence[str | Path]) -> SweepTable:
-    """Read the cases of run folders ``runs`` as one :class:`SweepTable`.
-
-    Parameters
-    ----------
-    runs : list of path
-        Run folders (cases.parquet and experiment.toml are read).
-
-    Returns
-    -------
-    SweepTable
-    """
-    tables = [read_run(r) for r in runs]
-    frames, units, metrics, drawn = [], {}, [], set()
-    seeds: dict[str, Any] = {}
-    for run in tables:
-        frames.append(run.cases.assign(run=run.name))
-        units.update({k: v for k, v in run.units.items() if v})
-        metrics += [m for m in run.metrics if m not in metrics]
-        random = _random_keys(RunFolder(run.path))
-        drawn.update(random)
-        if random:
-            seeds[run.name] = RunFolder(run.path).experiment()["sweep"]["random"].get("seed", 0)
-    frame = pd.concat(frames, ignore_index=True)
-    names = list(dict.fromkeys(t.name for t in tables))
-    columns = [c for c in frame.columns if "." in c and c != REPLICATE]
-    varying = [c for c in columns if frame[c].nunique(dropna=False) > 1]
-    grid = [c for c in varying if c not in drawn]
-    if len(names) > 1:
-        grid.append("run")
-    random = [c for c in varying if c in drawn]
-    return SweepTable(frame, units, metrics, grid, random, names, seeds)
-
-
-def is_sweep(runs: Sequence[str | Path]) -> bool:
-    """Whether some run's cases differ in a parameter (a grid, a zip or random draws)."""
-    return any(read_sweep([path]).keys for path in runs)
-
-
-def default_kind(runs: Sequence[str | Path]) -> str:
-    """``"sweep"`` for runs of which one is a sweep, or that stored no time series but
-    replicates; else ``"timeseries"``."""
-    if is_sweep(runs):
-        return "sweep"
-    stored = any(RunFolder(path).stored_cases() for path in runs)
-    return "sweep" if not stored and read_sweep(runs).replicated else "timeseries"
-
-
-def point_statistics(frame: pd.DataFrame, keys: list[str], metric: str) -> pd.DataFrame:
-    """Mean, sd and count of ``metric`` over the ok cases of each point.
-
-    Parameters
-    ----------
-    frame : DataFrame
-        Cases with a ``status`` column, the ``keys`` and ``metric``.
-    keys : list of str
-        The columns that make a point (a group).
-    metric : str
-        The column to describe.
-
-    Returns
-    -------
-    DataFrame
-        One row per point, sorted by the keys: the keys, then ``mean``,
-        ``sd`` (sample sd, ddof 1; NaN for one value) and ``n`` (ok cases
-        with a finite value), ``ok`` (the point's ok cases) and ``not_ok``
-        (its other cases). A point without an ok case has NaN statistics.
-    """
-    ok = frame["status"] == "ok"
-    values = frame[metric].where(ok)
-    grouped = frame.assign(_value=values, _ok=ok, _not_ok=~ok).groupby(
-        keys, sort=True, dropna=False
-    )
-    stats = grouped["_value"].agg(mean="mean", sd="std", n="count")
-    stats["ok"] = grouped["_ok"].sum().astype(int)
-    stats["not_ok"] = grouped["_not_ok"].sum().astype(int)
-    return stats.reset_index()
-
-
 def _label(name: str, units: dict[str, str]) -> str:
     unit = units.get(name, "")
     return f"{name} [{unit}]" if unit else name
 
 
-def _is_numeric(values: pd.Series) -> bool:
-    return bool(pd.api.types.is_numeric_dtype(values) and not pd.api.types.is_bool_dtype(values))
-
-
 def _log_scale(values: pd.Series) -> bool:
     """Log axis for positive values spread over a decade or more, or spaced geometrically."""
-    if not _is_numeric(values):
+    if not is_numeric(values):
         return False
     v = np.unique(values.dropna().to_numpy(dtype=float))
     if len(v) < 3 or v[0] <= 0:
@@ -267,7 +150,9 @@ def sweep_figure(
             "--heatmap needs two keys that differ between the cases; the runs have "
             f"{', '.join(table.keys) or 'none'}"
         )
-    drawn_x = x in table.random if x is not None else not table.grid
+    # draws give the Monte Carlo figure (a grid key beside them its colours), unless --x
+    # names a grid key: then the grid's figure, pooled over the draws
+    drawn_x = x in table.random if x is not None else True
     if (table.random and drawn_x and by not in table.random) or (
         not table.keys and table.replicated
     ):
@@ -292,17 +177,20 @@ def _chosen_metrics(table: SweepTable, metrics: Sequence[str] | None) -> list[st
 
 
 def _default_axes(table: SweepTable, x: str | None, by: str | None) -> tuple[str, str | None]:
-    """The x key (numeric with the most values first) and the by key (the fewest values)."""
+    """The x key (numeric with the most values first) and the by key (``run`` for several
+    runs, else the one with the fewest values)."""
     frame = table.frame
     if x is None:
         candidates = [k for k in table.grid if k != by]
         x = max(
             candidates,
-            key=lambda k: (_is_numeric(frame[k]), frame[k].nunique(), -candidates.index(k)),
+            key=lambda k: (is_numeric(frame[k]), frame[k].nunique(), -candidates.index(k)),
         )
     if by is None:
         others = [k for k in table.grid if k != x]
-        if others:
+        if "run" in others:  # several runs: a line each (their other settings may differ)
+            by = "run"
+        elif others:
             by = min(others, key=lambda k: (frame[k].nunique(), others.index(k)))
     return x, by
 
@@ -420,18 +308,12 @@ def _grid(
     return SweepFigure(fig, caption, kind)
 
 
-def _sorted_values(values: pd.Series) -> list[Any]:
-    """Numbers ascending; text (plugin names) in the order the cases give them (the file's)."""
-    unique = list(dict.fromkeys(values.dropna()))
-    return sorted(unique) if _is_numeric(values) else unique
-
-
 def _lines(ax: Axes, table: SweepTable, metric: str, x: str, by: str | None) -> None:
     """Mean ± sd of ``metric`` against ``x``: a band (numeric x) or error bars (text x)."""
     frame = table.frame
-    numeric = _is_numeric(frame[x])
-    order = _sorted_values(frame[x])
-    groups = _sorted_values(frame[by]) if by else [None]
+    numeric = is_numeric(frame[x])
+    order = ordered_values(frame[x])
+    groups = ordered_values(frame[by]) if by else [None]
     palette = plt.get_cmap("tab10")
     for i, group in enumerate(groups):
         rows = frame if by is None else frame[frame[by] == group]
@@ -496,7 +378,7 @@ def _heatmap(fig: Figure, ax: Axes, table: SweepTable, metric: str, x: str, y: s
     """The mean of ``metric`` over the ok cases of each (x, y) cell; crosses for cells with
     cases not ok, grey for a cell without an ok case."""
     frame = table.frame
-    xs, ys = _sorted_values(frame[x]), _sorted_values(frame[y])
+    xs, ys = ordered_values(frame[x]), ordered_values(frame[y])
     stats = point_statistics(frame, [y, x], metric)
     grid = stats.pivot_table(index=y, columns=x, values="mean", dropna=False)
     grid = grid.reindex(index=ys, columns=xs)
@@ -548,7 +430,7 @@ def _monte_carlo(
     if by is None:
         few = [k for k in table.grid if frame[k].nunique() <= MAX_LINES]
         by = few[0] if len(table.grid) == 1 and few else None
-    groups = _sorted_values(frame[by]) if by else [None]
+    groups = ordered_values(frame[by]) if by else [None]
     palette = plt.get_cmap("tab10")
     colors = {g: palette(i % 10) if by else "tab:blue" for i, g in enumerate(groups)}
     fig, axes = plt.subplots(
@@ -637,16 +519,13 @@ def _distribution(
         if ecdf:
             ax.ecdf(mine, color=colors[group], label=label)
         else:
-            ax.hist(
-                mine,
-                bins=list(bins),
-                color=colors[group],
-                alpha=0.75 if by is None else 0.9,
-                histtype="bar" if by is None else "step",
-                edgecolor="white" if by is None else None,
-                linewidth=0.4 if by is None else 1.2,
-                label=label,
+            # one group: bars (white edges); several: an outline each, in its colour
+            style: dict[str, Any] = (
+                {"histtype": "bar", "edgecolor": "white", "linewidth": 0.4, "alpha": 0.75}
+                if by is None
+                else {"histtype": "step", "linewidth": 1.4}
             )
+            ax.hist(mine, bins=list(bins), color=colors[group], label=label, **style)
     unit = units.get(metric, "")
     if values.size:
         mean = float(values.mean())

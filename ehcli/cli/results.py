@@ -152,7 +152,8 @@ def plot(runs, kind, cases, signals, window, metrics, x_key, by_key, heatmap, ec
       ehcli plot results/plant-monte-carlo --x plant.a --ecdf
     """
     from ehcli.analysis.plot import parse_window, save_figure, timeseries_figure
-    from ehcli.analysis.sweep_plot import default_kind, sweep_figure
+    from ehcli.analysis.sweep_plot import sweep_figure
+    from ehcli.analysis.sweep_table import default_kind
     from ehcli.errors import UserError
 
     series_options = [
