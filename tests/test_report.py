@@ -172,3 +172,14 @@ def test_report_refuses_bad_input_and_writes_nothing(two_runs, cli, tmp_path):
     assert not list(tmp_path.glob("*.html")) and not list(tmp_path.glob("r.*"))
     result = cli("report", tau)  # default: beside the run
     assert result.exit_code == 0 and (tau / "report.html").is_file()
+
+
+def test_a_run_named_twice_gets_ids_of_its_own(two_runs, cli, tmp_path):
+    tau, _ = two_runs
+    assert cli("report", tau, tau, "-o", "twice.html").exit_code == 0
+    text = (tmp_path / "twice.html").read_text(encoding="utf-8")
+    page = Page()
+    page.feed(text)
+    assert {"fig-tau-sweep", "fig-tau-2-sweep", "fig-overview-timeseries"} <= set(page.figures)
+    # every table's id is its own: as many distinct ids as tables
+    assert text.count("<table id=") == len(page.tables) == 1 + 2 * 5

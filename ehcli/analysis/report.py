@@ -135,8 +135,17 @@ def _cell(value: Any) -> str:
     return str(value)
 
 
-def _slug(name: str) -> str:
-    return "".join(c if c.isalnum() or c in "-_" else "-" for c in name)
+def _slugs(names: list[str]) -> list[str]:
+    """An id-safe name per run, unique (``-2``, ``-3`` after a repeated name)."""
+    out: list[str] = []
+    for name in names:
+        slug = base = "".join(c if c.isalnum() or c in "-_" else "-" for c in name)
+        n = 1
+        while slug in out:
+            n += 1
+            slug = f"{base}-{n}"
+        out.append(slug)
+    return out
 
 
 def _flatten(value: Any, prefix: str = "") -> dict[str, str]:
@@ -197,14 +206,13 @@ def _per_point(cases: pd.DataFrame, keys: list[str], metrics: list[str]) -> pd.D
     return table
 
 
-def _run_section(page: _Page, path: Path) -> None:
+def _run_section(page: _Page, path: Path, slug: str) -> None:
     from ehcli.analysis.plot import timeseries_figure
     from ehcli.analysis.sweep_plot import sweep_figure
 
     run = read_run(path)
     folder = RunFolder(path)
     info = folder.info()
-    slug = _slug(run.name)
     cases = run.cases
     counts = cases["status"].value_counts()
     page.add(f'<section id="run-{_e(slug)}"><h2>{_e(run.name)}</h2>')
@@ -347,13 +355,17 @@ def build_report(runs: Sequence[str | Path], title: str | None = None) -> Report
         f'<p class="meta">Made {made} by ehcli {_e(version("ehcli"))} from {len(paths)} '
         "stored run(s); this file holds everything it shows and opens offline.</p>"
     )
-    links = "".join(f'<li><a href="#run-{_e(_slug(n))}">{_e(n)}</a></li>' for n in names)
+    slugs = _slugs(names)
+    links = "".join(
+        f'<li><a href="#run-{_e(slug)}">{_e(n)}</a></li>'
+        for n, slug in zip(names, slugs, strict=True)
+    )
     overview = '<li><a href="#overview">Overview</a></li>' if len(paths) > 1 else ""
     page.add(f"<nav><ul>{overview}{links}</ul></nav>")
     if len(paths) > 1:
         _overview(page, paths)
-    for path in paths:
-        _run_section(page, path)
+    for path, slug in zip(paths, slugs, strict=True):
+        _run_section(page, path, slug)
     page.add("</body></html>\n")
     return Report("".join(page.parts), page.figures, page.tables)
 
