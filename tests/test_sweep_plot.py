@@ -10,6 +10,7 @@ import pandas as pd
 import pytest
 from matplotlib.collections import PathCollection, PolyCollection, QuadMesh
 
+from ehcli.analysis.plot import make_figure
 from ehcli.analysis.sweep_plot import sweep_figure
 from tests.conftest import base_experiment
 
@@ -171,6 +172,17 @@ def test_cases_not_ok_are_crosses_outside_the_statistics(cli, write_experiment, 
     assert note.startswith("not ok: 2 of 6 cases (diverged 2)")
     result = cli("plot", run)
     assert result.exit_code == 0 and "note: not ok: 2 of 6 cases" in result.stderr
+    # their time series: named with their status, drawn under the ok cases
+    series = make_figure([run])
+    (legend,) = series.legends
+    labels = [t.get_text() for t in legend.get_texts()]
+    assert [label.endswith("(diverged)") for label in labels] == list(cases["status"] != "ok")
+    lines = [line for line in series.axes[0].get_lines() if line.get_gid()]
+    status = dict(zip(cases["case"].astype(str), cases["status"], strict=True))
+    force = [line for line in lines if line.get_gid().endswith("/force")]
+    bad_z = {line.get_zorder() for line in force if status[line.get_gid().split("/")[1]] != "ok"}
+    ok_z = {line.get_zorder() for line in force if status[line.get_gid().split("/")[1]] == "ok"}
+    assert max(bad_z) < min(ok_z)
 
 
 @pytest.mark.parametrize(

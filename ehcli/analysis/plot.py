@@ -12,7 +12,8 @@ several cases, overlay:
 - within a panel, a signal per line style, with a key of the styles; a
   panel drawing only some of the series lists those;
 - estimates and measurements (F̂, meas.*, u recorded) thinner and under the
-  true signals, the desired force dashed on top;
+  true signals, the desired force dashed on top; cases not ok (their status
+  in the legend) fainter and under the ok ones;
 - a panel no series has data for is left out, and every stored case is
   drawn, up to :data:`MAX_SERIES`; beyond, an even selection, and the
   figure's note says which and how to pick others (``cases=``).
@@ -538,13 +539,15 @@ def _draw_panel(ax: Axes, panel: list[str], series: list[_Series]) -> set[int]:
                 )
                 continue
             measured = beside_truth and _is_measured(name)
+            # a case not ok (diverged, unstable, ...) under the ok ones, which it would hide
+            ok = s.status == "ok"
             ax.plot(
                 s.frame["t"],
                 values * scale,
                 _STYLES[signals.index(name) % len(_STYLES)],
-                lw=0.6 if measured else 1.0,
-                alpha=0.55 if measured else 1.0,
-                zorder=1.5 if measured else 2.5,
+                lw=(0.6 if measured else 1.0) * (1.0 if ok else 0.8),
+                alpha=(0.55 if measured else 1.0) * (1.0 if ok else 0.6),
+                zorder=(1.5 if measured else 2.5) - (0.0 if ok else 1.0),
                 color=_signal_colour(s, name, signals, len(series)),
                 label="_",
                 gid=f"{s.run.name}/{s.case}/{name}",  # what it is, for readers of the figure
