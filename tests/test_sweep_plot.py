@@ -141,6 +141,8 @@ def test_a_monte_carlo_draws_a_histogram_and_scatters_with_correlations(
         r = np.corrcoef(cases[key], cases["rms_error"])[0, 1]
         assert ax.get_title() == f"r = {r:.2f}"
     assert "40 cases drawn by [sweep.random] (mc seed 5)" in drawn.caption[0]
+    result = cli("plot", run, "--by", "plant.a")
+    assert result.exit_code == 2 and "--by plant.a: a drawn key" in result.stderr
     ecdf = sweep_figure([run], x="plant.a", ecdf=True)
     first, only = ecdf.figure.axes
     assert first.get_ylabel() == "fraction of cases" and only.get_xlabel() == "plant.a"

@@ -145,6 +145,11 @@ def sweep_figure(
             )
     if by is not None and by == x:
         raise UserError(f"--by {by}: the same key as --x; give another")
+    if by is not None and by in table.random:
+        raise UserError(
+            f"--by {by}: a drawn key (each case its own value); give it as --x for its "
+            f"scatter, or --by one of {', '.join(table.grid) or 'the grid keys (none here)'}"
+        )
     if style == "heatmap" and not (len(table.grid) >= 2 or (x and by)):
         raise UserError(
             "--heatmap needs two keys that differ between the cases; the runs have "

@@ -73,9 +73,10 @@ def compare(runs, baseline, metrics, fmt, sort, limit, only_changed, params):
     type=click.Choice(["auto", "timeseries", "sweep"]),
     default="auto",
     show_default=True,
-    help="timeseries: signals against time; sweep: a metric against the swept keys (a Monte "
-    "Carlo: its histogram and scatter), from cases.parquet alone; auto: sweep when a run's "
-    "cases differ in a parameter, else timeseries (an option of one kind chooses it).",
+    help="Which figure. timeseries: signals against time; sweep: a metric against the swept "
+    "keys (a Monte Carlo: its histogram and scatter), from cases.parquet alone; auto: sweep "
+    "when a run's cases differ in a parameter, else timeseries (an option of one kind "
+    "chooses it).",
 )
 @click.option(
     "--case",
