@@ -237,3 +237,17 @@ def test_several_runs_draw_a_line_each(grid, cli, write_experiment, tmp_path):
     # friction (not swept there) is its experiment's, so it is a key of the table too
     (pooled,) = drawn.notes
     assert pooled.startswith("pooled over friction.model (2 values)")
+
+
+def test_run_plot_on_a_sweep_writes_its_sweep_figure(cli, write_experiment, tmp_path):
+    """`ehcli run --plot` of a sweep: sweep.png beside the time series' plot.png."""
+    doc = base_experiment(
+        experiment={"duration": 0.4},
+        metrics={"start": 0.1},
+        sweep={"grid": {"controller.K3": K3[:2]}},
+    )
+    result = cli("run", write_experiment(doc, "k3.toml"), "--out", "k3", "--plot")
+    assert result.exit_code == 0, result.output
+    assert "plot: k3/plot.png" in result.output and "plot: k3/sweep.png" in result.output
+    assert (tmp_path / "k3" / "sweep.png").stat().st_size > 10_000
+    assert (tmp_path / "k3" / "plot.png").stat().st_size > 10_000

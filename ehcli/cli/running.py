@@ -296,15 +296,28 @@ def _summarize(summary: RunSummary, total: int, with_plot: bool) -> None:
         f"results: {summary.run_dir}/  (cases.parquet, timeseries/, experiment.toml, run.json)"
     )
     if with_plot:
-        from ehcli.store import RunFolder
+        _plot_run(summary.run_dir)
 
-        if not RunFolder(summary.run_dir).stored_cases():
-            click.echo("plot: skipped, the run stored no time series", err=True)
-        else:
-            from ehcli.analysis.plot import make_figure, save_figure
 
-            path = save_figure(make_figure([summary.run_dir]), summary.run_dir / "plot.png")
-            click.echo(f"plot: {path}")
+def _plot_run(run_dir: Path) -> None:
+    """``--plot``: the time series as plot.png, and a sweep's figure as sweep.png."""
+    from ehcli.analysis.sweep_table import is_sweep
+    from ehcli.store import RunFolder
+
+    sweep = is_sweep([run_dir])
+    if RunFolder(run_dir).stored_cases():
+        from ehcli.analysis.plot import make_figure, save_figure
+
+        path = save_figure(make_figure([run_dir]), run_dir / "plot.png")
+        click.echo(f"plot: {path}")
+    elif not sweep:
+        click.echo("plot: skipped, the run stored no time series", err=True)
+    if sweep:
+        from ehcli.analysis.plot import save_figure
+        from ehcli.analysis.sweep_plot import sweep_figure
+
+        path = save_figure(sweep_figure([run_dir]).figure, run_dir / "sweep.png")
+        click.echo(f"plot: {path}  (the sweep: rms_error against its swept keys)")
 
 
 @click.command()
