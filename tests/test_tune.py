@@ -242,6 +242,14 @@ def test_a_tune_file_may_name_its_experiment_and_apply_writes_back(write_experim
         ),
         ({"validation": {"replicates": 0}}, ["[tune] validation.replicates"]),
         ({"patience": 0}, ["[tune] patience"]),
+        (
+            {"conditions": {"grid": {"controller.K3": [1e-11, 2e-11]}}},
+            ["scenario 'c0' sets the tuned key \"controller.K3\""],
+        ),
+        (
+            {"validation": {"scenarios": [{"name": "v", "controller.rho_K": 1e-7}]}},
+            ["scenario 'v' sets the tuned key"],
+        ),
     ],
 )
 def test_bad_tune_tables_exit_2_with_one_line_and_write_nothing(

@@ -316,6 +316,13 @@ def _check_keys(problem: TuneProblem) -> tuple[dict[str, float], dict[str, float
     """
     spec, where = problem.spec, problem.tune_path
     starts, file_values = {}, {}
+    for scenario_name, scenario in [*problem.search_set.scenarios, *spec.held_out]:
+        both = sorted(set(scenario) & set(spec.keys))
+        if both:  # the candidate's value would win: the scenario would not be what it says
+            raise UserError(
+                f'{where}: [tune] scenario {scenario_name!r} sets the tuned key "{both[0]}"; '
+                "a scenario may vary only keys the search does not tune"
+            )
     for scenario_name, scenario in spec.held_out:
         build_case(
             problem.base,
