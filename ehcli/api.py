@@ -16,7 +16,7 @@ Friction kernels
     :class:`StickSlipFriction` with :class:`StickBandParams`.
 Control blocks and filters
     :class:`VelocitySource`, :class:`SwitchedEstimate`, :class:`DesiredMotion`,
-    :class:`FilteredForceEstimate`, :class:`ButterworthDerivatives`,
+    :class:`FilteredForceEstimate`, :class:`FrictionMagnitudeEstimate`, :class:`ButterworthDerivatives`,
     :class:`LowPass`, :class:`Differentiator`,
     :func:`force_from_motion`.
 Compiled steps (optional, for speed: :mod:`ehcli.plugin.compiled`)
@@ -40,6 +40,7 @@ from ehcli.plugin.blocks import (
     VELOCITY_SOURCES,
     DesiredMotion,
     FilteredForceEstimate,
+    FrictionMagnitudeEstimate,
     SwitchedEstimate,
     VelocityName,
     VelocitySource,
@@ -116,6 +117,7 @@ __all__ = [
     "ExperimentContext",
     "Differentiator",
     "FilteredForceEstimate",
+    "FrictionMagnitudeEstimate",
     "FrictionModel",
     "LowPass",
     "Measurement",

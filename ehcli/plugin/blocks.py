@@ -6,6 +6,8 @@
   one estimate per sign of the spool position.
 - :class:`DesiredMotion`: the environment's motion under the desired force,
   ``m x_d'' + b x_d' + k x_d = F_d``, computed from the reference alone.
+- :class:`FrictionMagnitudeEstimate`: the on-line magnitude of a friction
+  model's estimate, adapted from the friction the measurements show.
 """
 
 from __future__ import annotations
@@ -23,6 +25,7 @@ __all__ = [
     "VELOCITY_SOURCES",
     "DesiredMotion",
     "FilteredForceEstimate",
+    "FrictionMagnitudeEstimate",
     "SwitchedEstimate",
     "VelocityName",
     "VelocitySource",
@@ -203,3 +206,74 @@ class FilteredForceEstimate:
     def __call__(self, x: np.ndarray) -> np.ndarray:
         """Force estimate [N] from the measured position [m] at this sample."""
         return force_from_motion(self.environment, *self.motion(x))
+
+
+class FrictionMagnitudeEstimate:
+    """The magnitude θ̂ of a friction model's shape, adapted on-line from the observed friction.
+
+    The friction feedforward is ``F̂_f = θ̂ φ(v)``, φ the friction model's own
+    estimate. The friction acting on the mass shows in the measurements as
+    ``y = A P_L − F̂`` (the pressure force less the force the motion implies,
+    the paper's eq. 4), so while the mass slides, ``y ≈ θ φ(v)`` for the true
+    magnitude θ, and θ̂ follows the normalized gradient law
+
+        θ̂' = λ φ (y − θ̂ φ) / φ² = λ (y / φ − θ̂)     while |v| >= v_min, else 0,
+
+    then projected onto ``[lower, upper]``. With ``V = (θ − θ̂)² / 2`` and
+    ``y = θ φ + n`` (n the observation's error), ``V' = −λ θ̃² − λ θ̃ n / φ``:
+    V decays at 2λ when n = 0 and θ̃ enters the ball ``|θ̃| <= max|n / φ|``
+    otherwise; the projection never increases V when θ lies in the bounds.
+    Between samples the law is integrated exactly with ``y / φ`` held
+    (``θ̂ += (1 − exp(−λ dt)) (y / φ − θ̂)``), stable at any rate and period.
+
+    Parameters
+    ----------
+    initial : float or ndarray, shape (n,)
+        θ̂ at the start [-] (the magnitude the feedforward assumes).
+    rate : float or ndarray, shape (n,)
+        λ [1/s]; 0 freezes θ̂.
+    min_speed : float or ndarray, shape (n,)
+        v_min [m/s]: below this speed the mass may stick, where the model's
+        shape does not hold, and θ̂ is frozen.
+    lower, upper : float or ndarray, shape (n,)
+        Projection bounds of θ̂ [-].
+    dt : float
+        Controller period [s].
+    n : int
+        Number of cases.
+    """
+
+    def __init__(
+        self,
+        initial: float | np.ndarray,
+        rate: float | np.ndarray,
+        min_speed: float | np.ndarray,
+        lower: float | np.ndarray,
+        upper: float | np.ndarray,
+        dt: float,
+        n: int,
+    ) -> None:
+        #: θ̂ [-], shape (n,)
+        self.scale = np.array(np.broadcast_to(initial, (n,)), dtype=float)
+        #: 1 − exp(−λ dt): the share of the gap closed a sample, shape (n,)
+        self.gain = np.array(np.broadcast_to(1.0 - np.exp(-np.asarray(rate) * dt), (n,)))
+        self.min_speed = np.broadcast_to(np.asarray(min_speed, dtype=float), (n,))
+        self.lower = np.broadcast_to(np.asarray(lower, dtype=float), (n,))
+        self.upper = np.broadcast_to(np.asarray(upper, dtype=float), (n,))
+
+    def update(self, observed: np.ndarray, shape: np.ndarray, speed: np.ndarray) -> None:
+        """Advance θ̂ one sample.
+
+        Parameters
+        ----------
+        observed : ndarray, shape (n,)
+            The friction the measurements show, ``A P_L − F̂`` [N].
+        shape : ndarray, shape (n,)
+            φ(v): the friction model's estimate at the measured velocity [N].
+        speed : ndarray, shape (n,)
+            The measured speed |v| [m/s].
+        """
+        sliding = (speed >= self.min_speed) & (shape != 0.0)
+        ratio = observed / np.where(sliding, shape, 1.0)
+        adapted = np.where(sliding, self.scale + self.gain * (ratio - self.scale), self.scale)
+        self.scale = np.minimum(np.maximum(adapted, self.lower), self.upper)

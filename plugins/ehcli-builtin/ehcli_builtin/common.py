@@ -30,16 +30,17 @@ pressure loop, so a pressure-tracking law cannot see it; the outer loop
 closes on the estimated force instead.
 """
 
-from typing import ClassVar, Literal, cast
+from typing import ClassVar, Literal, Self, cast
 
 import numpy as np
-from pydantic import BaseModel, Field
+from pydantic import BaseModel, Field, model_validator
 
 from ehcli.api import (
     Controller,
     DesiredMotion,
     ExperimentContext,
     FilteredForceEstimate,
+    FrictionMagnitudeEstimate,
     LowPass,
     Measurement,
     PluginParams,
@@ -75,8 +76,42 @@ class ForceControllerParams(PluginParams):
         le=0.1,
         description=("s: the desired velocity taken this far ahead (desired and desired-sign)"),
     )
+    friction_adaptation: Literal["none", "magnitude"] = Field(
+        "none",
+        description="none: the feedforward's magnitude fixed at feedforward_scale (the "
+        "paper's); magnitude: adapted on-line from the observed friction A P_L - F̂",
+    )
+    friction_rate: float = Field(
+        2.0, ge=0.0, le=1.0e3, description="1/s: rate of the adapted magnitude while sliding"
+    )
+    friction_min_speed: float = Field(
+        5.0e-3, ge=0.0, le=1.0, description="m/s: below this speed the magnitude is not adapted"
+    )
+    friction_scale_min: float = Field(
+        0.5, ge=0.0, le=10.0, description="projection floor of the adapted magnitude, -"
+    )
+    friction_scale_max: float = Field(
+        2.0, ge=0.0, le=10.0, description="projection ceiling of the adapted magnitude, -"
+    )
     force_loop_Ki: float = Field(0.0, ge=0.0, description="outer force loop gain, 1/s; 0 = off")
     force_estimate_cutoff: float = Field(70.0, gt=0.0, description="Hz, filter of F̂")
+
+    @model_validator(mode="after")
+    def _magnitude_starts_within_its_bounds(self) -> Self:
+        if self.friction_adaptation == "none":
+            return self
+        if self.friction_scale_min > self.friction_scale_max:
+            raise ValueError(
+                f"friction_scale_min ({self.friction_scale_min}) must not exceed "
+                f"friction_scale_max ({self.friction_scale_max})"
+            )
+        if not self.friction_scale_min <= self.feedforward_scale <= self.friction_scale_max:
+            raise ValueError(
+                f"feedforward_scale ({self.feedforward_scale}), where the adapted magnitude "
+                f"starts, must lie in [friction_scale_min, friction_scale_max] = "
+                f"[{self.friction_scale_min}, {self.friction_scale_max}]"
+            )
+        return self
 
 
 class ForceController(Controller):
@@ -88,6 +123,9 @@ class ForceController(Controller):
     SIGNALS = {
         "x3d": Signal("Pa", "pressure", "x3d"),
         "force_hat": Signal("N", "force", "F̂"),
+        "friction_hat": Signal("N", "friction-estimate", "F̂_f"),
+        "friction_observed": Signal("N", "friction-estimate", "A P_L - F̂"),
+        "friction_scale": Signal("", "friction-scale", "θ̂_f"),
     }
     #: Cut-off keys [Hz], each checked against the Nyquist frequency.
     CUTOFFS: tuple[str, ...] = ("velocity_cutoff", "pressure_cutoff", "force_estimate_cutoff")
@@ -122,8 +160,23 @@ class ForceController(Controller):
         # float keys are arrays over the batch: the loop is on when any case has it
         self.force_loop = bool(np.any(params.force_loop_Ki > 0.0))
         self.force_integral = np.zeros(n)
+        # the adapted magnitude: only with the feedforward it scales
+        self.adapts_friction = params.friction_feedforward and (
+            params.friction_adaptation == "magnitude"
+        )
+        self.friction_magnitude = FrictionMagnitudeEstimate(
+            params.feedforward_scale,
+            params.friction_rate,
+            params.friction_min_speed,
+            params.friction_scale_min,
+            params.friction_scale_max,
+            dt,
+            n,
+        )
         self._x3d = np.zeros(n)
         self._force_hat = np.zeros(n)
+        self._friction_hat = np.zeros(n)
+        self._friction_observed = np.zeros(n)
 
     def desired_pressure(
         self, meas: Measurement, ref: ReferenceSample, v: np.ndarray
@@ -142,14 +195,24 @@ class ForceController(Controller):
                 )
                 if p.feedforward_velocity == "desired-sign":
                     v_ff = np.sign(v_ff) * np.abs(v)
-            force = force + p.feedforward_scale * self.friction.estimate(v_ff)
-        if self.force_loop:
+            # the magnitude: feedforward_scale, or its adapted value (then adapted below)
+            self._friction_hat = self.friction_magnitude.scale * self.friction.estimate(v_ff)
+            force = force + self._friction_hat
+        if self.force_loop or self.adapts_friction:
             # the estimator's force when there is one (Kalman), else the filtered one
             self._force_hat = (
                 meas.force_hat if meas.force_hat is not None else self.force_estimate(meas.x)
             )
+        if self.force_loop:
             force = force + p.force_loop_Ki * self.force_integral
             self.force_integral = self.force_integral + (ref.F_d - self._force_hat) * self.dt
+        if self.adapts_friction:
+            # the friction on the mass, as the measurements show it (paper eq. 4), against
+            # the model's shape at the measured velocity, where the friction acts
+            self._friction_observed = self.plant.A * meas.p_load - self._force_hat
+            self.friction_magnitude.update(
+                self._friction_observed, self.friction.estimate(v), np.abs(v)
+            )
         self._x3d = force / self.plant.A
         return self._x3d
 
@@ -161,4 +224,8 @@ class ForceController(Controller):
         out = {"x3d": self._x3d}
         if self.force_loop:
             out["force_hat"] = self._force_hat
+        if self.adapts_friction:
+            out["friction_hat"] = self._friction_hat
+            out["friction_observed"] = self._friction_observed
+            out["friction_scale"] = self.friction_magnitude.scale
         return out

@@ -18,6 +18,7 @@ from ehcli.api import (
     LOWPASS_COEFFICIENTS,
     LOWPASS_STATES,
     CompiledStep,
+    FrictionModel,
     controller_kernel,
     desired_motion_step,
     differentiator_step,
@@ -35,8 +36,9 @@ _X, _P, _XS, _XH, _VH, _AH, _FH, _HAS, _VT, _FD, _DFD = range(11)
 (
     P_A, P_K, P_TAU, P_M, P_KS, P_B, P_DT, P_RATE, P_VELOCITY, P_FF, P_FF_MODE, P_FF_SCALE,
     P_FF_LEAD, P_FORCE_LOOP, P_KI, P_K3, P_RHO, P_KA_MIN, P_KA_MAX, P_VARIANT, P_K4,
-) = range(21)  # fmt: skip
-P_VELOCITY_LP = 21
+    P_FR_ADAPT, P_FR_GAIN, P_FR_MIN_SPEED, P_FR_MIN, P_FR_MAX,
+) = range(26)  # fmt: skip
+P_VELOCITY_LP = 26
 P_PRESSURE_LP = P_VELOCITY_LP + LOWPASS_COEFFICIENTS
 P_FORCE_LP = P_PRESSURE_LP + LOWPASS_COEFFICIENTS
 P_SPOOL_LP = P_FORCE_LP + LOWPASS_COEFFICIENTS
@@ -53,14 +55,19 @@ S_SPOOL = S_DESIRED_V + DESIRED_MOTION_STATES
 S_INTEGRAL = S_SPOOL + DIFFERENTIATOR_STATES
 S_KA_POS = S_INTEGRAL + 1
 S_KA_NEG = S_KA_POS + 1
-_S_WIDTH = S_KA_NEG + 1
+S_FR_SCALE = S_KA_NEG + 1
+_S_WIDTH = S_FR_SCALE + 1
 # out slots
 O_X3D, O_FORCE_HAT, O_KA_POS, O_KA_NEG, O_EXTRA = 1, 2, 3, 4, 5
+O_FRICTION_HAT, O_FRICTION_OBSERVED, O_FRICTION_SCALE = 6, 7, 8
 
 VELOCITY_CODES = {"butterworth": 0.0, "kalman": 1.0, "true": 2.0}
 FEEDFORWARD_CODES = {"measured": 0.0, "desired": 1.0, "desired-sign": 2.0}
 #: variant -> code: C2 (eq. 26), C2ff (eq. 27), C1 (eq. 25)
 VARIANTS = {"c2": 0.0, "c2ff": 1.0, "c1": 2.0}
+#: P_FF: the feedforward off, on through the model's estimate kernel, or on with a
+#: model whose estimate is the contract's zero (no kernel to call)
+FEEDFORWARD_OFF, FEEDFORWARD_KERNEL, FEEDFORWARD_ZERO = 0.0, 1.0, 2.0
 
 
 @controller_kernel
@@ -79,9 +86,10 @@ def _velocity_cancellation(
     else:
         v = inputs[_VT]
     pressure = lowpass_step(inputs[_P], p, P_PRESSURE_LP, s, S_PRESSURE)
-    # x3d = (F_d + s F^_f(v_ff) + Ki integral) / A  (eq. 23 and the outer loop)
+    # x3d = (F_d + theta F^_f(v_ff) + Ki integral) / A  (eq. 23 and the outer loop)
     force = F_d
-    if p[P_FF] != 0.0:
+    friction_hat = 0.0
+    if p[P_FF] != FEEDFORWARD_OFF:
         if p[P_FF_MODE] == 0.0:
             v_ff = v
         else:
@@ -89,9 +97,14 @@ def _velocity_cancellation(
             v_ff = v_ff + p[P_FF_LEAD] * s[S_DESIRED + 3]
             if p[P_FF_MODE] == 2.0:
                 v_ff = np.sign(v_ff) * np.abs(v)
-        force = force + p[P_FF_SCALE] * friction_estimate(estimate, v_ff, friction_params)
+        # theta: feedforward_scale, or its adapted value (FrictionMagnitudeEstimate)
+        shape_ff = 0.0  # FEEDFORWARD_ZERO
+        if p[P_FF] == FEEDFORWARD_KERNEL:
+            shape_ff = friction_estimate(estimate, v_ff, friction_params)
+        friction_hat = s[S_FR_SCALE] * shape_ff
+        force = force + friction_hat
     force_hat = 0.0
-    if p[P_FORCE_LOOP] != 0.0:
+    if p[P_FORCE_LOOP] != 0.0 or p[P_FR_ADAPT] != 0.0:
         if inputs[_HAS] != 0.0:
             force_hat = inputs[_FH]
         else:  # FilteredForceEstimate: F^ = m x'' + k x + b x' through one Butterworth
@@ -100,8 +113,24 @@ def _velocity_cancellation(
             xf = lowpass_step(x, p, P_FORCE_LP, s, S_FORCE_X)
             xa = differentiator_step(xv, p[P_RATE], p, P_FORCE_LP, s, S_FORCE_A)
             force_hat = m * xa + k * xf + b * xv
+    if p[P_FORCE_LOOP] != 0.0:
         force = force + p[P_KI] * s[S_INTEGRAL]
         s[S_INTEGRAL] = s[S_INTEGRAL] + (F_d - force_hat) * dt
+    if p[P_FR_ADAPT] != 0.0:
+        # FrictionMagnitudeEstimate.update: the observed friction A P_L - F^ against
+        # the model's shape at the measured velocity, while sliding
+        observed = p[P_A] * inputs[_P] - force_hat
+        shape = 0.0  # FEEDFORWARD_ZERO
+        if p[P_FF] == FEEDFORWARD_KERNEL:
+            shape = friction_estimate(estimate, v, friction_params)
+        scale = s[S_FR_SCALE]
+        if np.abs(v) >= p[P_FR_MIN_SPEED] and shape != 0.0:
+            scale = scale + p[P_FR_GAIN] * (observed / shape - scale)
+        s[S_FR_SCALE] = np.minimum(np.maximum(scale, p[P_FR_MIN]), p[P_FR_MAX])
+        # (the slots exist only when the signals are recorded: CompiledStep.outputs)
+        out[O_FRICTION_HAT] = friction_hat
+        out[O_FRICTION_OBSERVED] = observed
+        out[O_FRICTION_SCALE] = s[S_FR_SCALE]
     x3d = force / p[P_A]
     e3 = pressure - x3d
     variant = p[P_VARIANT]
@@ -137,6 +166,18 @@ def _column(value: Any, n: int) -> np.ndarray:
     return np.broadcast_to(np.asarray(value, dtype=float), (n,))
 
 
+def _feedforward_code(controller: Any) -> float | None:
+    """P_FF for a controller after its ``setup()``; None when the feedforward is on
+    and the friction model has no ``estimate_kernel`` (but an estimate of its own)."""
+    if not controller.params.friction_feedforward:
+        return FEEDFORWARD_OFF
+    friction = type(controller.friction)
+    if getattr(friction, "estimate_kernel", None) is not None:
+        return FEEDFORWARD_KERNEL
+    # the contract's own estimate is zero at every velocity: nothing to call
+    return FEEDFORWARD_ZERO if friction.estimate is FrictionModel.estimate else None
+
+
 def velocity_cancellation_step(controller: Any, variant: str) -> CompiledStep | None:
     """The compiled step of a C1, C2 or C2ff controller after its ``setup()``.
 
@@ -144,23 +185,26 @@ def velocity_cancellation_step(controller: Any, variant: str) -> CompiledStep | 
     ``estimate_kernel`` (the numpy step then runs).
     """
     params, plant, n = controller.params, controller.plant, controller.n
-    if (
-        params.friction_feedforward
-        and getattr(controller.friction, "estimate_kernel", None) is None
-    ):
+    feedforward = _feedforward_code(controller)
+    if feedforward is None:
         return None
     rate = 1.0 / controller.dt
+    magnitude = controller.friction_magnitude
     columns = np.zeros((n, _P_WIDTH))
     scalars = {
         P_A: plant.A, P_K: plant.K, P_TAU: plant.tau, P_M: plant.m, P_KS: plant.k, P_B: plant.b,
         P_DT: controller.dt, P_RATE: rate,
         P_VELOCITY: VELOCITY_CODES[params.velocity],
-        P_FF: float(params.friction_feedforward),
+        P_FF: feedforward,
         P_FF_MODE: FEEDFORWARD_CODES[params.feedforward_velocity],
+        # feedforward_scale: where the state's S_FR_SCALE starts
         P_FF_SCALE: params.feedforward_scale, P_FF_LEAD: params.feedforward_lead,
         P_FORCE_LOOP: float(controller.force_loop), P_KI: params.force_loop_Ki,
         P_K3: params.K3, P_RHO: params.rho_K, P_KA_MIN: params.Ka_min, P_KA_MAX: params.Ka_max,
         P_VARIANT: VARIANTS[variant], P_K4: getattr(params, "k4", 0.0),
+        P_FR_ADAPT: float(controller.adapts_friction), P_FR_GAIN: magnitude.gain,
+        P_FR_MIN_SPEED: magnitude.min_speed, P_FR_MIN: magnitude.lower,
+        P_FR_MAX: magnitude.upper,
     }  # fmt: skip
     for at, value in scalars.items():
         columns[:, at] = _column(value, n)
@@ -175,9 +219,16 @@ def velocity_cancellation_step(controller: Any, variant: str) -> CompiledStep | 
     state = np.zeros((n, _S_WIDTH))
     state[:, S_KA_POS] = controller.gain.positive
     state[:, S_KA_NEG] = controller.gain.negative
+    state[:, S_FR_SCALE] = magnitude.scale
     signals = [("x3d", O_X3D)]
     if controller.force_loop:
         signals.append(("force_hat", O_FORCE_HAT))
+    if controller.adapts_friction:
+        signals += [
+            ("friction_hat", O_FRICTION_HAT),
+            ("friction_observed", O_FRICTION_OBSERVED),
+            ("friction_scale", O_FRICTION_SCALE),
+        ]
     signals += [("Ka_pos", O_KA_POS), ("Ka_neg", O_KA_NEG)]
     if variant == "c2ff":
         signals.append(("x2d", O_EXTRA))
