@@ -211,20 +211,29 @@ class FilteredForceEstimate:
 class FrictionMagnitudeEstimate:
     """The magnitude θ̂ of a friction model's shape, adapted on-line from the observed friction.
 
-    The friction feedforward is ``F̂_f = θ̂ φ(v)``, φ the friction model's own
-    estimate. The friction acting on the mass shows in the measurements as
-    ``y = A P_L − F̂`` (the pressure force less the force the motion implies,
-    the paper's eq. 4), so while the mass slides, ``y ≈ θ φ(v)`` for the true
-    magnitude θ, and θ̂ follows the normalized gradient law
+    The friction feedforward is ``F̂_f = θ̂ φ(v_ff)``, φ the friction model's
+    own estimate. The friction acting on the mass shows in the measurements
+    as ``y = A P_L − F̂`` (the pressure force less the force the motion
+    implies, the paper's eq. 4), so while the mass slides, ``y ≈ θ φ(v)`` for
+    the true magnitude θ, and θ̂ follows the normalized gradient law
 
-        θ̂' = λ φ (y − θ̂ φ) / φ² = λ (y / φ − θ̂)     while |v| >= v_min, else 0,
+        θ̂' = λ φ (r φ − θ̂ φ) / φ² = λ (r − θ̂),   r = clip(y / φ, lower, upper),
 
-    then projected onto ``[lower, upper]``. With ``V = (θ − θ̂)² / 2`` and
-    ``y = θ φ + n`` (n the observation's error), ``V' = −λ θ̃² − λ θ̃ n / φ``:
-    V decays at 2λ when n = 0 and θ̃ enters the ball ``|θ̃| <= max|n / φ|``
-    otherwise; the projection never increases V when θ lies in the bounds.
-    Between samples the law is integrated exactly with ``y / φ`` held
-    (``θ̂ += (1 − exp(−λ dt)) (y / φ − θ̂)``), stable at any rate and period.
+    while the mass slides (below), θ̂' = 0 otherwise, θ̂ projected onto
+    ``[lower, upper]``. With ``V = (θ − θ̂)² / 2`` and ``y = θ φ + n`` (n the
+    observation's error), ``V' = −λ θ̃ (r − θ̂)``: without error V decays at
+    2λ, with it θ̃ enters the ball ``|θ̃| <= max|n / φ|``; when θ lies in the
+    bounds, clipping r and projecting θ̂ bring both closer to θ, so neither
+    increases V. Between samples the law is integrated exactly with r held
+    (``θ̂ += (1 − exp(−λ dt)) (r − θ̂)``), stable at any rate and period.
+
+    "Slides" is: ``|v| >= v_min`` (below, the mass may stick and the model's
+    shape does not hold), one way for ``holdoff`` seconds already, and the
+    feedforward's velocity ``v_ff`` of the same sign as v. Around a reversal
+    the friction steps and the force estimate F̂ (a filter of the measured
+    position) lags the step in acceleration, so ``y`` is off by tens of
+    newtons: from when the reference has turned (v_ff's sign, ahead of the
+    mass) until the mass has slid the new way for the hold-off.
 
     Parameters
     ----------
@@ -233,10 +242,11 @@ class FrictionMagnitudeEstimate:
     rate : float or ndarray, shape (n,)
         λ [1/s]; 0 freezes θ̂.
     min_speed : float or ndarray, shape (n,)
-        v_min [m/s]: below this speed the mass may stick, where the model's
-        shape does not hold, and θ̂ is frozen.
+        v_min [m/s].
+    holdoff : float or ndarray, shape (n,)
+        [s] of sliding one way before θ̂ adapts.
     lower, upper : float or ndarray, shape (n,)
-        Projection bounds of θ̂ [-].
+        Bounds of θ̂ and of each sample's ratio r [-].
     dt : float
         Controller period [s].
     n : int
@@ -248,6 +258,7 @@ class FrictionMagnitudeEstimate:
         initial: float | np.ndarray,
         rate: float | np.ndarray,
         min_speed: float | np.ndarray,
+        holdoff: float | np.ndarray,
         lower: float | np.ndarray,
         upper: float | np.ndarray,
         dt: float,
@@ -257,11 +268,19 @@ class FrictionMagnitudeEstimate:
         self.scale = np.array(np.broadcast_to(initial, (n,)), dtype=float)
         #: 1 − exp(−λ dt): the share of the gap closed a sample, shape (n,)
         self.gain = np.array(np.broadcast_to(1.0 - np.exp(-np.asarray(rate) * dt), (n,)))
-        self.min_speed = np.broadcast_to(np.asarray(min_speed, dtype=float), (n,))
-        self.lower = np.broadcast_to(np.asarray(lower, dtype=float), (n,))
-        self.upper = np.broadcast_to(np.asarray(upper, dtype=float), (n,))
+        self.min_speed, self.holdoff, self.lower, self.upper = (
+            np.broadcast_to(np.asarray(value, dtype=float), (n,))
+            for value in (min_speed, holdoff, lower, upper)
+        )
+        self.dt = dt
+        #: [s] slid one way at |v| >= v_min so far, shape (n,)
+        self.sliding_time = np.zeros(n)
+        #: sgn(v) of the last sample, 0 when it was below v_min, shape (n,)
+        self.direction = np.zeros(n)
 
-    def update(self, observed: np.ndarray, shape: np.ndarray, speed: np.ndarray) -> None:
+    def update(
+        self, observed: np.ndarray, shape: np.ndarray, v: np.ndarray, v_ff: np.ndarray
+    ) -> None:
         """Advance θ̂ one sample.
 
         Parameters
@@ -270,10 +289,20 @@ class FrictionMagnitudeEstimate:
             The friction the measurements show, ``A P_L − F̂`` [N].
         shape : ndarray, shape (n,)
             φ(v): the friction model's estimate at the measured velocity [N].
-        speed : ndarray, shape (n,)
-            The measured speed |v| [m/s].
+        v : ndarray, shape (n,)
+            The measured velocity [m/s].
+        v_ff : ndarray, shape (n,)
+            The velocity the feedforward is taken at [m/s] (v itself, or the
+            desired velocity).
         """
-        sliding = (speed >= self.min_speed) & (shape != 0.0)
-        ratio = observed / np.where(sliding, shape, 1.0)
-        adapted = np.where(sliding, self.scale + self.gain * (ratio - self.scale), self.scale)
+        moving = np.abs(v) >= self.min_speed
+        direction = np.where(moving, np.sign(v), 0.0)
+        onward = moving & (direction == self.direction)
+        self.sliding_time = np.where(onward, self.sliding_time + self.dt, 0.0)
+        self.direction = direction
+        sliding = moving & (self.sliding_time >= self.holdoff) & (np.sign(v_ff) == direction)
+        adapting = sliding & (shape != 0.0)
+        ratio = observed / np.where(adapting, shape, 1.0)
+        ratio = np.minimum(np.maximum(ratio, self.lower), self.upper)
+        adapted = np.where(adapting, self.scale + self.gain * (ratio - self.scale), self.scale)
         self.scale = np.minimum(np.maximum(adapted, self.lower), self.upper)

@@ -2,10 +2,10 @@
 
 Desired pressure (eq. 23, with the optional outer force loop beyond the paper):
 
-    x3d = (F_d + F̂_f + Ki ∫ (F_d - F̂) dt) / A
+    x3d = (F_d + θ̂ F̂_f(v_ff) + Ki ∫ (F_d - F̂) dt) / A
 
-F̂_f is the friction model's own estimate, scaled by ``feedforward_scale``,
-at the ``feedforward_velocity``:
+F̂_f is the friction model's own estimate at the ``feedforward_velocity``
+v_ff:
 
 - ``measured``: the fed-back velocity v (the paper's way);
 - ``desired``: the desired velocity x2d (from F_d through the known m, k, b);
@@ -21,6 +21,13 @@ at the ``feedforward_velocity``:
 ``feedforward_lead`` [s] takes x2d that far ahead, ``x2d + lead x2d'``
 (the reference is known): the feedforward then flips the friction before
 the reversal by about the valve's lag, beyond the paper.
+
+θ̂ is the friction's magnitude against the model's: ``feedforward_scale``
+(``friction_adaptation = "none"``, the paper's exact knowledge at 1), or,
+beyond the paper, ``friction_adaptation = "magnitude"``: adapted on-line
+from the friction the measurements show, ``A P_L − F̂`` (paper eq. 4),
+starting from ``feedforward_scale``, times ``friction_margin``
+(:class:`ehcli.api.FrictionMagnitudeEstimate`, docs/model.md section 3).
 
 F̂ = m x'' + k x + b x' is the force estimate from the measured
 position (no load cell, as on the paper's rig): the estimator's (``[estimator]``,
@@ -82,16 +89,28 @@ class ForceControllerParams(PluginParams):
         "paper's); magnitude: adapted on-line from the observed friction A P_L - F̂",
     )
     friction_rate: float = Field(
-        2.0, ge=0.0, le=1.0e3, description="1/s: rate of the adapted magnitude while sliding"
+        5.0, ge=0.0, le=1.0e3, description="1/s: rate of the adapted magnitude while sliding"
     )
     friction_min_speed: float = Field(
         5.0e-3, ge=0.0, le=1.0, description="m/s: below this speed the magnitude is not adapted"
+    )
+    friction_holdoff: float = Field(
+        0.03,
+        ge=0.0,
+        le=1.0,
+        description="s: sliding one way this long (past a reversal's transient) before it adapts",
     )
     friction_scale_min: float = Field(
         0.5, ge=0.0, le=10.0, description="projection floor of the adapted magnitude, -"
     )
     friction_scale_max: float = Field(
         2.0, ge=0.0, le=10.0, description="projection ceiling of the adapted magnitude, -"
+    )
+    friction_margin: float = Field(
+        1.0,
+        ge=0.5,
+        le=2.0,
+        description="factor on the adapted magnitude in the feedforward, - (1 = the estimate)",
     )
     force_loop_Ki: float = Field(0.0, ge=0.0, description="outer force loop gain, 1/s; 0 = off")
     force_estimate_cutoff: float = Field(70.0, gt=0.0, description="Hz, filter of F̂")
@@ -168,10 +187,15 @@ class ForceController(Controller):
             params.feedforward_scale,
             params.friction_rate,
             params.friction_min_speed,
+            params.friction_holdoff,
             params.friction_scale_min,
             params.friction_scale_max,
             dt,
             n,
+        )
+        #: the feedforward's factor on θ̂: friction_margin when adapting, else 1
+        self.friction_margin = np.broadcast_to(
+            params.friction_margin if self.adapts_friction else 1.0, (n,)
         )
         self._x3d = np.zeros(n)
         self._force_hat = np.zeros(n)
@@ -181,22 +205,16 @@ class ForceController(Controller):
     def desired_pressure(
         self, meas: Measurement, ref: ReferenceSample, v: np.ndarray
     ) -> np.ndarray:
-        """x3d [Pa] at this sample (eq. 23 and the outer loop); advances the loop's integral."""
+        """x3d [Pa] at this sample (eq. 23 and the outer loop); advances the loop's integral
+        and the adapted friction magnitude."""
         p = self.params
         force = ref.F_d
+        v_ff = v
         if p.friction_feedforward:
-            # eq. 23: x3d = (F_d + s F̂_f(v_ff)) / A
-            if p.feedforward_velocity == "measured":
-                v_ff = v
-            else:
-                # x2d(t + lead) ~ x2d + lead x2d'
-                v_ff = self.desired.step(ref.F_d, ref.dF_d) + (
-                    p.feedforward_lead * self.desired.acceleration
-                )
-                if p.feedforward_velocity == "desired-sign":
-                    v_ff = np.sign(v_ff) * np.abs(v)
-            # the magnitude: feedforward_scale, or its adapted value (then adapted below)
-            self._friction_hat = self.friction_magnitude.scale * self.friction.estimate(v_ff)
+            v_ff = self.feedforward_velocity(ref, v)
+            # eq. 23 with the magnitude θ̂: feedforward_scale, or its adapted value
+            magnitude = self.friction_margin * self.friction_magnitude.scale
+            self._friction_hat = magnitude * self.friction.estimate(v_ff)
             force = force + self._friction_hat
         if self.force_loop or self.adapts_friction:
             # the estimator's force when there is one (Kalman), else the filtered one
@@ -207,14 +225,34 @@ class ForceController(Controller):
             force = force + p.force_loop_Ki * self.force_integral
             self.force_integral = self.force_integral + (ref.F_d - self._force_hat) * self.dt
         if self.adapts_friction:
-            # the friction on the mass, as the measurements show it (paper eq. 4), against
-            # the model's shape at the measured velocity, where the friction acts
-            self._friction_observed = self.plant.A * meas.p_load - self._force_hat
+            # the observed friction against the model's shape at the measured velocity,
+            # where the friction acts
+            self._friction_observed = self.observed_friction(meas, self._force_hat)
             self.friction_magnitude.update(
-                self._friction_observed, self.friction.estimate(v), np.abs(v)
+                self._friction_observed, self.friction.estimate(v), v, v_ff
             )
         self._x3d = force / self.plant.A
         return self._x3d
+
+    def feedforward_velocity(self, ref: ReferenceSample, v: np.ndarray) -> np.ndarray:
+        """The velocity [m/s] the friction feedforward is taken at (``feedforward_velocity``)."""
+        p = self.params
+        if p.feedforward_velocity == "measured":
+            return v
+        # x2d(t + lead) ~ x2d + lead x2d'
+        v_ff = self.desired.step(ref.F_d, ref.dF_d) + p.feedforward_lead * self.desired.acceleration
+        if p.feedforward_velocity == "desired-sign":
+            return np.sign(v_ff) * np.abs(v)
+        return v_ff
+
+    def observed_friction(self, meas: Measurement, force_hat: np.ndarray) -> np.ndarray:
+        """The friction [N] the measurements show: ``A P_L − F̂`` (paper eq. 4).
+
+        What the adapted magnitude learns from; an estimator that estimates the
+        friction (a disturbance) itself could give it here instead (the compiled
+        step computes the same, :mod:`.compiled_steps`).
+        """
+        return self.plant.A * meas.p_load - force_hat
 
     def pressure(self, meas: Measurement) -> np.ndarray:
         """The load pressure through the controller's filter [Pa]."""

@@ -36,9 +36,9 @@ _X, _P, _XS, _XH, _VH, _AH, _FH, _HAS, _VT, _FD, _DFD = range(11)
 (
     P_A, P_K, P_TAU, P_M, P_KS, P_B, P_DT, P_RATE, P_VELOCITY, P_FF, P_FF_MODE, P_FF_SCALE,
     P_FF_LEAD, P_FORCE_LOOP, P_KI, P_K3, P_RHO, P_KA_MIN, P_KA_MAX, P_VARIANT, P_K4,
-    P_FR_ADAPT, P_FR_GAIN, P_FR_MIN_SPEED, P_FR_MIN, P_FR_MAX,
-) = range(26)  # fmt: skip
-P_VELOCITY_LP = 26
+    P_FR_ADAPT, P_FR_GAIN, P_FR_MIN_SPEED, P_FR_HOLDOFF, P_FR_MIN, P_FR_MAX, P_FR_MARGIN,
+) = range(28)  # fmt: skip
+P_VELOCITY_LP = 28
 P_PRESSURE_LP = P_VELOCITY_LP + LOWPASS_COEFFICIENTS
 P_FORCE_LP = P_PRESSURE_LP + LOWPASS_COEFFICIENTS
 P_SPOOL_LP = P_FORCE_LP + LOWPASS_COEFFICIENTS
@@ -56,7 +56,9 @@ S_INTEGRAL = S_SPOOL + DIFFERENTIATOR_STATES
 S_KA_POS = S_INTEGRAL + 1
 S_KA_NEG = S_KA_POS + 1
 S_FR_SCALE = S_KA_NEG + 1
-_S_WIDTH = S_FR_SCALE + 1
+S_FR_SLIDING = S_FR_SCALE + 1
+S_FR_DIRECTION = S_FR_SLIDING + 1
+_S_WIDTH = S_FR_DIRECTION + 1
 # out slots
 O_X3D, O_FORCE_HAT, O_KA_POS, O_KA_NEG, O_EXTRA = 1, 2, 3, 4, 5
 O_FRICTION_HAT, O_FRICTION_OBSERVED, O_FRICTION_SCALE = 6, 7, 8
@@ -89,10 +91,9 @@ def _velocity_cancellation(
     # x3d = (F_d + theta F^_f(v_ff) + Ki integral) / A  (eq. 23 and the outer loop)
     force = F_d
     friction_hat = 0.0
+    v_ff = v
     if p[P_FF] != FEEDFORWARD_OFF:
-        if p[P_FF_MODE] == 0.0:
-            v_ff = v
-        else:
+        if p[P_FF_MODE] != 0.0:
             v_ff = desired_motion_step(F_d, dF_d, m, k, b, dt, s, S_DESIRED)
             v_ff = v_ff + p[P_FF_LEAD] * s[S_DESIRED + 3]
             if p[P_FF_MODE] == 2.0:
@@ -101,7 +102,7 @@ def _velocity_cancellation(
         shape_ff = 0.0  # FEEDFORWARD_ZERO
         if p[P_FF] == FEEDFORWARD_KERNEL:
             shape_ff = friction_estimate(estimate, v_ff, friction_params)
-        friction_hat = s[S_FR_SCALE] * shape_ff
+        friction_hat = p[P_FR_MARGIN] * s[S_FR_SCALE] * shape_ff
         force = force + friction_hat
     force_hat = 0.0
     if p[P_FORCE_LOOP] != 0.0 or p[P_FR_ADAPT] != 0.0:
@@ -123,9 +124,16 @@ def _velocity_cancellation(
         shape = 0.0  # FEEDFORWARD_ZERO
         if p[P_FF] == FEEDFORWARD_KERNEL:
             shape = friction_estimate(estimate, v, friction_params)
+        moving = np.abs(v) >= p[P_FR_MIN_SPEED]
+        direction = np.sign(v) if moving else 0.0
+        onward = moving and direction == s[S_FR_DIRECTION]
+        s[S_FR_SLIDING] = s[S_FR_SLIDING] + dt if onward else 0.0
+        s[S_FR_DIRECTION] = direction
+        sliding = moving and s[S_FR_SLIDING] >= p[P_FR_HOLDOFF] and np.sign(v_ff) == direction
         scale = s[S_FR_SCALE]
-        if np.abs(v) >= p[P_FR_MIN_SPEED] and shape != 0.0:
-            scale = scale + p[P_FR_GAIN] * (observed / shape - scale)
+        if sliding and shape != 0.0:
+            ratio = np.minimum(np.maximum(observed / shape, p[P_FR_MIN]), p[P_FR_MAX])
+            scale = scale + p[P_FR_GAIN] * (ratio - scale)
         s[S_FR_SCALE] = np.minimum(np.maximum(scale, p[P_FR_MIN]), p[P_FR_MAX])
         # (the slots exist only when the signals are recorded: CompiledStep.outputs)
         out[O_FRICTION_HAT] = friction_hat
@@ -203,8 +211,9 @@ def velocity_cancellation_step(controller: Any, variant: str) -> CompiledStep | 
         P_K3: params.K3, P_RHO: params.rho_K, P_KA_MIN: params.Ka_min, P_KA_MAX: params.Ka_max,
         P_VARIANT: VARIANTS[variant], P_K4: getattr(params, "k4", 0.0),
         P_FR_ADAPT: float(controller.adapts_friction), P_FR_GAIN: magnitude.gain,
-        P_FR_MIN_SPEED: magnitude.min_speed, P_FR_MIN: magnitude.lower,
-        P_FR_MAX: magnitude.upper,
+        P_FR_MIN_SPEED: magnitude.min_speed, P_FR_HOLDOFF: magnitude.holdoff,
+        P_FR_MIN: magnitude.lower,
+        P_FR_MAX: magnitude.upper, P_FR_MARGIN: controller.friction_margin,
     }  # fmt: skip
     for at, value in scalars.items():
         columns[:, at] = _column(value, n)
