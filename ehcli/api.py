@@ -16,8 +16,8 @@ Friction kernels
     :class:`StickSlipFriction` with :class:`StickBandParams`.
 Control blocks and filters
     :class:`VelocitySource`, :class:`SwitchedEstimate`, :class:`DesiredMotion`,
-    :class:`FilteredForceEstimate`, :class:`FrictionMagnitudeEstimate`, :class:`ButterworthDerivatives`,
-    :class:`LowPass`, :class:`Differentiator`,
+    :class:`FilteredForceEstimate`, :class:`FrictionMagnitudeEstimate`,
+    :class:`ButterworthDerivatives`, :class:`LowPass`, :class:`Differentiator`,
     :func:`force_from_motion`.
 Compiled steps (optional, for speed: :mod:`ehcli.plugin.compiled`)
     :class:`CompiledStep`, :func:`controller_kernel`, :data:`CONTROLLER_INPUTS`,
