@@ -2,7 +2,7 @@
 
 Desired pressure (eq. 23, with the optional outer force loop beyond the paper):
 
-    x3d = (F_d + θ̂ F̂_f(v_ff) + Ki ∫ (F_d - F̂) dt) / A
+    x3d = (F_d + κ θ̂ F̂_f(v_ff) + Ki ∫ (F_d - F̂) dt) / A
 
 F̂_f is the friction model's own estimate at the ``feedforward_velocity``
 v_ff:
@@ -22,12 +22,14 @@ v_ff:
 (the reference is known): the feedforward then flips the friction before
 the reversal by about the valve's lag, beyond the paper.
 
-θ̂ is the friction's magnitude against the model's: ``feedforward_scale``
-(``friction_adaptation = "none"``, the paper's exact knowledge at 1), or,
-beyond the paper, ``friction_adaptation = "magnitude"``: adapted on-line
-from the friction the measurements show, ``A P_L − F̂`` (paper eq. 4),
-starting from ``feedforward_scale``, times ``friction_margin``
+θ̂ is the friction's magnitude against the model's: ``feedforward_scale``,
+the magnitude assumed (``friction_adaptation = "none"``; the paper's exact
+knowledge at 1), or, beyond the paper, ``friction_adaptation =
+"magnitude"``: adapted on-line from the friction the measurements show,
+``A P_L − F̂`` (paper eq. 4), starting from ``feedforward_scale``
 (:class:`ehcli.api.FrictionMagnitudeEstimate`, docs/model.md section 3).
+κ, ``friction_margin``, over- or under-compensates the magnitude on
+purpose (a loop may track best a little above the true friction).
 
 F̂ = m x'' + k x + b x' is the force estimate from the measured
 position (no load cell, as on the paper's rig): the estimator's (``[estimator]``,
@@ -110,7 +112,7 @@ class ForceControllerParams(PluginParams):
         1.0,
         ge=0.5,
         le=2.0,
-        description="factor on the adapted magnitude in the feedforward, - (1 = the estimate)",
+        description="factor on the friction feedforward, - (1 = the magnitude assumed or adapted)",
     )
     force_loop_Ki: float = Field(0.0, ge=0.0, description="outer force loop gain, 1/s; 0 = off")
     force_estimate_cutoff: float = Field(70.0, gt=0.0, description="Hz, filter of F̂")
@@ -193,10 +195,6 @@ class ForceController(Controller):
             dt,
             n,
         )
-        #: the feedforward's factor on θ̂: friction_margin when adapting, else 1
-        self.friction_margin = np.broadcast_to(
-            params.friction_margin if self.adapts_friction else 1.0, (n,)
-        )
         self._x3d = np.zeros(n)
         self._force_hat = np.zeros(n)
         self._friction_hat = np.zeros(n)
@@ -213,7 +211,7 @@ class ForceController(Controller):
         if p.friction_feedforward:
             v_ff = self.feedforward_velocity(ref, v)
             # eq. 23 with the magnitude θ̂: feedforward_scale, or its adapted value
-            magnitude = self.friction_margin * self.friction_magnitude.scale
+            magnitude = p.friction_margin * self.friction_magnitude.scale
             self._friction_hat = magnitude * self.friction.estimate(v_ff)
             force = force + self._friction_hat
         if self.force_loop or self.adapts_friction:

@@ -213,7 +213,7 @@ def velocity_cancellation_step(controller: Any, variant: str) -> CompiledStep | 
         P_FR_ADAPT: float(controller.adapts_friction), P_FR_GAIN: magnitude.gain,
         P_FR_MIN_SPEED: magnitude.min_speed, P_FR_HOLDOFF: magnitude.holdoff,
         P_FR_MIN: magnitude.lower,
-        P_FR_MAX: magnitude.upper, P_FR_MARGIN: controller.friction_margin,
+        P_FR_MAX: magnitude.upper, P_FR_MARGIN: params.friction_margin,
     }  # fmt: skip
     for at, value in scalars.items():
         columns[:, at] = _column(value, n)
