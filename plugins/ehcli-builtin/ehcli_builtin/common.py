@@ -77,7 +77,11 @@ class ForceControllerParams(PluginParams):
         "desired-sign: the desired velocity's sign, the measured speed",
     )
     feedforward_scale: float = Field(
-        1.0, ge=0.0, le=10.0, description="factor on the friction estimate, -"
+        1.0,
+        ge=0.0,
+        le=10.0,
+        description="the friction's magnitude assumed against the model's (where an adapted "
+        "one starts), -",
     )
     feedforward_lead: float = Field(
         0.0,
