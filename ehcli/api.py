@@ -33,6 +33,9 @@ The plant a controller is given
     :func:`equilibrium_state`.
 Conformance suite (for a plugin's tests)
     :func:`check_controller`, :func:`check_friction_model`, :func:`nominal_inputs`.
+Plugins by name (for a plugin's tests)
+    :func:`registered_plugins` (classes under names for the duration, without
+    installing them), :func:`load_plugin` (an installed or registered class).
 """
 
 from ehcli import API_VERSION
@@ -81,6 +84,7 @@ from ehcli.plugin.friction_laws import (
 )
 from ehcli.plugin.motion import force_from_motion
 from ehcli.plugin.plant_params import PLANT_PARAMETERS, PRESETS, PlantParams, equilibrium_state
+from ehcli.plugin.registry import load_plugin, registered_plugins
 from ehcli.plugin.waveforms import WaveformParams, evaluate_waveform
 from ehcli.testing.conformance import (
     check_compiled_step,
@@ -136,7 +140,9 @@ __all__ = [
     "force_from_motion",
     "friction_kernel",
     "karnopp_stick",
+    "load_plugin",
     "nominal_inputs",
+    "registered_plugins",
     "stack_params",
     "stribeck_magnitude",
 ]

@@ -14,7 +14,7 @@ import pandas as pd
 import pytest
 
 from tests.conftest import base_experiment
-from tests.fakes import BROKEN, install, install_broken, run_ehcli
+from tests.fakes import BROKEN, LEGACY, install, install_broken, run_ehcli
 
 #: What must stay ok whatever else is installed.
 SHIPPED = {
@@ -76,13 +76,59 @@ def test_a_plugin_for_api_1_is_told_what_changed(broken):
     listed, _, _ = broken
     (info,) = [p for p in listed if p["name"] == "api-1"]
     for change in (
-        'api_version = "2.0"',
+        'api_version = "2.0" (ehcli>=0.2) or "2.1" (ehcli>=0.3)',
         "ehcli.api",
         "stick_band()",
         "check_velocity_source",
-        "CHANGELOG.md",
+        'CHANGELOG.md, Plugin API 2.0, "To port one"',
     ):
         assert change in info["error"]
+
+
+@pytest.mark.parametrize("name", list(LEGACY))
+def test_a_real_1x_plugin_importing_a_1x_module_gets_the_porting_hint(broken, name):
+    """Not "No module named 'ehcli.contracts'": one line naming API 2, the checklist
+    and the plugin's distribution (issue 28, item 1)."""
+    listed, table, _ = broken
+    (info,) = [p for p in listed if p["name"] == name]
+    assert info["status"] == "broken" and "\n" not in info["error"]
+    error = info["error"]
+    assert error.startswith("ImportError: ehcli.") and "ModuleNotFoundError" not in error
+    for part in (
+        "is plugin API 1.x, gone since plugin API 2.0",
+        f"distribution fake-{name} (module fake_{name.replace('-', '_')})",
+        "this ehcli 0.3.0 has plugin API 2.1",
+        "import from ehcli.api instead",
+        'CHANGELOG.md, Plugin API 2.0, "To port one"',
+        'declare api_version = "2.0" (ehcli>=0.2) or "2.1" (ehcli>=0.3)',
+    ):
+        assert part in error, error
+    assert f"broken: {error}" in table
+
+
+def test_every_version_refusal_gives_the_same_advice(broken):
+    """The advice is stated once (ehcli.plugin.versions) and every message ends with it."""
+    from ehcli.plugin.versions import version_advice
+
+    listed, _, _ = broken
+    refused = ["no-api-version", "api-1", "api-number", "api-newer", "api-major-only", "api-3"]
+    errors = {p["name"]: p["error"] for p in listed if p["name"] in refused + list(LEGACY)}
+    assert set(errors) == set(refused) | set(LEGACY)
+    for name, error in errors.items():
+        assert error.endswith(version_advice()), (name, error)
+
+
+def test_the_version_rules():
+    """Same major, minor at most ehcli's; a 2.0 plugin loads in a 2.1 ehcli."""
+    from ehcli import API_VERSION
+    from ehcli.plugin.versions import api_version_problem
+
+    assert API_VERSION == "2.1"
+    for accepted in ("2.0", "2.1"):
+        assert api_version_problem(accepted) is None
+    for refused in ("2.2", "2.9", "2.10", "3.0", "1.0", "1.9", "0.3", "2", "2.1.0", "v2.1", ""):
+        assert api_version_problem(refused) is not None, refused
+    assert "newer than this ehcli's plugin API 2.1" in api_version_problem("2.10")
 
 
 def test_a_non_subclass_is_not_called_an_old_api(broken):

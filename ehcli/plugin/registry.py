@@ -4,16 +4,21 @@ Groups ``ehcli.controllers`` and ``ehcli.friction``; the entry point's name is
 the name used in experiment files. Our own plugins are registered the same
 way as anyone else's (``plugins/ehcli-builtin``). Each plugin is checked when
 it is discovered, against the contract of ``ehcli.api`` (a subclass of
-Controller or FrictionModel, ``api_version`` of this major, ``Params`` a
-pydantic model, ``step`` overridden with the contract's arity, a friction
-``kernel`` compiled with the exact signature, a sane ``n_states``), then
-built with its default parameters for two cases and stepped once on nominal
-inputs. A plugin that fails to import or any check is listed as broken, with
-a one-line reason, and the others keep working.
+Controller or FrictionModel, ``api_version`` by the rules of
+:mod:`ehcli.plugin.versions`, ``Params`` a pydantic model, ``step``
+overridden with the contract's arity, a friction ``kernel`` compiled with the
+exact signature, a sane ``n_states``), then built with its default parameters
+for two cases and stepped once on nominal inputs. A plugin that fails to
+import or any check is listed as broken, with a one-line reason, and the
+others keep working.
 
 Two distributions offering one name of one kind are both listed as a
 conflict, and the bare name is refused until one is chosen: ``dist:name``
 (``friction.model = "my-dist:none"``) or a ``prefer`` list of distributions.
+
+Classes can also be registered without installing them, for a plugin's tests:
+:func:`registered_plugins` (in this process, and through :data:`ENV_PLUGINS`
+in the processes it starts); a registered name hides an installed one.
 """
 
 from __future__ import annotations
@@ -24,16 +29,16 @@ import inspect
 import io
 import re
 import sys
-from collections.abc import Sequence
+from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass
 from functools import cache
 from importlib.metadata import EntryPoint, entry_points
+from pathlib import Path
 from typing import Literal, cast, overload
 
 import numpy as np
 from pydantic import BaseModel
 
-from ehcli import API_VERSION
 from ehcli.errors import UserError
 from ehcli.plugin.contracts import (
     Controller,
@@ -43,14 +48,18 @@ from ehcli.plugin.contracts import (
 )
 from ehcli.plugin.lazy_numba import LazyCFunc
 from ehcli.plugin.smoke import one_line, smoke_problem
+from ehcli.plugin.versions import api_version_problem
 
 __all__ = [
+    "ENV_PLUGINS",
     "GROUPS",
+    "RegisteredPlugin",
     "PluginInfo",
     "contract_problem",
     "discover",
     "load_plugin",
     "normalize_distribution",
+    "registered_plugins",
     "resolve_plugin",
     "split_name",
 ]
@@ -60,13 +69,6 @@ GROUPS: dict[str, str] = {"controller": "ehcli.controllers", "friction": "ehcli.
 
 #: Kind of plugin -> the contract's base class.
 BASES: dict[str, type] = {"controller": Controller, "friction": FrictionModel}
-
-#: What a plugin written for API 1.x must change (CHANGELOG.md, "Plugin API").
-_CHANGED_IN_2 = (
-    'declare api_version = "2.0", import ehcli.api only, stick_mode is '
-    "stick_band(), check_velocity_source is gone, SIGNALS/STATES, needs() and "
-    "check_context() are new; see CHANGELOG.md, Plugin API 2.0"
-)
 
 
 @dataclass(frozen=True)
@@ -127,31 +129,6 @@ def split_name(name: str) -> tuple[str | None, str]:
     """``"dist:name"`` -> ``("dist", "name")``; a bare ``"name"`` -> ``(None, "name")``."""
     distribution, colon, bare = name.partition(":")
     return (distribution.strip(), bare.strip()) if colon else (None, name)
-
-
-def _api_version_problem(cls: type) -> str | None:
-    version = getattr(cls, "api_version", None)
-    if version is None:
-        return (
-            f'declares no api_version: add api_version = "{API_VERSION}" to the class '
-            "(required since plugin API 2.0; CHANGELOG.md)"
-        )
-    if not isinstance(version, str):
-        return f'api_version must be a string such as "{API_VERSION}", not {version!r}'
-    major = version.split(".")[0]
-    if not major.isdigit():
-        return f'api_version {version!r} is not a version such as "{API_VERSION}"'
-    ours = API_VERSION.split(".")[0]
-    if major == ours:
-        return None
-    if major == "1":
-        return (
-            f"api_version {version!r}: written for plugin API 1.x, this ehcli has "
-            f"{API_VERSION}: {_CHANGED_IN_2}"
-        )
-    return (
-        f"api_version {version!r}: written for plugin API {major}.x, this ehcli has {API_VERSION}"
-    )
 
 
 def _declared_signals_problem(cls: type, attribute: str) -> str | None:
@@ -253,7 +230,7 @@ def contract_problem(kind: str, cls: object) -> str | None:
     base = BASES[kind]
     if not issubclass(cls, base):
         return f"is not a subclass of ehcli.api.{base.__name__}"
-    problem = _api_version_problem(cls)
+    problem = api_version_problem(getattr(cls, "api_version", None))
     if problem:
         return problem
     params = getattr(cls, "Params", None)
@@ -272,17 +249,100 @@ def contract_problem(kind: str, cls: object) -> str | None:
     )
 
 
+#: The environment variable naming plugins to load without installing them,
+#: ``KIND:NAME=MODULE:ATTR`` separated by commas (what :func:`registered_plugins`
+#: sets for the processes a test starts).
+ENV_PLUGINS = "EHCLI_PLUGINS"
+
+
+@dataclass(frozen=True)
+class _Distribution:
+    name: str
+    version: str
+
+
+@dataclass(frozen=True)
+class RegisteredPlugin:
+    """A plugin registered without an installed entry point: in this process, or by
+    :data:`ENV_PLUGINS`. Quacks like an entry point for :func:`_load`."""
+
+    name: str
+    value: str  # module:attribute
+    dist: _Distribution
+    cls: object = None  # the class itself (registered in this process), else imported from value
+
+    def load(self) -> object:
+        """The class: as registered, or imported from ``value``."""
+        if self.cls is not None:
+            return self.cls
+        return EntryPoint(self.name, self.value, "ehcli").load()
+
+
+#: (kind, name) -> the plugin registered in this process (:func:`registered_plugins`).
+_REGISTERED: dict[tuple[str, str], RegisteredPlugin] = {}
+
+
 @cache
-def _entry_points() -> tuple[tuple[str, EntryPoint], ...]:
-    """Every registered entry point of both kinds, none loaded."""
-    registered = entry_points()  # one scan of the installed distributions for both groups
-    return tuple(
-        (kind, ep) for kind, group in GROUPS.items() for ep in registered.select(group=group)
+def _distribution_of(module: str) -> _Distribution:
+    """The installed distribution holding ``module``, else its top-level package's name."""
+    from importlib.metadata import PackageNotFoundError, packages_distributions, version
+
+    top = module.split(".")[0]
+    for name in sorted(packages_distributions().get(top, [])):
+        try:
+            return _Distribution(name, version(name))
+        except PackageNotFoundError:  # pragma: no cover (listed, then gone)
+            continue
+    return _Distribution(top, "not installed")
+
+
+_ENV_ENTRY = re.compile(r"^(?P<kind>[a-z]+):(?P<name>[^:=,\s]+)\s*=\s*(?P<value>[\w.]+:[\w.]+)$")
+
+
+def _environment_plugins() -> dict[tuple[str, str], RegisteredPlugin]:
+    """The plugins :data:`ENV_PLUGINS` names, or a UserError for an entry it cannot read."""
+    import os
+
+    found = {}
+    for entry in os.environ.get(ENV_PLUGINS, "").split(","):
+        entry = entry.strip()
+        if not entry:
+            continue
+        match = _ENV_ENTRY.match(entry)
+        if match is None or match["kind"] not in GROUPS:
+            raise UserError(
+                f"{ENV_PLUGINS}: {entry[:80]!r}: expected KIND:NAME=MODULE:CLASS with KIND "
+                "controller or friction, e.g. friction:my-dahl=my_package.dahl:Dahl"
+            )
+        value = match["value"]
+        found[match["kind"], match["name"]] = RegisteredPlugin(
+            match["name"], value, _distribution_of(value.split(":")[0])
+        )
+    return found
+
+
+@cache
+def _entry_points() -> tuple[tuple[str, EntryPoint | RegisteredPlugin], ...]:
+    """Every plugin source of both kinds, none loaded: the registered ones, and the
+    installed entry points of any other name (a registered name shadows them)."""
+    registered = {**_environment_plugins(), **_REGISTERED}
+    installed = entry_points()  # one scan of the installed distributions for both groups
+    return tuple((kind, plugin) for (kind, _), plugin in registered.items()) + tuple(
+        (kind, ep)
+        for kind, group in GROUPS.items()
+        for ep in installed.select(group=group)
+        if (kind, ep.name) not in registered
     )
 
 
+def _forget() -> None:
+    """Drop what discovery cached: the registered plugins changed."""
+    for cached in (_entry_points, _offering, discover):
+        cached.cache_clear()
+
+
 @cache
-def _load(kind: str, ep: EntryPoint, smoke: bool = True) -> PluginInfo:
+def _load(kind: str, ep: EntryPoint | RegisteredPlugin, smoke: bool = True) -> PluginInfo:
     """One entry point loaded and checked: its contract, and a smoke step unless ``smoke``
     is False (the kernel is not compiled: see :func:`discover`)."""
     dist = ep.dist.name if ep.dist is not None else "?"
@@ -379,7 +439,9 @@ def _installed_names(kind: str) -> str:
     return ", ".join(sorted(names)) or "none"
 
 
-def resolve_plugin(kind: str, name: str, where: str, prefer: Sequence[str] = ()) -> PluginInfo:
+def resolve_plugin(
+    kind: str, name: str, where: str = "load_plugin", prefer: Sequence[str] = ()
+) -> PluginInfo:
     """The registered plugin that ``name`` means, or a UserError that says how to choose.
 
     Parameters
@@ -444,26 +506,28 @@ def resolve_plugin(kind: str, name: str, where: str, prefer: Sequence[str] = ())
 
 @overload
 def load_plugin(
-    kind: Literal["controller"], name: str, where: str, prefer: Sequence[str] = ()
+    kind: Literal["controller"], name: str, where: str = ..., prefer: Sequence[str] = ()
 ) -> type[Controller]: ...
 
 
 @overload
 def load_plugin(
-    kind: Literal["friction"], name: str, where: str, prefer: Sequence[str] = ()
+    kind: Literal["friction"], name: str, where: str = ..., prefer: Sequence[str] = ()
 ) -> type[FrictionModel]: ...
 
 
 @overload
 def load_plugin(
-    kind: str, name: str, where: str, prefer: Sequence[str] = ()
+    kind: str, name: str, where: str = ..., prefer: Sequence[str] = ()
 ) -> type[Controller] | type[FrictionModel]: ...
 
 
 def load_plugin(
-    kind: str, name: str, where: str, prefer: Sequence[str] = ()
+    kind: str, name: str, where: str = "load_plugin", prefer: Sequence[str] = ()
 ) -> type[Controller] | type[FrictionModel]:
     """The class of plugin ``name`` of ``kind``, or a UserError naming the choices.
+
+    ``where`` says where the name came from, for the message (a file and key).
 
     ``name`` may be ``"distribution:name"``; ``prefer`` chooses among
     distributions that offer the same name (see :func:`resolve_plugin`).
@@ -473,3 +537,105 @@ def load_plugin(
     cls = resolve_plugin(kind, name, where, prefer).cls
     assert cls is not None  # resolve_plugin refuses a broken plugin
     return cls
+
+
+def _kind_of(cls: object) -> str:
+    for kind, base in BASES.items():
+        if isinstance(cls, type) and issubclass(cls, base):
+            return kind
+    raise TypeError(f"{cls!r} is neither an ehcli.api.Controller nor a FrictionModel subclass")
+
+
+def _import_path(cls: type) -> str | None:
+    """``module:qualname`` that imports ``cls`` in another process, or None (a local class)."""
+    module = sys.modules.get(cls.__module__)
+    if module is None or cls.__module__ == "__main__" or "<locals>" in cls.__qualname__:
+        return None
+    found: object = module
+    for part in cls.__qualname__.split("."):
+        found = getattr(found, part, None)
+    return f"{cls.__module__}:{cls.__qualname__}" if found is cls else None
+
+
+def _import_root(module: str) -> str | None:
+    """The folder ``module``'s top-level package was imported from, unless a child
+    process finds it anyway (site-packages)."""
+    import site
+    import sysconfig
+
+    top = sys.modules.get(module.split(".")[0])
+    location = getattr(top, "__file__", None)
+    if location is None:
+        return None
+    path = Path(location).resolve().parent
+    root = path.parent if Path(location).name == "__init__.py" else path
+    sites = {Path(p).resolve() for p in (*site.getsitepackages(), site.getusersitepackages())}
+    sites |= {Path(sysconfig.get_paths()[k]).resolve() for k in ("purelib", "platlib")}
+    return None if root in sites else str(root)
+
+
+@contextlib.contextmanager
+def registered_plugins(plugins: Mapping[str, type]) -> Iterator[None]:
+    """Register plugin classes under names for the duration, as if installed.
+
+    For a plugin's tests without installing it (like pytest's ``-p``): inside
+    the ``with``, ``load_plugin``, experiment files and ``ehcli`` commands run
+    in this process see each class under its name, checked as any installed
+    plugin is; a registered name hides an installed plugin of that name and
+    kind. Processes started inside (``subprocess`` running ``ehcli``, ``--jobs``
+    workers) see them too, through the ``EHCLI_PLUGINS`` environment variable
+    and ``PYTHONPATH``, which are set for the duration; that takes a class its
+    module can import (not one defined inside a function).
+
+    Parameters
+    ----------
+    plugins : mapping of str to type
+        Name (as experiment files write it) -> a subclass of
+        :class:`~ehcli.api.Controller` or :class:`~ehcli.api.FrictionModel`
+        (its kind).
+
+    Examples
+    --------
+    >>> with registered_plugins({"my-law": MyLaw}):  # doctest: +SKIP
+    ...     subprocess.run(["ehcli", "plugins", "check", "my-law"], check=True)
+    """
+    import os
+
+    added: dict[tuple[str, str], RegisteredPlugin] = {}
+    exported, roots = [], []
+    for name, cls in plugins.items():
+        if not isinstance(name, str) or not re.fullmatch(r"[^:=,\s]+", name):
+            raise ValueError(f"plugin name {name!r}: a name without ':', '=', ',' or spaces")
+        kind = _kind_of(cls)
+        target = _import_path(cls)
+        added[kind, name] = RegisteredPlugin(
+            name,
+            target or f"{cls.__module__}:{cls.__qualname__}",
+            _distribution_of(cls.__module__),
+            cls,
+        )
+        if target is not None:
+            exported.append(f"{kind}:{name}={target}")
+            root = _import_root(cls.__module__)
+            if root is not None and root not in roots:
+                roots.append(root)
+    saved = {key: os.environ.get(key) for key in (ENV_PLUGINS, "PYTHONPATH")}
+    previous = dict(_REGISTERED)
+    try:
+        if exported:
+            os.environ[ENV_PLUGINS] = ",".join(filter(None, [*exported, saved[ENV_PLUGINS]]))
+        paths = [r for r in roots if r not in (saved["PYTHONPATH"] or "").split(os.pathsep)]
+        if paths:
+            os.environ["PYTHONPATH"] = os.pathsep.join(filter(None, [*paths, saved["PYTHONPATH"]]))
+        _REGISTERED.update(added)
+        _forget()
+        yield
+    finally:
+        _REGISTERED.clear()
+        _REGISTERED.update(previous)
+        for key, value in saved.items():
+            if value is None:
+                os.environ.pop(key, None)
+            else:
+                os.environ[key] = value
+        _forget()

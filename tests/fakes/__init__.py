@@ -15,7 +15,7 @@ from pathlib import Path
 
 from tests.conftest import EHCLI
 
-__all__ = ["BROKEN", "install", "install_broken", "run_ehcli"]
+__all__ = ["BROKEN", "LEGACY", "install", "install_broken", "run_ehcli"]
 
 GROUPS = {"controller": "ehcli.controllers", "friction": "ehcli.friction"}
 
@@ -47,6 +47,8 @@ def install(
         if entries:
             lines += [f"[{group}]", *entries, ""]
     (info / "entry_points.txt").write_text("\n".join(lines))
+    # the modules it holds, as setuptools writes them (importlib's packages_distributions)
+    (info / "top_level.txt").write_text("".join(f"{module}\n" for module in modules))
     for module, source in modules.items():
         (root / f"{module}.py").write_text(textwrap.dedent(source))
 
@@ -169,7 +171,8 @@ BROKEN: dict[str, tuple[str, str, str]] = {
             def step(self, t, meas, ref):
                 return np.zeros(self.n)
         """,
-        'declares no api_version: add api_version = "2.1"',
+        "declares no api_version (required since plugin API 2.0): declare api_version = "
+        '"2.0" (ehcli>=0.2) or "2.1" (ehcli>=0.3), the lowest with what the plugin uses',
     ),
     "api-1": (
         "friction",
@@ -178,7 +181,40 @@ BROKEN: dict[str, tuple[str, str, str]] = {
             api_version = "1.0"
             kernel = zero_kernel
         """,
-        "written for plugin API 1.x, this ehcli has 2.1",
+        "written for plugin API 1.x, this ehcli 0.3.0 has plugin API 2.1; port it by "
+        'CHANGELOG.md, Plugin API 2.0, "To port one"',
+    ),
+    "api-newer": (
+        "controller",
+        """
+        class Plugin(Controller):
+            api_version = "2.9"
+
+            def step(self, t, meas, ref):
+                return np.zeros(self.n)
+        """,
+        "api_version '2.9' is newer than this ehcli's plugin API 2.1 (ehcli 0.3.0): "
+        'upgrade ehcli, or declare api_version = "2.0" (ehcli>=0.2) or "2.1" (ehcli>=0.3)',
+    ),
+    "api-major-only": (
+        "controller",
+        """
+        class Plugin(Controller):
+            api_version = "2"
+
+            def step(self, t, meas, ref):
+                return np.zeros(self.n)
+        """,
+        "api_version '2' is not MAJOR.MINOR: declare api_version =",
+    ),
+    "api-3": (
+        "friction",
+        """
+        class Plugin(FrictionModel):
+            api_version = "3.0"
+            kernel = zero_kernel
+        """,
+        "api_version '3.0': written for plugin API 3.x, this ehcli 0.3.0 has plugin API 2.1",
     ),
     "api-number": (
         "controller",
@@ -189,7 +225,7 @@ BROKEN: dict[str, tuple[str, str, str]] = {
             def step(self, t, meas, ref):
                 return np.zeros(self.n)
         """,
-        'api_version must be a string such as "2.1", not 2.0',
+        'api_version must be a string, not 2.0: declare api_version = "2.0"',
     ),
     "not-subclass": (
         "controller",
@@ -314,9 +350,42 @@ class Plugin(Controller):
 """
 
 
+#: Plugins written for API 1.x as they were: importing a 1.x module. Name -> (kind, source).
+LEGACY: dict[str, tuple[str, str]] = {
+    "legacy-contracts": (
+        "friction",
+        """
+        import numpy as np
+        from ehcli.contracts import FrictionModel, PluginParams, friction_kernel
+
+
+        class Plugin(FrictionModel):
+            api_version = "1.0"
+        """,
+    ),
+    "legacy-control": (
+        "controller",
+        """
+        from ehcli.api import Controller
+        from ehcli.control import VelocitySource
+
+
+        class Plugin(Controller):
+            api_version = "1.0"
+        """,
+    ),
+    "legacy-plugins": (
+        "controller",
+        """
+        from ehcli.plugins import load_plugin
+        """,
+    ),
+}
+
+
 def install_broken(root: Path) -> None:
-    """Every plugin of :data:`BROKEN`, each in a distribution of its own (``fake-<name>``),
-    and :data:`CHATTY` as ``fake-chatty``."""
+    """Every plugin of :data:`BROKEN` and :data:`LEGACY`, each in a distribution of its
+    own (``fake-<name>``), and :data:`CHATTY` as ``fake-chatty``."""
     for name, (kind, source, _) in BROKEN.items():
         module = "fake_" + name.replace("-", "_")
         install(
@@ -325,6 +394,9 @@ def install_broken(root: Path) -> None:
             {(kind, name): f"{module}:Plugin"},
             {module: _HEADER + textwrap.dedent(source)},
         )
+    for name, (kind, source) in LEGACY.items():
+        module = "fake_" + name.replace("-", "_")
+        install(root, f"fake-{name}", {(kind, name): f"{module}:Plugin"}, {module: source})
     install(
         root,
         "fake-chatty",

@@ -1,0 +1,9 @@
+"""Plugin API 1.x's ``ehcli.filters``, gone since API 2.0: importing it says how to port.
+
+What it held is in :mod:`ehcli.api` (LowPass, Differentiator); CHANGELOG.md, Plugin API
+2.0.
+"""
+
+from ehcli.plugin.versions import legacy_module_error
+
+raise legacy_module_error(__name__)
