@@ -7,6 +7,7 @@ one line naming the file, table and key) and leaves nothing in results/.
 
 import json
 
+import pandas as pd
 import pyarrow.parquet as pq
 import pytest
 
@@ -181,3 +182,144 @@ def test_a_dist_name_model_takes_its_subtable_and_prefer_is_a_key(cli, write_exp
     refused(cli, write_experiment(doc), "[friction] sigma0", "[friction.lugre] sigma0")
     doc = base_experiment(plugins={"prefer": "ehcli"})
     refused(cli, write_experiment(doc), "[plugins] prefer")
+
+
+#: A viscous friction model, offered as `viscous` by two distributions: the bare name
+#: is ambiguous, so only `dist:name` (or [plugins] prefer) chooses.
+VISCOUS = """
+import numpy as np
+from pydantic import Field
+from ehcli.api import FrictionModel, PluginParams, friction_kernel
+
+
+@friction_kernel
+def viscous(v, f_other, z, params, out):
+    out[0] = params[0] * v
+    out[1] = 0.0
+
+
+class Viscous(FrictionModel):
+    \"\"\"Viscous friction b v: a run's rms error shows which b ran.\"\"\"
+
+    api_version = "2.0"
+
+    class Params(PluginParams):
+        b: float = Field(0.0, ge=0.0, description="viscous coefficient, N s/m")
+
+    kernel = viscous
+    KERNEL_PARAMS = ("b",)
+
+    def estimate(self, v):
+        return self.params.b * np.asarray(v)
+"""
+
+
+@pytest.fixture
+def two_viscous(tmp_path, monkeypatch):
+    """`viscous` from two distributions, ehcli-extra and other-extra, installed in this
+    process (their folder on sys.path, the registry's discovery redone)."""
+    import ehcli.plugin.registry as registry
+    from tests.fakes import install
+
+    root = tmp_path / "site"
+    for dist in ("ehcli-extra", "other-extra"):
+        module = dist.replace("-", "_")
+        install(root, dist, {("friction", "viscous"): f"{module}:Viscous"}, {module: VISCOUS})
+    monkeypatch.syspath_prepend(str(root))
+    registry._forget()
+    yield
+    registry._forget()  # sys.path is put back after this: discover again without them
+
+
+def test_dist_name_in_subtables_sweep_and_set_keys(two_viscous, cli, write_experiment, tmp_path):
+    """`[friction."dist:name"]`, `[friction.name]` with model "dist:name", and the sweep
+    and --set keys in either spelling all reach the chosen model (issue 28, item 3)."""
+
+    def run(doc, *args, name="run"):
+        ran = cli("run", write_experiment(doc), "--out", tmp_path / name, *args)
+        assert ran.exit_code == 0, ran.output
+        return pd.read_parquet(tmp_path / name / "cases.parquet")["rms_error"].to_numpy()
+
+    model = "ehcli-extra:viscous"
+    assert "offered by several" in refused(
+        cli, write_experiment(base_experiment(friction={"model": "viscous"}))
+    )
+    swept = run(
+        base_experiment(
+            experiment={"duration": 0.3},
+            friction={"model": model, model: {"b": 3000.0}},
+            sweep={"grid": {f"friction.{model}.b": [0.0, 3000.0]}},
+        ),
+        name="swept",
+    )
+    assert swept[0] != pytest.approx(swept[1], rel=1e-3), "the swept b changes the run"
+    # the bare spelling of the chosen model's subtable, though two distributions offer it
+    doc = base_experiment(experiment={"duration": 0.3}, friction={"model": model})
+    doc["friction"]["viscous"] = {"b": 3000.0}
+    assert run(doc, name="bare")[0] == swept[1]
+    # --set in the quoted spelling, onto a file without the subtable
+    plain = base_experiment(experiment={"duration": 0.3}, friction={"model": model})
+    assert run(plain, "--set", f'friction."{model}".b=3000.0', name="set")[0] == swept[1]
+
+    # the same key in two spellings of one subtable is refused, naming both
+    path = write_experiment(doc)
+    result = cli("validate", path, "--set", f"friction.{model}.b=10.0")
+    assert result.exit_code == 2
+    assert '[friction.viscous] b and [friction."ehcli-extra:viscous"] b' in result.output
+    # another distribution's model of that name is one no case selects
+    result = cli("validate", path, "--set", "friction.other-extra:viscous.b=10.0")
+    assert result.exit_code == 2
+    assert (
+        "friction.other-extra:viscous.b: sets a key of friction 'other-extra:viscous', which "
+        "no case selects ([friction] model is 'ehcli-extra:viscous')"
+    ) in result.output
+
+
+def test_a_problem_with_a_subtable_key_names_the_subtable(cli, write_experiment):
+    """The Nyquist and needs messages name the table the key was written in."""
+    doc = base_experiment()
+    del doc["controller"]["velocity_cutoff"]
+    doc["controller"]["alleyne-c2"] = {"velocity_cutoff": 600.0}
+    refused(cli, write_experiment(doc), "[controller.alleyne-c2] velocity_cutoff", "Nyquist")
+    doc["controller"]["alleyne-c2"] = {"velocity": "kalman"}
+    doc["estimator"] = {"model": "none"}
+    refused(cli, write_experiment(doc), "[controller.alleyne-c2] velocity", "needs the estimator")
+    doc["controller"] = {"model": "ehcli-builtin:alleyne-c2", "velocity": "kalman"}
+    refused(cli, write_experiment(doc), "[controller] velocity", "needs the estimator")
+
+
+def test_a_case_reads_a_plugin_key_in_every_spelling(write_experiment):
+    """Case.value: what `ehcli tune` needs to read a [tune] key of a model's subtable."""
+    from ehcli.config import load_experiment
+
+    doc = base_experiment(controller={"model": "ehcli-builtin:alleyne-c2"})
+    del doc["controller"]["K3"]
+    doc["controller"]["alleyne-c2"] = {"K3": 3.0e-11}
+    (case,) = load_experiment(write_experiment(doc)).cases
+    for key in (
+        "controller.K3",
+        "controller.alleyne-c2.K3",
+        'controller."ehcli-builtin:alleyne-c2".K3',
+        "controller.ehcli-builtin:alleyne-c2.K3",
+    ):
+        assert case.value(key) == 3.0e-11, key
+    assert case.value("controller.alleyne-c1.K3") is None  # not the case's model
+    assert case.value("controller.no_such_key") is None
+    assert case.value("experiment.duration") == 1.0
+    assert case.value("friction.model") == "none"
+
+
+@pytest.mark.xfail(
+    strict=True,
+    reason="ehcli/tune/problem.py's _validated_value reads plugin keys without their "
+    "subtable (getattr(params, 'alleyne-c2')); Case.value reads every spelling",
+)
+def test_a_tune_key_of_a_models_subtable_validates(cli, write_experiment):
+    doc = base_experiment(controller={"model": "ehcli-builtin:alleyne-c2"})
+    doc["tune"] = {
+        "budget": 4,
+        "keys": {'controller."ehcli-builtin:alleyne-c2".K3': {"low": 1.0e-11, "high": 3.0e-11}},
+    }
+    del doc["controller"]["K3"]
+    result = cli("validate", write_experiment(doc))
+    assert result.exit_code == 0, result.output

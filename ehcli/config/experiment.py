@@ -29,6 +29,7 @@ from ehcli.config.plugin_tables import (
     check_needs,
     check_plugin_context,
     plugin_params,
+    selects_subtable,
 )
 from ehcli.config.recording import Recording, read_recording
 from ehcli.config.sweeps import SweepTable
@@ -36,7 +37,6 @@ from ehcli.config.tables import ExperimentFile, PlantTable
 from ehcli.errors import UserError
 from ehcli.plugin.contracts import Controller, ExperimentContext, FrictionModel
 from ehcli.plugin.plant_params import PLANT_PARAMETERS, PRESETS
-from ehcli.plugin.registry import split_name
 
 __all__ = [
     "VALIDATE_EVERY_CASE",
@@ -71,6 +71,25 @@ class Case:
     def stream_key(self) -> int:
         """The key its random streams are drawn from."""
         return self.index if self.stream is None else self.stream
+
+    def value(self, key: str) -> Any:
+        """The value dotted ``key`` has in this validated case (None: no such setting).
+
+        A plugin's key is read from its validated ``Params``, whether written in
+        its table or in its model's subtable, in either spelling:
+        ``controller.K3``, ``controller.alleyne-c2.K3`` and
+        ``friction."my-dist:dahl".Fc`` (when that is the case's model).
+        """
+        table, *rest = _key_parts(key, key)
+        node: Any = getattr(self.config, table, None)
+        if table in ("controller", "friction") and rest and rest != ["model"]:
+            prefer = self.config.plugins.prefer
+            if len(rest) == 2 and selects_subtable(table, node.model, rest[0], prefer):
+                rest = rest[1:]
+            node = self.controller_params if table == "controller" else self.friction_params
+        for part in rest:
+            node = node.get(part) if isinstance(node, dict) else getattr(node, part, None)
+        return node
 
 
 #: Up to this many cases, loading an experiment validates (and keeps) every case.
@@ -252,9 +271,13 @@ def _plugins(
         "controller", config.controller, where, prefer
     )
     friction_cls, friction_params = plugin_params("friction", config.friction, where, prefer)
-    check_plugin_context("controller", controller_cls, controller_params, context, where)
-    check_plugin_context("friction", friction_cls, friction_params, context, where)
-    check_needs(config.controller.model, controller_cls, controller_params, context, where)
+    check_plugin_context(
+        "controller", config.controller, controller_cls, controller_params, context, where, prefer
+    )
+    check_plugin_context(
+        "friction", config.friction, friction_cls, friction_params, context, where, prefer
+    )
+    check_needs(config.controller, controller_cls, controller_params, context, where, prefer)
     return controller_cls, controller_params, friction_cls, friction_params
 
 
@@ -340,20 +363,42 @@ def build_case(
     )
 
 
+def _key_parts(key: str, where: str) -> list[str]:
+    """The tables and key of a dotted key, as :func:`set_dotted` reads it (quotes too)."""
+    probe: dict[str, Any] = {}
+    set_dotted(probe, key, None, where)
+    parts, node = [], probe
+    while isinstance(node, dict) and node:
+        ((name, node),) = node.items()
+        parts.append(name)
+    return parts
+
+
 def _check_model_keys(config: ExperimentFile, keys: list[str], where: str) -> None:
-    """A swept or set ``kind.<model>.key`` must be for a model that some case selects."""
+    """A swept or set ``kind.<model>.key`` must be for a model that some case selects.
+
+    ``<model>`` may be ``dist:name`` (``friction."my-dist:dahl".Fc``), and is the
+    selected model's in either spelling (:func:`selects_subtable`).
+    """
+    prefer = config.plugins.prefer
     for kind in ("controller", "friction"):
         table = getattr(config, kind)
-        chosen = {split_name(table.model)[1]}
+        models = [table.model]
         for source in (config.sweep.grid, config.sweep.zip):
-            chosen.update(split_name(str(m))[1] for m in source.get(f"{kind}.model", []))
+            models += [str(m) for m in source.get(f"{kind}.model", []) if str(m) not in models]
         for key in keys:
-            parts = key.split(".")
-            if len(parts) == 3 and parts[0] == kind and parts[1] not in chosen:
+            parts = _key_parts(key, where)
+            if len(parts) != 3 or parts[0] != kind:
+                continue
+            if not any(selects_subtable(kind, model, parts[1], prefer) for model in models):
+                runs = (
+                    f"[{kind}] model is {table.model!r}"
+                    if len(models) == 1
+                    else f"the cases run {', '.join(map(repr, models))}"
+                )
                 raise UserError(
                     f"{where}: {key}: sets a key of {kind} {parts[1]!r}, which no "
-                    f"case selects ([{kind}] model is {table.model!r}); every case "
-                    "would run the same"
+                    f"case selects ({runs}); every case would run the same"
                 )
 
 
