@@ -1,5 +1,6 @@
 """ehcli.testing's conformance suite over every built-in plugin, and against broken ones."""
 
+import re
 import warnings
 
 import numpy as np
@@ -235,3 +236,53 @@ def test_smoke_step_passes_every_installed_plugin():
         if info.cls is not None and info.note is None:
             smoke = smoke_controller if info.kind == "controller" else smoke_friction_model
             smoke(info.cls, info.cls.Params())
+
+
+class ReadsTheEstimator(Controller):
+    """Feeds back the estimator's velocity whatever its parameters, and says no need."""
+
+    api_version = "2.0"
+
+    def step(self, t, meas, ref):
+        return -1e-3 * meas.v_hat
+
+
+class ReadsTheTrueState(Controller):
+    api_version = "2.0"
+
+    def step(self, t, meas, ref):
+        return -1e-3 * meas.v_true
+
+
+class DeclaresTheEstimator(ReadsTheEstimator):
+    class Params(PluginParams):
+        velocity: str = "kalman"
+
+    @classmethod
+    def needs(cls, params):
+        return {"estimator": "velocity"}
+
+
+@pytest.mark.parametrize(
+    "plugin, need, without",
+    [
+        (ReadsTheEstimator, "estimator", '[estimator] model = "none"'),
+        (ReadsTheTrueState, "true_state", "a replay"),
+    ],
+)
+def test_an_undeclared_need_fails_the_suite(plugin, need, without):
+    """Each need an experiment can lack is taken away in one short case: if the
+    controller then fails, needs() must have said so, for validate to refuse it."""
+    with pytest.raises(AssertionError, match=f"with {re.escape(without)}.*not declare '{need}'"):
+        check_controller(plugin)
+
+
+def test_a_declared_need_passes_and_is_refused_by_validate():
+    check_controller(DeclaresTheEstimator)
+    with pytest.raises(ValueError, match="needs the estimator"):
+        check_controller(DeclaresTheEstimator, estimator="none")
+
+
+@pytest.mark.parametrize("info", CONTROLLERS, ids=[i.name for i in CONTROLLERS])
+def test_builtin_controllers_conform_without_an_estimator(info):
+    check_controller(info.cls, estimator="none")

@@ -12,8 +12,10 @@ import textwrap
 
 import pandas as pd
 import pytest
+from pydantic import Field
 
-from tests.conftest import base_experiment
+from ehcli.plugin.contracts import Controller, PluginParams
+from tests.conftest import EHCLI, base_experiment
 from tests.fakes import BROKEN, LEGACY, install, install_broken, run_ehcli
 
 #: What must stay ok whatever else is installed.
@@ -327,3 +329,102 @@ def test_required_params_skip_the_smoke_step_with_a_note(tmp_path):
     )
     assert passed.returncode == 0, passed.stdout + passed.stderr
     assert passed.stdout.startswith("pass controller 'needs-gain' (fake-required 0.1)")
+
+
+class RegisteredGain(Controller):
+    """Pressure feedback with one gain: a plugin registered, not installed."""
+
+    api_version = "2.1"
+
+    class Params(PluginParams):
+        gain: float = Field(1.0e-11, gt=0.0, description="pressure gain, m/Pa")
+
+    def step(self, t, meas, ref):
+        return -self.params.gain * (meas.p_load - ref.F_d / self.plant.A) / self.plant.K
+
+
+def test_registered_plugins_are_seen_here_and_by_the_processes_started(tmp_path, write_experiment):
+    """For a plugin's tests without installing it (issue 28, item 5): in this process,
+    in an `ehcli` process started inside, and in that run's worker processes."""
+    from ehcli.api import load_plugin, registered_plugins
+    from ehcli.errors import UserError
+    from ehcli.plugin.registry import ENV_PLUGINS
+
+    before = os.environ.get(ENV_PLUGINS)
+    doc = base_experiment(
+        experiment={"duration": 0.2},
+        controller={"model": "registered-gain"},
+        sweep={"grid": {"controller.gain": [1.0e-11, 2.0e-11]}, "batch_size": 1},
+    )
+    for key in ("K3", "rho_K", "Ka_pos0", "Ka_neg0", "velocity_cutoff", "pressure_cutoff"):
+        del doc["controller"][key]
+    path = write_experiment(doc)
+    with registered_plugins({"registered-gain": RegisteredGain}):
+        assert load_plugin("controller", "registered-gain") is RegisteredGain
+        listing = subprocess.run(
+            [*EHCLI, "plugins", "--json"], capture_output=True, text=True, timeout=300
+        )
+        (info,) = [p for p in json.loads(listing.stdout) if p["name"] == "registered-gain"]
+        assert (info["status"], info["distribution"], info["version"]) == (
+            "ok",
+            RegisteredGain.__module__,
+            "not installed",
+        )
+        ran = subprocess.run(
+            [*EHCLI, "run", path, "--jobs", "2", "--out", tmp_path / "run"],
+            capture_output=True,
+            text=True,
+            timeout=300,
+        )
+        assert ran.returncode == 0, ran.stderr
+    cases = pd.read_parquet(tmp_path / "run" / "cases.parquet")
+    assert list(cases["status"]) == ["ok", "ok"] and cases["rms_error"].nunique() == 2
+    info = json.loads((tmp_path / "run" / "run.json").read_text())
+    assert info["plugins"]["controller:registered-gain"]["class"].endswith(":RegisteredGain")
+    # gone after the with, here and for the processes started after it
+    assert os.environ.get(ENV_PLUGINS) == before
+    with pytest.raises(UserError, match="unknown controller 'registered-gain'"):
+        load_plugin("controller", "registered-gain")
+
+
+def test_a_registered_name_hides_an_installed_one_for_the_duration():
+    from ehcli.api import load_plugin, registered_plugins
+    from ehcli.plugin.registry import discover
+
+    builtin = load_plugin("controller", "pi")
+    with registered_plugins({"pi": RegisteredGain}):
+        assert load_plugin("controller", "pi") is RegisteredGain
+        (info,) = [i for i in discover() if (i.kind, i.name) == ("controller", "pi")]
+        assert info.status == "ok" and info.conflicts == ()
+    assert load_plugin("controller", "pi") is builtin
+
+
+def test_a_local_class_is_registered_in_this_process_only():
+    from ehcli.api import load_plugin, registered_plugins
+    from ehcli.plugin.registry import ENV_PLUGINS
+
+    class Local(RegisteredGain):
+        pass
+
+    with registered_plugins({"local-gain": Local}):
+        assert load_plugin("controller", "local-gain") is Local
+        assert "local-gain" not in os.environ.get(ENV_PLUGINS, "")
+    with pytest.raises(TypeError, match="neither an ehcli.api.Controller"):
+        with registered_plugins({"number": int}):
+            pass
+    with pytest.raises(ValueError, match="a name without"):
+        with registered_plugins({"dist:name": Local}):
+            pass
+
+
+def test_ehcli_plugins_reads_the_environment(tmp_path):
+    env = {**os.environ, "EHCLI_PLUGINS": "controller:gone=no_such_module:Nothing"}
+    listing = subprocess.run(
+        [*EHCLI, "plugins", "--json"], capture_output=True, text=True, env=env, timeout=300
+    )
+    (info,) = [p for p in json.loads(listing.stdout) if p["name"] == "gone"]
+    assert info["status"] == "broken" and "No module named 'no_such_module'" in info["error"]
+    env["EHCLI_PLUGINS"] = "gone=no_such_module:Nothing"
+    bad = subprocess.run([*EHCLI, "plugins"], capture_output=True, text=True, env=env, timeout=300)
+    assert bad.returncode == 2 and "Traceback" not in bad.stderr
+    assert bad.stderr.startswith("error: EHCLI_PLUGINS: 'gone=no_such_module:Nothing': expected")

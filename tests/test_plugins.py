@@ -6,16 +6,20 @@ against a fake distribution is in test_plugin_loading.py.
 
 import json
 import os
+import shutil
 import subprocess
 import sys
+from importlib import metadata
 
+import numpy as np
 import pytest
 from click.testing import CliRunner
 from pydantic.fields import FieldInfo
 
 from ehcli.cli import main
 from ehcli.cli.plugins import field_unit
-from tests.conftest import EHCLI, base_experiment
+from ehcli.plugin.contracts import Controller
+from tests.conftest import EHCLI, REPO, base_experiment
 
 BUILTIN = {("alleyne-c2", "controller"), ("pi", "controller"), ("karnopp-stribeck", "friction")}
 #: What ehcli itself ships, so that a bare install runs (ehcli/core_plugins.py).
@@ -218,3 +222,150 @@ def test_units_are_read_from_the_description(description, unit, rest):
 def test_a_declared_unit_wins_over_the_description():
     field = FieldInfo(description="gain, N", json_schema_extra={"unit": "kN"})
     assert field_unit(field) == ("kN", "gain, N")
+
+
+def test_the_template_tests_pass_without_installing_it(tmp_path):
+    """A copy of the template's folder, as its README says to start, passes its tests
+    from the folder: conftest.py registers the plugins (ehcli.api.registered_plugins)."""
+    copy = tmp_path / "my-plugins"
+    shutil.copytree(
+        REPO / "plugins" / "ehcli-plugin-template",
+        copy,
+        ignore=shutil.ignore_patterns("*.egg-info", "__pycache__", ".pytest_cache"),
+    )
+    proc = subprocess.run(
+        [sys.executable, "-m", "pytest", "-q", "-rs", "-p", "no:cacheprovider", "tests"],
+        capture_output=True,
+        text=True,
+        cwd=copy,
+        timeout=600,
+    )
+    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-2000:]
+    try:
+        metadata.distribution("ehcli-plugin-template")
+    except metadata.PackageNotFoundError:  # CI: make test runs before make test-template
+        assert "1 skipped" in proc.stdout and "is not installed" in proc.stdout, proc.stdout
+
+
+def _feedforward_controllers():
+    from ehcli.plugin.registry import discover
+
+    return [
+        info.name
+        for info in discover()
+        if info.kind == "controller"
+        and info.distribution == "ehcli-builtin"
+        and "friction_feedforward" in info.cls.Params.model_fields
+    ]
+
+
+@pytest.mark.parametrize("name", _feedforward_controllers())
+def test_plugins_check_with_feedforward_and_a_friction_model(name):
+    """`--friction` reaches the suite and the compiled-step check (issue 28, item 4):
+    with feedforward on, every built-in passes, its compiled step checked too."""
+    from ehcli.plugin.registry import load_plugin
+
+    args = ["plugins", "check", name, "--param", "friction_feedforward=true"]
+    result = CliRunner().invoke(main, [*args, "--friction", "karnopp-stribeck"])
+    assert result.exit_code == 0, result.output
+    compiled = "compiled" in vars(load_plugin("controller", name))
+    assert result.output.rstrip().endswith(
+        "check_controller, check_compiled_step" if compiled else "check_controller"
+    )
+    # the default friction (ehcli's none) has a compiled estimate too: no --friction needed
+    result = CliRunner().invoke(main, args)
+    assert result.exit_code == 0, result.output
+
+
+def test_plugins_check_takes_the_estimator_and_refuses_what_validate_would(cli):
+    args = ["plugins", "check", "alleyne-c2", "--estimator", "none"]
+    ran = CliRunner().invoke(main, [*args, "--param", "force_loop_Ki=2.0"])
+    assert ran.exit_code == 0, ran.output  # the force loop's own Butterworth estimate
+    assert "check_compiled_step" in ran.output
+    refused = CliRunner().invoke(main, [*args, "--param", 'velocity="kalman"'])
+    assert refused.exit_code == 2 and "needs the estimator" in refused.output
+    for bad in (
+        ["plugins", "check", "lugre", "--friction", "coulomb"],
+        ["plugins", "check", "pi", "--friction-param", "Fc=1.0"],
+        ["plugins", "check", "pi", "--friction", "lugre", "--friction-param", "Fc=-1.0"],
+        ["plugins", "check", "pi", "--friction", "nope"],
+    ):
+        result = CliRunner().invoke(main, bad)
+        assert result.exit_code == 2 and "Traceback" not in result.output, (bad, result.output)
+
+
+def test_plugins_check_says_when_a_compiled_step_is_not_used():
+    """A friction model without estimate_kernel: compiled() returns None, said, not failed."""
+    from ehcli.api import FrictionModel, PluginParams, registered_plugins
+    from ehcli.core_plugins import NoFriction
+
+    class Slow(FrictionModel):
+        """No friction, and no compiled estimate."""
+
+        api_version = "2.0"
+        Params = PluginParams
+        kernel = NoFriction.kernel
+
+        def estimate(self, v):
+            return 0.0 * v
+
+    with registered_plugins({"slow": Slow}):
+        result = CliRunner().invoke(
+            main,
+            ["plugins", "check", "alleyne-c2", "--param", "friction_feedforward=true"]
+            + ["--friction", "slow"],
+        )
+    assert result.exit_code == 0, result.output
+    assert "note: compiled() returns None for these settings" in result.output
+    assert result.output.rstrip().endswith(": check_controller")
+
+
+def test_the_estimator_choices_are_the_estimator_models():
+    import typing
+
+    from ehcli.cli.plugins import check
+    from ehcli.config.tables import EstimatorTable
+
+    (option,) = [p for p in check.params if p.name == "estimator"]
+    model = EstimatorTable.model_fields["model"].annotation
+    assert list(option.type.choices) == list(typing.get_args(model))
+
+
+class _BrokenStep(Controller):
+    """Returns one command too many: broken at the smoke step."""
+
+    api_version = "2.0"
+
+    def step(self, t, meas, ref):
+        return np.zeros(self.n + 1)
+
+
+def test_plugins_show_a_broken_plugin_is_exit_1():
+    from ehcli.api import registered_plugins
+
+    with registered_plugins({"broken-step": _BrokenStep}):
+        result = CliRunner().invoke(main, ["plugins", "show", "broken-step"])
+    assert result.exit_code == 1
+    assert "status        broken: smoke step on 2 cases: step() returned shape (3,)" in (
+        result.output
+    )
+
+
+def test_plugins_show_gives_the_needs_at_the_parameters_given():
+    def needs(*args):
+        result = CliRunner().invoke(main, ["plugins", "show", "alleyne-c2", "--json", *args])
+        assert result.exit_code == 0, result.output
+        return json.loads(result.output)["needs"]
+
+    assert needs() == []
+    assert needs("--param", 'velocity="kalman"') == ["estimator"]
+    assert needs("--param", 'velocity="true"', "--param", "friction_feedforward=true") == [
+        "friction_estimate",
+        "true_state",
+    ]
+    text = CliRunner().invoke(
+        main, ["plugins", "show", "alleyne-c2", "--param", 'velocity="kalman"']
+    )
+    assert "needs (with velocity = 'kalman')" in text.output
+    bad = CliRunner().invoke(main, ["plugins", "show", "alleyne-c2", "--param", "velocity=3"])
+    assert bad.exit_code == 2 and "--param: [controller] velocity" in bad.output

@@ -87,19 +87,23 @@ def plugins(ctx: click.Context, as_json: bool) -> None:
 
 def _find(name: str, kind: str | None, single: bool) -> list[PluginInfo]:
     """The registered plugins ``name`` (or ``dist:name``) means, or a UserError."""
-    from ehcli.plugin.registry import discover, normalize_distribution, split_name
+    from ehcli.plugin.registry import (
+        discover,
+        normalize_distribution,
+        plugins_named,
+        split_name,
+    )
 
     distribution, bare = split_name(name)
     wanted = None if distribution is None else normalize_distribution(distribution)
-    found = [
+    found = [  # only the plugins of that name are imported and checked
         i
-        for i in discover()
-        if i.name == bare
-        and (kind is None or i.kind == kind)
-        and (wanted is None or normalize_distribution(i.distribution) == wanted)
+        for i in plugins_named(bare, kind)
+        if wanted is None or normalize_distribution(i.distribution) == wanted
     ]
     if not found:
-        names = ", ".join(sorted({i.name for i in discover() if kind is None or i.kind == kind}))
+        infos = discover(full=False)
+        names = ", ".join(sorted({i.name for i in infos if kind is None or i.kind == kind}))
         raise UserError(
             f"no plugin {name!r}{f' of kind {kind}' if kind else ''}; installed: "
             f"{names} (see `ehcli plugins`)"
@@ -241,7 +245,20 @@ def _summary(cls: type) -> str:
     return doc.split("\n\n")[0].replace("\n", " ").replace("``", "").strip()
 
 
-def _details(info: PluginInfo) -> dict[str, Any]:
+def _validated(info: PluginInfo, values: dict[str, Any], option: str) -> Any:
+    """``values`` validated by the plugin's Params, or a UserError naming the key."""
+    from pydantic import ValidationError
+
+    from ehcli.config.messages import describe
+
+    cls: Any = info.cls
+    try:
+        return cls.Params.model_validate(values, strict=True)
+    except ValidationError as exc:
+        raise UserError(f"{option}: {describe(exc, cls.Params, (info.kind,))}") from None
+
+
+def _details(info: PluginInfo, values: dict[str, Any] | None = None) -> dict[str, Any]:
     out = _listing(info)
     cls: Any = info.cls
     if cls is None:
@@ -250,8 +267,12 @@ def _details(info: PluginInfo) -> dict[str, Any]:
     out["parameters"] = _parameters(cls)
     if info.kind == "controller":
         out["signals"] = _declared(cls.SIGNALS)
+        out["needs_params"] = values or {}
         try:
-            out["needs"] = sorted(cls.needs(cls.Params()))
+            params = _validated(info, values, "--param") if values else cls.Params()
+            out["needs"] = sorted(cls.needs(params))
+        except UserError:
+            raise
         except Exception as exc:  # required keys, or needs() itself raising
             out["needs"] = None
             out["needs_error"] = f"{type(exc).__name__}: {str(exc).splitlines()[0]}"
@@ -306,7 +327,8 @@ def _show_text(d: dict[str, Any]) -> list[str]:
         )
         from ehcli.plugin.contracts import NEEDS
 
-        lines += ["", "needs (with the default parameters)"]
+        at = ", ".join(f"{k} = {v!r}" for k, v in d["needs_params"].items())
+        lines += ["", f"needs (with {at or 'the default parameters'})"]
         if d["needs"] is None:
             lines.append(f"  (not known: {d['needs_error']})")
         elif d["needs"]:
@@ -326,27 +348,45 @@ def _show_text(d: dict[str, Any]) -> list[str]:
 _KIND = click.Choice(["controller", "friction"])
 
 
+def _param_option(help_text: str) -> Any:
+    return click.option(
+        "--param",
+        "params",
+        multiple=True,
+        metavar="KEY=VALUE",
+        help=help_text + " (repeatable; TOML value, else string).",
+    )
+
+
 @plugins.command()
 @click.argument("name")
 @click.option("--kind", type=_KIND, help="Controller or friction, when NAME is both.")
+@_param_option("A controller parameter to give the needs at (default: the Params defaults)")
 @click.option("--json", "as_json", is_flag=True, help="Print JSON instead of text.")
-def show(name: str, kind: str | None, as_json: bool) -> None:
+def show(name: str, kind: str | None, params: tuple[str, ...], as_json: bool) -> None:
     """What plugin NAME (or DIST:NAME) is: its parameters, signals or states, and needs.
 
     Parameters come from the plugin's Params model: type, default, unit (the
     description's trailing ", unit", or json_schema_extra={"unit": ...}),
-    range and description.
+    range and description. A controller's needs are given at the default
+    parameters, or at those --param sets. Exit 1 when the plugin is broken
+    (the reason is shown).
 
     \b
     Examples:
       ehcli plugins show alleyne-c2
+      ehcli plugins show alleyne-c2 --param velocity='"kalman"'
       ehcli plugins show ehcli-builtin:lugre --json
     """
-    details = [_details(info) for info in _find(name, kind, single=False)]
+    values = _key_values(params, "--param")
+    found = _find(name, kind, single=False)
+    details = [_details(info, values) for info in found]
     if as_json:
         click.echo(json.dumps(details if len(details) > 1 else details[0], indent=2, default=repr))
-        return
-    click.echo("\n\n".join("\n".join(_show_text(d)) for d in details))
+    else:
+        click.echo("\n\n".join("\n".join(_show_text(d)) for d in details))
+    if any(info.cls is None for info in found):
+        click.get_current_context().exit(1)
 
 
 def _param_value(text: str) -> Any:
@@ -356,27 +396,79 @@ def _param_value(text: str) -> Any:
         return text
 
 
+def _key_values(items: tuple[str, ...], option: str) -> dict[str, Any]:
+    """``KEY=VALUE`` options as a dict, the values read as TOML (else strings)."""
+    values = {}
+    for item in items:
+        key, equals, value = item.partition("=")
+        if not equals or not key.strip():
+            raise UserError(f"{option} {item!r}: expected KEY=VALUE")
+        values[key.strip()] = _param_value(value.strip())
+    return values
+
+
+def _check_friction(name: str | None, items: tuple[str, ...]) -> tuple[Any, dict[str, Any]]:
+    """The friction class ``--friction`` names (None: the suite's default) and its keys."""
+    values = _key_values(items, "--friction-param")
+    if name is None:
+        if values:
+            raise UserError("--friction-param: give the model with --friction MODEL")
+        return None, {}
+    (info,) = _find(name, "friction", single=True)
+    if info.cls is None:
+        raise UserError(f"--friction {name}: friction {info.name!r} is broken: {info.error}")
+    _validated(info, values, "--friction-param")
+    return info.cls, values
+
+
 @plugins.command()
 @click.argument("name")
 @click.option("--kind", type=_KIND, help="Controller or friction, when NAME is both.")
+@_param_option("A parameter for the check (default: the Params defaults)")
 @click.option(
-    "--param",
-    "params",
+    "--friction",
+    "friction_name",
+    metavar="MODEL",
+    help="A controller's friction model, for its feedforward and compiled step "
+    "(default: none, zero friction).",
+)
+@click.option(
+    "--friction-param",
+    "friction_params",
     multiple=True,
     metavar="KEY=VALUE",
-    help="A parameter for the check (repeatable; TOML value, else string); "
-    "default: the Params defaults.",
+    help="A parameter of the --friction model (repeatable).",
 )
-def check(name: str, kind: str | None, params: tuple[str, ...]) -> None:
+@click.option(
+    "--estimator",
+    # [estimator] model's values (a test keeps them equal): the CLI imports no config here
+    type=click.Choice(["constant-acceleration", "constant-jerk", "butterworth", "none"]),
+    default="constant-acceleration",
+    show_default=True,
+    help="The [estimator] model a controller is checked with (none: no estimates).",
+)
+def check(
+    name: str,
+    kind: str | None,
+    params: tuple[str, ...],
+    friction_name: str | None,
+    friction_params: tuple[str, ...],
+    estimator: str,
+) -> None:
     """Run the conformance suite on plugin NAME (or DIST:NAME): exit 0 pass, 1 fail.
 
     The suite is ehcli.api's check_controller or check_friction_model, the one
     a plugin's own tests run; a controller with a compiled step also gets
-    check_compiled_step (its kernel against its numpy step, exactly).
+    check_compiled_step (its kernel against its numpy step, exactly), with the
+    same friction model and estimator. A compiled step that is not used for
+    these settings (compiled() returns None, e.g. feedforward with a friction
+    model without estimate_kernel) is said, not failed.
 
     \b
     Examples:
       ehcli plugins check alleyne-c2 --param velocity='"kalman"'
+      ehcli plugins check alleyne-c2 --param friction_feedforward=true --friction karnopp-stribeck
+      ehcli plugins check pi --estimator none
       ehcli plugins check template-dahl
     """
     from ehcli.plugin.contracts import Controller, FrictionModel
@@ -387,28 +479,51 @@ def check(name: str, kind: str | None, params: tuple[str, ...]) -> None:
     )
 
     (info,) = _find(name, kind, single=True)
-    values = {}
-    for item in params:
-        key, equals, value = item.partition("=")
-        if not equals or not key.strip():
-            raise UserError(f"--param {item!r}: expected KEY=VALUE")
-        values[key.strip()] = _param_value(value.strip())
+    values = _key_values(params, "--param")
     label = f"{info.kind} {info.name!r} ({info.distribution} {info.version})"
     if info.cls is None:
         click.echo(f"FAIL {label}: broken: {info.error}")
         click.get_current_context().exit(1)
     cls = info.cls
-    suite = check_controller if info.kind == "controller" else check_friction_model
+    if info.kind == "friction" and (friction_name or friction_params):
+        raise UserError("--friction and --friction-param are for checking a controller")
+    friction, friction_values = _check_friction(friction_name, friction_params)
+    if info.kind == "controller":
+        _needs_an_estimator(cls, values, estimator)
+    checked = []
+    notes = []
     try:
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always")
             # the registry loads a class only when it subclasses its kind's base
-            if suite is check_controller and issubclass(cls, Controller):
-                check_controller(cls, values or None)
+            if info.kind == "controller" and issubclass(cls, Controller):
+                check_controller(
+                    cls,
+                    values or None,
+                    friction,
+                    friction_params=friction_values,
+                    estimator=estimator,
+                )
+                checked.append("check_controller")
                 if "compiled" in vars(cls):  # its own compiled step: the same numbers
-                    check_compiled_step(cls, values or None)
-            elif suite is check_friction_model and issubclass(cls, FrictionModel):
+                    if check_compiled_step(
+                        cls,
+                        values or None,
+                        friction,
+                        friction_values,
+                        estimator=estimator,
+                        required=False,
+                    ):
+                        checked.append("check_compiled_step")
+                    else:
+                        notes.append(
+                            "compiled() returns None for these settings (step() runs "
+                            "instead): check_compiled_step not run"
+                            + ("" if friction else "; a feedforward needs --friction MODEL")
+                        )
+            elif info.kind == "friction" and issubclass(cls, FrictionModel):
                 check_friction_model(cls, values or None)
+                checked.append("check_friction_model")
             else:
                 raise TypeError(f"{cls.__qualname__} is not a {info.kind} plugin class")
     except AssertionError as exc:
@@ -419,10 +534,24 @@ def check(name: str, kind: str | None, params: tuple[str, ...]) -> None:
     else:
         for warning in caught:
             click.echo(f"warning: {warning.message}")
-        checked = suite.__name__
-        if suite is check_controller and "compiled" in vars(cls):
-            checked += ", check_compiled_step"
-        click.echo(f"pass {label}: {checked}")
+        for note in notes:
+            click.echo(f"note: {note}")
+        click.echo(f"pass {label}: {', '.join(checked)}")
         return
     click.echo(failure)
     click.get_current_context().exit(1)
+
+
+def _needs_an_estimator(cls: Any, values: dict[str, Any], estimator: str) -> None:
+    """A UserError when the check would run without an estimator the controller needs."""
+    if estimator != "none":
+        return
+    try:
+        needs = cls.needs(cls.Params.model_validate(values))
+    except Exception:  # bad parameters: the suite says so
+        return
+    if "estimator" in needs:
+        raise UserError(
+            f"--estimator none: with its {needs['estimator']} as given, the controller needs "
+            "the estimator (validate refuses such an experiment); check it with one"
+        )

@@ -59,6 +59,7 @@ __all__ = [
     "discover",
     "load_plugin",
     "normalize_distribution",
+    "plugins_named",
     "registered_plugins",
     "resolve_plugin",
     "split_name",
@@ -364,7 +365,8 @@ def _load(kind: str, ep: EntryPoint | RegisteredPlugin, smoke: bool = True) -> P
         dist,
         version,
         ep.value,
-        cls if error is None else None,
+        # contract_problem passed: a subclass of the kind's base
+        cast(type[Controller] | type[FrictionModel], cls) if error is None else None,
         error,
         (),
         note,
@@ -414,16 +416,31 @@ def discover(full: bool = True) -> tuple[PluginInfo, ...]:
         as broken; this imports numba. False: the declarations alone (what
         ``ehcli schema`` needs, in a fraction of the time).
     """
-    found = []
-    for kind, ep in _entry_points():
-        info = _load(kind, ep, full)
-        if full and info.kind == "friction" and info.cls is not None:
-            problem = _kernel_compile_problem(cast(type[FrictionModel], info.cls))
-            if problem is not None:
-                info = dataclasses.replace(info, cls=None, error=problem)
-        found.append(info)
+    found = [_checked(kind, ep, full) for kind, ep in _entry_points()]
     resolved = _with_conflicts(found, _offering())
     return tuple(sorted(resolved, key=lambda i: (i.kind, i.name, i.distribution)))
+
+
+def _checked(kind: str, ep: EntryPoint | RegisteredPlugin, full: bool) -> PluginInfo:
+    """:func:`_load`, and with ``full`` a friction kernel compiled (or loaded from cache)."""
+    info = _load(kind, ep, full)
+    if full and info.kind == "friction" and info.cls is not None:
+        problem = _kernel_compile_problem(cast(type[FrictionModel], info.cls))
+        if problem is not None:
+            info = dataclasses.replace(info, cls=None, error=problem)
+    return info
+
+
+def plugins_named(name: str, kind: str | None = None) -> list[PluginInfo]:
+    """The plugins registered as bare ``name`` (of ``kind``, or both), checked as
+    :func:`discover` checks them, sorted by kind and distribution; no other plugin
+    is imported."""
+    found = [
+        _checked(k, ep, True)
+        for k, ep in _entry_points()
+        if ep.name == name and (kind is None or k == kind)
+    ]
+    return sorted(_with_conflicts(found, _offering()), key=lambda i: (i.kind, i.distribution))
 
 
 def _named(kind: str, name: str) -> list[PluginInfo]:

@@ -40,12 +40,36 @@ NOMINAL_DT = 1e-3
 
 
 def nominal_inputs(
-    n: int, samples: int = 200, seed: int = 0
+    n: int,
+    samples: int = 200,
+    seed: int = 0,
+    *,
+    estimator: bool = True,
+    true_state: bool = True,
 ) -> tuple[PlantParams, list[tuple[float, Measurement, ReferenceSample]]]:
     """A plausible measurement and reference sequence for n cases (the paper's rig at 1000 N).
 
-    Returns a list of (t, Measurement, ReferenceSample), the cases differing
-    slightly so that a plugin mixing cases up shows it.
+    Parameters
+    ----------
+    n : int
+        Number of cases.
+    samples : int
+        Number of samples, at :data:`NOMINAL_DT`.
+    seed : int
+        Of the position noise.
+    estimator : bool
+        Whether the measurements carry the estimator's ``x_hat``, ``v_hat``,
+        ``a_hat``, ``force_hat`` (False: None, as with ``[estimator] model =
+        "none"``).
+    true_state : bool
+        Whether they carry ``v_true`` (False: None, as in a replay).
+
+    Returns
+    -------
+    plant : PlantParams
+        The paper's rig for n cases.
+    sequence : list of (t, Measurement, ReferenceSample)
+        The cases differing slightly, so that a plugin mixing cases up shows it.
     """
     rng = np.random.default_rng(seed)
     plant = PlantParams.from_cases([PRESETS["alleyne2000"]] * n)
@@ -62,11 +86,11 @@ def nominal_inputs(
             x=x,
             p_load=state[:, 2] * (1 + 0.01 * wobble),
             x_spool=state[:, 3] + 1e-6 * wobble,
-            v_true=v,
-            x_hat=x,
-            v_hat=v,
-            a_hat=-((2 * np.pi * 5.0) ** 2) * (x - state[:, 0]),
-            force_hat=1000.0 + 10.0 * wobble,
+            v_true=v if true_state else None,
+            x_hat=x if estimator else None,
+            v_hat=v if estimator else None,
+            a_hat=-((2 * np.pi * 5.0) ** 2) * (x - state[:, 0]) if estimator else None,
+            force_hat=1000.0 + 10.0 * wobble if estimator else None,
         )
         ref = ReferenceSample(
             F_d=np.full(n, 1000.0) + 50.0 * np.sin(2 * np.pi * t),

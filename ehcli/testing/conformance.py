@@ -15,8 +15,14 @@ signature, ``n_states`` and ``STATES``, ``SIGNALS``), then builds the plugin
 for batches of n = 1 and n = 7 cases and asserts what the runner relies on:
 shapes, finite output on nominal inputs, determinism, unknown parameters
 refused, the batched result equal to a per-case loop, inputs not mutated,
-signals named, shaped and declared, and ``needs`` / ``check_context``
-answering in kind. A failure says which property broke.
+signals named, shaped and declared, ``needs`` / ``check_context``
+answering in kind, and ``needs`` complete: each need an experiment can lack
+(the estimator, the true state) either declared, or not needed: a short run
+without it works. A failure says which property broke.
+
+A controller is checked with a friction model for its feedforward (default:
+ehcli's ``none``, whose estimate is zero) and with an estimator (default
+``constant-acceleration``; ``"none"``: the measurements carry no estimate).
 
 :func:`smoke_controller` and :func:`smoke_friction_model` are the one cheap
 step the loader runs on every plugin as it is discovered.
@@ -42,11 +48,12 @@ from ehcli.plugin.contracts import (
     stack_params,
 )
 from ehcli.plugin.plant_params import PRESETS, PlantParams
-from ehcli.plugin.registry import contract_problem
+from ehcli.plugin.registry import contract_problem, discover, registered_plugins
 from ehcli.plugin.smoke import (
     NOMINAL_DT,
     check_signal_shapes,
     nominal_inputs,
+    one_line,
     smoke_controller,
     smoke_friction_model,
 )
@@ -157,20 +164,26 @@ def _split(sequence: _Inputs, i: int) -> _Inputs:
     return out
 
 
-def _nominal_context() -> ExperimentContext:
+#: The estimator the checks run with unless told otherwise.
+DEFAULT_ESTIMATOR = "constant-acceleration"
+
+
+def _nominal_context(
+    estimator: str = DEFAULT_ESTIMATOR, friction: str = "none", source: str = "simulation"
+) -> ExperimentContext:
     """The experiment the checks imagine: the paper's rig at 1 kHz, simulated, with an estimator."""
     return ExperimentContext(
         sample_rate=1.0 / NOMINAL_DT,
         duration=_SAMPLES * NOMINAL_DT,
-        source="simulation",
+        source=source,
         plant=dict(PRESETS["alleyne2000"]),
-        estimator="constant-acceleration",
-        friction="none",
+        estimator=estimator,
+        friction=friction,
     )
 
 
-def _check_context_answer(plugin: Any, params: BaseModel) -> None:
-    problems = plugin.check_context(params, _nominal_context())
+def _check_context_answer(plugin: Any, params: BaseModel, context: ExperimentContext) -> None:
+    problems = plugin.check_context(params, context)
     if not isinstance(problems, dict) or not all(
         isinstance(k, str) and isinstance(v, str) for k, v in problems.items()
     ):
@@ -218,10 +231,102 @@ def _check_needs(plugin: type[Controller], params: BaseModel) -> None:
             )
 
 
+#: The needs an experiment may lack, and how such an experiment is said.
+_REMOVABLE = {"estimator": '[estimator] model = "none"', "true_state": "a replay (no v_true)"}
+
+
+def _check_needs_complete(
+    plugin: type[Controller],
+    params: BaseModel,
+    friction: _Friction,
+    estimator: str,
+) -> None:
+    """Each need an experiment can lack is declared, or the controller runs without it.
+
+    A declared need: the experiment without it must be refused at validate (the
+    config's own check, :func:`ehcli.config.plugin_tables.check_needs`). An
+    undeclared one: one short case without it must run (finite commands), since
+    validate lets such an experiment through; a raise or a NaN there means
+    ``needs()`` leaves out what the controller reads.
+    """
+    from ehcli.config.plugin_tables import check_needs
+    from ehcli.config.tables import PluginTable
+    from ehcli.errors import UserError
+
+    declared = plugin.needs(params)
+    table = PluginTable(model=plugin.__name__)
+    for need, without in _REMOVABLE.items():
+        context = _nominal_context(
+            estimator="none" if need == "estimator" else estimator,
+            friction=friction.name,
+            source="replay" if need == "true_state" else "simulation",
+        )
+        if need in declared:
+            try:
+                check_needs(table, plugin, params, context, "check")
+            except UserError:
+                continue
+            _fail(plugin, f"needs() declares {need!r} but validate accepts {without}")
+        plant, sequence = nominal_inputs(
+            1,
+            samples=20,
+            estimator=estimator != "none" and need != "estimator",
+            true_state=need != "true_state",
+        )
+        instance = friction.build(1)
+        try:
+            commands, _ = _run_controller(plugin, params, instance, 1, sequence, plant)
+        except AssertionError:
+            raise
+        except Exception as exc:
+            _fail(
+                plugin,
+                f"raised {one_line(exc)} with {without}, but needs() does not declare "
+                f"{need!r}: validate would pass such an experiment and its run would fail; "
+                f"declare it in needs(), e.g. {{{need!r}: the key that asks for it}}",
+            )
+        if not np.all(np.isfinite(commands)):
+            _fail(
+                plugin,
+                f"non-finite command with {without}, but needs() does not declare {need!r}",
+            )
+
+
+class _Friction:
+    """The friction model a controller is checked with: its class, parameters and name."""
+
+    def __init__(
+        self, cls: type[FrictionModel] | None, params: dict[str, Any] | None = None
+    ) -> None:
+        if cls is None:
+            from ehcli.core_plugins import NoFriction
+
+            cls = NoFriction
+        self.cls = cls
+        self.params = cls.Params.model_validate(params or {})
+        self.name = _installed_name(cls, "friction") or cls.__name__
+
+    def build(self, n: int) -> FrictionModel:
+        return self.cls(stack_params([self.params] * n), n)
+
+
+def _check_estimator(plugin: type[Controller], params: BaseModel, estimator: str) -> None:
+    """A ValueError when the check is asked to run without an estimator the plugin needs."""
+    needs = plugin.needs(params)
+    if estimator == "none" and "estimator" in needs:
+        raise ValueError(
+            f"{plugin.__name__} needs the estimator (its key {needs['estimator']!r}); "
+            'check it with an estimator, not "none"'
+        )
+
+
 def check_controller(
     plugin: type[Controller],
     params: dict[str, Any] | None = None,
     friction: type[FrictionModel] | None = None,
+    *,
+    friction_params: dict[str, Any] | None = None,
+    estimator: str = DEFAULT_ESTIMATOR,
 ) -> None:
     """Assert that a controller class meets the Controller contract.
 
@@ -232,30 +337,46 @@ def check_controller(
     params : dict, optional
         ``[controller]`` keys for the check (default: the Params defaults).
     friction : type, optional
-        A FrictionModel class for feedforward (default: a zero-friction
-        stand-in, the contract's base).
+        A FrictionModel class for feedforward (default: ehcli's ``none``,
+        zero friction; ``load_plugin("friction", "karnopp-stribeck")`` for
+        another).
+    friction_params : dict, optional
+        Its keys (default: its Params defaults).
+    estimator : str
+        The ``[estimator]`` model the checks imagine (``"none"``: the
+        measurements carry no ``x_hat``, ``v_hat``, ``a_hat``, ``force_hat``).
+
+    Raises
+    ------
+    AssertionError
+        Saying which property broke.
+    ValueError
+        When ``estimator`` is ``"none"`` and the controller needs one.
     """
     model = _check_params(plugin, "controller", params or {})
     _check_needs(plugin, model)
-    _check_context_answer(plugin, model)
+    _check_estimator(plugin, model, estimator)
+    fr = _Friction(friction, friction_params)
+    _check_context_answer(plugin, model, _nominal_context(estimator, fr.name))
     _smoke(plugin, smoke_controller, model, 2)
-    friction_cls = friction or FrictionModel
-    friction_params = friction_cls.Params()
+    _check_needs_complete(plugin, model, fr, estimator)
     for n in (1, 7):
-        plant, sequence = nominal_inputs(n)
-        fr = friction_cls(stack_params([friction_params] * n), n)
-        first, signals = _run_controller(plugin, model, fr, n, copy.deepcopy(sequence), plant)
+        plant, sequence = nominal_inputs(n, estimator=estimator != "none")
+        first, signals = _run_controller(
+            plugin, model, fr.build(n), n, copy.deepcopy(sequence), plant
+        )
         if not np.all(np.isfinite(first)):
             _fail(plugin, f"non-finite command on nominal inputs (n = {n})")
         _check_declared_signals(plugin, signals)
-        again, _ = _run_controller(plugin, model, fr, n, copy.deepcopy(sequence), plant)
+        again, _ = _run_controller(plugin, model, fr.build(n), n, copy.deepcopy(sequence), plant)
         if not np.array_equal(first, again):
             _fail(plugin, "not deterministic: the same inputs gave other commands")
         if n > 1:
             for i in (0, n - 1):
                 single_plant = PlantParams(plant.matrix[i : i + 1])
-                fr1 = friction_cls(stack_params([friction_params]), 1)
-                alone, _ = _run_controller(plugin, model, fr1, 1, _split(sequence, i), single_plant)
+                alone, _ = _run_controller(
+                    plugin, model, fr.build(1), 1, _split(sequence, i), single_plant
+                )
                 if not np.allclose(alone[:, 0], first[:, i], rtol=1e-12, atol=1e-15):
                     _fail(
                         plugin,
@@ -327,13 +448,15 @@ def check_compiled_step(
     params: dict[str, Any] | None = None,
     friction: type[FrictionModel] | None = None,
     friction_params: dict[str, Any] | None = None,
-) -> None:
+    *,
+    estimator: str = DEFAULT_ESTIMATOR,
+    required: bool = True,
+) -> bool:
     """Assert that a controller's compiled step gives the numbers its numpy ``step`` gives.
 
     Runs both on :func:`nominal_inputs` for two cases and compares the
     commands and every signal exactly (the compiled step must do the same
-    arithmetic in the same order). Fails when :meth:`Controller.compiled`
-    returns None for these parameters.
+    arithmetic in the same order).
 
     Parameters
     ----------
@@ -342,22 +465,39 @@ def check_compiled_step(
     params : dict, optional
         ``[controller]`` keys (default: the Params defaults).
     friction : type, optional
-        A FrictionModel class for feedforward (default: a zero-friction stand-in).
+        A FrictionModel class for feedforward (default: ehcli's ``none``). A
+        compiled step calls its ``estimate_kernel``; a controller returns None
+        from ``compiled()`` for a model without one.
     friction_params : dict, optional
         Its keys (default: its Params defaults).
+    estimator : str
+        The ``[estimator]`` model (``"none"``: no estimate in the inputs, the
+        kernel's ``has_estimator`` input 0 and the estimates NaN).
+    required : bool
+        Whether ``compiled()`` returning None for these parameters fails the
+        check (default) or only makes it return False.
+
+    Returns
+    -------
+    bool
+        True when the compiled step was checked; False when ``compiled()``
+        returned None and ``required`` is False.
     """
     model = _check_params(plugin, "controller", params or {})
-    friction_cls = friction or FrictionModel
-    fmodel = friction_cls.Params.model_validate(friction_params or {})
+    _check_estimator(plugin, model, estimator)
+    fr = _Friction(friction, friction_params)
     n = 2
-    plant, sequence = nominal_inputs(n)
-    fr = friction_cls(stack_params([fmodel] * n), n)
-    controller = plugin(stack_params([model] * n), plant, fr, n, NOMINAL_DT)
+    plant, sequence = nominal_inputs(n, estimator=estimator != "none")
+    controller = plugin(stack_params([model] * n), plant, fr.build(n), n, NOMINAL_DT)
     step = controller.compiled()
     if step is None:
-        _fail(plugin, "compiled() returned None for these parameters")
-    compiled_u, compiled_signals = _run_compiled(step, copy.deepcopy(sequence), fr, n)
-    numpy_u, numpy_signals = _run_controller(plugin, model, fr, n, copy.deepcopy(sequence), plant)
+        if not required:
+            return False
+        _fail(plugin, f"compiled() returned None for these parameters and friction {fr.name!r}")
+    compiled_u, compiled_signals = _run_compiled(step, copy.deepcopy(sequence), fr.build(n), n)
+    numpy_u, numpy_signals = _run_controller(
+        plugin, model, fr.build(n), n, copy.deepcopy(sequence), plant
+    )
     if not np.array_equal(compiled_u, numpy_u, equal_nan=True):
         worst = np.nanmax(np.abs(compiled_u - numpy_u))
         _fail(plugin, f"the compiled step's command differs from step()'s (by up to {worst:.3g})")
@@ -371,6 +511,7 @@ def check_compiled_step(
         expected = np.array([row[name] for row in numpy_signals])
         if not np.array_equal(compiled_signals[name], expected, equal_nan=True):
             _fail(plugin, f"the compiled step's signal {name!r} differs from signals()'s")
+    return True
 
 
 def check_friction_model(plugin: type[FrictionModel], params: dict[str, Any] | None = None) -> None:
@@ -380,18 +521,28 @@ def check_friction_model(plugin: type[FrictionModel], params: dict[str, Any] | N
     ``n_states``, ``STATES``), the Params, ``kernel_params``,
     ``initial_states``, ``stick_band`` and ``estimate`` for n = 1 and n = 7,
     and the kernel through the plant's compiled loop (finite force,
-    determinism, batch equal to per-case runs). The model must be installed
-    (an ``ehcli.friction`` entry point).
+    determinism, batch equal to per-case runs). The model need not be
+    installed: the loop runs it registered for the check when it is not.
     """
-    from ehcli.testing.friction_rig import run_rig
-
     params = params or {}
     model = _check_params(plugin, "friction", params)
-    _check_context_answer(plugin, model)
+    _check_context_answer(plugin, model, _nominal_context())
     for n in (1, 7):
         _smoke(plugin, smoke_friction_model, model, n)
     _check_estimate_kernel(plugin, model)
-    name = _entry_point_name(plugin)
+    name = _installed_name(plugin, "friction")
+    if name is not None:
+        _check_in_the_loop(plugin, name, params)
+        return
+    name = f"{plugin.__name__.lower()}-under-check"
+    with registered_plugins({name: plugin}):
+        _check_in_the_loop(plugin, name, params)
+
+
+def _check_in_the_loop(plugin: type[FrictionModel], name: str, params: dict[str, Any]) -> None:
+    """The kernel in the plant's loop: finite, deterministic, each case as if alone."""
+    from ehcli.testing.friction_rig import run_rig
+
     forces = np.linspace(-400.0, 400.0, 7)
     batch = run_rig(name, params, forces, damper=200.0, duration=0.2)
     friction = batch.columns["friction"]
@@ -424,14 +575,10 @@ def _check_estimate_kernel(plugin: type[FrictionModel], params: BaseModel) -> No
             _fail(plugin, f"estimate_kernel({v:.3g}) = {got!r}, estimate() = {expected!r}")
 
 
-def _entry_point_name(plugin: type) -> str:
-    """The name the plugin is installed under (``dist:name`` when another has it too)."""
-    from ehcli.plugin.registry import discover
-
-    for info in discover():
-        if info.kind == "friction" and info.cls is plugin:
+def _installed_name(plugin: type, kind: str) -> str | None:
+    """The name the plugin is installed (or registered) under (``dist:name`` when another
+    has it too), or None."""
+    for info in discover(full=False):  # the classes: no smoke steps, no kernels compiled
+        if info.kind == kind and info.cls is plugin:
             return info.qualified_name if info.conflicts else info.name
-    raise AssertionError(
-        f"{plugin.__name__}: not installed as an ehcli.friction entry point "
-        "(pip install your package, then check `ehcli plugins`)"
-    )
+    return None

@@ -13,13 +13,21 @@ stick mode: sticking is the state's own dynamics.
 What a stateful model declares: ``n_states`` (how many states the plant
 integrates), ``STATES`` (their names and units: recorded as
 ``friction.<name>``), ``initial_states()`` (default zeros), and a kernel that
-writes each state's derivative to ``out[2 + j]``.
+writes each state's derivative to ``out[2 + j]``. Optionally (plugin API
+2.1), ``estimate_kernel``: ``estimate()`` at one velocity, compiled, which a
+controller's compiled step calls for its friction feedforward.
 """
 
 import numpy as np
 from pydantic import Field
 
-from ehcli.api import FrictionModel, PluginParams, Signal, friction_kernel
+from ehcli.api import (
+    FrictionModel,
+    PluginParams,
+    Signal,
+    friction_estimate_kernel,
+    friction_kernel,
+)
 
 __all__ = ["DahlFriction"]
 
@@ -36,10 +44,19 @@ def _dahl_kernel(
     out[2] = dz  # dz/dt, integrated by the plant
 
 
+@friction_estimate_kernel
+def _dahl_estimate(v: float, params: np.ndarray) -> float:
+    # estimate() for one velocity, with its arithmetic: the same numbers to the bit
+    Fc, viscous = params[0], params[1]
+    sign = 1.0 if v > 0.0 else (-1.0 if v < 0.0 else 0.0)
+    return sign * Fc + viscous * v
+
+
 class DahlFriction(FrictionModel):
     """Dahl friction: presliding stiffness sigma, Coulomb force Fc, viscous b."""
 
-    api_version = "2.0"
+    # the plugin API this class is written for (2.1: estimate_kernel)
+    api_version = "2.1"
 
     class Params(PluginParams):
         Fc: float = Field(default=100.0, gt=0.0, description="Coulomb force, N")
@@ -47,7 +64,8 @@ class DahlFriction(FrictionModel):
         viscous: float = Field(default=200.0, ge=0.0, description="viscous coefficient, N s/m")
 
     kernel = _dahl_kernel
-    # the fields the kernel reads, as the columns of kernel_params() (params[0], ...)
+    estimate_kernel = _dahl_estimate
+    # the fields the kernels read, as the columns of kernel_params() (params[0], ...)
     KERNEL_PARAMS = ("Fc", "viscous", "sigma")
     n_states = 1
     STATES = {"z": Signal("m", group="presliding", label="z")}
