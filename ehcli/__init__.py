@@ -8,7 +8,8 @@ control for electro-hydraulic systems". See README.md for the user guide and
 __all__ = ["API_VERSION", "Run", "__version__", "open", "run_file"]
 
 #: Version of the plugin contract (``ehcli.api``; CHANGELOG.md). Every plugin
-#: class declares ``api_version``; the loader refuses one whose major part differs.
+#: class declares ``api_version``; the loader refuses another major or a newer
+#: minor (the rules: ``ehcli.plugin.versions``, with the release of each version).
 API_VERSION = "2.1"
 
 
