@@ -184,42 +184,12 @@ def test_a_dist_name_model_takes_its_subtable_and_prefer_is_a_key(cli, write_exp
     refused(cli, write_experiment(doc), "[plugins] prefer")
 
 
-#: A viscous friction model, offered as `viscous` by two distributions: the bare name
-#: is ambiguous, so only `dist:name` (or [plugins] prefer) chooses.
-VISCOUS = """
-import numpy as np
-from pydantic import Field
-from ehcli.api import FrictionModel, PluginParams, friction_kernel
-
-
-@friction_kernel
-def viscous(v, f_other, z, params, out):
-    out[0] = params[0] * v
-    out[1] = 0.0
-
-
-class Viscous(FrictionModel):
-    \"\"\"Viscous friction b v: a run's rms error shows which b ran.\"\"\"
-
-    api_version = "2.0"
-
-    class Params(PluginParams):
-        b: float = Field(0.0, ge=0.0, description="viscous coefficient, N s/m")
-
-    kernel = viscous
-    KERNEL_PARAMS = ("b",)
-
-    def estimate(self, v):
-        return self.params.b * np.asarray(v)
-"""
-
-
 @pytest.fixture
 def two_viscous(tmp_path, monkeypatch):
     """`viscous` from two distributions, ehcli-extra and other-extra, installed in this
     process (their folder on sys.path, the registry's discovery redone)."""
     import ehcli.plugin.registry as registry
-    from tests.fakes import install
+    from tests.fakes import VISCOUS, install
 
     root = tmp_path / "site"
     for dist in ("ehcli-extra", "other-extra"):

@@ -16,7 +16,7 @@ from pydantic import Field
 
 from ehcli.plugin.contracts import Controller, PluginParams
 from tests.conftest import EHCLI, base_experiment
-from tests.fakes import BROKEN, LEGACY, install, install_broken, run_ehcli
+from tests.fakes import BROKEN, LEGACY, VISCOUS, install, install_broken, run_ehcli
 
 #: What must stay ok whatever else is installed.
 SHIPPED = {
@@ -147,36 +147,6 @@ def test_a_broken_plugin_is_refused_by_run_and_check(broken, tmp_path, write_exp
     assert not (tmp_path / "results").exists()
     check = run_ehcli(root, "plugins", "check", "kernel-signature", cwd=tmp_path)
     assert check.returncode == 1 and check.stdout.startswith("FAIL friction 'kernel-signature'")
-
-
-VISCOUS = """
-import numpy as np
-from pydantic import Field
-from ehcli.api import FrictionModel, PluginParams, friction_kernel
-
-
-@friction_kernel
-def viscous(v, f_other, z, params, out):
-    out[0] = params[0] * v
-    out[1] = 0.0
-
-
-class Viscous(FrictionModel):
-    \"\"\"Another distribution's `none`: strong viscous friction, so a run shows which ran.\"\"\"
-
-    api_version = "2.0"
-
-    class Params(PluginParams):
-        b: float = Field(3000.0, ge=0.0, description="viscous coefficient, N s/m")
-
-    kernel = viscous
-
-    def kernel_params(self):
-        return np.column_stack([self.params.b])
-
-    def estimate(self, v):
-        return self.params.b * np.asarray(v)
-"""
 
 
 @pytest.fixture

@@ -15,7 +15,7 @@ from pathlib import Path
 
 from tests.conftest import EHCLI
 
-__all__ = ["BROKEN", "LEGACY", "install", "install_broken", "run_ehcli"]
+__all__ = ["BROKEN", "LEGACY", "VISCOUS", "install", "install_broken", "run_ehcli"]
 
 GROUPS = {"controller": "ehcli.controllers", "friction": "ehcli.friction"}
 
@@ -403,3 +403,35 @@ def install_broken(root: Path) -> None:
         {("controller", "chatty"): "fake_chatty:Plugin"},
         {"fake_chatty": _HEADER + CHATTY},
     )
+
+
+#: Viscous friction b v (b = 3000 N s/m by default), so that a run shows which model ran:
+#: what a second distribution offers under a name another has too.
+VISCOUS = """
+import numpy as np
+from pydantic import Field
+from ehcli.api import FrictionModel, PluginParams, friction_kernel
+
+
+@friction_kernel
+def viscous(v, f_other, z, params, out):
+    out[0] = params[0] * v
+    out[1] = 0.0
+
+
+class Viscous(FrictionModel):
+    \"\"\"Another distribution's `none`: strong viscous friction, so a run shows which ran.\"\"\"
+
+    api_version = "2.0"
+
+    class Params(PluginParams):
+        b: float = Field(3000.0, ge=0.0, description="viscous coefficient, N s/m")
+
+    kernel = viscous
+
+    def kernel_params(self):
+        return np.column_stack([self.params.b])
+
+    def estimate(self, v):
+        return self.params.b * np.asarray(v)
+"""
