@@ -323,9 +323,9 @@ def test_plugins_check_says_when_a_compiled_step_is_not_used():
 def test_the_estimator_choices_are_the_estimator_models():
     import typing
 
-    from ehcli.cli.plugins import check
     from ehcli.config.tables import EstimatorTable
 
+    check = main.get_command(None, "plugins").commands["check"]
     (option,) = [p for p in check.params if p.name == "estimator"]
     model = EstimatorTable.model_fields["model"].annotation
     assert list(option.type.choices) == list(typing.get_args(model))
