@@ -12,9 +12,11 @@ import textwrap
 
 import pandas as pd
 import pytest
+from pydantic import Field
 
-from tests.conftest import base_experiment
-from tests.fakes import BROKEN, install, install_broken, run_ehcli
+from ehcli.plugin.contracts import Controller, PluginParams
+from tests.conftest import EHCLI, base_experiment
+from tests.fakes import BROKEN, LEGACY, VISCOUS, install, install_broken, run_ehcli
 
 #: What must stay ok whatever else is installed.
 SHIPPED = {
@@ -76,13 +78,59 @@ def test_a_plugin_for_api_1_is_told_what_changed(broken):
     listed, _, _ = broken
     (info,) = [p for p in listed if p["name"] == "api-1"]
     for change in (
-        'api_version = "2.0"',
+        'api_version = "2.0" (ehcli>=0.2) or "2.1" (ehcli>=0.3)',
         "ehcli.api",
         "stick_band()",
         "check_velocity_source",
-        "CHANGELOG.md",
+        'CHANGELOG.md, Plugin API 2.0, "To port one"',
     ):
         assert change in info["error"]
+
+
+@pytest.mark.parametrize("name", list(LEGACY))
+def test_a_real_1x_plugin_importing_a_1x_module_gets_the_porting_hint(broken, name):
+    """Not "No module named 'ehcli.contracts'": one line naming API 2, the checklist
+    and the plugin's distribution (issue 28, item 1)."""
+    listed, table, _ = broken
+    (info,) = [p for p in listed if p["name"] == name]
+    assert info["status"] == "broken" and "\n" not in info["error"]
+    error = info["error"]
+    assert error.startswith("ImportError: ehcli.") and "ModuleNotFoundError" not in error
+    for part in (
+        "is plugin API 1.x, gone since plugin API 2.0",
+        f"distribution fake-{name} (module fake_{name.replace('-', '_')})",
+        "this ehcli 0.3.0 has plugin API 2.1",
+        "import from ehcli.api instead",
+        'CHANGELOG.md, Plugin API 2.0, "To port one"',
+        'declare api_version = "2.0" (ehcli>=0.2) or "2.1" (ehcli>=0.3)',
+    ):
+        assert part in error, error
+    assert f"broken: {error}" in table
+
+
+def test_every_version_refusal_gives_the_same_advice(broken):
+    """The advice is stated once (ehcli.plugin.versions) and every message ends with it."""
+    from ehcli.plugin.versions import version_advice
+
+    listed, _, _ = broken
+    refused = ["no-api-version", "api-1", "api-number", "api-newer", "api-major-only", "api-3"]
+    errors = {p["name"]: p["error"] for p in listed if p["name"] in refused + list(LEGACY)}
+    assert set(errors) == set(refused) | set(LEGACY)
+    for name, error in errors.items():
+        assert error.endswith(version_advice()), (name, error)
+
+
+def test_the_version_rules():
+    """Same major, minor at most ehcli's; a 2.0 plugin loads in a 2.1 ehcli."""
+    from ehcli import API_VERSION
+    from ehcli.plugin.versions import api_version_problem
+
+    assert API_VERSION == "2.1"
+    for accepted in ("2.0", "2.1"):
+        assert api_version_problem(accepted) is None
+    for refused in ("2.2", "2.9", "2.10", "3.0", "1.0", "1.9", "0.3", "2", "2.1.0", "v2.1", ""):
+        assert api_version_problem(refused) is not None, refused
+    assert "newer than this ehcli's plugin API 2.1" in api_version_problem("2.10")
 
 
 def test_a_non_subclass_is_not_called_an_old_api(broken):
@@ -99,36 +147,6 @@ def test_a_broken_plugin_is_refused_by_run_and_check(broken, tmp_path, write_exp
     assert not (tmp_path / "results").exists()
     check = run_ehcli(root, "plugins", "check", "kernel-signature", cwd=tmp_path)
     assert check.returncode == 1 and check.stdout.startswith("FAIL friction 'kernel-signature'")
-
-
-VISCOUS = """
-import numpy as np
-from pydantic import Field
-from ehcli.api import FrictionModel, PluginParams, friction_kernel
-
-
-@friction_kernel
-def viscous(v, f_other, z, params, out):
-    out[0] = params[0] * v
-    out[1] = 0.0
-
-
-class Viscous(FrictionModel):
-    \"\"\"Another distribution's `none`: strong viscous friction, so a run shows which ran.\"\"\"
-
-    api_version = "2.0"
-
-    class Params(PluginParams):
-        b: float = Field(3000.0, ge=0.0, description="viscous coefficient, N s/m")
-
-    kernel = viscous
-
-    def kernel_params(self):
-        return np.column_stack([self.params.b])
-
-    def estimate(self, v):
-        return self.params.b * np.asarray(v)
-"""
 
 
 @pytest.fixture
@@ -281,3 +299,102 @@ def test_required_params_skip_the_smoke_step_with_a_note(tmp_path):
     )
     assert passed.returncode == 0, passed.stdout + passed.stderr
     assert passed.stdout.startswith("pass controller 'needs-gain' (fake-required 0.1)")
+
+
+class RegisteredGain(Controller):
+    """Pressure feedback with one gain: a plugin registered, not installed."""
+
+    api_version = "2.1"
+
+    class Params(PluginParams):
+        gain: float = Field(1.0e-11, gt=0.0, description="pressure gain, m/Pa")
+
+    def step(self, t, meas, ref):
+        return -self.params.gain * (meas.p_load - ref.F_d / self.plant.A) / self.plant.K
+
+
+def test_registered_plugins_are_seen_here_and_by_the_processes_started(tmp_path, write_experiment):
+    """For a plugin's tests without installing it (issue 28, item 5): in this process,
+    in an `ehcli` process started inside, and in that run's worker processes."""
+    from ehcli.api import load_plugin, registered_plugins
+    from ehcli.errors import UserError
+    from ehcli.plugin.registry import ENV_PLUGINS
+
+    before = os.environ.get(ENV_PLUGINS)
+    doc = base_experiment(
+        experiment={"duration": 0.2},
+        controller={"model": "registered-gain"},
+        sweep={"grid": {"controller.gain": [1.0e-11, 2.0e-11]}, "batch_size": 1},
+    )
+    for key in ("K3", "rho_K", "Ka_pos0", "Ka_neg0", "velocity_cutoff", "pressure_cutoff"):
+        del doc["controller"][key]
+    path = write_experiment(doc)
+    with registered_plugins({"registered-gain": RegisteredGain}):
+        assert load_plugin("controller", "registered-gain") is RegisteredGain
+        listing = subprocess.run(
+            [*EHCLI, "plugins", "--json"], capture_output=True, text=True, timeout=300
+        )
+        (info,) = [p for p in json.loads(listing.stdout) if p["name"] == "registered-gain"]
+        assert (info["status"], info["distribution"], info["version"]) == (
+            "ok",
+            RegisteredGain.__module__,
+            "not installed",
+        )
+        ran = subprocess.run(
+            [*EHCLI, "run", path, "--jobs", "2", "--out", tmp_path / "run"],
+            capture_output=True,
+            text=True,
+            timeout=300,
+        )
+        assert ran.returncode == 0, ran.stderr
+    cases = pd.read_parquet(tmp_path / "run" / "cases.parquet")
+    assert list(cases["status"]) == ["ok", "ok"] and cases["rms_error"].nunique() == 2
+    info = json.loads((tmp_path / "run" / "run.json").read_text())
+    assert info["plugins"]["controller:registered-gain"]["class"].endswith(":RegisteredGain")
+    # gone after the with, here and for the processes started after it
+    assert os.environ.get(ENV_PLUGINS) == before
+    with pytest.raises(UserError, match="unknown controller 'registered-gain'"):
+        load_plugin("controller", "registered-gain")
+
+
+def test_a_registered_name_hides_an_installed_one_for_the_duration():
+    from ehcli.api import load_plugin, registered_plugins
+    from ehcli.plugin.registry import discover
+
+    builtin = load_plugin("controller", "pi")
+    with registered_plugins({"pi": RegisteredGain}):
+        assert load_plugin("controller", "pi") is RegisteredGain
+        (info,) = [i for i in discover() if (i.kind, i.name) == ("controller", "pi")]
+        assert info.status == "ok" and info.conflicts == ()
+    assert load_plugin("controller", "pi") is builtin
+
+
+def test_a_local_class_is_registered_in_this_process_only():
+    from ehcli.api import load_plugin, registered_plugins
+    from ehcli.plugin.registry import ENV_PLUGINS
+
+    class Local(RegisteredGain):
+        pass
+
+    with registered_plugins({"local-gain": Local}):
+        assert load_plugin("controller", "local-gain") is Local
+        assert "local-gain" not in os.environ.get(ENV_PLUGINS, "")
+    with pytest.raises(TypeError, match="neither an ehcli.api.Controller"):
+        with registered_plugins({"number": int}):
+            pass
+    with pytest.raises(ValueError, match="a name without"):
+        with registered_plugins({"dist:name": Local}):
+            pass
+
+
+def test_ehcli_plugins_reads_the_environment(tmp_path):
+    env = {**os.environ, "EHCLI_PLUGINS": "controller:gone=no_such_module:Nothing"}
+    listing = subprocess.run(
+        [*EHCLI, "plugins", "--json"], capture_output=True, text=True, env=env, timeout=300
+    )
+    (info,) = [p for p in json.loads(listing.stdout) if p["name"] == "gone"]
+    assert info["status"] == "broken" and "No module named 'no_such_module'" in info["error"]
+    env["EHCLI_PLUGINS"] = "gone=no_such_module:Nothing"
+    bad = subprocess.run([*EHCLI, "plugins"], capture_output=True, text=True, env=env, timeout=300)
+    assert bad.returncode == 2 and "Traceback" not in bad.stderr
+    assert bad.stderr.startswith("error: EHCLI_PLUGINS: 'gone=no_such_module:Nothing': expected")
