@@ -279,11 +279,6 @@ def test_a_case_reads_a_plugin_key_in_every_spelling(write_experiment):
     assert case.value("friction.model") == "none"
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="ehcli/tune/problem.py's _validated_value reads plugin keys without their "
-    "subtable (getattr(params, 'alleyne-c2')); Case.value reads every spelling",
-)
 def test_a_tune_key_of_a_models_subtable_validates(cli, write_experiment):
     doc = base_experiment(controller={"model": "ehcli-builtin:alleyne-c2"})
     doc["tune"] = {

@@ -20,7 +20,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from pydantic import BaseModel, ValidationError
+from pydantic import ValidationError
 
 from ehcli.analysis.metrics import ESTIMATE_METRIC_UNITS, METRIC_UNITS
 from ehcli.config import (
@@ -190,22 +190,6 @@ class ScenarioSet:
         return len(self.scenarios) * len(self.streams)
 
 
-def _validated_value(case: Case, key: str) -> Any:
-    """The value ``key`` has in a validated case (plugin keys from its ``Params``)."""
-    table, *rest = key.split(".")
-    node: Any = {"controller": case.controller_params, "friction": case.friction_params}.get(
-        table, getattr(case.config, table, None)
-    )
-    for part in rest:
-        if isinstance(node, BaseModel):
-            node = getattr(node, part, None)
-        elif isinstance(node, dict):
-            node = node.get(part)
-        else:
-            return None
-    return node
-
-
 def _experiment_raw(tune_path: Path, file_raw: dict[str, Any]) -> tuple[Path, dict[str, Any]]:
     """The experiment a tune file tunes, as parsed (``[tune]`` removed)."""
     target = file_raw["tune"].get("experiment") if isinstance(file_raw["tune"], dict) else None
@@ -341,7 +325,7 @@ def _check_keys(problem: TuneProblem) -> tuple[dict[str, float], dict[str, float
             problem.duration,
         )
         for key, bounds in spec.keys.items():
-            current = _validated_value(plain, key)
+            current = plain.value(key)
             for value in (bounds.low, bounds.high):
                 case = build_case(
                     problem.base,
@@ -350,7 +334,7 @@ def _check_keys(problem: TuneProblem) -> tuple[dict[str, float], dict[str, float
                     f'{where}: [tune] keys."{key}" = {value!r}',
                     problem.duration,
                 )
-                got = _validated_value(case, key)
+                got = case.value(key)
                 if isinstance(got, bool) or not isinstance(got, float):
                     raise UserError(
                         f'{where}: [tune] keys."{key}": not a number setting '

@@ -361,9 +361,8 @@ def describe_error(error: ValidationError) -> str:
     where = f"[tune] {loc}" if loc else "[tune]"
     if first["type"] == "extra_forbidden":
         # the fields of the table the key is in: [tune], or [tune.validation] / .conditions
-        table = {"validation": Validation, "conditions": Conditions}.get(
-            str(first["loc"][0]) if len(first["loc"]) > 1 else "", TuneTable
-        )
+        tables: dict[str, type[BaseModel]] = {"validation": Validation, "conditions": Conditions}
+        table = tables.get(str(first["loc"][0]) if len(first["loc"]) > 1 else "", TuneTable)
         return f"{where}: unknown key; allowed: {', '.join(table.model_fields)}"
     if first["type"] == "missing":
         return f"{where}: missing required key"
