@@ -73,3 +73,28 @@ def test_default_initial_state_is_equilibrium_with_reference(write_experiment):
     np.testing.assert_allclose([c["force"][0, 0], 16010.0 * c["x"][0, 0]], 1000.0, rtol=1e-12)
     x3, x4 = c["p_load"][0, 0], c["x_spool"][0, 0]
     np.testing.assert_allclose(1.0 * x3, 8.0e9 * np.sqrt(1.0344e7 - x3) * x4, rtol=1e-12)
+
+
+def test_beta_scale_is_the_bulk_modulus_on_every_constant_that_lumps_it(
+    cli, write_experiment, tmp_path
+):
+    """`plant.beta_scale = 0.8` runs the same numbers as a, lam, c_pos and c_neg set to 0.8
+    of the preset by hand: the three constants of eq. 3 are each proportional to beta_e."""
+    import pandas as pd
+
+    from tests.conftest import base_experiment
+
+    by_hand = {"a": 0.8 * 1.513e10, "lam": 0.8 * 1.0, "c_pos": 0.8 * 8e9, "c_neg": 0.8 * 8e9}
+    scaled = write_experiment(base_experiment(plant={"beta_scale": 0.8}), "scaled.toml")
+    manual = write_experiment(base_experiment(plant=by_hand), "manual.toml")
+    assert cli("run", scaled, "--out", "results/scaled").exit_code == 0
+    assert cli("run", manual, "--out", "results/manual").exit_code == 0
+    a = pd.read_parquet(tmp_path / "results" / "scaled" / "timeseries")
+    b = pd.read_parquet(tmp_path / "results" / "manual" / "timeseries")
+    pd.testing.assert_frame_equal(
+        a[["force", "p_load", "x_spool"]], b[["force", "p_load", "x_spool"]]
+    )
+    nominal = write_experiment(base_experiment(), "nominal.toml")
+    assert cli("run", nominal, "--out", "results/nominal").exit_code == 0
+    c = pd.read_parquet(tmp_path / "results" / "nominal" / "timeseries")
+    assert not c["p_load"].equals(a["p_load"])

@@ -87,9 +87,7 @@ def conditions(
     ]
     for label, factor in (("β −20 %", 0.8), ("β +20 %", 1.2)):
         # a, lambda and c all scale with the bulk modulus (docs/model.md section 1)
-        rows.append(
-            (label, {f"plant.{k}": factor * plant[k] for k in ("a", "lam", "c_pos", "c_neg")})
-        )
+        rows.append((label, {"plant.beta_scale": factor}))
     for label, factor in (("Ps −20 %", 0.8), ("Ps +20 %", 1.2)):
         rows.append((label, {"plant.Ps": factor * plant["Ps"]}))
     params = case.friction_params.model_dump()
@@ -112,7 +110,7 @@ def _zip(rows: list[tuple[str, dict[str, Any]]], path: Path) -> dict[str, list[A
 
     def as_in_the_file(key: str) -> Any:
         table, name = key.split(".", 1)
-        return plant[name] if table == "plant" else case.value(key)
+        return plant[name] if table == "plant" and name in plant else case.value(key)
 
     keys = list(dict.fromkeys(k for _, row in rows for k in row))
     return {k: [row.get(k, as_in_the_file(k)) for _, row in rows] for k in keys}

@@ -191,13 +191,24 @@ class Experiment:
     recording: Recording | None = None  # the replayed recording, when source = "replay"
 
 
+#: The lumped constants proportional to the effective bulk modulus (docs/model.md section 1).
+BULK_MODULUS_CONSTANTS = ("a", "lam", "c_pos", "c_neg")
+
+
 def resolved_plant(plant: PlantTable) -> dict[str, float]:
-    """The preset's parameters with the table's overrides, by docs/model.md name."""
+    """The preset's parameters with the table's overrides, by docs/model.md name.
+
+    ``beta_scale`` multiplies the constants that lump the bulk modulus,
+    a = 4 A βe / Vt, λ = 4 Ctm βe / Vt, c = 4 Cd w βe / (Vt sqrt(ρ)), after the
+    overrides: one key for "βe 20 % low" (entrained air, a warm oil).
+    """
     values = dict(PRESETS[plant.preset])
     for name in PLANT_PARAMETERS:
         override = getattr(plant, name)
         if override is not None:
             values[name] = float(override)
+    for name in BULK_MODULUS_CONSTANTS:
+        values[name] *= plant.beta_scale
     return values
 
 

@@ -92,6 +92,13 @@ class PlantTable(_Table):
     u_max: float | None = _bounded(0.0, 1e6, "V", open_low=True)
     x4_max: float | None = _bounded(0.0, 1.0, "m", open_low=True)
     eps: float | None = _bounded(0.0, 1e10, "Pa", open_low=True)
+    beta_scale: float = Field(
+        default=1.0,
+        gt=0.0,
+        le=10.0,
+        description="factor on the effective bulk modulus: a, lam, c_pos and c_neg scale "
+        "with it (docs/model.md section 1), -",
+    )
     x0: str | list[float] = Field(
         default="equilibrium",
         description=(
