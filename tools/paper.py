@@ -16,6 +16,7 @@ from pathlib import Path
 
 import numpy as np
 import reproduction as claims
+import robustness
 
 from ehcli.analysis.compare import compare, format_rows
 from ehcli.analysis.plot import make_figure, save_figure
@@ -276,6 +277,37 @@ driven by the measured load pressure) is the next thing to try; it is not built.
 """
 
 
+#: Controller keys that switch the friction feedforward to its on-line estimate
+#: (the robustness table's extra friction rows); None: no such option.
+ONLINE_FRICTION: dict | None = None
+
+
+def robustness_section() -> str:
+    """The four controllers over the conditions of tools/robustness.py, with the verdicts."""
+    labels, cells = robustness.study(online=ONLINE_FRICTION)
+    worst = {
+        name: max(cells[name][label].mean for label in labels if label in cells[name])
+        for name in cells
+    }
+    ratio = ", ".join(f"{name} {worst[name] / cells[name]['nominal'].mean:.2g}x" for name in cells)
+    return f"""## Off the tuned point
+
+Every controller file run over the conditions of issue 24 (`tools/robustness.py`),
+one condition at a time from the file as it is, {robustness.REPLICATES} noise
+replicates each: rms_error [N], mean ± sd over the ok and unstable cases, and
+how many cases ran away (`unstable`, README "Unstable cases") or diverged.
+A condition sets experiment keys, which the plant and the controllers' model
+terms both see (as any experiment file states them: Ps, the bulk modulus
+through `plant.beta_scale`, c_neg); in the friction rows the plant's friction
+(every coefficient of its law) is scaled while the feedforward keeps assuming
+the file's, so the feedforward is 25 % off. The verdicts are the paper's
+claims checked on each row.
+
+{robustness.markdown(labels, cells)}
+The worst row against nominal: {ratio}.
+"""
+
+
 def main() -> int:
     t0 = time.time()
     DOCS.mkdir(parents=True, exist_ok=True)
@@ -334,6 +366,7 @@ the adapted values are the last sample's, averaged over the replicates.
 ![fig10, fig12 and fig14 overlaid](compare-fig10-fig12-fig14.png)
 
 {claims_section()}
+{robustness_section()}
 {beyond_section()}"""
     (DOCS / "RESULTS.md").write_text(text)
     print(f"wrote {DOCS / 'RESULTS.md'} in {time.time() - t0:.0f} s")
