@@ -1,7 +1,8 @@
 """A seeded sample of tools/fuzz.py's bad inputs through the real CLI (``make fuzz``: all).
 
 Each must exit 2 with one line naming the file and key or column, no
-traceback, nothing written, within 10 s and 1 GB. Subprocesses, not
+traceback, nothing written, within 10 s of CPU time and 1 GB (limits of the child
+process, which a busy machine does not change: no wall-clock limit). Subprocesses, not
 CliRunner: a traceback or a warning on stderr is what a user would see.
 """
 

@@ -8,7 +8,7 @@ sweeps, cut-offs past Nyquist, recordings that are no table at all. Every
 one is bad input, and ``python -m ehcli validate FILE`` (``run`` for a
 seeded subset) must answer it with exit status 2, one line on stderr naming
 the file and the key or column, no traceback, nothing written, within
-:data:`TIMEOUT` seconds and :data:`MEMORY` bytes of address space.
+:data:`TIMEOUT` seconds of CPU time and :data:`MEMORY` bytes of address space.
 
 Usage::
 
@@ -27,6 +27,7 @@ import math
 import os
 import random
 import resource
+import signal
 import subprocess
 import sys
 import tempfile
@@ -45,6 +46,10 @@ DATA = REPO / "data" / "vtnsi-rotary-actuator"
 #: Seconds and bytes of address space each CLI call may take.
 TIMEOUT = 10.0
 MEMORY = 1 << 30
+#: Wall seconds after which a child counts as hung. The cost budget is TIMEOUT
+#: seconds of CPU time (RLIMIT_CPU), which a busy machine does not shorten; wall
+#: time does not measure it (CI machines run other work beside the suite).
+HANG = 600.0
 #: Tables whose leaves are mutated ([tune] is ehcli tune's; validate ignores it).
 SKIP_TABLES = ("tune",)
 
@@ -562,10 +567,12 @@ def check(mutation: Mutation, root: Path, index: int) -> str | None:
     env = {**os.environ, "EHCLI_PROGRESS_INTERVAL": "3600", "PYTHONWARNINGS": "default"}
     try:
         result = subprocess.run(
-            command, cwd=folder, capture_output=True, timeout=TIMEOUT, preexec_fn=_limits, env=env
+            command, cwd=folder, capture_output=True, timeout=HANG, preexec_fn=_limits, env=env
         )
     except subprocess.TimeoutExpired:
-        return f"over {TIMEOUT:g} s"
+        return f"hung: no answer in {HANG:g} s of wall time"
+    if result.returncode in (-signal.SIGXCPU, -signal.SIGKILL):
+        return f"over {TIMEOUT:g} s of CPU time (RLIMIT_CPU)"
     stderr = result.stderr.decode("utf-8", "replace")
     lines = stderr.strip().splitlines()
     after = sorted(p.name for p in folder.iterdir())
