@@ -55,12 +55,12 @@ def test_second_run_to_a_folder_is_refused_and_the_first_finishes_whole(
         text=True,
     )
     rows = tmp_path / ".X.partial" / "rows"
-    deadline = time.time() + 60
-    while time.time() < deadline and not list(rows.glob("*.parquet")):
-        time.sleep(0.02)
-    started = time.monotonic()
+    while first.poll() is None and not list(rows.glob("*.parquet")):
+        time.sleep(0.02)  # until the first run has stored a batch (no clock: a busy CI)
+    assert first.poll() is None, "the first run ended before it could be raced"
     second = cli("run", path, "--out", "X")
-    assert time.monotonic() - started < 2.0, "refused at once, not after waiting"
+    # refused at once: the first run is still going when the refusal comes back
+    assert first.poll() is None, "the second run waited for the first"
     assert second.exit_code == 2
     assert_one_line(second.stderr, "--out X: another run", f"pid {first.pid}", "started 20")
     assert second.stdout == "", "nothing announced for a run that does not start"
