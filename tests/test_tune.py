@@ -323,3 +323,25 @@ def test_set_takes_a_quoted_dotted_key(write_experiment, cli, tmp_path):
     assert "3 key(s)" in result.output
     broken = 'tune.keys."controller.Ka_pos0={low=1e-4, high=1e-3}'
     assert_clean_refusal(cli("validate", path, "--set", broken), tmp_path, "not a dotted key")
+
+
+def test_nominal_weight_adds_the_file_as_it_is_to_the_objective(write_experiment, cli, tmp_path):
+    """w x the nominal scenario's mean + (1 - w) x the aggregate of the others (cvar of the
+    largest two of four values here, recovered from mean and sd as above)."""
+    scenarios = [{"name": "stiff", "plant.c_neg": 7e9}, {"name": "soft", "plant.c_neg": 6e9}]
+    doc = tune_doc(
+        scenarios=scenarios, aggregate="cvar", alpha=0.5, nominal_weight=0.3, budget=8,
+        population=4,
+    )  # fmt: skip
+    result = cli("tune", write_experiment(doc))
+    assert result.exit_code == 0, result.output
+    assert "scenario nominal:" in result.output
+    trials = pd.read_parquet(tmp_path / "results" / "t-tune" / "trials.parquet")
+    means = trials[["stiff.rms_error", "soft.rms_error"]].to_numpy()
+    half = trials[["stiff.rms_error_sd", "soft.rms_error_sd"]].to_numpy() / np.sqrt(2)
+    values = np.sort(np.concatenate([means - half, means + half], axis=1), axis=1)
+    expected = 0.3 * trials["nominal.rms_error"] + 0.7 * values[:, -2:].mean(axis=1)
+    np.testing.assert_allclose(trials["objective"], expected, rtol=1e-9)
+    alone = tune_doc(nominal_weight=0.5)
+    refused = cli("tune", write_experiment(alone, "alone.toml"))
+    assert refused.exit_code == 2 and "already the only scenario" in refused.stderr

@@ -105,7 +105,9 @@ class TuneProblem:
         """The scenarios and noise streams the search scores candidates on."""
         spec = self.spec
         scenarios = [(n, spec.scenario_overrides(i)) for i, n in enumerate(spec.scenario_names)]
-        return ScenarioSet(scenarios, list(range(spec.replicates)))
+        return ScenarioSet(
+            scenarios, list(range(spec.replicates)), nominal_weight=spec.nominal_weight
+        )
 
     @property
     def validation_set(self) -> ScenarioSet | None:
@@ -178,6 +180,8 @@ class ScenarioSet:
 
     scenarios: list[tuple[str, dict[str, Any]]]  # (name, dotted overrides)
     streams: list[int]  # Case.stream of each replicate
+    #: > 0: the first scenario is the file as it is, weighted so in the objective
+    nominal_weight: float = 0.0
 
     @property
     def names(self) -> list[str]:

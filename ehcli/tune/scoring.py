@@ -8,6 +8,11 @@ aggregates the scenario x replicate values of ``[tune] objective``:
 - ``cvar``: the mean of the worst ``ceil(alpha N)`` of the N values (the
   conditional value at risk, a tail mean between the two).
 
+With ``nominal_weight`` w the file as it is runs as one more scenario, and
+the objective is ``w * (its mean over the replicates) + (1 - w) * (the
+aggregate over the other scenarios)``: a tail objective alone would give
+up the operating point for the corners of the box.
+
 A candidate with any case not ``ok`` (diverged, unstable, failed), a
 non-finite objective, or values that do not validate gets ``fitness =
 penalty``: a loop that runs away in one scenario is a bad candidate
@@ -121,7 +126,10 @@ def score(
                 status, error = bad[0]["status"], f"{bad[0]['error'] or ''} (scenario {name})"
         objective = np.nan
         if status == "ok" and np.all(np.isfinite(table)):
-            objective = aggregate(table, spec)
+            w = chosen.nominal_weight
+            objective = aggregate(table[1:], spec) if w > 0.0 else aggregate(table, spec)
+            if w > 0.0:
+                objective = w * float(np.mean(table[0])) + (1.0 - w) * objective
         elif status == "ok":
             status, error = "non-finite", f"objective {spec.objective} is not finite"
         row.update(

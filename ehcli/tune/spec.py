@@ -5,6 +5,7 @@
     direction = "minimize"       # or "maximize"
     aggregate = "mean"           # over scenarios x replicates: "mean", "worst" or "cvar"
     alpha = 0.25                 # cvar: the mean of the worst 25 % of them
+    nominal_weight = 0.0         # w: w x the file as it is + (1 - w) x the aggregate
     replicates = 4               # noise seeds per candidate and scenario
     budget = 240                 # at most this many evaluations (candidates)
     population = 12              # candidates per generation (default: CMA-ES's 4 + 3 ln n)
@@ -63,6 +64,8 @@ from ehcli.config.sweeps import RandomTable, SweepTable
 
 __all__ = ["Conditions", "KeyRange", "TuneTable", "Validation", "describe_error"]
 
+#: The name of the file-as-it-is scenario that ``nominal_weight`` adds.
+NOMINAL = "nominal"
 #: At most this many scenarios in the search or the validation.
 MAX_SCENARIOS = 10_000
 #: Tables whose keys neither a tuning nor a scenario may set.
@@ -263,6 +266,13 @@ class TuneTable(_Strict):
     alpha: float = Field(
         0.25, gt=0.0, le=1.0, description="cvar: the share of the worst values averaged"
     )
+    nominal_weight: float = Field(
+        0.0,
+        ge=0.0,
+        le=1.0,
+        description="weight w of the file as it is (an extra scenario, 'nominal'): the "
+        "objective is w x its value + (1 - w) x the aggregate over the other scenarios",
+    )
     replicates: int = Field(4, ge=1, le=1000)
     budget: int = Field(200, ge=1, le=1_000_000, description="at most this many evaluations")
     population: int | None = Field(None, ge=2, le=10_000)
@@ -317,13 +327,23 @@ class TuneTable(_Strict):
     @model_validator(mode="after")
     def _expand(self) -> TuneTable:
         self._search = crossed(self.scenarios, self.conditions, "c")
+        if self.nominal_weight > 0.0:
+            if self._search == [("s0", {})]:
+                raise ValueError(
+                    "nominal_weight: the file as it is is already the only scenario; give "
+                    "[tune.conditions] or scenarios to weigh it against"
+                )
+            if NOMINAL in self.scenario_names:
+                raise ValueError(f"nominal_weight: a scenario is already named {NOMINAL!r}")
+            self._search = [(NOMINAL, {}), *self._search]
         if self.validation is not None:
             self._held_out = crossed(self.validation.scenarios, self.validation.conditions(), "v")
         return self
 
     @property
     def scenario_names(self) -> list[str]:
-        """Each scenario's name (``s<i>`` when it gives none; ``c<j>`` for a condition)."""
+        """Each scenario's name (``s<i>`` when it gives none; ``c<j>`` for a condition;
+        ``nominal`` first with ``nominal_weight``)."""
         return [name for name, _ in self._search]
 
     def scenario_overrides(self, i: int) -> dict[str, Any]:
