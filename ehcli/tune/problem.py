@@ -20,7 +20,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from pydantic import BaseModel, ValidationError
+from pydantic import ValidationError
 
 from ehcli.analysis.metrics import ESTIMATE_METRIC_UNITS, METRIC_UNITS
 from ehcli.config import (
@@ -105,7 +105,9 @@ class TuneProblem:
         """The scenarios and noise streams the search scores candidates on."""
         spec = self.spec
         scenarios = [(n, spec.scenario_overrides(i)) for i, n in enumerate(spec.scenario_names)]
-        return ScenarioSet(scenarios, list(range(spec.replicates)))
+        return ScenarioSet(
+            scenarios, list(range(spec.replicates)), nominal_weight=spec.nominal_weight
+        )
 
     @property
     def validation_set(self) -> ScenarioSet | None:
@@ -178,6 +180,8 @@ class ScenarioSet:
 
     scenarios: list[tuple[str, dict[str, Any]]]  # (name, dotted overrides)
     streams: list[int]  # Case.stream of each replicate
+    #: > 0: the first scenario is the file as it is, weighted so in the objective
+    nominal_weight: float = 0.0
 
     @property
     def names(self) -> list[str]:
@@ -188,22 +192,6 @@ class ScenarioSet:
     def per_candidate(self) -> int:
         """Cases per candidate: scenarios x replicates."""
         return len(self.scenarios) * len(self.streams)
-
-
-def _validated_value(case: Case, key: str) -> Any:
-    """The value ``key`` has in a validated case (plugin keys from its ``Params``)."""
-    table, *rest = key.split(".")
-    node: Any = {"controller": case.controller_params, "friction": case.friction_params}.get(
-        table, getattr(case.config, table, None)
-    )
-    for part in rest:
-        if isinstance(node, BaseModel):
-            node = getattr(node, part, None)
-        elif isinstance(node, dict):
-            node = node.get(part)
-        else:
-            return None
-    return node
 
 
 def _experiment_raw(tune_path: Path, file_raw: dict[str, Any]) -> tuple[Path, dict[str, Any]]:
@@ -341,7 +329,7 @@ def _check_keys(problem: TuneProblem) -> tuple[dict[str, float], dict[str, float
             problem.duration,
         )
         for key, bounds in spec.keys.items():
-            current = _validated_value(plain, key)
+            current = plain.value(key)
             for value in (bounds.low, bounds.high):
                 case = build_case(
                     problem.base,
@@ -350,7 +338,7 @@ def _check_keys(problem: TuneProblem) -> tuple[dict[str, float], dict[str, float
                     f'{where}: [tune] keys."{key}" = {value!r}',
                     problem.duration,
                 )
-                got = _validated_value(case, key)
+                got = case.value(key)
                 if isinstance(got, bool) or not isinstance(got, float):
                     raise UserError(
                         f'{where}: [tune] keys."{key}": not a number setting '
