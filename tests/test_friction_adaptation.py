@@ -1,16 +1,16 @@
 """Friction that need not be known exactly: the adapted magnitude of the feedforward.
 
-``friction_adaptation = "magnitude"`` (every controller with friction
-feedforward) scales the friction model's estimate by θ̂, adapted on-line
-from the friction the measurements show, ``A P_L − F̂``
+``friction_rate`` > 0 (every controller with friction feedforward) scales the
+friction model's estimate by θ̂, adapted on-line from the friction the
+measurements show, ``A P_L − F̂``
 (:class:`ehcli.api.FrictionMagnitudeEstimate`, docs/model.md section 3).
 
 The law is checked against its closed form (the exact exponential of
 ``θ̂' = λ (θ − θ̂)`` over the samples where the mass slides, counted from the
 velocity alone) and against its Lyapunov function; the closed loop against
 the targets of issue 24 on the shipped paper files, with the plant's friction
-25 % above and below what the feedforward assumes (``feedforward_scale`` 0.8
-and 1.333); the compiled C1/C2 step against its numpy twin; the conformance
+25 % above and below what the feedforward assumes (as tools/robustness.py's
+rows); the compiled C1/C2 step against its numpy twin; the conformance
 suite with the option on.
 """
 
@@ -139,53 +139,66 @@ def test_the_magnitude_is_frozen_where_the_model_does_not_hold(v, v_ff, steps, w
 #: file, controller key overrides, bound [N] with the friction 25 % off the model
 TARGETS = {
     "full": ("fig10-full.toml", {}, 8.0),
-    # C1's shipped rho_K (1.06e-6) runs away at the first reversal when the feedforward
-    # is 20 % low, before any estimate can learn (the friction shows only once the mass
-    # slides): with the exact feedforward and the adapted one alike. At most 6e-7 holds.
+    # C1's shipped rho_K (1.06e-6) runs away at the first reversal when the plant's friction
+    # is 25 % above the feedforward's, before any estimate can learn (the friction shows
+    # only once the mass slides): with the exact feedforward and the adapted one alike.
+    # At most 6e-7 holds.
     "c1": ("fig12-c1.toml", {"rho_K": 6.0e-7}, 10.0),
     "c2": ("fig14-c2.toml", {}, 15.0),
 }
+#: The rows: the plant's friction (every coefficient of Table 1's law) times the factor,
+#: while the feedforward keeps assuming the file's (feedforward_scale over the factor),
+#: as tools/robustness.py's friction rows.
+FACTORS = (1.25, 1.0, 0.75)
+TABLE_1 = {"Fs": 200.0, "Fc": 131.0, "sigma_s": 1144.0}
 
 
 def _friction_rows(name, cli):
     file, overrides, _ = TARGETS[name]
-    shipped = tomllib.loads((PAPER / file).read_text(encoding="utf-8"))["controller"]
+    shipped = tomllib.loads((PAPER / file).read_text(encoding="utf-8"))
+    assert shipped["friction"] == {"model": "karnopp-stribeck"}, "Table 1's friction"
+    controller = shipped["controller"]
     # at most the override: a retuned file below it runs as shipped
-    keys = [f"controller.{k}={min(v, shipped.get(k, v))}" for k, v in overrides.items()]
-    grid = (
-        'sweep.grid={"controller.feedforward_scale" = [0.8, 1.0, 1.333], '
-        '"controller.friction_adaptation" = ["none", "magnitude"]}'
-    )
-    sets = [*keys, "sweep.repeat=4", grid, 'output.timeseries="none"']
+    keys = [f"controller.{k}={min(v, controller.get(k, v))}" for k, v in overrides.items()]
+    scale = controller.get("feedforward_scale", 1.0)
+    rows = {f"friction.{k}": [f * v for f in FACTORS] for k, v in TABLE_1.items()}
+    rows["controller.feedforward_scale"] = [scale / f for f in FACTORS]
+    zipped = ", ".join(f'"{k}" = {values}' for k, values in rows.items())
+    sets = [
+        *keys,
+        "sweep.repeat=4",
+        f"sweep.zip={{{zipped}}}",
+        'sweep.grid={"controller.friction_rate" = [0.0, 5.0]}',
+        'output.timeseries="none"',
+    ]
     result = cli("run", PAPER / file, *(f"--set={item}" for item in sets), "--out", name)
     assert result.exit_code == 0, result.output
-    return ehcli.open(name).cases
+    cases = ehcli.open(name).cases
+    cases["factor"] = cases["friction.Fs"] / TABLE_1["Fs"]
+    return cases
 
 
 @pytest.mark.parametrize("name", list(TARGETS))
 def test_friction_25_percent_off_the_model_is_tracked_with_the_adapted_magnitude(name, cli):
     """Issue 24, done when: friction ±25 % from the feedforward's model at 1 Hz, with the
     on-line estimate, full <= 8 N, C1 <= 10 N, C2 <= 15 N (mean of 4 noise replicates), no
-    case unstable; the paper's exact-knowledge feedforward misses it (30-50 N, or runs
+    case unstable; the paper's exact-knowledge feedforward misses it (30-45 N, or runs
     away), and the estimate costs the nominal case at most 5 % + 0.2 N (medians)."""
     cases = _friction_rows(name, cli)
     bound = TARGETS[name][2]
-    rms = cases.groupby(["controller.feedforward_scale", "controller.friction_adaptation"])
+    rms = cases.groupby([cases.factor.round(3), "controller.friction_rate"])
     means = rms.rms_error.mean()
     print(name, means.round(2).to_dict())
-    adapted = cases[cases["controller.friction_adaptation"] == "magnitude"]
+    adapted = cases[cases["controller.friction_rate"] > 0.0]
     assert (adapted.status == "ok").all(), adapted[["status", "error"]]
-    for scale in (0.8, 1.333):
-        assert means[(scale, "magnitude")] <= bound, f"feedforward_scale {scale}"
-        exact = cases[
-            (cases["controller.feedforward_scale"] == scale)
-            & (cases["controller.friction_adaptation"] == "none")
-        ]
+    for factor in (1.25, 0.75):
+        assert means[(factor, 5.0)] <= bound, f"friction x {factor}"
+        exact = cases[(cases.factor.round(3) == factor) & (cases["controller.friction_rate"] == 0)]
         assert exact.rms_error.mean() > 2 * bound or (exact.status != "ok").any()
     # nominal: the medians, as the full controller's measured-velocity feedforward hunts at
     # a stick in about one replicate of 20 with either magnitude (+2-6 N that replicate)
     medians = rms.rms_error.median()
-    assert medians[(1.0, "magnitude")] <= 1.05 * medians[(1.0, "none")] + 0.2
+    assert medians[(1.0, 5.0)] <= 1.05 * medians[(1.0, 0.0)] + 0.2
 
 
 def test_the_adapted_magnitude_is_recorded_and_converges_to_the_plant_s(tmp_path):
@@ -195,7 +208,7 @@ def test_the_adapted_magnitude_is_recorded_and_converges_to_the_plant_s(tmp_path
         PAPER / "fig14-c2.toml",
         set={
             "controller.feedforward_scale": 0.8,
-            "controller.friction_adaptation": "magnitude",
+            "controller.friction_rate": 5.0,
             "experiment.duration": 6.0,
         },
         out=tmp_path / "c2",
@@ -211,7 +224,7 @@ def test_the_adapted_magnitude_is_recorded_and_converges_to_the_plant_s(tmp_path
 
 # --- the compiled step, the conformance suite, bad input ------------------------------
 
-ADAPTIVE = {"friction_feedforward": True, "friction_adaptation": "magnitude"}
+ADAPTIVE = {"friction_feedforward": True, "friction_rate": 5.0}
 
 COMPILED = {
     "c2 kalman, desired-sign, 20 % low, fast": {
@@ -274,7 +287,7 @@ def test_the_compiled_step_adapts_as_the_numpy_step(name, write_experiment):
     assert list(compiled.columns) == list(reference.columns)
     for column, values in reference.columns.items():
         np.testing.assert_array_equal(compiled.columns[column], values, err_msg=column)
-    if "friction_adaptation" not in tables["controller"]:
+    if tables["controller"].get("friction_rate", 0.0) == 0.0:
         assert "ctrl.friction_scale" not in compiled.columns  # recorded when adapted only
         return
     scale = compiled.columns["ctrl.friction_scale"]
@@ -294,11 +307,7 @@ def test_every_builtin_conforms_with_the_adapted_magnitude(model, cli):
     """The conformance suite, as ``ehcli plugins check`` runs it, with the option on; with
     Karnopp friction (the nominal inputs move at 3 mm/s: no speed gate, no hold-off, so
     the magnitude adapts) the compiled step equals the numpy step."""
-    params = [
-        f"--param={k}={str(v).lower() if isinstance(v, bool) else v}"
-        for k, v in SLIDING_ALWAYS.items()
-    ]
-    params = [p.replace("=magnitude", '="magnitude"') for p in params]
+    params = [f"--param={k}={str(v).lower()}" for k, v in SLIDING_ALWAYS.items()]
     result = cli("plugins", "check", model, *params)
     assert result.exit_code == 0, result.output
     assert result.output.startswith("pass")

@@ -23,11 +23,12 @@ v_ff:
 the reversal by about the valve's lag, beyond the paper.
 
 θ̂ is the friction's magnitude against the model's: ``feedforward_scale``,
-the magnitude assumed (``friction_adaptation = "none"``; the paper's exact
-knowledge at 1), or, beyond the paper, ``friction_adaptation =
-"magnitude"``: adapted on-line from the friction the measurements show,
-``A P_L − F̂`` (paper eq. 4), starting from ``feedforward_scale``
-(:class:`ehcli.api.FrictionMagnitudeEstimate`, docs/model.md section 3).
+the magnitude assumed (the paper's exact knowledge at 1), or, beyond the
+paper, with ``friction_rate`` > 0, adapted on-line from the friction the
+measurements show, ``A P_L − F̂`` (paper eq. 4), starting from
+``feedforward_scale`` (:class:`ehcli.api.FrictionMagnitudeEstimate`,
+docs/model.md section 3). A float key, not a mode, switches it: cases with
+and without it share a batch (the rate 0 holds θ̂ exactly).
 κ, ``friction_margin``, over- or under-compensates the magnitude on
 purpose (a loop may track best a little above the true friction).
 
@@ -89,13 +90,12 @@ class ForceControllerParams(PluginParams):
         le=0.1,
         description=("s: the desired velocity taken this far ahead (desired and desired-sign)"),
     )
-    friction_adaptation: Literal["none", "magnitude"] = Field(
-        "none",
-        description="none: the feedforward's magnitude fixed at feedforward_scale (the "
-        "paper's); magnitude: adapted on-line from the observed friction A P_L - F̂",
-    )
     friction_rate: float = Field(
-        5.0, ge=0.0, le=1.0e3, description="1/s: rate of the adapted magnitude while sliding"
+        0.0,
+        ge=0.0,
+        le=1.0e3,
+        description="1/s: rate of the feedforward's magnitude adapted on-line while sliding; "
+        "0 = fixed at feedforward_scale (the paper's)",
     )
     friction_min_speed: float = Field(
         5.0e-3, ge=0.0, le=1.0, description="m/s: below this speed the magnitude is not adapted"
@@ -123,7 +123,7 @@ class ForceControllerParams(PluginParams):
 
     @model_validator(mode="after")
     def _magnitude_starts_within_its_bounds(self) -> Self:
-        if self.friction_adaptation == "none":
+        if self.friction_rate == 0.0:
             return self
         if self.friction_scale_min > self.friction_scale_max:
             raise ValueError(
@@ -185,9 +185,10 @@ class ForceController(Controller):
         # float keys are arrays over the batch: the loop is on when any case has it
         self.force_loop = bool(np.any(params.force_loop_Ki > 0.0))
         self.force_integral = np.zeros(n)
-        # the adapted magnitude: only with the feedforward it scales
-        self.adapts_friction = params.friction_feedforward and (
-            params.friction_adaptation == "magnitude"
+        # the adapted magnitude, with the feedforward it scales: on when any case adapts
+        # (a rate of 0 holds the others' exactly)
+        self.adapts_friction = params.friction_feedforward and bool(
+            np.any(params.friction_rate > 0.0)
         )
         self.friction_magnitude = FrictionMagnitudeEstimate(
             params.feedforward_scale,
