@@ -2,10 +2,12 @@
 :mod:`.simplified` (C1, C2, C2ff) and :mod:`.pi`, one case at a time in numba.
 
 Each kernel repeats its numpy twin's arithmetic in the same order, block by
-block (:mod:`.common`'s desired pressure, the switched K̂a of eq. 24, the
+block (:mod:`.common`'s desired pressure with the adapted friction magnitude
+of ``ehcli.api.FrictionMagnitudeEstimate``, the switched K̂a of eq. 24, the
 filters), so both give the same numbers; ``ehcli.api.check_compiled_step``
-compares them (tests/test_compiled_loop.py). The params and state rows are
-laid out by the ``P_*`` and ``S_*`` offsets below.
+compares them (tests/test_compiled_loop.py, tests/test_friction_adaptation.py).
+The params and state rows are laid out by the ``P_*`` and ``S_*`` offsets
+below.
 """
 
 from typing import Any
