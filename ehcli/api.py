@@ -16,8 +16,8 @@ Friction kernels
     :class:`StickSlipFriction` with :class:`StickBandParams`.
 Control blocks and filters
     :class:`VelocitySource`, :class:`SwitchedEstimate`, :class:`DesiredMotion`,
-    :class:`FilteredForceEstimate`, :class:`ButterworthDerivatives`,
-    :class:`LowPass`, :class:`Differentiator`,
+    :class:`FilteredForceEstimate`, :class:`FrictionMagnitudeEstimate`,
+    :class:`ButterworthDerivatives`, :class:`LowPass`, :class:`Differentiator`,
     :func:`force_from_motion`.
 Compiled steps (optional, for speed: :mod:`ehcli.plugin.compiled`)
     :class:`CompiledStep`, :func:`controller_kernel`, :data:`CONTROLLER_INPUTS`,
@@ -43,6 +43,7 @@ from ehcli.plugin.blocks import (
     VELOCITY_SOURCES,
     DesiredMotion,
     FilteredForceEstimate,
+    FrictionMagnitudeEstimate,
     SwitchedEstimate,
     VelocityName,
     VelocitySource,
@@ -120,6 +121,7 @@ __all__ = [
     "ExperimentContext",
     "Differentiator",
     "FilteredForceEstimate",
+    "FrictionMagnitudeEstimate",
     "FrictionModel",
     "LowPass",
     "Measurement",

@@ -6,6 +6,8 @@
   one estimate per sign of the spool position.
 - :class:`DesiredMotion`: the environment's motion under the desired force,
   ``m x_d'' + b x_d' + k x_d = F_d``, computed from the reference alone.
+- :class:`FrictionMagnitudeEstimate`: the on-line magnitude of a friction
+  model's estimate, adapted from the friction the measurements show.
 """
 
 from __future__ import annotations
@@ -23,6 +25,7 @@ __all__ = [
     "VELOCITY_SOURCES",
     "DesiredMotion",
     "FilteredForceEstimate",
+    "FrictionMagnitudeEstimate",
     "SwitchedEstimate",
     "VelocityName",
     "VelocitySource",
@@ -203,3 +206,103 @@ class FilteredForceEstimate:
     def __call__(self, x: np.ndarray) -> np.ndarray:
         """Force estimate [N] from the measured position [m] at this sample."""
         return force_from_motion(self.environment, *self.motion(x))
+
+
+class FrictionMagnitudeEstimate:
+    """The magnitude θ̂ of a friction model's shape, adapted on-line from the observed friction.
+
+    The friction feedforward is ``F̂_f = θ̂ φ(v_ff)``, φ the friction model's
+    own estimate. The friction acting on the mass shows in the measurements
+    as ``y = A P_L − F̂`` (the pressure force less the force the motion
+    implies, the paper's eq. 4), so while the mass slides, ``y ≈ θ φ(v)`` for
+    the true magnitude θ, and θ̂ follows the normalized gradient law
+
+        θ̂' = λ φ (r φ − θ̂ φ) / φ² = λ (r − θ̂),   r = clip(y / φ, lower, upper),
+
+    while the mass slides (below), θ̂' = 0 otherwise, θ̂ projected onto
+    ``[lower, upper]``. With ``V = (θ − θ̂)² / 2`` and ``y = θ φ + n`` (n the
+    observation's error), ``V' = −λ θ̃ (r − θ̂)``: without error V decays at
+    2λ, with it θ̃ enters the ball ``|θ̃| <= max|n / φ|``; when θ lies in the
+    bounds, clipping r and projecting θ̂ bring both closer to θ, so neither
+    increases V. Between samples the law is integrated exactly with r held
+    (``θ̂ += (1 − exp(−λ dt)) (r − θ̂)``), stable at any rate and period.
+
+    "Slides" is: ``|v| >= v_min`` (below, the mass may stick and the model's
+    shape does not hold), one way for ``holdoff`` seconds already, and the
+    feedforward's velocity ``v_ff`` of the same sign as v. Around a reversal
+    the friction steps and the force estimate F̂ (a filter of the measured
+    position) lags the step in acceleration, so ``y`` is off by tens of
+    newtons: from when the reference has turned (v_ff's sign, ahead of the
+    mass) until the mass has slid the new way for the hold-off.
+
+    Parameters
+    ----------
+    initial : float or ndarray, shape (n,)
+        θ̂ at the start [-] (the magnitude the feedforward assumes).
+    rate : float or ndarray, shape (n,)
+        λ [1/s]; 0 freezes θ̂.
+    min_speed : float or ndarray, shape (n,)
+        v_min [m/s].
+    holdoff : float or ndarray, shape (n,)
+        [s] of sliding one way before θ̂ adapts.
+    lower, upper : float or ndarray, shape (n,)
+        Bounds of θ̂ and of each sample's ratio r [-].
+    dt : float
+        Controller period [s].
+    n : int
+        Number of cases.
+    """
+
+    def __init__(
+        self,
+        initial: float | np.ndarray,
+        rate: float | np.ndarray,
+        min_speed: float | np.ndarray,
+        holdoff: float | np.ndarray,
+        lower: float | np.ndarray,
+        upper: float | np.ndarray,
+        dt: float,
+        n: int,
+    ) -> None:
+        #: θ̂ [-], shape (n,)
+        self.scale = np.array(np.broadcast_to(initial, (n,)), dtype=float)
+        #: 1 − exp(−λ dt): the share of the gap closed a sample, shape (n,)
+        self.gain = np.array(np.broadcast_to(1.0 - np.exp(-np.asarray(rate) * dt), (n,)))
+        self.min_speed, self.holdoff, self.lower, self.upper = (
+            np.broadcast_to(np.asarray(value, dtype=float), (n,))
+            for value in (min_speed, holdoff, lower, upper)
+        )
+        self.dt = dt
+        #: [s] slid one way at |v| >= v_min so far, shape (n,)
+        self.sliding_time = np.zeros(n)
+        #: sgn(v) of the last sample, 0 when it was below v_min, shape (n,)
+        self.direction = np.zeros(n)
+
+    def update(
+        self, observed: np.ndarray, shape: np.ndarray, v: np.ndarray, v_ff: np.ndarray
+    ) -> None:
+        """Advance θ̂ one sample.
+
+        Parameters
+        ----------
+        observed : ndarray, shape (n,)
+            The friction the measurements show, ``A P_L − F̂`` [N].
+        shape : ndarray, shape (n,)
+            φ(v): the friction model's estimate at the measured velocity [N].
+        v : ndarray, shape (n,)
+            The measured velocity [m/s].
+        v_ff : ndarray, shape (n,)
+            The velocity the feedforward is taken at [m/s] (v itself, or the
+            desired velocity).
+        """
+        moving = np.abs(v) >= self.min_speed
+        direction = np.where(moving, np.sign(v), 0.0)
+        onward = moving & (direction == self.direction)
+        self.sliding_time = np.where(onward, self.sliding_time + self.dt, 0.0)
+        self.direction = direction
+        sliding = moving & (self.sliding_time >= self.holdoff) & (np.sign(v_ff) == direction)
+        adapting = sliding & (shape != 0.0)
+        ratio = observed / np.where(adapting, shape, 1.0)
+        ratio = np.minimum(np.maximum(ratio, self.lower), self.upper)
+        adapted = np.where(adapting, self.scale + self.gain * (ratio - self.scale), self.scale)
+        self.scale = np.minimum(np.maximum(adapted, self.lower), self.upper)
