@@ -279,7 +279,7 @@ driven by the measured load pressure) is the next thing to try; it is not built.
 
 #: Controller keys that switch the friction feedforward to its on-line estimate
 #: (the robustness table's extra friction rows); None: no such option.
-ONLINE_FRICTION: dict | None = None
+ONLINE_FRICTION: dict | None = {"controller.friction_rate": 5.0}
 
 
 def robustness_section() -> str:
