@@ -7,6 +7,7 @@ value accepted, a multi-line error, or a sweep expanded to be counted.
 import os
 import subprocess
 import time
+import zlib
 
 import numpy as np
 import pandas as pd
@@ -230,8 +231,9 @@ def test_lazy_cases_equal_the_expanded_ones(write_experiment):
     # the order itertools.product x zip x draws x repeat gave before
     import itertools
 
-    rng = np.random.default_rng(np.random.SeedSequence(5))
-    draws = rng.normal(1.5e10, 0.05 * 1.5e10, 3)
+    # plant.a's own stream, block 0 of 1024 draws (ehcli.config.sweeps.draw_column)
+    stream = np.random.SeedSequence(5, spawn_key=(zlib.crc32(b"plant.a"), 0))
+    draws = np.random.default_rng(stream).normal(1.5e10, 0.05 * 1.5e10, 1024)[:3]
     expected = []
     for k3, rho in itertools.product([1e-11, 2e-11, 3e-11], [0.0, 5e-8]):
         for pos, neg in [(6e-4, 4.5e-4), (5e-4, 4e-4)]:

@@ -235,3 +235,71 @@ def test_metrics_only_batches_give_the_same_metrics(write_experiment, cli, tmp_p
         lean.drop(columns="output.timeseries"),
         check_exact=True,
     )
+
+
+def _monte_carlo(n, repeat=1):
+    doc = sweep_doc(n=2 * n, duration=0.2)
+    del doc["sweep"]["grid"]
+    doc["sweep"]["repeat"] = repeat
+    return doc
+
+
+def test_a_monte_carlo_keeps_its_first_cases_when_it_grows(write_experiment):
+    # issue 27 item 5: between n = 3000 and n = 5000 the first 3000 cases' draws differed
+    # (one stream drew every key's n values in turn); draw i depends on the seed and i alone
+    small = load_experiment(write_experiment(_monte_carlo(100), "n100.toml"))
+    large = load_experiment(write_experiment(_monte_carlo(1000), "n1000.toml"))
+    assert len(small.cases) == 100 and len(large.cases) == 1000
+    first = [c.values for c in large.cases[:100]]
+    assert [c.values for c in small.cases] == first
+    # and past a block of draws (ehcli.config.sweeps.DRAW_BLOCK = 1024)
+    bigger = _monte_carlo(1500)
+    again = load_experiment(write_experiment(bigger, "n1500.toml")).config.sweep
+    assert [again.point(i)[0] for i in range(1000)] == [c.values for c in large.cases]
+    # a key added to the file leaves the others' draws alone
+    extra = _monte_carlo(100)
+    extra["sweep"]["random"]["controller.rho_K"] = {"dist": "uniform", "mean": 5e-8, "spread": 1e-8}
+    widened = load_experiment(write_experiment(extra, "extra.toml"))
+    for case, before in zip(widened.cases, small.cases, strict=True):
+        assert {k: case.values[k] for k in before.values} == before.values
+    # replicates repeat a draw: case i's draw is draw i // repeat
+    replicated = load_experiment(write_experiment(_monte_carlo(50, repeat=2), "rep.toml"))
+    assert [c.values["plant.a"] for c in replicated.cases[::2]] == [
+        c.values["plant.a"] for c in small.cases[:50]
+    ]
+
+
+def test_monte_carlo_draws_follow_their_distributions():
+    # checked against scipy.stats' distributions (independent of numpy's samplers)
+    from scipy import stats
+
+    from ehcli.config.sweeps import Distribution, draw_column
+
+    n = 5000
+    normal = draw_column(Distribution(dist="normal", mean=2.0, spread=0.5), 3, "plant.a", n)
+    assert stats.kstest(normal, stats.norm(2.0, 0.5).cdf).pvalue > 1e-3
+    uniform = draw_column(Distribution(dist="uniform", mean=7e9, spread=1e9), 3, "plant.c", n)
+    assert stats.kstest(uniform, stats.uniform(6e9, 2e9).cdf).pvalue > 1e-3
+    lognormal = draw_column(Distribution(dist="lognormal", mean=2e-11, relative=0.2), 3, "k", n)
+    assert stats.kstest(lognormal, stats.lognorm(0.2, scale=2e-11).cdf).pvalue > 1e-3
+    # distinct keys and seeds are distinct streams
+    other = draw_column(Distribution(dist="normal", mean=2.0, spread=0.5), 3, "plant.b", n)
+    assert abs(np.corrcoef(normal, other)[0, 1]) < 0.05
+    assert not np.array_equal(
+        normal, draw_column(Distribution(dist="normal", mean=2.0, spread=0.5), 4, "plant.a", n)
+    )
+
+
+def test_a_grown_monte_carlo_stores_the_same_first_cases(write_experiment, cli, tmp_path):
+    # the stored rows too (sensor noise and parameters), whatever the batch size or jobs
+    small = run_cases(cli, write_experiment(_monte_carlo(3), "n3.toml"), tmp_path / "n3")
+    large = run_cases(
+        cli,
+        write_experiment(_monte_carlo(8), "n8.toml"),
+        tmp_path / "n8",
+        "--batch-size",
+        3,
+        "--jobs",
+        2,
+    )
+    pd.testing.assert_frame_equal(small, large.head(3), check_exact=True)

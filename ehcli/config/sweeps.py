@@ -4,11 +4,18 @@ The number of cases is a product of lengths (:meth:`SweepTable.count`);
 case ``i``'s assignment is computed from ``i`` alone (:meth:`SweepTable.point`),
 so that no sweep is expanded to be counted, validated or run. A sweep of
 more than :data:`~ehcli.config.limits.MAX_CASES` cases is refused.
+
+Monte Carlo draws are made by index (:func:`draw_column`): draw ``j`` of a
+key comes from the key's own stream, seeded by ``[sweep.random] seed``, the
+key's name and the block of :data:`DRAW_BLOCK` draws ``j`` falls in, so it
+is the same whatever ``n`` is (a Monte Carlo that grows keeps its first
+cases), and adding, removing or reordering other keys leaves it alone.
 """
 
 from __future__ import annotations
 
 import math
+import zlib
 from collections.abc import Iterator
 from typing import Any, Literal, Self
 
@@ -17,7 +24,19 @@ from pydantic import BaseModel, ConfigDict, Field, PrivateAttr, field_validator,
 
 from ehcli.config.limits import MAX_CASES
 
-__all__ = ["Distribution", "RandomTable", "SweepTable", "check_sweep_key"]
+__all__ = [
+    "DRAW_BLOCK",
+    "Distribution",
+    "RandomTable",
+    "SweepTable",
+    "check_sweep_key",
+    "draw_column",
+]
+
+#: Draws made at a time from one seeded stream: draw ``j`` is element ``j % DRAW_BLOCK``
+#: of block ``j // DRAW_BLOCK``, whose generator depends on the seed, the key and the
+#: block alone (a block is always drawn whole, so ``n`` never shifts a draw).
+DRAW_BLOCK = 1024
 
 
 class _Table(BaseModel):
@@ -55,7 +74,7 @@ class Distribution(_Table):
         return self
 
     def draw(self, rng: np.random.Generator, n: int) -> np.ndarray:
-        """n values from the distribution."""
+        """``n`` values from the distribution, drawn from ``rng``; shape ``(n,)``."""
         if self.spread is not None:
             s = self.spread
         else:
@@ -66,6 +85,37 @@ class Distribution(_Table):
         if self.dist == "uniform":
             return rng.uniform(self.mean - s, self.mean + s, n)
         return self.mean * np.exp(rng.normal(0.0, s / self.mean, n))
+
+
+def _key_stream(key: str) -> int:
+    """A key's stream number: the same for a name in every run and Python process."""
+    return zlib.crc32(key.encode("utf-8"))
+
+
+def draw_column(distribution: Distribution, seed: int, key: str, n: int) -> np.ndarray:
+    """Draws ``0 .. n-1`` of ``key``, each a function of ``(seed, key, its index)`` only.
+
+    Parameters
+    ----------
+    distribution : Distribution
+    seed : int
+        ``[sweep.random] seed``.
+    key : str
+        The dotted key drawn (its name seeds its own stream).
+    n : int
+        How many draws.
+
+    Returns
+    -------
+    ndarray, shape (n,)
+        Draw ``j`` is element ``j % DRAW_BLOCK`` of block ``j // DRAW_BLOCK``,
+        drawn from ``default_rng(SeedSequence(seed, spawn_key=(stream, block)))``.
+    """
+    blocks = []
+    for block in range(-(-n // DRAW_BLOCK)):
+        sequence = np.random.SeedSequence(seed, spawn_key=(_key_stream(key), block))
+        blocks.append(distribution.draw(np.random.default_rng(sequence), DRAW_BLOCK))
+    return np.concatenate(blocks)[:n] if blocks else np.empty(0)
 
 
 class RandomTable(BaseModel):
@@ -178,13 +228,14 @@ class SweepTable(_Table):
         return " x ".join(parts) or "1"
 
     def draws(self) -> dict[str, np.ndarray]:
-        """Every random key's ``n`` draws (drawn once, in the file's key order)."""
+        """Every random key's ``n`` draws, shape ``(n,)`` each (:func:`draw_column`; once)."""
         if self._draws is None:
             draws: dict[str, np.ndarray] = {}
             if self.random is not None:
-                rng = np.random.default_rng(np.random.SeedSequence(self.random.seed))
+                random = self.random
                 draws = {
-                    k: d.draw(rng, self.random.n) for k, d in self.random.distributions().items()
+                    k: draw_column(d, random.seed, k, random.n)
+                    for k, d in random.distributions().items()
                 }
             self._draws = draws
         return self._draws
