@@ -6,6 +6,7 @@ distribution's, and written against the same contracts.
 """
 
 import numpy as np
+from pydantic import Field
 
 from ehcli import API_VERSION
 from ehcli.plugin.compiled import friction_estimate_kernel
@@ -19,7 +20,7 @@ from ehcli.plugin.contracts import (
 )
 from ehcli.plugin.waveforms import WaveformParams, evaluate_waveform
 
-__all__ = ["NoFriction", "OpenLoop"]
+__all__ = ["NoFriction", "OpenLoop", "OpenLoopParams"]
 
 
 @friction_kernel
@@ -51,6 +52,13 @@ class NoFriction(FrictionModel):
         return np.zeros(np.shape(v))
 
 
+class OpenLoopParams(WaveformParams):
+    """The command's waveform: its offset and amplitude in volts."""
+
+    offset: float = Field(default=0.0, description="V")
+    amplitude: float = Field(default=0.0, description="V")
+
+
 class OpenLoop(Controller):
     """``open-loop``: plays a valve command u(t) [V], for model validation (paper Fig. 7).
 
@@ -59,7 +67,7 @@ class OpenLoop(Controller):
     """
 
     api_version = API_VERSION
-    Params = WaveformParams
+    Params = OpenLoopParams
 
     def step(self, t: float, meas: Measurement, ref: ReferenceSample) -> np.ndarray:
         """The command u(t) [V], shape ``(n,)``."""

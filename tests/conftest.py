@@ -6,6 +6,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pandas as pd
 import pytest
 import tomli_w
 from click.testing import CliRunner
@@ -80,6 +81,12 @@ def cli(tmp_path, monkeypatch):
         return CliRunner().invoke(main, [str(a) for a in args], catch_exceptions=False)
 
     return invoke
+
+
+def cases_of(run_dir) -> pd.DataFrame:
+    """A run's cases.parquet without its ``run_id`` column: what two runs of the same
+    cases have in common (each run has an id of its own)."""
+    return pd.read_parquet(Path(run_dir) / "cases.parquet").drop(columns="run_id")
 
 
 def run_cli(*args, cwd=None) -> subprocess.CompletedProcess:

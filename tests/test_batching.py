@@ -111,7 +111,11 @@ def test_jobs_split_one_batch_so_every_process_works(write_experiment, cli, tmp_
     info = two.info()
     assert (info["executor"], info["processes"], info["timings"]["batches"]) == ("processes", 2, 2)
     assert info["threads_per_process"] >= 1
-    pd.testing.assert_frame_equal(one.read_cases()[0], two.read_cases()[0], check_exact=True)
+    pd.testing.assert_frame_equal(
+        one.read_cases()[0].drop(columns="run_id"),
+        two.read_cases()[0].drop(columns="run_id"),
+        check_exact=True,
+    )
     for case in range(3):
         pd.testing.assert_frame_equal(
             read_timeseries(tmp_path / "one", case), read_timeseries(tmp_path / "two", case)

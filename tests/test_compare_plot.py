@@ -73,7 +73,7 @@ def test_compare_csv_and_json_hold_the_stored_values_exactly(runs, cli):
     records = document["rows"]
     assert [r["u_rms"] for r in records] == list(expected["u_rms"])
     # the keys are cases.parquet's column names; the units come apart
-    metrics = [c for c in stored(grid).columns if c not in ("case", "status", "error")]
+    metrics = [c for c in stored(grid).columns if c not in ("run_id", "case", "status", "error")]
     metrics = [c for c in metrics if "." not in c]
     columns = document["columns"]
     assert columns[:4] == ["run", "case", "controller.K3", "controller.model"]
@@ -123,7 +123,7 @@ def test_compare_sort_descending_limit_only_changed_and_baseline_plugin_warning(
 def test_compare_table_and_markdown(runs, cli):
     grid, c1 = runs
     table = cli("compare", grid, c1).output.splitlines()
-    assert table[0].split()[:4] == ["run", "case", "controller.K3", "controller.model"]
+    assert table[0].split()[:5] == ["run", "case", "controller.K3", "[m/Pa]", "controller.model"]
     # every cell of the table sits in its header's column, six significant digits:
     # text left-aligned under its header, numbers right-aligned to its header's end
     listed = cli("compare", grid, c1, "--format", "csv").output.split("\n", 1)[1]
@@ -140,20 +140,24 @@ def test_compare_table_and_markdown(runs, cli):
     text = {"run", "controller.model"}
     for line, row in zip(table[1:], rows, strict=True):
         for name, start in zip(headers, starts, strict=True):
-            cell = row[name] if name in text else f"{float(row[name] or 'nan'):.6g}"
+            if name in text:
+                cell = row[name]
+            else:
+                cell = f"{float(row[name]):.6g}" if row[name] else ""  # NaN: blank
             if name in text:
                 begin, end = start, start + len(cell)
             else:
                 begin, end = start + len(shown[name]) - len(cell), start + len(shown[name])
             assert line[begin:end] == cell, (name, line)
             assert line[begin - 1 : begin] in ("", " ") and line[end : end + 1] in ("", " ")
-    at = table[0].split().index("rms_error")  # the header's cells: "rms_error", "[N]"
-    assert f"{stored(grid)['rms_error'][0]:.6g}" == table[1].split()[at]
+    assert "nan" not in " ".join(table).lower(), "a missing value is a blank cell"
+    end = starts[headers.index("rms_error")] + len("rms_error [N]")  # numbers end-aligned
+    assert f"{stored(grid)['rms_error'][0]:.6g}" == table[1][:end].split()[-1]
     markdown = cli(
         "compare", grid, "--format", "markdown", "--metrics", "rms_error,u_rms"
     ).output.splitlines()
     header = [c.strip() for c in markdown[0].strip("|").split("|")]
-    assert header == ["run", "case", "controller.K3", "rms_error [N]", "u_rms [V]"]
+    assert header == ["run", "case", "controller.K3 [m/Pa]", "rms_error [N]", "u_rms [V]"]
     # a pipe table: text left-aligned, numbers right-aligned, every row as wide
     rule = markdown[1].strip("|").split("|")
     assert [re.fullmatch(r":-+|-+:", c) and c[-1] == ":" for c in rule] == [

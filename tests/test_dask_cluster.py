@@ -12,7 +12,7 @@ from pathlib import Path
 import pandas as pd
 import pytest
 
-from tests.conftest import EHCLI, base_experiment
+from tests.conftest import EHCLI, base_experiment, cases_of
 
 pytest.importorskip("distributed")
 
@@ -149,8 +149,8 @@ def test_real_cluster_store_equals_two_local_jobs_bit_for_bit(cluster, tmp_path)
             local_dir / "timeseries" / name
         ).read_bytes(), name
     pd.testing.assert_frame_equal(
-        pd.read_parquet(dask_dir / "cases.parquet"),
-        pd.read_parquet(local_dir / "cases.parquet"),
+        cases_of(dask_dir),
+        cases_of(local_dir),
         check_exact=True,
     )
     info = json.loads((dask_dir / "run.json").read_text())

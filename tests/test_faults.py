@@ -17,7 +17,7 @@ import pytest
 from ehcli.analysis.metrics import tracking_metrics
 from ehcli.plugin.waveforms import WaveformParams
 from ehcli.store import RunFolder, RunWriter
-from tests.conftest import EHCLI, base_experiment, interrupt_second_batch
+from tests.conftest import EHCLI, base_experiment, cases_of, interrupt_second_batch
 
 K3_GRID = [1.0e-11, 1.2e-11, 1.4e-11, 1.6e-11, 1.8e-11, 2.0e-11]
 
@@ -233,8 +233,8 @@ def test_full_disk_during_a_run_is_one_line_exit_1_and_resumes(write_experiment,
     whole = cli("run", path, "--out", "w", "--set", "sensors.position_noise=1e-7")
     assert whole.exit_code == 0
     pd.testing.assert_frame_equal(
-        pd.read_parquet(tmp_path / "f" / "cases.parquet"),
-        pd.read_parquet(tmp_path / "w" / "cases.parquet"),
+        cases_of(tmp_path / "f"),
+        cases_of(tmp_path / "w"),
         check_exact=True,
     )
     pd.testing.assert_frame_equal(
@@ -295,8 +295,8 @@ def test_a_raise_fails_only_its_own_cases(write_experiment, cli, tmp_path, monke
     raising_for(monkeypatch, bad)
     result = cli("run", path, "--out", "raised")
     assert result.exit_code == 1
-    clean = pd.read_parquet(tmp_path / "clean" / "cases.parquet")
-    raised = pd.read_parquet(tmp_path / "raised" / "cases.parquet")
+    clean = cases_of(tmp_path / "clean")
+    raised = cases_of(tmp_path / "raised")
     failed = raised["controller.K3"].isin(bad)
     assert (raised.loc[failed, "status"] == "failed").all()
     assert (

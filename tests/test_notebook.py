@@ -48,7 +48,7 @@ def test_run_file_then_open_read_the_same_store_the_cli_writes(write_experiment,
         == 0
     )
     by_cli = ehcli.open(tmp_path / "cli")
-    pd.testing.assert_frame_equal(by_cli.cases, cases)
+    pd.testing.assert_frame_equal(by_cli.cases.drop(columns="run_id"), cases.drop(columns="run_id"))
     np.testing.assert_array_equal(by_cli.timeseries()["u"], run.timeseries()["u"])
     compared = run.compare(by_cli)
     assert list(compared.frame["run"]) == ["nb", "nb", "cli", "cli"]

@@ -9,7 +9,7 @@ import pandas as pd
 import pytest
 import tomli_w
 
-from tests.conftest import REPO
+from tests.conftest import REPO, cases_of
 
 DATA = REPO / "data" / "vtnsi-rotary-actuator"
 VTNSI = sorted(DATA.glob("vtnsi_Act_*.txt"))
@@ -65,9 +65,7 @@ def test_round_trip_replay_reproduces_the_simulated_commands(write_experiment, c
     for out, size in (("together", 3), ("alone", 1)):
         result = cli("run", swept, "--out", tmp_path / out, "--batch-size", size)
         assert result.exit_code == 0, result.output
-    together, alone = (
-        pd.read_parquet(tmp_path / r / "cases.parquet") for r in ("together", "alone")
-    )
+    together, alone = (cases_of(tmp_path / r) for r in ("together", "alone"))
     assert (together["u_rms_difference"][1:] > 1e-3).all()
     pd.testing.assert_frame_equal(together, alone, check_exact=True)
     # the load cell (the exported true force) is what the replay's force metrics use

@@ -3,6 +3,7 @@
 import json
 import tomllib
 
+import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
 
@@ -46,6 +47,7 @@ def test_layout_and_columns(stored_run):
     assert json.loads(ts.schema.metadata[b"ehcli.units"])["force"] == "N"
     cases = pq.read_table(run_dir / "cases.parquet")
     assert cases.column_names == [
+        "run_id",
         "case",
         "status",
         "error",
@@ -59,6 +61,15 @@ def test_layout_and_columns(stored_run):
     assert cases.column("plant.c_neg").to_pylist() == [7e9, 7e9]
     assert cases.column("status").to_pylist() == ["ok", "ok"]
     assert cases.schema.field("rms_error").metadata[b"unit"] == b"N"
+    # every parameter column has its unit, from the tables' and the plugin's declarations
+    assert cases.schema.field("plant.c_neg").metadata[b"unit"] == b"Pa^0.5/(m s)"
+    assert cases.schema.field("controller.K3").metadata[b"unit"] == b"m/Pa"
+    # the run's id on every row, as in run.json; error a text column though no case failed
+    info = json.loads((run_dir / "run.json").read_text())
+    assert set(cases.column("run_id").to_pylist()) == {info["run_id"]}
+    assert (
+        info["run_id"].startswith("t-20") and cases.schema.field("error").type == pa.large_string()
+    )
 
 
 def test_run_json_and_experiment_as_run(stored_run):

@@ -12,7 +12,7 @@ import pandas as pd
 import pytest
 
 from ehcli.config import load_experiment
-from tests.conftest import EHCLI, base_experiment
+from tests.conftest import EHCLI, base_experiment, cases_of
 
 
 def sweep_doc(n=12, duration=0.4):
@@ -55,7 +55,7 @@ def test_grid_zip_and_random_combine(write_experiment):
 def run_cases(cli, path, out, *args):
     result = cli("run", path, "--out", out, *args)
     assert result.exit_code == 0, result.output + result.stderr
-    return pd.read_parquet(out / "cases.parquet")
+    return cases_of(out)
 
 
 def test_same_cases_whatever_batch_size_jobs_or_executor(write_experiment, cli, tmp_path):
@@ -163,7 +163,7 @@ def test_resume_after_sigkill_equals_an_uninterrupted_run(write_experiment, cli,
     assert f"from run pid {proc.pid} (started " in resumed.stderr
     assert f"resumed: {4 * committed} case(s)" in resumed.output
     whole = run_cases(cli, path, tmp_path / "whole", *args)
-    final = pd.read_parquet(tmp_path / "run" / "cases.parquet")
+    final = cases_of(tmp_path / "run")
     pd.testing.assert_frame_equal(final, whole, check_exact=True)
     assert final["case"].is_unique and len(final) == 24
     parts = sorted(p.name for p in (tmp_path / "run" / "timeseries").iterdir())

@@ -12,17 +12,31 @@ baseline of one case with no shared swept key matches every row). A row
 without a match gets NaN there, and a warning; so does a baseline that runs
 another controller or friction model.
 
+A row's plugin parameters are its own: in a sweep over ``controller.model``
+a C2 row shows ``controller.K3`` and a PI row ``controller.Kp`` and
+``controller.Ki`` (blank where a row's plugin has no such key), resolved from
+the run's file with the row's swept values set.
+
+With ``group_by``, the rows that share the given keys (default: the run and
+every parameter but ``sweep.replicate``, i.e. the replicates of one
+parameter set) become one row: the number of its cases (``cases``) and each
+metric's mean, sample standard deviation and count over them
+(``<metric>_mean``, ``<metric>_sd``, ``<metric>_n``), NaN values (a diverged
+case's) left out, as pandas' ``groupby(keys).agg(["mean", "std", "count"])``.
+
 Columns are named as in ``cases.parquet`` (``rms_error``, ``controller.K3``,
 ``rms_error_ratio``, ``rms_error_diff``); their units come apart, in
-:attr:`Comparison.units`.
+:attr:`Comparison.units`, for every column: the store's, else what the core
+tables and the run's plugins declare (:mod:`ehcli.config.units`).
 """
 
 from __future__ import annotations
 
+import difflib
 import json
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -31,15 +45,28 @@ import pandas as pd
 from ehcli.errors import UserError
 from ehcli.store import RunFolder
 
-__all__ = ["Comparison", "RunTable", "compare", "format_rows", "read_run", "run_parameters"]
+__all__ = [
+    "REPLICATE",
+    "Comparison",
+    "RunTable",
+    "compare",
+    "format_rows",
+    "read_run",
+    "run_parameters",
+]
 
-_NON_PARAMETERS = {"case", "status", "error"}
+#: Columns of cases.parquet that are neither parameters nor metrics.
+_NON_PARAMETERS = {"run_id", "case", "status", "error"}
 #: Tables of experiment.toml that are not parameters of a case (how a run is
 #: swept, stored or tuned), and keys that only name a run.
 _NOT_COMPARED = ("sweep", "output", "tune", "plugins")
 _NAMES = ("experiment.name",)
 #: Keys a baseline should share with every row: the plugins that ran.
 _IDENTITY = ("controller.model", "friction.model")
+#: The column that numbers a parameter set's noise replicates (``[sweep] repeat``).
+REPLICATE = "sweep.replicate"
+#: What each statistic of a group is called in its column's name.
+_STATISTICS = {"mean": "mean", "std": "sd", "count": "n"}
 
 
 @dataclass
@@ -53,15 +80,45 @@ class RunTable:
     parameters: dict[str, Any]  # the run's resolved experiment, dotted keys
     metrics: list[str]
     varied: list[str]  # the swept or overridden keys (columns of cases.parquet)
+    raw: dict[str, Any] = field(default_factory=dict)  # experiment.toml as read
+    plugins: dict[str, dict[str, type]] = field(default_factory=dict)  # kind -> model -> class
+    _own: dict[tuple[str, str], dict[str, Any]] = field(default_factory=dict, repr=False)
+
+    def row_parameters(self, values: dict[str, Any]) -> dict[str, Any]:
+        """A row's parameters: the run's, its swept ``values`` over them, and the
+        plugin tables those values choose resolved anew (its own model's keys)."""
+        parameters = dict(self.parameters)
+        for kind in ("controller", "friction"):
+            mine = {k: v for k, v in values.items() if k.startswith(f"{kind}.")}
+            # a plain key over the run's own model changes only itself; a model, or a
+            # key of a model's subtable, changes which keys the row's plugin has
+            if not any(k == f"{kind}.model" or k.count(".") > 1 for k in mine):
+                continue
+            signature = (kind, json.dumps(mine, sort_keys=True, default=str))
+            own = self._own.get(signature)
+            if own is None:
+                own = _own_plugin_keys(kind, self.raw.get(kind), mine)
+                self._own[signature] = own
+            parameters = {k: v for k, v in parameters.items() if not k.startswith(f"{kind}.")}
+            parameters.update(own)
+        parameters.update(values)
+        return parameters
 
 
 @dataclass
 class Comparison:
-    """What :func:`compare` gives: the rows, their columns' units, and warnings."""
+    """What :func:`compare` gives: the rows, their columns' units, and warnings.
+
+    ``group_by`` is the keys the rows were grouped by (None: a row per case),
+    and ``grouped`` the columns whose statistics a grouped row holds
+    (``<name>_mean``, ``<name>_sd``, ``<name>_n``).
+    """
 
     frame: pd.DataFrame
     units: dict[str, str]
     warnings: list[str]
+    group_by: list[str] | None = None
+    grouped: list[str] = field(default_factory=list)
 
 
 def _flatten(table: dict[str, Any], prefix: str = "") -> dict[str, Any]:
@@ -79,19 +136,30 @@ def _flatten(table: dict[str, Any], prefix: str = "") -> dict[str, Any]:
 
 def _plugin_keys(kind: str, table: dict[str, Any]) -> dict[str, Any]:
     """A ``[controller]`` or ``[friction]`` table with the plugin's defaults filled in."""
+    from ehcli.plugin.registry import load_plugin, split_name
+
     keys = {k: v for k, v in table.items() if not isinstance(v, dict)}
     model = keys.pop("model", None)
-    chosen = table.get(model) if isinstance(model, str) else None
+    chosen = table.get(split_name(model)[1]) if isinstance(model, str) else None
     if isinstance(chosen, dict):
         keys.update(chosen)  # [kind.<model>]: the chosen model's own keys
     try:
-        from ehcli.plugin.registry import load_plugin
-
         cls = load_plugin(kind, str(model), "compare")
         keys = cls.Params.model_validate(keys).model_dump(mode="json")
     except Exception:  # noqa: BLE001 -- not installed, or changed since: the file's keys
         pass
     return {"model": model, **keys}
+
+
+def _own_plugin_keys(kind: str, table: Any, values: dict[str, Any]) -> dict[str, Any]:
+    """``kind``'s resolved keys (dotted) for a row whose swept ``values`` are set over
+    the run's ``[kind]`` table."""
+    from ehcli.config.overrides import set_dotted
+
+    own = json.loads(json.dumps(table if isinstance(table, dict) else {}))  # a deep copy
+    for key, value in values.items():
+        set_dotted(own, key.split(".", 1)[1], value, "compare")
+    return _flatten({kind: _plugin_keys(kind, own)})
 
 
 def run_parameters(raw: dict[str, Any]) -> dict[str, Any]:
@@ -132,12 +200,24 @@ def run_parameters(raw: dict[str, Any]) -> dict[str, Any]:
 
 def read_run(path: str | Path) -> RunTable:
     """A run's cases with their units and parameters; UserError if not a run."""
+    from ehcli.config.units import experiment_plugins
+
     folder = RunFolder(path)
     cases, units = folder.read_cases()
     metric_names = [c for c in cases.columns if c not in _NON_PARAMETERS and "." not in c]
     varied = [c for c in cases.columns if "." in c]
-    parameters = run_parameters(folder.experiment())
-    return RunTable(folder.name, folder.path, cases, units, parameters, metric_names, varied)
+    raw = folder.experiment()
+    return RunTable(
+        folder.name,
+        folder.path,
+        cases,
+        units,
+        run_parameters(raw),
+        metric_names,
+        varied,
+        raw,
+        experiment_plugins(raw, "compare"),
+    )
 
 
 def compare(
@@ -148,8 +228,9 @@ def compare(
     limit: int | None = None,
     only_changed: bool = False,
     parameters: list[str] | None = None,
+    group_by: list[str] | None = None,
 ) -> Comparison:
-    """The comparison of stored runs, case by case.
+    """The comparison of stored runs, case by case or by groups of cases.
 
     Parameters
     ----------
@@ -160,43 +241,58 @@ def compare(
     metrics : list of str, optional
         Metric columns to show (default: every metric of the runs).
     sort : str, optional
-        Metric to sort by, ascending; ``-metric`` for descending; NaN last.
+        Metric to sort by, ascending; ``-metric`` for descending; NaN last
+        (grouped: by the metric's mean).
     limit : int, optional
         At most this many rows (after sorting).
     only_changed : bool
         Leave out the metrics equal in every row.
     parameters : list of str, optional
         Show only these parameter columns (dotted keys) of those that differ.
+    group_by : list of str, optional
+        Group the rows by these keys (parameters, or ``run``); ``[]``: the
+        replicates of each parameter set (the run and every parameter that
+        differs between rows, but ``sweep.replicate``).
 
     Returns
     -------
     Comparison
         ``frame`` with columns ``run, case``, the parameters that differ
         between rows, the metrics and, with a baseline, ``<metric>_ratio``
-        and ``<metric>_diff``; ``units`` of those columns; ``warnings``.
+        and ``<metric>_diff``; grouped: the keys, ``cases``, and
+        ``<column>_mean``, ``<column>_sd``, ``<column>_n`` for each of those
+        columns. ``units`` of every column; ``warnings``.
     """
     runs = [read_run(p) for p in paths]
-    units = {k: v for run in runs for k, v in run.units.items()}
     descending = sort is not None and sort.startswith("-")
     sort_by = sort[1:] if sort is not None and descending else sort
     chosen = _chosen_metrics(runs, metrics, sort_by)
     rows = _rows(runs, chosen)
-    # swept keys first (what a reader looks for), then the rest in the file's order
-    swept = [p for run in runs for p in run.varied]
-    keys = list(dict.fromkeys([*swept, *(p for row in rows for p in row["_parameters"])]))
-    varying = [
-        p for p in keys if len({json.dumps(r["_parameters"].get(p), default=str) for r in rows}) > 1
-    ]
+    varying = _varying(runs, rows)
+    keys = None if group_by is None else _group_keys(group_by, varying, rows)
     if parameters is not None:
+        if keys is not None:
+            raise UserError(
+                "--params and --group-by: the grouped rows show the keys they are grouped "
+                "by; give those with --group-by KEYS"
+            )
         varying = [p for p in varying if p in parameters]
+    shown_parameters = varying if keys is None else [k for k in keys if k != "run"]
     for row in rows:
-        row.update({p: row["_parameters"].get(p) for p in varying})
+        row.update({p: row["_parameters"].get(p) for p in shown_parameters})
     warnings = [] if baseline is None else _against_baseline(rows, read_run(baseline), chosen)
     frame = pd.DataFrame(rows).drop(columns=["_run", "_parameters"])
-    for p in varying:  # numbers with gaps (a key one plugin has and another not): numeric
+    for p in shown_parameters:  # numbers with gaps (a key one plugin has, another not)
         values = [v for v in frame[p] if v is not None]
         if values and all(isinstance(v, int | float) and not isinstance(v, bool) for v in values):
             frame[p] = pd.to_numeric(frame[p])
+    compared = [*chosen, *(f"{m}_{s}" for m in chosen for s in ("ratio", "diff") if baseline)]
+    units = _units(runs, [*shown_parameters, *chosen])
+    for m in chosen:
+        units[f"{m}_ratio"], units[f"{m}_diff"] = "", units.get(m, "")
+    if keys is not None:
+        frame = _grouped(frame, keys, compared)
+        sort_by = None if sort_by is None else f"{sort_by}_mean"
     if sort_by is not None:
         frame = frame.sort_values(
             sort_by, ascending=not descending, na_position="last", kind="stable", ignore_index=True
@@ -205,17 +301,76 @@ def compare(
         frame = frame.head(limit)
     shown = chosen
     if only_changed:
-        shown = [m for m in chosen if frame[m].nunique(dropna=False) > 1]
-    columns = ["run", "case", *varying, *shown]
-    if baseline is not None:
-        columns += [c for m in shown for c in (f"{m}_ratio", f"{m}_diff")]
-    frame = frame[columns]
-    column_units = {c: units.get(c, "") for c in ["case", *varying, *shown]}
-    column_units["run"] = ""
-    if baseline is not None:
-        for m in shown:
-            column_units[f"{m}_ratio"], column_units[f"{m}_diff"] = "", units.get(m, "")
-    return Comparison(frame, {c: column_units.get(c, "") for c in columns}, warnings)
+        column = "{}" if keys is None else "{}_mean"
+        shown = [m for m in chosen if frame[column.format(m)].nunique(dropna=False) > 1]
+    listed = [*shown, *(f"{m}_{s}" for m in shown for s in ("ratio", "diff") if baseline)]
+    if keys is None:
+        columns = ["run", "case", *varying, *listed]
+        column_units = {c: units.get(c, "") for c in columns}
+        return Comparison(frame[columns], column_units, warnings)
+    stats = [f"{m}_{s}" for m in listed for s in _STATISTICS.values()]
+    columns = [*keys, "cases", *stats]
+    column_units = {c: units.get(c, "") for c in [*keys, "cases"]}
+    for m in listed:
+        column_units.update({f"{m}_mean": units.get(m, ""), f"{m}_sd": units.get(m, "")})
+        column_units[f"{m}_n"] = ""
+    return Comparison(frame[columns], column_units, warnings, keys, listed)
+
+
+def _varying(runs: list[RunTable], rows: list[dict]) -> list[str]:
+    """The parameters whose value differs between rows: swept keys first (what a
+    reader looks for), then the rest in the file's order."""
+    swept = [p for run in runs for p in run.varied]
+    keys = list(dict.fromkeys([*swept, *(p for row in rows for p in row["_parameters"])]))
+    return [
+        p for p in keys if len({json.dumps(r["_parameters"].get(p), default=str) for r in rows}) > 1
+    ]
+
+
+def _units(runs: list[RunTable], columns: list[str]) -> dict[str, str]:
+    """Each column's unit: the one a run stored, else what its tables and plugins declare."""
+    from ehcli.config.units import key_unit
+
+    units = {"run": "", "case": "", "cases": ""}
+    for column in columns:
+        stored = next((run.units[column] for run in runs if run.units.get(column)), "")
+        if not stored and "." in column:
+            stored = next((u for run in runs if (u := key_unit(column, run.plugins))), "")
+        units[column] = stored
+    return units
+
+
+def _group_keys(asked: list[str], varying: list[str], rows: list[dict]) -> list[str]:
+    """The keys to group by: those asked for (checked), or the replicates' default."""
+    if not asked:
+        return ["run", *(p for p in varying if p != REPLICATE)]
+    known = list(dict.fromkeys(["run", *(p for row in rows for p in row["_parameters"])]))
+    for key in asked:
+        if key in known:
+            continue
+        if Path(key).is_dir():
+            raise UserError(
+                f"--group-by {key}: is a folder, not a key; put --group-by after the runs "
+                "(ehcli compare RUN... --group-by) to group replicates, or give keys "
+                "(--group-by controller.K3)"
+            )
+        close = difflib.get_close_matches(key, known, n=1)
+        hint = f" (did you mean {close[0]}?)" if close else ""
+        raise UserError(
+            f"--group-by: unknown key {key!r}{hint}; the rows vary in "
+            f"{', '.join(varying) or 'nothing'} (or group by run)"
+        )
+    return list(dict.fromkeys(asked))
+
+
+def _grouped(frame: pd.DataFrame, keys: list[str], columns: list[str]) -> pd.DataFrame:
+    """One row per group of ``keys``, in order of first appearance: ``cases`` and the
+    mean, sample sd and count of each of ``columns`` (NaN left out)."""
+    groups = frame.groupby(keys, dropna=False, sort=False)
+    statistics = groups[columns].agg(list(_STATISTICS))
+    statistics.columns = [f"{c}_{_STATISTICS[s]}" for c, s in statistics.columns]
+    statistics.insert(0, "cases", groups.size())
+    return statistics.reset_index()
 
 
 def _chosen_metrics(runs: list[RunTable], metrics: list[str] | None, sort: str | None) -> list[str]:
@@ -224,12 +379,16 @@ def _chosen_metrics(runs: list[RunTable], metrics: list[str] | None, sort: str |
     chosen = metrics or all_metrics
     unknown = [m for m in chosen if m not in all_metrics]
     if unknown:
+        close = difflib.get_close_matches(unknown[0], all_metrics, n=1)
+        hint = f" (did you mean {close[0]}?)" if close else ""
         raise UserError(
-            f"--metrics: unknown {', '.join(unknown)}; the runs have {', '.join(all_metrics)}"
+            f"--metrics: unknown {', '.join(unknown)}{hint}; the runs have {', '.join(all_metrics)}"
         )
     if sort is not None and sort not in all_metrics:
+        close = difflib.get_close_matches(sort, all_metrics, n=1)
+        hint = f" (did you mean {close[0]}?)" if close else ""
         raise UserError(
-            f"--sort: unknown metric {sort!r}; the runs have {', '.join(all_metrics)} "
+            f"--sort: unknown metric {sort!r}{hint}; the runs have {', '.join(all_metrics)} "
             "(-METRIC sorts descending)"
         )
     return chosen
@@ -237,7 +396,7 @@ def _chosen_metrics(runs: list[RunTable], metrics: list[str] | None, sort: str |
 
 def _rows(runs: list[RunTable], chosen: list[str]) -> list[dict]:
     """One row per (run, case): the chosen metrics, and ``_parameters``: its run's
-    parameters with the case's swept values over them."""
+    parameters with the case's swept values over them (its own plugin's keys)."""
     rows = []
     for run in runs:
         for record in run.cases.to_dict("records"):
@@ -247,7 +406,7 @@ def _rows(runs: list[RunTable], chosen: list[str]) -> list[dict]:
                     "case": int(record["case"]),
                     **{m: record.get(m, math.nan) for m in chosen},
                     "_run": run,
-                    "_parameters": {**run.parameters, **{p: record.get(p) for p in run.varied}},
+                    "_parameters": run.row_parameters({p: record.get(p) for p in run.varied}),
                 }
             )
     return rows
@@ -287,9 +446,19 @@ def _against_baseline(rows: list[dict], base: RunTable, chosen: list[str]) -> li
 
 
 def _cell(value: Any) -> str:
+    """A text table's cell: six significant digits; NaN and None blank."""
     if isinstance(value, float):
-        return "nan" if math.isnan(value) else f"{value:.6g}"
-    return "" if value is None else str(value)
+        return "" if math.isnan(value) else f"{value:.6g}"
+    return "" if value is None or value is pd.NA else str(value)
+
+
+def _statistic_cell(mean: Any, sd: Any, n: Any, cases: int) -> str:
+    """``mean ± sd`` of a group (the mean alone for one value), its count when some
+    of the group's cases have no value (NaN); blank for none."""
+    if not isinstance(mean, float) or math.isnan(mean):
+        return ""
+    text = _cell(mean) if not isinstance(sd, float) or math.isnan(sd) else f"{mean:.6g} ± {sd:.4g}"
+    return text if n == cases else f"{text} (n={n})"
 
 
 def _header(name: str, unit: str) -> str:
@@ -303,15 +472,42 @@ def _plain(value: Any) -> Any:
     return None if value == "" else value
 
 
+def _text_columns(comparison: Comparison) -> tuple[list[str], list[list[str]], list[str]]:
+    """Headers, cells and alignments of a text table (a grouped column: one ``mean ± sd``)."""
+    frame, units = comparison.frame, comparison.units
+    if comparison.group_by is None:
+        header = [_header(c, units.get(c, "")) for c in frame.columns]
+        body = [[_cell(v) for v in row] for row in frame.itertuples(index=False)]
+        numeric = [pd.api.types.is_numeric_dtype(frame[c]) for c in frame.columns]
+        return header, body, ["right" if n else "left" for n in numeric]
+    plain = [*comparison.group_by, "cases"]
+    header = [_header(c, units.get(c, "")) for c in plain]
+    header += [_header(f"{m} (mean ± sd)", units.get(f"{m}_mean", "")) for m in comparison.grouped]
+    body = []
+    for record in frame.to_dict("records"):
+        cells = [_cell(record[c]) for c in plain]
+        for m in comparison.grouped:
+            stats = (record[f"{m}_mean"], record[f"{m}_sd"], record[f"{m}_n"])
+            cells.append(_statistic_cell(*stats, record["cases"]))
+        body.append(cells)
+    numeric = [pd.api.types.is_numeric_dtype(frame[c]) for c in plain]
+    align = ["right" if n else "left" for n in numeric] + ["right"] * len(comparison.grouped)
+    return header, body, align
+
+
 def format_rows(comparison: Comparison, fmt: str) -> str:
     """Render a comparison as ``table``, ``markdown``, ``csv`` or ``json``.
 
     ``table`` and ``markdown`` put the units in the headers and show six
-    significant digits. ``csv`` and ``json`` carry full precision under the
-    column names of ``cases.parquet``, units apart: JSON is an object
-    ``{"columns", "units", "rows", "warnings"}`` (NaN and empty cells null);
-    CSV starts with one comment line ``# units: column=unit, ...`` (read it
-    with ``pandas.read_csv(path, comment="#")``).
+    significant digits, NaN and missing values blank; a grouped comparison
+    shows each metric as one ``mean ± sd`` cell (``(n=k)`` after it when
+    only k of the group's cases have a value). ``csv`` and ``json`` carry
+    full precision under the column names of ``cases.parquet`` (grouped:
+    ``<metric>_mean``, ``_sd``, ``_n``), units apart: JSON is an object
+    ``{"columns", "units", "rows", "warnings"}`` (NaN and empty cells null,
+    and ``"group_by"`` when grouped); CSV starts with one comment line
+    ``# units: column=unit, ...`` (read it with ``pandas.read_csv(path,
+    comment="#")``), NaN an empty field.
     """
     frame, units = comparison.frame, comparison.units
     if fmt == "csv":
@@ -320,16 +516,12 @@ def format_rows(comparison: Comparison, fmt: str) -> str:
         return f"# units: {described}\n{body}"
     if fmt == "json":
         rows = [{k: _plain(v) for k, v in r.items()} for r in frame.to_dict("records")]
-        document = {
-            "columns": list(frame.columns),
-            "units": units,
-            "rows": rows,
-            "warnings": comparison.warnings,
-        }
+        document: dict[str, Any] = {"columns": list(frame.columns), "units": units}
+        if comparison.group_by is not None:
+            document["group_by"] = comparison.group_by
+        document.update(rows=rows, warnings=comparison.warnings)
         return json.dumps(document, indent=2, default=str) + "\n"
-    header = [_header(c, units.get(c, "")) for c in frame.columns]
-    body = [[_cell(v) for v in row] for row in frame.itertuples(index=False)]
-    align = ["right" if pd.api.types.is_numeric_dtype(frame[c]) else "left" for c in frame.columns]
+    header, body, align = _text_columns(comparison)
     from tabulate import tabulate  # only the text formats need it
 
     text = tabulate(

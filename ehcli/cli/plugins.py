@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import inspect
 import json
-import re
 import tomllib
 import typing
 import warnings
@@ -18,6 +17,7 @@ from typing import TYPE_CHECKING, Any
 
 import click
 
+from ehcli.config.units import field_unit
 from ehcli.errors import UserError
 
 if TYPE_CHECKING:  # the CLI imports the registry (numpy, numba) only when it runs
@@ -115,62 +115,6 @@ def _find(name: str, kind: str | None, single: bool) -> list[PluginInfo]:
             f"{found[-1].qualified_name}`"
         )
     return found
-
-
-_UNIT_SYMBOL = re.compile(
-    r"^(?:1|(?:m|s|N|Pa|V|Hz|kg|rad|W|J|bar|mm|um|ms|deg|A)"
-    r"(?:\^-?\d+(?:\.\d+)?)?)$"
-)
-
-
-def _unit_like(text: str) -> bool:
-    """Whether ``text`` reads as a unit: ``N s/m``, ``Pa^0.5/(m s)``, ``1/s``, ``-``."""
-    text = text.strip()
-    if text == "-":
-        return True
-    tokens = text.split()
-    if not tokens or tokens[0] == "per" or tokens[-1] == "per":
-        return False
-    for token in tokens:
-        if token == "per":
-            continue
-        factors = re.split(r"[/*]", token.replace("(", "").replace(")", ""))
-        if not all(_UNIT_SYMBOL.match(f) for f in factors):
-            return False
-    return True
-
-
-def field_unit(field: FieldInfo) -> tuple[str, str]:
-    """A Params field's ``(unit, description)``.
-
-    The unit is ``json_schema_extra["unit"]`` when given, else read from the
-    description by the built-ins' conventions: ``"what, unit"``,
-    ``"what, unit; remark"``, ``"unit, remark"``, ``"unit: remark"`` or the
-    unit alone (``"Hz"``); ``"-"`` is a pure number.
-    """
-    text = (field.description or "").strip()
-    extra = field.json_schema_extra if isinstance(field.json_schema_extra, dict) else {}
-    if "unit" in extra:
-        return str(extra["unit"]), text
-    main, semicolon, remark = text.partition(";")
-    main, remark = main.strip(), remark.strip()
-
-    def joined(*parts: str) -> str:
-        return "; ".join(p for p in parts if p)
-
-    if ", " in main:
-        head, tail = main.rsplit(", ", 1)
-        if _unit_like(tail):
-            return tail, joined(head, remark)
-        first, rest = main.split(", ", 1)
-        if _unit_like(first):
-            return first, joined(rest, remark)
-    prefix, colon, rest = main.partition(": ")
-    if colon and _unit_like(prefix):
-        return prefix, joined(rest, remark)
-    if main and _unit_like(main):
-        return main, remark
-    return "", text
 
 
 def _type_name(annotation: Any) -> str:

@@ -6,11 +6,13 @@ from pathlib import Path
 
 import click
 
+from ehcli.errors import UserError
+
 __all__ = ["compare", "export", "plot", "runs"]
 
 
 @click.command()
-@click.argument("runs", nargs=-1, required=True, type=click.Path(path_type=Path))
+@click.argument("runs", nargs=-1, type=click.Path(path_type=Path))  # none: said below
 @click.option(
     "--baseline",
     type=click.Path(path_type=Path),
@@ -36,7 +38,17 @@ __all__ = ["compare", "export", "plot", "runs"]
     "--params",
     help="Comma-separated parameters to show, of those that differ (default: all of them).",
 )
-def compare(runs, baseline, metrics, fmt, sort, limit, only_changed, params):
+@click.option(
+    "--group-by",
+    "group_by",
+    metavar="[KEYS]",
+    is_flag=False,
+    flag_value="",
+    default=None,
+    help="One row per group: mean, sd and n of each metric. Alone: the replicates of "
+    "each parameter set; KEYS: comma-separated parameters (or run) to group by.",
+)
+def compare(runs, baseline, metrics, fmt, sort, limit, only_changed, params, group_by):
     """Compare stored RUNS case by case (reads the store only).
 
     One row per (run, case): every parameter that differs between rows (from
@@ -49,21 +61,44 @@ def compare(runs, baseline, metrics, fmt, sort, limit, only_changed, params):
     and a warning says so, as it does for a baseline of another controller
     or friction model.
 
+    With --group-by, the rows of one group become one: its number of cases
+    and each metric's mean, sample sd and count (csv/json: <metric>_mean,
+    _sd, _n; table/markdown: "mean ± sd"). Alone it groups the replicates of
+    each parameter set (the run and every parameter but sweep.replicate);
+    put it after the runs, or write --group-by=KEYS.
+
     \b
     Examples:
-      ehcli compare results/fig14-c2 results/fig15-c2ff
-      ehcli compare results/sweep --sort -rms_error --limit 5
-      ehcli compare results/sweep --baseline results/fig14-c2 --format json
+      ehcli compare results/fig14-c2 results/fig15-c2-step
+      ehcli compare results/compare-models --sort -rms_error --limit 3
+      ehcli compare results/compare-models --baseline results/fig14-c2 --format json
+      ehcli compare results/fig14-c2 --group-by --format markdown
     """
     from ehcli.analysis.compare import compare as build
     from ehcli.analysis.compare import format_rows
 
-    chosen = [m.strip() for m in metrics.split(",") if m.strip()] if metrics else None
-    shown = [p.strip() for p in params.split(",") if p.strip()] if params else None
-    comparison = build(list(runs), baseline, chosen, sort, limit, only_changed, shown)
+    if not runs:
+        if group_by and Path(group_by).is_dir():
+            raise UserError(
+                f"--group-by {group_by}: took the run for its keys; put --group-by after "
+                f"the runs (ehcli compare {group_by} --group-by) or write --group-by=KEYS"
+            )
+        raise UserError(
+            "compare: give at least one run folder, e.g. ehcli compare results/fig14-c2"
+        )
+    chosen = _listed(metrics)
+    shown = _listed(params)
+    grouped = None if group_by is None else (_listed(group_by) or [])
+    comparison = build(list(runs), baseline, chosen, sort, limit, only_changed, shown, grouped)
     for warning in comparison.warnings:
         click.echo(f"warning: {warning}", err=True)
     click.echo(format_rows(comparison, fmt), nl=False)
+
+
+def _listed(text: str | None) -> list[str] | None:
+    """A comma-separated option's items (None when not given or empty)."""
+    items = [item.strip() for item in (text or "").split(",") if item.strip()]
+    return items or None
 
 
 @click.command()

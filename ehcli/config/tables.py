@@ -59,7 +59,7 @@ class ExperimentTable(_Table):
         ),
     )
     sample_rate: float = Field(
-        default=1000.0, ge=1.0, le=1.0e6, description="controller rate, Hz (1 to 1e6)"
+        default=1000.0, ge=1.0, le=1.0e6, description="Hz, the controller's rate (1 to 1e6)"
     )
     substeps: int = Field(default=10, ge=1, le=10_000, description="plant RK4 steps per period")
     seed: int = Field(
@@ -166,7 +166,7 @@ class MetricsTable(_Table):
         ge=0.0,
         le=1e5,
         description=(
-            "s after each jump of a square or step reference left out of settled_rms_error"
+            "s, left out of settled_rms_error after each jump of a square or step reference"
         ),
     )
 

@@ -30,6 +30,7 @@ import pandas as pd
 from ehcli.analysis.metrics import ESTIMATE_METRIC_UNITS, METRIC_UNITS
 from ehcli.config import Case, Experiment
 from ehcli.config.recording import Recording
+from ehcli.config.units import experiment_plugins, parameter_units
 from ehcli.engine.loop import load_compiled_code
 from ehcli.errors import UserError
 from ehcli.plugin.registry import resolve_plugin
@@ -46,6 +47,7 @@ from ehcli.run.batch import (
 from ehcli.run.progress import Progress
 from ehcli.run.provenance import file_sha256, git_commit, library_versions, source_state
 from ehcli.store import RunWriter, StoreError
+from ehcli.store.schema import RUN_ID, new_run_id
 
 __all__ = [
     "BatchProgress",
@@ -64,6 +66,7 @@ __all__ = [
     "run_info",
     "split_for_jobs",
     "stale_note",
+    "stored_units",
 ]
 
 
@@ -776,7 +779,10 @@ def run_experiment(
         if runner is not None:
             runner.close()
             runner = None
-        path = writer.finish(cases, ROW_UNITS, experiment.raw, info)
+        info["run_id"] = run_id = new_run_id(experiment.config.experiment.name, started)
+        cases.insert(0, RUN_ID, run_id)  # rows of several runs read together say whose
+        cases["error"] = cases["error"].astype("string")  # text, also when no case failed
+        path = writer.finish(cases, stored_units(experiment), experiment.raw, info)
     except KeyboardInterrupt:
         raise Interrupted(len(rows), len(experiment.cases)) from None
     except OSError as exc:  # what the store's own writes did not already say
@@ -857,6 +863,13 @@ def _load_compiled_code(jobs: list[BatchJob], recording: Recording | None) -> No
             load_compiled_code(job.cases, recording)
         except Exception:  # noqa: BLE001 -- the batch itself reports it, labelled
             pass
+
+
+def stored_units(experiment: Experiment) -> dict[str, str]:
+    """The unit of every column of the run's cases.parquet: its metrics' (:data:`ROW_UNITS`)
+    and its parameters', as the core tables and the run's plugins declare them."""
+    plugins = experiment_plugins(experiment.raw)
+    return {**ROW_UNITS, RUN_ID: "", **parameter_units(experiment.varied_keys, plugins)}
 
 
 #: Units of the columns of cases.parquet.

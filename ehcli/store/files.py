@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import contextlib
+import functools
 import json
 import os
 import shutil
@@ -48,11 +49,19 @@ def write_parquet(
         in the schema metadata (``ehcli.units``).
     fields_metadata : dict of str to dict, optional
         Column -> more field metadata, e.g. a signal's plot ``group`` and ``label``.
+
+    A column holding no value at all (all None) is written as a string
+    column: Parquet's null type would not scan beside the same column holding
+    text in another file (polars: ``SchemaError``).
     """
     table = pa.Table.from_pandas(frame, preserve_index=False)
     extra = fields_metadata or {}
     fields = [
-        field.with_metadata({"unit": units.get(field.name, ""), **extra.get(field.name, {})})
+        # a column with no value at all (``error`` when no case failed) has no type of
+        # its own: it is text, so that tools scan it beside a run where it holds some
+        (field.with_type(_text_type()) if pa.types.is_null(field.type) else field).with_metadata(
+            {"unit": units.get(field.name, ""), **extra.get(field.name, {})}
+        )
         for field in table.schema
     ]
     metadata = dict(table.schema.metadata or {})
@@ -63,6 +72,12 @@ def write_parquet(
     tmp = path.with_name(f".{path.name}.tmp")
     pq.write_table(table, tmp)
     os.replace(tmp, path)
+
+
+@functools.cache
+def _text_type() -> pa.DataType:
+    """The Arrow type pandas gives a column of text (``large_string`` in pandas 3)."""
+    return pa.Table.from_pandas(pd.DataFrame({"text": ["x"]}), preserve_index=False).schema[0].type
 
 
 def _check_destination(destination: Path, marker: str | None) -> None:

@@ -26,11 +26,28 @@ from pathlib import Path
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-__all__ = ["UNITS", "unify_parts", "write_units_table"]
+__all__ = ["RUN_ID", "UNITS", "new_run_id", "unify_parts", "write_units_table"]
 
 #: The units table's file name in a run folder.
 UNITS = "units.parquet"
 _UNITS_KEY = b"ehcli.units"
+#: The column of ``cases.parquet`` (and the key of run.json) naming the run a row is of.
+RUN_ID = "run_id"
+
+
+def new_run_id(name: str, started: float) -> str:
+    """A run's id: its name, its start (local time) and six random hex digits.
+
+    ``fig14-c2-20261214T102044-3f2a91``: readable where rows of several runs
+    are read together (``results/*/cases.parquet``), and kept when a rerun
+    moves the run to ``<name>.history/`` (its folder's name changes, its id
+    does not).
+    """
+    import secrets
+    import time
+
+    stamp = time.strftime("%Y%m%dT%H%M%S", time.localtime(started))
+    return f"{name}-{stamp}-{secrets.token_hex(3)}"
 
 
 def _union(schemas: list[pa.Schema]) -> pa.Schema:
