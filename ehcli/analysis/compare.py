@@ -32,7 +32,6 @@ tables and the run's plugins declare (:mod:`ehcli.config.units`).
 
 from __future__ import annotations
 
-import difflib
 import json
 import math
 from collections.abc import Sequence
@@ -42,7 +41,7 @@ from typing import Any
 
 import pandas as pd
 
-from ehcli.errors import UserError
+from ehcli.errors import UserError, did_you_mean
 from ehcli.store import RunFolder
 
 __all__ = [
@@ -354,8 +353,7 @@ def _group_keys(asked: list[str], varying: list[str], rows: list[dict]) -> list[
                 "(ehcli compare RUN... --group-by) to group replicates, or give keys "
                 "(--group-by controller.K3)"
             )
-        close = difflib.get_close_matches(key, known, n=1)
-        hint = f" (did you mean {close[0]}?)" if close else ""
+        hint = did_you_mean(key, known)
         raise UserError(
             f"--group-by: unknown key {key!r}{hint}; the rows vary in "
             f"{', '.join(varying) or 'nothing'} (or group by run)"
@@ -379,14 +377,12 @@ def _chosen_metrics(runs: list[RunTable], metrics: list[str] | None, sort: str |
     chosen = metrics or all_metrics
     unknown = [m for m in chosen if m not in all_metrics]
     if unknown:
-        close = difflib.get_close_matches(unknown[0], all_metrics, n=1)
-        hint = f" (did you mean {close[0]}?)" if close else ""
+        hint = did_you_mean(unknown[0], all_metrics)
         raise UserError(
             f"--metrics: unknown {', '.join(unknown)}{hint}; the runs have {', '.join(all_metrics)}"
         )
     if sort is not None and sort not in all_metrics:
-        close = difflib.get_close_matches(sort, all_metrics, n=1)
-        hint = f" (did you mean {close[0]}?)" if close else ""
+        hint = did_you_mean(sort, all_metrics)
         raise UserError(
             f"--sort: unknown metric {sort!r}{hint}; the runs have {', '.join(all_metrics)} "
             "(-METRIC sorts descending)"

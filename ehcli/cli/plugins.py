@@ -18,7 +18,7 @@ from typing import TYPE_CHECKING, Any
 import click
 
 from ehcli.config.units import field_unit
-from ehcli.errors import UserError
+from ehcli.errors import UserError, did_you_mean
 
 if TYPE_CHECKING:  # the CLI imports the registry (numpy, numba) only when it runs
     from pydantic.fields import FieldInfo
@@ -99,10 +99,11 @@ def _find(name: str, kind: str | None, single: bool) -> list[PluginInfo]:
         and (wanted is None or normalize_distribution(i.distribution) == wanted)
     ]
     if not found:
-        names = ", ".join(sorted({i.name for i in discover() if kind is None or i.kind == kind}))
+        installed = sorted({i.name for i in discover() if kind is None or i.kind == kind})
         raise UserError(
-            f"no plugin {name!r}{f' of kind {kind}' if kind else ''}; installed: "
-            f"{names} (see `ehcli plugins`)"
+            f"no plugin {name!r}{f' of kind {kind}' if kind else ''}"
+            f"{did_you_mean(name, installed)}; installed: {', '.join(installed)} "
+            "(see `ehcli plugins`)"
         )
     kinds = sorted({i.kind for i in found})
     if len(kinds) > 1:

@@ -24,7 +24,7 @@ from pydantic import BaseModel, ValidationError
 
 from ehcli.config.limits import check_values
 from ehcli.config.messages import describe
-from ehcli.config.overrides import apply_overrides, read_toml, set_dotted
+from ehcli.config.overrides import apply_overrides, blame_override, read_toml, set_dotted
 from ehcli.config.plugin_tables import (
     check_needs,
     check_plugin_context,
@@ -381,6 +381,14 @@ def load_experiment(path: str | Path, overrides: Sequence[str] = ()) -> Experime
     """
     path = Path(path)
     raw = read_toml(path)
+    try:
+        return _load(path, raw, overrides)
+    except UserError as exc:  # a value a --set gave: that --set's error, not the file's
+        raise blame_override(exc, str(path), overrides) from None
+
+
+def _load(path: Path, raw: dict[str, Any], overrides: Sequence[str]) -> Experiment:
+    """:func:`load_experiment` once the file is read."""
     override_values = apply_overrides(raw, overrides, str(path))
     config, base, recording, duration = validate_base(raw, path)
     where = str(path)

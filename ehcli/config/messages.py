@@ -1,4 +1,8 @@
-"""One line for a pydantic ValidationError: ``[table] key: what is wrong``."""
+"""One line for a pydantic ValidationError: ``[table] key: what is wrong``.
+
+An unknown table or key says which one was probably meant (difflib's
+closest, :func:`~ehcli.errors.did_you_mean`) before it lists the allowed ones.
+"""
 
 from __future__ import annotations
 
@@ -8,6 +12,7 @@ from typing import Any
 from pydantic import BaseModel, ValidationError
 
 from ehcli.config.limits import clip
+from ehcli.errors import did_you_mean
 
 __all__ = ["describe", "toml_type"]
 
@@ -81,7 +86,8 @@ def describe(error: ValidationError, model: type[BaseModel], prefix: tuple[str, 
     kind = first["type"]
     if len(loc) == 1:
         if kind == "extra_forbidden":
-            return f"unknown table [{loc[0]}]; allowed: {', '.join(model.model_fields)}"
+            hint = did_you_mean(str(loc[0]), model.model_fields)
+            return f"unknown table [{loc[0]}]{hint}; allowed: {', '.join(model.model_fields)}"
         if kind == "missing":
             return f"missing table [{loc[0]}]"
     key = ".".join(str(p) for p in loc[1:])
@@ -89,8 +95,9 @@ def describe(error: ValidationError, model: type[BaseModel], prefix: tuple[str, 
         return clip(first["msg"].removeprefix("Value error, "), 300)
     where = f"[{loc[0]}] {key}" if key else f"[{loc[0]}]"
     if kind == "extra_forbidden":
-        allowed = ", ".join(_allowed_keys(model, loc[:-1])) or "none"
-        return f"{where}: unknown key; allowed: {allowed}"
+        keys = _allowed_keys(model, loc[:-1])
+        hint = did_you_mean(str(loc[-1]), keys)
+        return f"{where}: unknown key{hint}; allowed: {', '.join(keys) or 'none'}"
     if kind == "missing":
         return f"{where}: missing required key"
     if kind in _EXPECTED:

@@ -1,16 +1,23 @@
-"""Reading a TOML file and applying ``--set dotted.key=value`` overrides to it."""
+"""Reading a TOML file and applying ``--set dotted.key=value`` overrides to it.
+
+An error in a value that a ``--set`` gave is that ``--set``'s, not the
+file's (:func:`blame_override`): ``--set controller.K3=-1: [controller] K3:
+must be greater than 0``, with a hint when an unquoted word was read as a
+TOML value where a string was expected (``--set controller.velocity=true``).
+"""
 
 from __future__ import annotations
 
+import re
 import tomllib
-from collections.abc import Iterable
+from collections.abc import Iterable, Sequence
 from pathlib import Path
 from typing import Any
 
 from ehcli.config.limits import MAX_DEPTH, MAX_FILE_BYTES, check_values, clip
 from ehcli.errors import UserError
 
-__all__ = ["apply_overrides", "parse_override", "read_toml", "set_dotted"]
+__all__ = ["apply_overrides", "blame_override", "parse_override", "read_toml", "set_dotted"]
 
 
 def parse_override(text: str) -> tuple[str, Any]:
@@ -135,3 +142,78 @@ def apply_overrides(raw: dict[str, Any], overrides: Iterable[str], where: str) -
         if not key.startswith("sweep."):
             values[key] = value
     return values
+
+
+#: Where an error message names its key: ``[table] key: ...`` or ``unknown table [table]``.
+_NAMED_KEY = re.compile(
+    r"^\[(?P<table>[^\]\s]+)\] (?P<key>[^:\s]+):|^unknown table \[(?P<new>[^\]]+)\]"
+)
+
+
+def _named_key(detail: str) -> str | None:
+    """The dotted key an error's detail (its message after ``file: ``) names, if any."""
+    found = _NAMED_KEY.match(detail)
+    if found is None:
+        return None
+    if found["new"] is not None:
+        return found["new"]
+    return f"{found['table']}.{found['key']}"
+
+
+def _covers(override: str, named: str) -> bool:
+    """Whether the key an override set is (or holds, or is held by) the named key."""
+    return override == named or override.startswith(f"{named}.") or named.startswith(f"{override}.")
+
+
+def blame_override(error: UserError, where: str, overrides: Sequence[str]) -> UserError:
+    """``error`` blamed on the ``--set`` that gave the value it is about, if one did.
+
+    Parameters
+    ----------
+    error : UserError
+        Raised while loading the file ``where`` with ``overrides`` applied.
+    where : str
+        The file, as the error's message starts.
+    overrides : sequence of str
+        The ``--set`` texts, in order (the last one setting a key wins).
+
+    Returns
+    -------
+    UserError
+        ``--set TEXT: <the error's detail>`` when the key the message names
+        was set by a ``--set`` (with a quoting hint for an unquoted word taken
+        for a TOML boolean, number or date where a string was expected);
+        else ``error`` itself.
+    """
+    message = str(error)
+    if not message.startswith(f"{where}: "):
+        return error
+    detail = message[len(where) + 2 :]
+    named = _named_key(detail)
+    if named is None:
+        return error
+    for text in reversed(overrides):
+        key, value = parse_override(text)
+        if not _covers(key, named):
+            continue
+        return UserError(f"--set {clip(text)}: {detail}{_quoting_hint(text, key, value, detail)}")
+    return error
+
+
+def _quoting_hint(text: str, key: str, value: Any, detail: str) -> str:
+    """How to quote what a ``--set`` meant, when its quotes were what was missing."""
+    from ehcli.config.messages import toml_type
+
+    raw = text.partition("=")[2].strip()
+    # a word TOML reads as a boolean, number or date, where a string was wanted
+    # ("expected a string", or a choice that is that very word)
+    if not isinstance(value, str) and ("expected a string" in detail or f"'{raw}'" in detail):
+        return (
+            f"; {raw} was read as a TOML {toml_type(value)}: to give the string, quote it: "
+            f"--set '{key}=\"{raw}\"'"
+        )
+    parts = key.split(".")
+    if parts[0] == "sweep" and len(parts) > 3 and parts[1] in ("grid", "zip", "random"):
+        swept = ".".join(parts[2:])
+        return f"; a swept key holds dots: quote it, --set 'sweep.{parts[1]}.\"{swept}\"={raw}'"
+    return ""

@@ -34,7 +34,7 @@ import numpy as np
 from pydantic import BaseModel
 
 from ehcli import API_VERSION
-from ehcli.errors import UserError
+from ehcli.errors import UserError, did_you_mean
 from ehcli.plugin.contracts import (
     Controller,
     FrictionModel,
@@ -402,9 +402,10 @@ def resolve_plugin(kind: str, name: str, where: str, prefer: Sequence[str] = ())
     distribution, bare = split_name(name)
     offered = _named(kind, bare)
     if not offered:
+        installed = _installed_names(kind)
+        hint = did_you_mean(bare, installed.split(", "))
         raise UserError(
-            f"{where}: unknown {kind} {bare!r}; installed: {_installed_names(kind)} "
-            "(see `ehcli plugins`)"
+            f"{where}: unknown {kind} {bare!r}{hint}; installed: {installed} (see `ehcli plugins`)"
         )
     if distribution is not None:
         wanted = normalize_distribution(distribution)

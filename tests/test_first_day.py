@@ -1,0 +1,112 @@
+"""The stumbles of a first day (issue 27 item 7): typos get a "did you mean", a bad
+--set value is blamed on the --set, a word TOML reads as a boolean gets a quoting hint."""
+
+import pytest
+
+from ehcli.errors import did_you_mean
+from tests.conftest import base_experiment
+from tests.test_cli_errors import assert_clean_refusal
+
+
+@pytest.mark.parametrize(
+    "word, choices, meant",
+    [
+        ("K33", ["K3", "rho_K", "Ka_pos0"], "K3"),
+        ("k3", ["K3", "k4"], "K3"),  # the same name in another case first
+        ("karnop", ["coulomb", "karnopp-stribeck", "lugre"], "karnopp-stribeck"),
+        ("lugr", ["coulomb", "karnopp-stribeck", "lugre"], "lugre"),
+        ("controler", ["experiment", "controller", "plant"], "controller"),
+        ("duraton", ["name", "duration", "seed"], "duration"),
+    ],
+)
+def test_did_you_mean_finds_the_intended_name(word, choices, meant):
+    assert did_you_mean(word, choices) == f" (did you mean {meant}?)"
+
+
+def test_did_you_mean_stays_quiet_when_nothing_is_close():
+    assert did_you_mean("zzz", ["K3", "rho_K"]) == ""
+    assert did_you_mean("K3", ["K3"]) == "", "not the word itself"
+
+
+@pytest.mark.parametrize(
+    "tables, fragments",
+    [
+        ({"controller": {"K33": 1e-11}}, ["[controller] K33: unknown key (did you mean K3?)"]),
+        ({"plant": {"c_ng": 6e9}}, ["[plant] c_ng: unknown key (did you mean c_neg?)"]),
+        ({"friction": {"model": "karnop"}}, ["unknown friction 'karnop'", "karnopp-stribeck?)"]),
+        ({"controller": {"model": "alleyne-c"}}, ["unknown controller 'alleyne-c' (did you mean"]),
+        (
+            {"experiment": {"duraton": 2.0}},
+            ["[experiment] duraton: unknown key (did you mean duration?)"],
+        ),
+    ],
+)
+def test_a_typo_in_the_file_gets_a_suggestion(write_experiment, cli, tmp_path, tables, fragments):
+    doc = base_experiment(**tables)
+    path = write_experiment(doc)
+    result = cli("validate", path)
+    assert result.exit_code == 2
+    line = result.stderr.strip()
+    assert line.startswith(f"error: {path}: "), line  # the file's own value: the file
+    for fragment in fragments:
+        assert fragment in line, line
+
+
+def test_an_unknown_table_gets_a_suggestion(write_experiment, cli):
+    doc = base_experiment()
+    doc["controler"] = {"K3": 1e-11}
+    result = cli("validate", write_experiment(doc))
+    assert "unknown table [controler] (did you mean controller?)" in result.stderr
+
+
+@pytest.mark.parametrize(
+    "override, expected",
+    [
+        # issue 27: --set controller.K3=-1 was blamed on the file
+        (
+            "controller.K3=-1",
+            "error: --set controller.K3=-1: [controller] K3: must be greater than 0",
+        ),
+        (
+            "controller.K33=1e-11",
+            "error: --set controller.K33=1e-11: [controller] K33: unknown key (did you mean K3?)",
+        ),
+        (
+            "controler.K3=1e-11",
+            "error: --set controler.K3=1e-11: unknown table [controler] (did you mean controller?)",
+        ),
+        (
+            "friction.model=karnop",
+            "error: --set friction.model=karnop: [friction] model: unknown friction",
+        ),
+        (
+            "controller.velocity_cutoff=900",
+            "error: --set controller.velocity_cutoff=900: [controller] velocity_cutoff: must be below",
+        ),
+    ],
+)
+def test_a_bad_set_value_names_the_set(write_experiment, cli, tmp_path, override, expected):
+    path = write_experiment(base_experiment())
+    result = cli("run", path, "--set", override)
+    assert_clean_refusal(result, tmp_path)
+    assert result.stderr.startswith(expected), result.stderr
+    assert str(path) not in result.stderr, "the file is not to blame"
+
+
+def test_an_unquoted_word_read_as_a_boolean_gets_a_quoting_hint(write_experiment, cli, tmp_path):
+    path = write_experiment(base_experiment())
+    result = cli("validate", path, "--set", "controller.velocity=true")
+    assert result.exit_code == 2
+    assert (
+        "true was read as a TOML boolean: to give the string, quote it: "
+        "--set 'controller.velocity=\"true\"'" in result.stderr
+    ), result.stderr
+    # the hint works as given
+    assert cli("validate", path, "--set", 'controller.velocity="true"').exit_code == 0
+    # a name where a string is expected
+    result = cli("validate", path, "--set", "experiment.name=2")
+    assert "quote it: --set 'experiment.name=\"2\"'" in result.stderr
+    # a swept key's dots
+    result = cli("validate", path, "--set", "sweep.grid.controller.K3=[1e-11]")
+    assert """quote it, --set 'sweep.grid."controller.K3"=[1e-11]'""" in result.stderr
+    assert cli("validate", path, "--set", 'sweep.grid."controller.K3"=[1e-11]').exit_code == 0
