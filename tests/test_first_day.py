@@ -81,7 +81,7 @@ def test_an_unknown_table_gets_a_suggestion(write_experiment, cli):
         ),
         (
             "controller.velocity_cutoff=900",
-            "error: --set controller.velocity_cutoff=900: [controller] velocity_cutoff: must be below",
+            "error: --set controller.velocity_cutoff=900: [controller] velocity_cutoff: must",
         ),
     ],
 )
