@@ -110,3 +110,72 @@ def test_an_unquoted_word_read_as_a_boolean_gets_a_quoting_hint(write_experiment
     result = cli("validate", path, "--set", "sweep.grid.controller.K3=[1e-11]")
     assert """quote it, --set 'sweep.grid."controller.K3"=[1e-11]'""" in result.stderr
     assert cli("validate", path, "--set", 'sweep.grid."controller.K3"=[1e-11]').exit_code == 0
+
+
+# -- ehcli new -------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize(
+    "args", [[], ["--controller", "pi"], ["--controller", "alleyne-full", "--friction", "lugre"]]
+)
+def test_new_writes_a_commented_starter_that_validates_and_runs(cli, tmp_path, args):
+    result = cli("new", "my-experiment.toml", *args)
+    assert result.exit_code == 0, result.output
+    path = tmp_path / "my-experiment.toml"
+    text = path.read_text()
+    assert 'name = "my-experiment"' in text
+    assert "# m/Pa, pressure-error gain" in text or args, "C2's K3 with its unit and meaning"
+    assert text.count("#") > 30, "commented: every key says its unit and meaning"
+    assert "next: ehcli validate my-experiment.toml" in result.output
+    assert cli("validate", path).exit_code == 0
+    # it runs (on a short duration, to keep the suite fast)
+    ran = cli("run", path, "--set", "experiment.duration=6", "--out", tmp_path / "r")
+    assert ran.exit_code == 0, ran.output
+    import pandas as pd
+
+    cases = pd.read_parquet(tmp_path / "r" / "cases.parquet")
+    assert (cases["status"] == "ok").all()
+    # its commented sweep validates when uncommented
+    lines = text.splitlines()
+    sweep = lines.index(next(line for line in lines if line.startswith("# [sweep]")))
+    uncommented = [line[2:] for line in lines[sweep : sweep + 3]]
+    path.write_text("\n".join([*lines[:sweep], *uncommented]) + "\n")
+    checked = cli("validate", path)
+    assert checked.exit_code == 0 and "12 case(s)" in checked.output, checked.output
+
+
+def test_the_default_starter_tracks_the_papers_sine(cli, tmp_path):
+    # C2 on the frictionless rig at its defaults: a first run that tracks
+    assert cli("new", "first.toml").exit_code == 0
+    assert cli("run", "first.toml", "--out", tmp_path / "first").exit_code == 0
+    import pandas as pd
+
+    row = pd.read_parquet(tmp_path / "first" / "cases.parquet").iloc[0]
+    assert row["rms_error"] < 20.0 and abs(row["phase_lag_deg"]) < 5.0  # of a 131 N sine
+
+
+def test_new_refuses_an_existing_file_and_an_unknown_plugin(cli, tmp_path):
+    (tmp_path / "taken.toml").write_text("# mine\n")
+    result = cli("new", "taken.toml")
+    assert_clean_refusal(result, tmp_path, "taken.toml: exists")
+    assert (tmp_path / "taken.toml").read_text() == "# mine\n", "never overwritten"
+    result = cli("new", "x.toml", "--controller", "alleyne-c3")
+    assert_clean_refusal(result, tmp_path, "unknown controller 'alleyne-c3' (did you mean")
+    assert not (tmp_path / "x.toml").exists()
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["taken.toml"], "no temporary left"
+
+
+def test_a_starter_names_the_plugin_keys_without_a_default():
+    from pydantic import Field
+
+    from ehcli.api import PluginParams
+    from ehcli.config.starter import _key_lines
+
+    class Params(PluginParams):
+        gain: float = Field(description="loop gain, V/N")
+        cutoff: float = Field(70.0, gt=0, description="filter, Hz")
+
+    lines, missing = _key_lines(Params)
+    assert missing == ["gain"]
+    assert lines[0].startswith("# gain = ...") and "REQUIRED" in lines[0] and "V/N" in lines[0]
+    assert lines[1].startswith("cutoff = 70.0") and lines[1].endswith("# Hz, filter")

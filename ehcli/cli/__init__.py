@@ -39,6 +39,7 @@ COMMANDS = {
     "run": ("running", "run"),
     "tune": ("running", "tune"),
     "validate": ("running", "validate"),
+    "new": ("new", "new"),
     "plugins": ("plugins", "plugins"),
     "compare": ("results", "compare"),
     "plot": ("results", "plot"),
