@@ -2,6 +2,7 @@
 command, -h, and the exit codes and shell completion in `ehcli --help`."""
 
 import os
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -65,3 +66,32 @@ def test_shell_completion_script_is_generated():
     script = Path(sys.executable).parent / "ehcli"  # the installed command, as a shell runs it
     out = subprocess.run([str(script)], env=env, capture_output=True, text=True, check=True)
     assert "complete" in out.stdout and "_ehcli_completion" in out.stdout
+
+
+def _shipped_run_names() -> set[str]:
+    import tomllib
+
+    names = set()
+    for path in (Path(__file__).parents[1] / "experiments").rglob("*.toml"):
+        name = tomllib.loads(path.read_text(encoding="utf-8")).get("experiment", {}).get("name")
+        if name:
+            names.add(name)
+    return names
+
+
+@pytest.mark.parametrize(
+    "path, command", [((), main), *COMMANDS], ids=["ehcli", *(" ".join(p) for p, _ in COMMANDS)]
+)
+def test_help_examples_name_shipped_files_and_the_runs_they_make(path, command, cli):
+    # issue 27: examples used results/fig15-c2ff and sweep.toml, which nothing shipped makes
+    repo = Path(__file__).parents[1]
+    examples = cli(*path, "-h").output.split("Examples:")[1]
+    made = set(re.findall(r"--out (results/[\w.-]+)", examples))
+    made |= {f"results/{n}" for n in _shipped_run_names()}
+    for run in re.findall(r"results/[\w.+-]+", examples):
+        assert run.split(".history")[0] in made, f"{run} in `ehcli {' '.join(path)} -h`"
+    written = set(re.findall(r"ehcli new (\S+)", examples))
+    for toml in re.findall(r"(?<![\w/-])([\w./-]+\.toml)", examples):
+        shipped = (repo / toml).is_file()
+        output = toml in written or re.search(rf"(-o|--write-toml|>) {re.escape(toml)}", examples)
+        assert shipped or output, f"{toml} in `ehcli {' '.join(path)} -h` is not shipped"

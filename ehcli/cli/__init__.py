@@ -91,7 +91,7 @@ def main():
     \b
     Examples:
       ehcli run experiments/paper/fig14-c2.toml --plot
-      ehcli compare results/fig14-c2 results/fig15-c2ff
+      ehcli compare results/fig14-c2 results/fig15-c2-step
       ehcli runs
 
     \b

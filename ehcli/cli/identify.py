@@ -69,7 +69,7 @@ def identify_friction(target, case, min_speed, output, write_toml, model, keys):
     \b
     Examples:
       ehcli identify friction results/fig14-c2 --write-toml friction.toml
-      ehcli identify friction results/sweep --case 3 --model lugre --fit Fs,Fc,sigma2
+      ehcli identify friction results/compare-models --case 5 --model lugre --fit Fs,Fc,sigma2
     """
     from ehcli.analysis.identify import eq4_friction, fit_friction, scatter_figure
     from ehcli.plugin.registry import load_plugin

@@ -130,8 +130,8 @@ def plot(runs, cases, signals, window, output):
     \b
     Examples:
       ehcli plot results/fig14-c2
-      ehcli plot results/fig14-c2 results/fig15-c2ff --window 4:7 -o overlay.svg
-      ehcli plot results/sweep --case 0 --case 3 --signals force,ctrl.Ka_pos
+      ehcli plot results/fig14-c2 results/fig15-c2-step --window 4:7 -o overlay.svg
+      ehcli plot results/compare-models --case 0 --case 3 --signals force,ctrl.Ka_pos
     """
     from ehcli.analysis.plot import make_figure, parse_window, save_figure
 
@@ -162,7 +162,7 @@ def export(run_dir, case, output):
     \b
     Examples:
       ehcli export results/fig14-c2 -o fig14-case0.parquet
-      ehcli export results/sweep --case 3 -o case3.parquet
+      ehcli export results/compare-models --case 3 -o case3.parquet
     """
     from ehcli.analysis.export import export_case
 

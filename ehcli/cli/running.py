@@ -125,9 +125,10 @@ def run(file, out, overrides, batch_size, jobs, executor, scheduler, resume, wit
     \b
     Examples:
       ehcli run experiments/paper/fig14-c2.toml --plot
-      ehcli run sweep.toml --set controller.K3=2e-11 --jobs 2
-      ehcli run sweep.toml --out results/k3 --resume
-      ehcli run sweep.toml --executor dask --scheduler tcp://host:8786
+      ehcli run experiments/friction/compare-models.toml --set sweep.repeat=4 --jobs 2
+      ehcli run experiments/paper/fig14-c2.toml --set controller.K3=2e-11 --out results/k3
+      ehcli run experiments/friction/compare-models.toml --resume
+      ehcli run experiments/friction/compare-models.toml --executor dask --scheduler tcp://host:8786
     """
     if strict:
         _refuse_broken_plugins()
@@ -353,7 +354,7 @@ def validate(file, overrides, strict):
     \b
     Examples:
       ehcli validate experiments/paper/fig14-c2.toml
-      ehcli validate sweep.toml --set sweep.random.n=1000 --strict
+      ehcli validate experiments/friction/compare-models.toml --set sweep.repeat=8 --strict
       ehcli validate experiments/paper/tune/fig14-c2.toml
     """
     from ehcli.config import load_experiment
