@@ -11,7 +11,8 @@ from tests.conftest import EHCLI, base_experiment
 
 def test_a_rerun_keeps_the_previous_run_and_runs_lists_both(write_experiment, cli, tmp_path):
     path = write_experiment(base_experiment(experiment={"duration": 0.2}))
-    assert cli("run", path, "--plot").exit_code == 0  # results/t, with its plot
+    first_run = cli("run", path, "--plot")  # results/t, with its plot
+    assert first_run.exit_code == 0 and "previous run" not in first_run.output
     first = pd.read_parquet(tmp_path / "results" / "t" / "cases.parquet")
     # the rerun as a shell runs it, so that run.json records its command line
     rerun = subprocess.run(
@@ -21,6 +22,8 @@ def test_a_rerun_keeps_the_previous_run_and_runs_lists_both(write_experiment, cl
     )
     assert rerun.returncode == 0, rerun.stderr
     (kept,) = (tmp_path / "results" / "t.history").iterdir()
+    # the rerun says where the run it replaced went
+    assert f"previous run: kept in {kept.relative_to(tmp_path)}/" in rerun.stdout.decode()
     # the earlier run whole, plot and all; the newest where the name says
     assert (kept / "plot.png").stat().st_size > 10_000
     pd.testing.assert_frame_equal(pd.read_parquet(kept / "cases.parquet"), first)

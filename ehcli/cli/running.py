@@ -164,6 +164,8 @@ def run(file, out, overrides, batch_size, jobs, executor, scheduler, resume, wit
         if line is not None:
             click.echo(f"note: {line}", err=True)
 
+    # where a run this one replaces goes (<name>.history/<its start>): what is new there after
+    kept_before = _kept_runs(run_dir)
     # what resumes this run: every option as given, --out the folder it writes
     again = _resume_command(
         file, run_dir, overrides, batch_size, jobs, executor, scheduler, with_plot, strict
@@ -198,8 +200,16 @@ def run(file, out, overrides, batch_size, jobs, executor, scheduler, resume, wit
     progress.close()
     if not early_notes:
         _notes(experiment)
-    _summarize(summary, total, with_plot)
+    _summarize(summary, total, with_plot, sorted(_kept_runs(run_dir) - kept_before))
     sys.exit(1 if summary.failed else 0)
+
+
+def _kept_runs(run_dir: Path) -> set[Path]:
+    """The earlier runs of ``run_dir`` kept in its history folder."""
+    from ehcli.store import history_folder
+
+    history = history_folder(run_dir)
+    return set(history.iterdir()) if history.is_dir() else set()
 
 
 def _resume_command(
@@ -280,8 +290,11 @@ def _case_line(row: dict, varied_keys: list[str]) -> str:
     return line
 
 
-def _summarize(summary: RunSummary, total: int, with_plot: bool) -> None:
-    """The run's last lines: resumed and status counts, where the results (and plot) are."""
+def _summarize(
+    summary: RunSummary, total: int, with_plot: bool, kept: list[Path] | None = None
+) -> None:
+    """The run's last lines: resumed and status counts, where the results (and plot) are,
+    and where the run it replaced was kept."""
     if summary.resumed_cases:
         click.echo(f"resumed: {summary.resumed_cases} case(s) were already stored")
     if total > CASE_LINES:
@@ -290,6 +303,8 @@ def _summarize(summary: RunSummary, total: int, with_plot: bool) -> None:
     click.echo(
         f"results: {summary.run_dir}/  (cases.parquet, timeseries/, experiment.toml, run.json)"
     )
+    for folder in kept or []:
+        click.echo(f"previous run: kept in {folder}/  (ehcli runs {summary.run_dir} lists them)")
     if with_plot:
         from ehcli.store import RunFolder
 
