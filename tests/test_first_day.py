@@ -1,6 +1,8 @@
 """The stumbles of a first day (issue 27 item 7): typos get a "did you mean", a bad
 --set value is blamed on the --set, a word TOML reads as a boolean gets a quoting hint."""
 
+import os
+
 import pytest
 
 from ehcli.errors import did_you_mean
@@ -179,3 +181,51 @@ def test_a_starter_names_the_plugin_keys_without_a_default():
     assert missing == ["gain"]
     assert lines[0].startswith("# gain = ...") and "REQUIRED" in lines[0] and "V/N" in lines[0]
     assert lines[1].startswith("cutoff = 70.0") and lines[1].endswith("# Hz, filter")
+
+
+# -- a line before numba compiles ------------------------------------------------------
+
+
+def test_is_cached_reads_numbas_cache_index(tmp_path):
+    # a function of its own, in a module and a cache folder of their own (a process of its
+    # own too: numba reads its cache folder once): not cached before its first call
+    import subprocess
+    import sys
+
+    (tmp_path / "fresh_module.py").write_text(
+        "import numba\n\n@numba.njit(cache=True)\ndef twice(x):\n    return 2.0 * x\n"
+    )
+    code = (
+        "from fresh_module import twice\n"
+        "from ehcli.engine.kernels import is_cached\n"
+        "before = is_cached(twice)\n"
+        "assert twice(2.0) == 4.0\n"
+        "print(before, is_cached(twice))\n"
+    )
+    env = {**os.environ, "NUMBA_CACHE_DIR": str(tmp_path / "cache"), "PYTHONPATH": str(tmp_path)}
+    out = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, env=env, check=True
+    )
+    assert out.stdout.split() == ["False", "True"], out.stderr
+
+
+def test_run_says_what_numba_compiles_before_it_does(write_experiment, cli, monkeypatch):
+    from ehcli.engine import loop
+
+    path = write_experiment(base_experiment(experiment={"duration": 0.1}))
+    monkeypatch.setattr(loop, "is_cached", lambda dispatcher: False)  # as on a fresh clone
+    result = cli("run", path)
+    assert result.exit_code == 0
+    assert (
+        "note: compiling the compiled loop once (numba), about 30 s; later runs load it"
+        in result.stderr
+    ), result.stderr
+    # C2 runs the compiled loop; backstepping (no compiled step) the plant's loop
+    full = base_experiment(experiment={"duration": 0.1})
+    full["controller"] = {"model": "alleyne-full"}
+    backstepping = write_experiment(full, "full.toml")
+    result = cli("run", backstepping, "--out", "full")
+    assert "note: compiling the plant once (numba), about 6 s" in result.stderr, result.stderr
+    monkeypatch.setattr(loop, "is_cached", lambda dispatcher: True)  # every later run
+    result = cli("run", path)
+    assert "compiling" not in result.stderr

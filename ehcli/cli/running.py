@@ -163,6 +163,8 @@ def run(file, out, overrides, batch_size, jobs, executor, scheduler, resume, wit
         line = stale_note(writer)
         if line is not None:
             click.echo(f"note: {line}", err=True)
+        if executor == "local":  # a Dask worker compiles, or not, with its own cache
+            _compile_note(experiment, batch_size)
 
     # where a run this one replaces goes (<name>.history/<its start>): what is new there after
     kept_before = _kept_runs(run_dir)
@@ -266,6 +268,16 @@ def _announce(experiment: Experiment, notes: bool = True) -> None:
         )
     if notes:
         _notes(experiment)
+
+
+def _compile_note(experiment: Experiment, batch_size: int | None) -> None:
+    """A line before a first run's silent half minute: what numba compiles, how long."""
+    from ehcli.engine.loop import compile_note
+
+    per_batch = min(len(experiment.cases), batch_size or experiment.config.sweep.batch_size)
+    line = compile_note(experiment.cases[0], per_batch, experiment.recording)
+    if line is not None:
+        click.echo(f"note: {line}", err=True)
 
 
 def _notes(experiment: Experiment) -> None:

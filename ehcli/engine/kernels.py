@@ -15,7 +15,7 @@ from numba.extending import intrinsic
 from ehcli.plugin.compiled import controller_kernel_signature
 from ehcli.plugin.contracts import friction_kernel_signature
 
-__all__ = ["bound_entry_point", "controller_from_address", "kernel_from_address"]
+__all__ = ["bound_entry_point", "controller_from_address", "is_cached", "kernel_from_address"]
 
 
 def _from_address(function_type: types.FunctionType) -> Any:
@@ -62,3 +62,19 @@ def bound_entry_point(dispatcher: Dispatcher[Any], *args: object) -> Callable[..
     signature = tuple(dispatcher.typeof_pyval(arg) for arg in args)
     # numba builds CompileResult as a namedtuple from a list of fields, which mypy cannot read
     return dispatcher.overloads[signature].entry_point  # type: ignore[attr-defined]
+
+
+def is_cached(dispatcher: Dispatcher[Any]) -> bool:
+    """Whether numba's on-disk cache holds ``dispatcher`` compiled for this source and CPU.
+
+    False on a first run (a fresh clone, the source changed since, another
+    CPU): its first call then compiles, which for the compiled loop takes
+    half a minute. Read from the cache's index (numba's private layout; when
+    it cannot be read, True: nothing is said rather than something wrong).
+    """
+    try:
+        index = dispatcher._cache._cache_file._load_index()  # type: ignore[attr-defined]
+        magic = dispatcher.targetctx.codegen().magic_tuple()
+    except Exception:  # noqa: BLE001 -- another numba's layout: cannot tell
+        return True
+    return any(key[1] == magic for key in index)

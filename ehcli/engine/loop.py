@@ -18,9 +18,9 @@ import numpy as np
 
 from ehcli.config import Case, resolved_plant
 from ehcli.config.recording import Recording
-from ehcli.engine.compiled_loop import run_compiled_blocks
+from ehcli.engine.compiled_loop import _run_block, run_compiled_blocks
 from ehcli.engine.estimator import ButterworthEstimator, KalmanBank, build_estimator
-from ehcli.engine.kernels import bound_entry_point
+from ehcli.engine.kernels import bound_entry_point, is_cached
 from ehcli.engine.plant import PARALLEL_MIN_CASES, advance, advance_parallel
 from ehcli.engine.replay import ReplaySource
 from ehcli.engine.sensors import Sensors
@@ -38,6 +38,7 @@ __all__ = [
     "SimulatedSource",
     "StepError",
     "TIMESERIES_UNITS",
+    "compile_note",
     "load_compiled_code",
     "runs_compiled",
     "simulate_batch",
@@ -506,6 +507,37 @@ def _assemble(loop: _Loop, run: _LoopRun) -> BatchResult:
 def runs_compiled(cases: list[Case], recording: Recording | None = None) -> bool:
     """Whether a batch of ``cases`` runs on the compiled loop (see :func:`simulate_batch`)."""
     return _compiled_step(_build_loop(cases, recording, record_all=False)) is not None
+
+
+#: What numba compiles on a first run, and about how long it takes [s] (2 idle cores).
+_FIRST_COMPILE = {"the compiled loop": 30, "the plant": 6}
+
+
+def compile_note(case: Case, batch_cases: int, recording: Recording | None = None) -> str | None:
+    """``compiling the compiled loop once (numba), about 30 s, ...``: what a run of
+    cases like ``case`` (``batch_cases`` a batch) will compile first, or None.
+
+    None when numba's cache holds it (every later run: loaded in about a
+    second), for a replay (no plant), or when the case's plugins fail to
+    start (its batch says so).
+    """
+    if recording is not None:
+        return None
+    try:
+        compiled = runs_compiled([case], recording)
+    except Exception:  # noqa: BLE001 -- a plugin that fails: its batch reports it
+        return None
+    if compiled:
+        what, dispatcher = "the compiled loop", _run_block
+    else:
+        parallel = batch_cases >= PARALLEL_MIN_CASES
+        what, dispatcher = "the plant", advance_parallel if parallel else advance
+    if is_cached(dispatcher):
+        return None
+    return (
+        f"compiling {what} once (numba), about {_FIRST_COMPILE[what]} s; "
+        "later runs load it from numba's cache"
+    )
 
 
 def load_compiled_code(cases: list[Case], recording: Recording | None = None) -> None:
