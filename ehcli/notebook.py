@@ -7,7 +7,7 @@ between::
 
     run = ehcli.run_file("experiments/paper/fig14-c2.toml",
                          set={"controller.K3": 2e-11, "experiment.duration": 5.0},
-                         out="results/k3")
+                         out="results/k3", jobs=2)     # a progress bar; in Jupyter a widget
     run.cases[["case", "rms_error", "u_rms"]]   # cases.parquet, a DataFrame
     run.timeseries(cases=[0], columns=["t", "force", "force_ref"])
     run.config["controller"]["K3"]              # experiment.toml as run
@@ -142,7 +142,11 @@ def run_file(
     set: Mapping[str, Any] | None = None,  # noqa: A002 -- the CLI's --set, by name
     out: str | Path | None = None,
     jobs: int = 1,
+    executor: str = "local",
+    scheduler: str | None = None,
     resume: bool = False,
+    batch_size: int | None = None,
+    progress: bool = True,
 ) -> Run:
     """Run an experiment file as ``ehcli run`` does and return the stored run.
 
@@ -157,22 +161,141 @@ def run_file(
         The run's folder (default: ``results/<experiment name>`` in the
         current directory, as the CLI's).
     jobs : int
-        Local processes.
+        Local processes (or workers of a local Dask cluster), as ``--jobs``.
+    executor : {"local", "dask"}
+        ``"dask"``: batches on a Dask cluster, as ``--executor dask``.
+    scheduler : str, optional
+        A Dask scheduler's address (``tcp://host:8786``); default a local cluster.
     resume : bool
         Keep what an interrupted run of the same experiment stored.
+    batch_size : int, optional
+        At most this many cases a batch (default ``[sweep] batch_size``).
+    progress : bool
+        Show the progress: tqdm's notebook bar in Jupyter (with ipywidgets),
+        else the CLI's bar on a terminal or its plain lines on stderr; and
+        the line saying what numba compiles on a first run.
 
     Returns
     -------
     Run
+
+    Notes
+    -----
+    run.json's ``ehcli_command`` is the ``ehcli run`` command that does
+    the same (not the Python process's own command line, a kernel's).
     """
     from ehcli.config import load_experiment
+    from ehcli.errors import UserError
     from ehcli.run.runner import run_experiment
 
+    if executor not in ("local", "dask"):
+        raise UserError(f"executor: {executor!r}; choose 'local' or 'dask'")
+    if scheduler is not None and executor != "dask":
+        raise UserError("scheduler goes with executor='dask'")
+    if jobs < 1 or (batch_size is not None and batch_size < 1):
+        raise UserError("jobs and batch_size: at least 1")
     overrides = [_override(key, value) for key, value in (set or {}).items()]
     experiment = load_experiment(Path(path), overrides)
     folder = Path(out) if out is not None else Path("results") / experiment.config.experiment.name
-    summary = run_experiment(experiment, folder, jobs=jobs, resume=resume)
+    command = _equivalent_command(path, overrides, folder, jobs, executor, scheduler, batch_size)
+    shown = _progress(len(experiment.cases)) if progress else None
+    if progress and executor == "local":
+        _compile_line(experiment, batch_size)
+    try:
+        summary = run_experiment(
+            experiment,
+            folder,
+            batch_size=batch_size,
+            jobs=jobs,
+            executor=executor,
+            scheduler=scheduler,
+            resume=resume,
+            progress=shown,
+            command=command,
+        )
+    finally:
+        if shown is not None:
+            shown.close()
     return Run(summary.run_dir)
+
+
+def _equivalent_command(
+    path: str | Path,
+    overrides: list[str],
+    folder: Path,
+    jobs: int,
+    executor: str,
+    scheduler: str | None,
+    batch_size: int | None,
+) -> list[str]:
+    """The ``ehcli run`` command (argv) that does what a :func:`run_file` call does."""
+    words = ["ehcli", "run", str(path)]
+    for override in overrides:
+        words += ["--set", override]
+    words += ["--out", str(folder)]
+    if jobs != 1:
+        words += ["--jobs", str(jobs)]
+    if executor != "local":
+        words += ["--executor", executor]
+    if scheduler is not None:
+        words += ["--scheduler", scheduler]
+    if batch_size is not None:
+        words += ["--batch-size", str(batch_size)]
+    return words
+
+
+def _compile_line(experiment: Any, batch_size: int | None) -> None:
+    """What numba compiles on a first run, before it does (on stderr, as the CLI)."""
+    import sys
+
+    from ehcli.engine.loop import compile_note
+
+    per_batch = min(len(experiment.cases), batch_size or experiment.config.sweep.batch_size)
+    line = compile_note(experiment.cases[0], per_batch, experiment.recording)
+    if line is not None:
+        print(f"note: {line}", file=sys.stderr)
+
+
+def _in_jupyter() -> bool:
+    """Whether this is a Jupyter kernel with ipywidgets, where tqdm draws a notebook bar
+    (the test tqdm.autonotebook makes)."""
+    import sys
+
+    if "ipykernel.zmqshell" not in sys.modules:
+        return False
+    try:
+        from tqdm.notebook import IProgress  # type: ignore[attr-defined]
+    except ImportError:
+        return False
+    return IProgress is not None
+
+
+def _progress(total: int) -> Any:
+    """The progress a run shows: tqdm's notebook bar in Jupyter, else the CLI's."""
+    from ehcli.run.progress import Progress
+
+    if not _in_jupyter():
+        return Progress(total)
+
+    class NotebookProgress(Progress):
+        """The CLI's progress, drawn as tqdm's notebook widget (``tqdm.notebook``)."""
+
+        def _new_bar(self, total_samples: int, done_samples: int) -> Any:
+            from tqdm.notebook import tqdm as notebook_tqdm
+
+            return notebook_tqdm(
+                total=total_samples,
+                initial=done_samples,
+                desc=self._cases(),
+                unit=" samples",
+                unit_scale=True,
+                leave=True,
+            )
+
+        def _line(self, text: str) -> None:
+            print(text)  # a notebook cell's output, under the bar
+
+    return NotebookProgress(total, stream=None)
 
 
 def _override(key: str, value: Any) -> str:

@@ -1,5 +1,6 @@
 """The Python API for notebooks (``ehcli.run_file``, ``ehcli.open``) over the CLI's store."""
 
+import io
 import json
 
 import matplotlib
@@ -69,3 +70,107 @@ def test_run_file_says_which_key_is_wrong(write_experiment, tmp_path):
     with pytest.raises(UserError, match="K3"):
         ehcli.run_file(path, set={"controller.K3": -1.0}, out=tmp_path / "bad")
     assert not (tmp_path / "bad").exists()
+
+
+def test_run_file_takes_jobs_and_records_the_command_that_does_the_same(
+    write_experiment, tmp_path, capsys
+):
+    # issue 27: the Python API had no jobs/executor/scheduler, showed no progress, and its
+    # runs were recorded with the command `ehcli` alone (a kernel's argv)
+    path = write_experiment(
+        base_experiment(experiment={"duration": 0.2}, sweep={"repeat": 3, "batch_size": 1})
+    )
+    run = ehcli.run_file(path, set={"controller.K3": 3e-11}, out=tmp_path / "j", jobs=2)
+    info = run.info
+    assert info["executor"] == "processes" and info["processes"] == 2
+    command = info["ehcli_command"]
+    assert command == [
+        "ehcli", "run", str(path), "--set", "controller.K3=3e-11", "--out", str(tmp_path / "j"),
+        "--jobs", "2",
+    ]  # fmt: skip
+    # the command does what the call did
+    from click.testing import CliRunner
+
+    from ehcli.cli import main
+
+    again = CliRunner().invoke(main, [*command[1:-4], "--out", str(tmp_path / "again")])
+    assert again.exit_code == 0, again.output
+    pd.testing.assert_frame_equal(
+        run.cases.drop(columns="run_id"),
+        ehcli.open(tmp_path / "again").cases.drop(columns="run_id"),
+    )
+    # the progress, as the CLI's when not in Jupyter: plain lines on stderr
+    assert "progress: 3/3 cases in" in capsys.readouterr().err
+    quiet = ehcli.run_file(path, out=tmp_path / "q", progress=False)
+    assert capsys.readouterr().err == "" and quiet.info["executor"] == "inline"
+
+
+def test_run_file_in_jupyter_draws_tqdms_notebook_bar(
+    write_experiment, tmp_path, monkeypatch, capsys
+):
+    # in a Jupyter kernel with ipywidgets the bar is tqdm.notebook's widget; here a
+    # console tqdm stands in for the widget, recording what it is told
+    import tqdm
+    import tqdm.notebook
+
+    from ehcli import notebook
+
+    bars = []
+
+    class Widget(tqdm.tqdm):
+        def __init__(self, *args, **kwargs):
+            kwargs["file"] = io.StringIO()
+            super().__init__(*args, **kwargs)
+            bars.append(self)
+
+    monkeypatch.setattr(notebook, "_in_jupyter", lambda: True)
+    monkeypatch.setattr(tqdm.notebook, "tqdm", Widget)
+    path = write_experiment(base_experiment(experiment={"duration": 0.2}, sweep={"repeat": 2}))
+    ehcli.run_file(path, out=tmp_path / "nb")
+    (bar,) = bars
+    assert bar.n == bar.total == 2 * 200  # samples x cases, every one done
+    assert bar.desc == "2/2 cases" and bar.leave
+    out = capsys.readouterr()
+    assert "2/2 cases in" in out.out and "progress:" not in out.err  # under the bar, not stderr
+
+
+def test_run_file_refuses_bad_options_before_anything_runs(write_experiment, tmp_path):
+    path = write_experiment(base_experiment(experiment={"duration": 0.2}))
+    with pytest.raises(UserError, match="choose 'local' or 'dask'"):
+        ehcli.run_file(path, out=tmp_path / "x", executor="slurm")
+    with pytest.raises(UserError, match="scheduler goes with executor='dask'"):
+        ehcli.run_file(path, out=tmp_path / "x", scheduler="tcp://host:8786")
+    with pytest.raises(UserError, match="at least 1"):
+        ehcli.run_file(path, out=tmp_path / "x", jobs=0)
+    assert not (tmp_path / "x").exists()
+
+
+def test_run_file_on_dask(write_experiment, tmp_path):
+    pytest.importorskip("dask.distributed")
+    path = write_experiment(base_experiment(experiment={"duration": 0.2}, sweep={"repeat": 2}))
+    run = ehcli.run_file(path, out=tmp_path / "d", executor="dask", jobs=1, progress=False)
+    assert run.info["executor"] == "dask" and run.info["ehcli_command"][-2:] == [
+        "--executor",
+        "dask",
+    ]
+    assert (run.cases["status"] == "ok").all()
+
+
+def test_a_real_jupyter_kernel_shows_the_widget(write_experiment, tmp_path):
+    # where Jupyter is installed (ipykernel, ipywidgets, nbclient: not ehcli's dependencies),
+    # the bar is a widget in the cell's output and the run's command is ehcli run's
+    nbformat = pytest.importorskip("nbformat")
+    nbclient = pytest.importorskip("nbclient")
+    pytest.importorskip("ipykernel")
+    pytest.importorskip("ipywidgets")
+    path = write_experiment(base_experiment(experiment={"duration": 0.2}, sweep={"repeat": 2}))
+    notebook = nbformat.v4.new_notebook()
+    source = (
+        f"import ehcli\nrun = ehcli.run_file({str(path)!r}, out={str(tmp_path / 'j')!r})\n"
+        "print(run.info['ehcli_command'][:2])"
+    )
+    notebook.cells = [nbformat.v4.new_code_cell(source)]
+    nbclient.NotebookClient(notebook, timeout=600, kernel_name="python3").execute()
+    outputs = notebook.cells[0].outputs
+    assert any("application/vnd.jupyter.widget-view+json" in o.get("data", {}) for o in outputs)
+    assert any("['ehcli', 'run']" in o.get("text", "") for o in outputs)

@@ -668,6 +668,7 @@ def run_experiment(
     resume: bool = False,
     progress: Progress | None = None,
     opened: Callable[[RunWriter], None] | None = None,
+    command: Sequence[str] | None = None,
 ) -> RunSummary:
     """Run every case of ``experiment`` and store the run in ``run_dir``.
 
@@ -695,6 +696,9 @@ def run_experiment(
         Called with the :class:`~ehcli.store.RunWriter` once the folder is
         locked and opened, before any batch runs (its ``stale`` tells whose
         dead run's folder it took over: :func:`stale_note`).
+    command : sequence of str, optional
+        The command run.json records (default ``sys.argv``; the Python API
+        gives the ``ehcli run`` command that does what it did).
 
     Raises
     ------
@@ -767,7 +771,7 @@ def run_experiment(
             "batches": len(tracker.jobs),
         }
         cases = pd.DataFrame(rows).sort_values("case", ignore_index=True)
-        info = run_info(experiment, identity, started, timings, resumed, executor, jobs)
+        info = run_info(experiment, identity, started, timings, resumed, executor, jobs, command)
         info["executor"] = runner.kind
         info["processes"] = runner.processes
         info["threads_per_process"] = runner.threads
@@ -952,13 +956,14 @@ def run_info(
     resumed: int,
     executor: str,
     jobs: int,
+    command: Sequence[str] | None = None,
 ) -> dict:
     """run.json: what ran, where, with which versions and plugins, how long it took."""
     import ehcli
 
     experiment_repository = source_state(experiment.path.resolve(), whole_repository=True)
     info = {
-        "ehcli_command": sys.argv,
+        "ehcli_command": list(sys.argv if command is None else command),
         "versions": library_versions(("dask",) if executor == "dask" else ()),
         # the code that ran: ehcli's checkout (an editable install), else null
         "code": source_state(Path(ehcli.__file__).resolve().parent),
