@@ -140,7 +140,7 @@ def test_real_cluster_store_equals_two_local_jobs_bit_for_bit(cluster, tmp_path)
     assert sorted(p.name for p in workers_home.iterdir() if not p.name.endswith(".log")) == [
         "scheduler.json"
     ]
-    assert (dask_dir / "cases.parquet").read_bytes() == (local_dir / "cases.parquet").read_bytes()
+    # (the same cases.parquet but each run's own run_id: compared below, without it)
     parts = sorted(p.name for p in (local_dir / "timeseries").iterdir())
     assert parts == [f"case-{i:06d}.parquet" for i in range(6)]
     assert sorted(p.name for p in (dask_dir / "timeseries").iterdir()) == parts

@@ -7,7 +7,8 @@ from tests.conftest import base_experiment
 
 def tables(run_dir):
     ts = pq.read_table(run_dir / "timeseries")
-    return pq.read_table(run_dir / "cases.parquet"), ts
+    # each run has an id of its own (run_id): the rest is the same to the byte
+    return pq.read_table(run_dir / "cases.parquet").drop_columns("run_id"), ts
 
 
 def test_same_seed_same_contents_other_seed_other_noise(write_experiment, cli, tmp_path):

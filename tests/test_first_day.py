@@ -171,13 +171,13 @@ def test_a_starter_names_the_plugin_keys_without_a_default():
     from pydantic import Field
 
     from ehcli.api import PluginParams
-    from ehcli.config.starter import _key_lines
+    from ehcli.config.starter import key_lines
 
     class Params(PluginParams):
         gain: float = Field(description="loop gain, V/N")
         cutoff: float = Field(70.0, gt=0, description="filter, Hz")
 
-    lines, missing = _key_lines(Params)
+    lines, missing = key_lines(Params)
     assert missing == ["gain"]
     assert lines[0].startswith("# gain = ...") and "REQUIRED" in lines[0] and "V/N" in lines[0]
     assert lines[1].startswith("cutoff = 70.0") and lines[1].endswith("# Hz, filter")

@@ -18,7 +18,7 @@ from pydantic_core import PydanticUndefined
 
 from ehcli.config.units import field_unit
 
-__all__ = ["Starter", "experiment_name", "starter_experiment"]
+__all__ = ["Starter", "experiment_name", "key_lines", "starter_experiment"]
 
 #: What a starter file runs when no controller or friction model is named.
 DEFAULT_CONTROLLER = "alleyne-c2"
@@ -46,7 +46,7 @@ def _toml_value(value: Any) -> str:
     return tomli_w.dumps({"v": value}).split("=", 1)[1].strip()
 
 
-def _key_lines(params: type[BaseModel], width: int = 30) -> tuple[list[str], list[str]]:
+def key_lines(params: type[BaseModel], width: int = 30) -> tuple[list[str], list[str]]:
     """One line per field: ``key = default  # unit, description``; the keys without a default."""
     lines, missing = [], []
     for name, field in params.model_fields.items():
@@ -116,8 +116,8 @@ def starter_experiment(
 
     controller_cls = load_plugin("controller", controller, "--controller")
     friction_cls = load_plugin("friction", friction, "--friction")
-    controller_lines, missing = _key_lines(controller_cls.Params)
-    friction_lines, friction_missing = _key_lines(friction_cls.Params)
+    controller_lines, missing = key_lines(controller_cls.Params)
+    friction_lines, friction_missing = key_lines(friction_cls.Params)
     summary = (controller_cls.__doc__ or "").strip().splitlines()[0].replace("``", "")
     path = path or f"{name}.toml"
     friction_model = _padded(f"model = {_toml_value(friction)}", "see `ehcli plugins`")

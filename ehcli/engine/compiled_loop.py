@@ -40,7 +40,7 @@ from ehcli.plugin.compiled import (
 if TYPE_CHECKING:
     from ehcli.engine.loop import ReferenceBlocks, SimulatedSource
 
-__all__ = ["CompiledRun", "EstimatorArrays", "run_compiled_blocks"]
+__all__ = ["LOOP_DISPATCHER", "CompiledRun", "EstimatorArrays", "run_compiled_blocks"]
 
 _ESTIMATOR_NONE, _ESTIMATOR_KALMAN, _ESTIMATOR_BUTTERWORTH = 0, 1, 2
 _IN = {name: j for j, name in enumerate(CONTROLLER_INPUTS)}
@@ -244,6 +244,10 @@ class CompiledRun:
     references: np.ndarray  # (samples, n)
     estimates: np.ndarray | None  # (samples, n, 3), or (samples, n) force_hat, or None
     signals: dict[str, np.ndarray]  # (samples, n) each
+
+
+#: The compiled loop's numba dispatcher (what a first run compiles: ``kernels.is_cached``).
+LOOP_DISPATCHER = _run_block
 
 
 def run_compiled_blocks(

@@ -18,7 +18,7 @@ import numpy as np
 
 from ehcli.config import Case, resolved_plant
 from ehcli.config.recording import Recording
-from ehcli.engine.compiled_loop import _run_block, run_compiled_blocks
+from ehcli.engine.compiled_loop import LOOP_DISPATCHER, run_compiled_blocks
 from ehcli.engine.estimator import ButterworthEstimator, KalmanBank, build_estimator
 from ehcli.engine.kernels import bound_entry_point, is_cached
 from ehcli.engine.plant import PARALLEL_MIN_CASES, advance, advance_parallel
@@ -528,7 +528,7 @@ def compile_note(case: Case, batch_cases: int, recording: Recording | None = Non
     except Exception:  # noqa: BLE001 -- a plugin that fails: its batch reports it
         return None
     if compiled:
-        what, dispatcher = "the compiled loop", _run_block
+        what, dispatcher = "the compiled loop", LOOP_DISPATCHER
     else:
         parallel = batch_cases >= PARALLEL_MIN_CASES
         what, dispatcher = "the plant", advance_parallel if parallel else advance
