@@ -40,7 +40,7 @@ def test_tuned_objective_is_within_5_percent_of_a_fine_grid_with_fewer_evaluatio
     assert sum(line.startswith("generation ") for line in result.output.splitlines()) == 8
     folder = tmp_path / "results" / "t-tune"
     trials = pd.read_parquet(folder / "trials.parquet")
-    assert len(trials) == 64 and trials["status"].eq("ok").all()
+    assert len(trials) == 65 and trials["status"].eq("ok").all()  # 64 and the file's values
     best = trials["objective"].min()
 
     grid_doc = tune_doc(noise=False)
@@ -72,29 +72,37 @@ def test_best_toml_reproduces_the_tuned_objective_with_its_noise(write_experimen
     assert rerun["rms_error"].std() == pytest.approx(best_row["s0.rms_error_sd"], rel=1e-9)
 
 
-def test_resume_equals_an_uninterrupted_tuning(write_experiment, cli, tmp_path, monkeypatch):
-    """Ctrl-C after two generations, then --resume: the same trials and best.toml."""
+def interrupt_generation(monkeypatch, n: int):
+    """Make the n-th generation of the next tuning raise KeyboardInterrupt (Ctrl-C).
+
+    Returns a function that puts the real generation back, for the resume.
+    """
     from ehcli.tune import search
 
-    path = write_experiment(tune_doc(budget=32))
-    assert cli("tune", path, "--out", "results/whole").exit_code == 0
-
-    real = search._evaluate
-    calls = []
+    real, calls = search._generation, []
 
     def interrupted(*args, **kwargs):
         calls.append(1)
-        if len(calls) == 3:
+        if len(calls) == n:
             raise KeyboardInterrupt
         return real(*args, **kwargs)
 
-    monkeypatch.setattr(search, "_evaluate", interrupted)
+    monkeypatch.setattr(search, "_generation", interrupted)
+    return lambda: monkeypatch.setattr(search, "_generation", real)
+
+
+def test_resume_equals_an_uninterrupted_tuning(write_experiment, cli, tmp_path, monkeypatch):
+    """Ctrl-C after two generations, then --resume: the same trials and best.toml."""
+    path = write_experiment(tune_doc(budget=32))
+    assert cli("tune", path, "--out", "results/whole").exit_code == 0
+
+    restore = interrupt_generation(monkeypatch, 3)
     first = cli("tune", path, "--out", "results/resumed")
     assert first.exit_code == 130
     assert not (tmp_path / "results" / "resumed").exists()
     staged = pd.read_parquet(tmp_path / "results" / ".resumed.partial" / "trials.parquet")
     assert staged["generation"].nunique() == 2
-    monkeypatch.setattr(search, "_evaluate", real)
+    restore()
     second = cli("tune", path, "--out", "results/resumed", "--resume")
     assert second.exit_code == 0, second.output
     assert "resumed: 2 generation(s)" in second.output
@@ -131,24 +139,40 @@ def test_a_tuning_where_every_candidate_diverges_exits_2_and_leaves_nothing(
     doc["experiment"]["substeps"] = 1
     result = cli("tune", write_experiment(doc))
     assert result.exit_code == 2
-    assert "every candidate diverged or failed (first: diverged at t=" in result.stderr
+    assert "every candidate diverged, ran away or failed (first: diverged at t=" in result.stderr
     assert list((tmp_path / "results").iterdir()) == []
 
 
-def test_scenarios_mean_and_worst(write_experiment, cli, tmp_path):
-    """The objective is the mean, or the worst, of the per-scenario replicate means."""
+def test_scenarios_mean_worst_and_cvar_over_scenarios_times_replicates(
+    write_experiment, cli, tmp_path
+):
+    """The objective aggregates every scenario x replicate value. With two replicates the
+    pair is recovered exactly from its mean and sample sd (mean +- sd / sqrt 2): the mean
+    of all four, the largest, and (cvar, alpha 0.5) the mean of the largest two."""
     scenarios = [{"name": "stiff"}, {"name": "soft", "plant.c_neg": 6e9}]
-    for aggregate in ("mean", "worst"):
+    for aggregate in ("mean", "worst", "cvar"):
         path = write_experiment(
             tune_doc(
-                scenarios=scenarios, aggregate=aggregate, budget=8, population=4, name=aggregate
+                scenarios=scenarios,
+                aggregate=aggregate,
+                alpha=0.5,
+                budget=8,
+                population=4,
+                name=aggregate,
             )
         )
         assert cli("tune", path).exit_code == 0
         trials = pd.read_parquet(tmp_path / "results" / aggregate / "trials.parquet")
-        both = trials[["stiff.rms_error", "soft.rms_error"]]
-        expected = both.mean(axis=1) if aggregate == "mean" else both.max(axis=1)
-        np.testing.assert_allclose(trials["objective"], expected, rtol=1e-12)
+        means = trials[["stiff.rms_error", "soft.rms_error"]].to_numpy()
+        half = trials[["stiff.rms_error_sd", "soft.rms_error_sd"]].to_numpy() / np.sqrt(2)
+        values = np.sort(np.concatenate([means - half, means + half], axis=1), axis=1)
+        expected = {
+            "mean": values.mean(axis=1),
+            "worst": values[:, -1],
+            "cvar": values[:, -2:].mean(axis=1),
+        }[aggregate]
+        np.testing.assert_allclose(trials["objective"], expected, rtol=1e-9)
+        assert (values[:, -1] > means.max(axis=1)).all()  # noise: the worst replicate is worse
 
 
 def test_a_tune_file_may_name_its_experiment_and_apply_writes_back(write_experiment, cli, tmp_path):
@@ -196,6 +220,28 @@ def test_a_tune_file_may_name_its_experiment_and_apply_writes_back(write_experim
         ({"colour": "red"}, ["[tune] colour", "unknown key"]),
         ({"scenarios": [{"friction.model": "nope"}]}, ["friction", "nope"]),
         ({"scenarios": [{"model": "x"}]}, ["must be dotted"]),
+        ({"aggregate": "median"}, ["[tune] aggregate", "'cvar'"]),
+        ({"alpha": 0.0}, ["[tune] alpha", "greater than 0"]),
+        ({"conditions": {}}, ["[tune] conditions", "give a grid, zip or random"]),
+        (
+            {"conditions": {"grid": {"experiment.duration": [1.0, 2.0]}}},
+            ["[experiment] cannot vary between scenarios"],
+        ),
+        (
+            {"conditions": {"zip": {"reference.frequency": [1.0, 2.0], "plant.c_neg": [6e9]}}},
+            ["[tune] conditions", "equally long"],
+        ),
+        (
+            {"conditions": {"grid": {"controller.K33": [1.0]}}},
+            ["[tune] scenario 'c0'", "K33", "unknown key"],
+        ),
+        ({"validation": {"colour": 1}}, ["[tune] validation.colour", "allowed: scenarios, grid"]),
+        (
+            {"validation": {"grid": {"reference.kind": ["nope"]}}},
+            ["[tune.validation] scenario 'v0'", "[reference] kind"],
+        ),
+        ({"validation": {"replicates": 0}}, ["[tune] validation.replicates"]),
+        ({"patience": 0}, ["[tune] patience"]),
     ],
 )
 def test_bad_tune_tables_exit_2_with_one_line_and_write_nothing(

@@ -256,7 +256,8 @@ def compare(
     Returns
     -------
     Comparison
-        ``frame`` with columns ``run, case``, the parameters that differ
+        ``frame`` with columns ``run, case`` (and ``status`` when a row is
+        not ``ok``: failed, diverged, unstable), the parameters that differ
         between rows, the metrics and, with a baseline, ``<metric>_ratio``
         and ``<metric>_diff``; grouped: the keys, ``cases``, and
         ``<column>_mean``, ``<column>_sd``, ``<column>_n`` for each of those
@@ -303,13 +304,19 @@ def compare(
         column = "{}" if keys is None else "{}_mean"
         shown = [m for m in chosen if frame[column.format(m)].nunique(dropna=False) > 1]
     listed = [*shown, *(f"{m}_{s}" for m in shown for s in ("ratio", "diff") if baseline)]
+    # a case that failed, diverged or ran away (unstable) is said so beside its numbers
+    # (grouped: how many of the group's cases are ok)
     if keys is None:
-        columns = ["run", "case", *varying, *listed]
+        not_ok = bool((frame["status"] != "ok").any())
+    else:
+        not_ok = bool((frame["ok"] < frame["cases"]).any())
+    if keys is None:
+        columns = ["run", "case", *(["status"] if not_ok else []), *varying, *listed]
         column_units = {c: units.get(c, "") for c in columns}
         return Comparison(frame[columns], column_units, warnings)
     stats = [f"{m}_{s}" for m in listed for s in _STATISTICS.values()]
-    columns = [*keys, "cases", *stats]
-    column_units = {c: units.get(c, "") for c in [*keys, "cases"]}
+    columns = [*keys, "cases", *(["ok"] if not_ok else []), *stats]
+    column_units = {c: units.get(c, "") for c in [*keys, "cases", "ok"]}
     for m in listed:
         column_units.update({f"{m}_mean": units.get(m, ""), f"{m}_sd": units.get(m, "")})
         column_units[f"{m}_n"] = ""
@@ -330,7 +337,7 @@ def _units(runs: list[RunTable], columns: list[str]) -> dict[str, str]:
     """Each column's unit: the one a run stored, else what its tables and plugins declare."""
     from ehcli.config.units import key_unit
 
-    units = {"run": "", "case": "", "cases": ""}
+    units = {"run": "", "case": "", "cases": "", "ok": "", "status": ""}
     for column in columns:
         stored = next((run.units[column] for run in runs if run.units.get(column)), "")
         if not stored and "." in column:
@@ -362,12 +369,14 @@ def _group_keys(asked: list[str], varying: list[str], rows: list[dict]) -> list[
 
 
 def _grouped(frame: pd.DataFrame, keys: list[str], columns: list[str]) -> pd.DataFrame:
-    """One row per group of ``keys``, in order of first appearance: ``cases`` and the
-    mean, sample sd and count of each of ``columns`` (NaN left out)."""
+    """One row per group of ``keys``, in order of first appearance: ``cases``, ``ok``
+    (its cases of status ok), and the mean, sample sd and count of each of
+    ``columns`` (NaN left out)."""
     groups = frame.groupby(keys, dropna=False, sort=False)
     statistics = groups[columns].agg(list(_STATISTICS))
     statistics.columns = [f"{c}_{_STATISTICS[s]}" for c, s in statistics.columns]
     statistics.insert(0, "cases", groups.size())
+    statistics.insert(1, "ok", groups["status"].agg(lambda status: int((status == "ok").sum())))
     return statistics.reset_index()
 
 
@@ -400,6 +409,7 @@ def _rows(runs: list[RunTable], chosen: list[str]) -> list[dict]:
                 {
                     "run": run.name,
                     "case": int(record["case"]),
+                    "status": record.get("status", "ok"),
                     **{m: record.get(m, math.nan) for m in chosen},
                     "_run": run,
                     "_parameters": run.row_parameters({p: record.get(p) for p in run.varied}),
@@ -476,7 +486,7 @@ def _text_columns(comparison: Comparison) -> tuple[list[str], list[list[str]], l
         body = [[_cell(v) for v in row] for row in frame.itertuples(index=False)]
         numeric = [pd.api.types.is_numeric_dtype(frame[c]) for c in frame.columns]
         return header, body, ["right" if n else "left" for n in numeric]
-    plain = [*comparison.group_by, "cases"]
+    plain = [*comparison.group_by, *(c for c in ("cases", "ok") if c in frame.columns)]
     header = [_header(c, units.get(c, "")) for c in plain]
     header += [_header(f"{m} (mean ± sd)", units.get(f"{m}_mean", "")) for m in comparison.grouped]
     body = []
