@@ -39,6 +39,20 @@ def test_a_rerun_keeps_the_previous_run_and_runs_lists_both(write_experiment, cl
     assert listed[0]["cases"] == 1 and listed[0]["rms_error_mean"] == newest["rms_error"][0]
     table = cli("runs").output
     assert "(kept)" in table and "mean rms_error" in table
+    assert (
+        listed[0]["run_id"] == json.loads((tmp_path / "results/t/run.json").read_text())["run_id"]
+    )
+    # issue 27: `ehcli runs results/t` said "no runs": it is that run and its history
+    other = write_experiment(base_experiment(experiment={"name": "u", "duration": 0.2}), "u.toml")
+    assert cli("run", other).exit_code == 0  # a run of another name, not listed below
+    for given in ("results/t", "results/t/", "results/t.history"):
+        one = json.loads(cli("runs", given, "--format", "json").output)
+        assert [(r["run"], r["latest"]) for r in one] == [
+            ("results/t", True),
+            (str(kept.relative_to(tmp_path)), False),
+        ], given
+    shown = cli("runs", "results/t").output
+    assert "results/t\n" in shown and "(kept)" in shown and "results/u" not in shown
 
 
 def test_out_onto_a_folder_that_is_not_a_run_is_refused_and_kept(write_experiment, cli, tmp_path):

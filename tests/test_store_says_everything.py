@@ -130,3 +130,21 @@ def test_text_tables_of_a_run_with_a_failure_have_no_nan(
     assert "nan" not in text.lower()
     listed = cli("runs", tmp_path).output
     assert "nan" not in listed.lower()
+
+
+def test_runs_of_a_run_with_no_ok_case_says_so_not_nan(
+    write_experiment, cli, tmp_path, monkeypatch
+):
+    from ehcli.run import batch
+
+    def raises(*args, **kwargs):
+        raise RuntimeError("a plugin raised")
+
+    monkeypatch.setattr(batch, "simulate_batch", raises)
+    doc = base_experiment(experiment={"duration": 0.2})
+    assert cli("run", write_experiment(doc), "--out", tmp_path / "bad").exit_code == 1
+    listed = cli("runs", tmp_path / "bad").output
+    assert "1 failed" in listed and "mean rms_error none (no ok case)" in listed
+    assert "nan" not in listed.lower()
+    text = cli("compare", tmp_path / "bad").output
+    assert "nan" not in text.lower() and "failed" in text  # main's status column

@@ -4,7 +4,8 @@ headline numbers.
 A run is a folder holding ``cases.parquet`` and ``run.json``, a tuning one
 holding ``trials.parquet`` and ``tune.json``: ``results/<name>`` (the newest
 of that name) and ``results/<name>.history/<started>`` (those a rerun
-replaced, kept).
+replaced, kept). Given a run (or tuning) folder itself, or its history
+folder, the list is that run and its history.
 """
 
 from __future__ import annotations
@@ -31,6 +32,7 @@ _COUNTED = ("failed", "diverged", "unstable")
 COLUMNS = [
     "kind",
     "run",
+    "run_id",
     "started_at",
     "latest",
     "cases",
@@ -41,8 +43,39 @@ COLUMNS = [
 ]
 
 
+def _kind_of(folder: Path) -> str | None:
+    """``"run"`` or ``"tuning"`` when ``folder`` is one, else None."""
+    for kind, (table, info) in _KINDS.items():
+        if (folder / table).is_file() and (folder / info).is_file():
+            return kind
+    return None
+
+
+def _run_and_history(folder: Path) -> list[tuple[str, Path]] | None:
+    """A run folder (or its ``.history``): (kind, folder) of it and of the runs it replaced.
+
+    None when ``folder`` is neither.
+    """
+    from ehcli.store import history_folder
+
+    if folder.suffix == ".history":
+        folder = folder.with_suffix("")
+    kind = _kind_of(folder)
+    history = history_folder(folder)
+    if kind is None and not history.is_dir():
+        return None
+    found = [(kind, folder)] if kind is not None else []
+    kept = sorted(history.iterdir()) if history.is_dir() else []
+    found += [(k, p) for p in kept if (k := _kind_of(p)) is not None]
+    return found
+
+
 def _folders_under(root: Path) -> list[tuple[str, Path]]:
-    """(kind, folder) of every stored run and tuning under ``root``."""
+    """(kind, folder) of every stored run and tuning under ``root`` (or, when ``root``
+    is a run or its history folder, of it and its history)."""
+    own = _run_and_history(root)
+    if own is not None:
+        return own
     found: set[tuple[str, Path]] = set()
     for kind, (table, info) in _KINDS.items():
         for depth in range(1, _DEPTH + 1):
@@ -72,6 +105,7 @@ def _headline(kind: str, folder: Path) -> dict[str, Any]:
     return {
         "kind": kind,
         "run": str(folder),
+        "run_id": info.get("run_id", ""),
         "started_at": info.get("started_at", ""),
         "latest": folder.parent.suffix != ".history",
         "cases": len(rows),
@@ -88,7 +122,8 @@ def list_runs(root: str | Path = "results") -> pd.DataFrame:
     Returns
     -------
     DataFrame
-        ``kind`` (``run`` or ``tuning``), ``run`` (its folder), ``started_at``,
+        ``kind`` (``run`` or ``tuning``), ``run`` (its folder), ``run_id``
+        (run.json's; empty for older runs and tunings), ``started_at``,
         ``latest`` (False for one kept in ``<name>.history``), ``cases`` (a
         tuning's: its evaluations), ``failed``, ``diverged``, ``unstable``
         (cases, or a tuning's candidates, of that status), ``rms_error_mean``

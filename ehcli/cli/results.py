@@ -185,7 +185,8 @@ def export(run_dir, case, output):
 def runs(root, fmt):
     """List the stored runs and tunings under ROOT (default results/), newest first.
 
-    Each with its kind (run or tuning), its start, whether it is the newest
+    ROOT may be one run's folder: that run and the earlier ones its reruns
+    kept in <name>.history/. Each with its kind (run or tuning), its start, whether it is the newest
     of its name (a rerun keeps the one it replaces in <name>.history/<started>/),
     its cases (a tuning's evaluations), how many failed, diverged or ran
     away (unstable), the mean rms error of a run's ok cases or a tuning's
@@ -194,8 +195,8 @@ def runs(root, fmt):
     \b
     Examples:
       ehcli runs
+      ehcli runs results/fig14-c2
       ehcli runs results --format json
-      ehcli compare results/fig14-c2 results/fig14-c2.history/2026-12-14T10-20-44+0000
     """
     import json
 
@@ -210,17 +211,19 @@ def runs(root, fmt):
         click.echo(json.dumps(records, indent=2, default=str))
         return
     if frame.empty:
-        click.echo(f"no runs under {root}")
+        click.echo(f"no runs or tunings under {root}")
         return
     for row in frame.itertuples(index=False):
         mark = "" if row.latest else "  (kept)"
         counts = f"{row.failed} failed, {row.diverged} diverged, {row.unstable} unstable"
         if row.kind == "tuning":
-            best = "nan" if row.best != row.best else f"{row.best:.4g}"
+            best = "none yet" if row.best != row.best else f"{row.best:.4g}"
             what = f"tuning: {row.cases} evaluation(s), {counts}, best objective {best}"
         else:
             rms = (
-                "nan" if row.rms_error_mean != row.rms_error_mean else f"{row.rms_error_mean:.4g} N"
+                "none (no ok case)"
+                if row.rms_error_mean != row.rms_error_mean
+                else f"{row.rms_error_mean:.4g} N"
             )
             what = f"{row.cases} case(s), {counts}, mean rms_error {rms}"
         click.echo(f"{row.started_at}  {row.run}{mark}\n    {what}\n    {row.command}")
