@@ -197,7 +197,11 @@ def run_file(
     overrides = [_override(key, value) for key, value in (set or {}).items()]
     experiment = load_experiment(Path(path), overrides)
     folder = Path(out) if out is not None else Path("results") / experiment.config.experiment.name
-    command = _equivalent_command(path, overrides, folder, jobs, executor, scheduler, batch_size)
+    from ehcli.cli.running import command_words
+
+    flags = ["--batch-size", str(batch_size)] if batch_size is not None else []
+    # what run.json records: the ehcli run command that does what this call does
+    command = command_words("run", path, folder, overrides, jobs, executor, scheduler, flags)
     shown = _progress(len(experiment.cases)) if progress else None
     if progress and executor == "local":
         _compile_line(experiment, batch_size)
@@ -217,31 +221,6 @@ def run_file(
         if shown is not None:
             shown.close()
     return Run(summary.run_dir)
-
-
-def _equivalent_command(
-    path: str | Path,
-    overrides: list[str],
-    folder: Path,
-    jobs: int,
-    executor: str,
-    scheduler: str | None,
-    batch_size: int | None,
-) -> list[str]:
-    """The ``ehcli run`` command (argv) that does what a :func:`run_file` call does."""
-    words = ["ehcli", "run", str(path)]
-    for override in overrides:
-        words += ["--set", override]
-    words += ["--out", str(folder)]
-    if jobs != 1:
-        words += ["--jobs", str(jobs)]
-    if executor != "local":
-        words += ["--executor", executor]
-    if scheduler is not None:
-        words += ["--scheduler", scheduler]
-    if batch_size is not None:
-        words += ["--batch-size", str(batch_size)]
-    return words
 
 
 def _compile_line(experiment: Any, batch_size: int | None) -> None:

@@ -85,15 +85,15 @@ def test_run_file_takes_jobs_and_records_the_command_that_does_the_same(
     assert info["executor"] == "processes" and info["processes"] == 2
     command = info["ehcli_command"]
     assert command == [
-        "ehcli", "run", str(path), "--set", "controller.K3=3e-11", "--out", str(tmp_path / "j"),
+        "ehcli", "run", str(path), "--out", str(tmp_path / "j"), "--set", "controller.K3=3e-11",
         "--jobs", "2",
     ]  # fmt: skip
-    # the command does what the call did
+    # the command does what the call did (here into another folder)
     from click.testing import CliRunner
 
     from ehcli.cli import main
 
-    again = CliRunner().invoke(main, [*command[1:-4], "--out", str(tmp_path / "again")])
+    again = CliRunner().invoke(main, [*command[1:3], *command[5:], "--out", tmp_path / "again"])
     assert again.exit_code == 0, again.output
     pd.testing.assert_frame_equal(
         run.cases.drop(columns="run_id"),

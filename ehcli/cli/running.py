@@ -7,7 +7,7 @@ import math
 import os
 import shutil
 import sys
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -19,7 +19,7 @@ if TYPE_CHECKING:  # the CLI imports the rest of ehcli only when a command runs
     from ehcli.config import Experiment
     from ehcli.run.runner import RunSummary
 
-__all__ = ["run", "schema", "tune", "validate"]
+__all__ = ["command_words", "run", "schema", "tune", "validate"]
 
 
 def _refuse_broken_plugins() -> None:
@@ -214,6 +214,33 @@ def _kept_runs(run_dir: Path) -> set[Path]:
     return set(history.iterdir()) if history.is_dir() else set()
 
 
+def command_words(
+    command: str,
+    file: str | Path,
+    out: Path | None,
+    overrides: Sequence[str],
+    jobs: int,
+    executor: str,
+    scheduler: str | None,
+    flags: Sequence[str] = (),
+    program: str = "ehcli",
+) -> list[str]:
+    """The argv of ``ehcli COMMAND FILE`` with these options (those at their default
+    left out): what a resume line, and run.json for the Python API, say."""
+    words = [program, command, str(file)]
+    if out is not None:
+        words += ["--out", str(out)]
+    for override in overrides:
+        words += ["--set", override]
+    if jobs != 1:
+        words += ["--jobs", str(jobs)]
+    if executor != "local":
+        words += ["--executor", executor]
+    if scheduler is not None:
+        words += ["--scheduler", scheduler]
+    return [*words, *flags]
+
+
 def _resume_command(
     command: str,
     file: Path,
@@ -228,18 +255,10 @@ def _resume_command(
     ``--resume`` (``--out`` only when given: a run's is its folder, always)."""
     import shlex
 
-    words = [_program(), command, str(file)]
-    if out is not None:
-        words += ["--out", str(out)]
-    for override in overrides:
-        words += ["--set", override]
-    if jobs != 1:
-        words += ["--jobs", str(jobs)]
-    if executor != "local":
-        words += ["--executor", executor]
-    if scheduler is not None:
-        words += ["--scheduler", scheduler]
-    return shlex.join([*words, *flags, "--resume"])
+    words = command_words(
+        command, file, out, overrides, jobs, executor, scheduler, flags, _program()
+    )
+    return shlex.join([*words, "--resume"])
 
 
 def _program() -> str:
