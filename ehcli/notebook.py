@@ -243,7 +243,7 @@ def _in_jupyter() -> bool:
     if "ipykernel.zmqshell" not in sys.modules:
         return False
     try:
-        from tqdm.notebook import IProgress  # type: ignore[attr-defined]
+        from tqdm.notebook import IProgress
     except ImportError:
         return False
     return IProgress is not None

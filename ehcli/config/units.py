@@ -169,16 +169,16 @@ def experiment_plugins(raw: Mapping[str, Any], where: str = "units") -> dict[str
     """
     from ehcli.plugin.registry import load_plugin, split_name
 
-    sweep = raw.get("sweep") if isinstance(raw.get("sweep"), dict) else {}
-    prefer = (
-        (raw.get("plugins") or {}).get("prefer", []) if isinstance(raw.get("plugins"), dict) else []
-    )
+    def table(value: Any) -> dict[str, Any]:
+        return value if isinstance(value, dict) else {}
+
+    sweep, plugins = table(raw.get("sweep")), table(raw.get("plugins"))
+    prefer = plugins.get("prefer", [])
     found: dict[str, dict[str, type]] = {}
     for kind, default in (("controller", None), ("friction", "none")):
-        table = raw.get(kind) if isinstance(raw.get(kind), dict) else {}
-        names = [table.get("model", default)]
+        names = [table(raw.get(kind)).get("model", default)]
         for axis in ("grid", "zip"):
-            listed = (sweep.get(axis) or {}).get(f"{kind}.model", [])
+            listed = table(sweep.get(axis)).get(f"{kind}.model", [])
             names += listed if isinstance(listed, list) else []
         found[kind] = {}
         for name in dict.fromkeys(n for n in names if isinstance(n, str)):

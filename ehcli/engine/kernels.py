@@ -74,7 +74,7 @@ def is_cached(dispatcher: Dispatcher[Any]) -> bool:
     """
     try:
         index = dispatcher._cache._cache_file._load_index()  # type: ignore[attr-defined]
-        magic = dispatcher.targetctx.codegen().magic_tuple()
+        magic = dispatcher.targetctx.codegen().magic_tuple()  # type: ignore[attr-defined]
     except Exception:  # noqa: BLE001 -- another numba's layout: cannot tell
         return True
     return any(key[1] == magic for key in index)
