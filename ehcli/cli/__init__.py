@@ -45,6 +45,7 @@ COMMANDS = {
     "plot": ("results", "plot"),
     "export": ("results", "export"),
     "runs": ("results", "runs"),
+    "report": ("report", "report"),
     "identify": ("identify", "identify"),
     "schema": ("running", "schema"),
 }

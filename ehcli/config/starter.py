@@ -16,6 +16,7 @@ from typing import Any
 from pydantic import BaseModel
 from pydantic_core import PydanticUndefined
 
+from ehcli.config.tables import EstimatorTable, ExperimentTable
 from ehcli.config.units import field_unit
 
 __all__ = ["Starter", "experiment_name", "key_lines", "starter_experiment"]
@@ -62,6 +63,11 @@ def key_lines(params: type[BaseModel], width: int = 30) -> tuple[list[str], list
             line = f"{name} = {_toml_value(default)}"
             lines.append(f"{line.ljust(width)}  # {remark}" if remark else line)
     return lines, missing
+
+
+def _default(table: type[BaseModel], key: str) -> str:
+    """A core table's default for ``key``, as TOML (the starter writes what ehcli would use)."""
+    return _toml_value(table.model_fields[key].default)
 
 
 def _sweep_example(params: type[BaseModel]) -> str:
@@ -120,6 +126,17 @@ def starter_experiment(
     friction_lines, friction_missing = key_lines(friction_cls.Params)
     summary = (controller_cls.__doc__ or "").strip().splitlines()[0].replace("``", "")
     path = path or f"{name}.toml"
+    rate_lines = "\n".join(
+        [
+            _padded(
+                f"sample_rate = {_default(ExperimentTable, 'sample_rate')}", "Hz, the controller's"
+            ),
+            _padded(f"substeps = {_default(ExperimentTable, 'substeps')}", "RK4 steps per period"),
+        ]
+    )
+    bandwidth_line = _padded(
+        f"bandwidth = {_default(EstimatorTable, 'bandwidth')}", "Hz, where the filter's poles are"
+    )
     friction_model = _padded(f"model = {_toml_value(friction)}", "see `ehcli plugins`")
     if friction == "none":  # the paper's friction, a line away
         friction_model += "\n" + _padded(
@@ -140,8 +157,7 @@ def starter_experiment(
 [experiment]
 name = {_toml_value(name)}
 duration = 10.0                 # s, of every case
-sample_rate = 1000.0            # Hz, the controller's rate
-substeps = 10                   # plant RK4 steps per controller period
+{rate_lines}
 seed = 1                        # seeds every case's sensor noise
 
 [plant]
@@ -158,7 +174,7 @@ spool_noise = 1.0e-7            # m
 
 [estimator]                     # x, x', x'' and the force m x'' + k x + b x' from the position
 model = "constant-acceleration" # a Kalman filter; or constant-jerk, butterworth, none
-bandwidth = 8.0                 # Hz, sets the filter's process noise
+{bandwidth_line}
 
 [reference]                     # the desired force F_d
 kind = "sine"                   # constant | sine | square | step
