@@ -214,7 +214,8 @@ def test_plot_overlays_runs_signals_and_window(cli, write_experiment, tmp_path):
     assert [ax.get_ylabel() for ax in panels(fig)] == ["P_L [MPa]", "K̂a+ [s]"]
     # two runs: the run's name, then the values that differ between the series
     assert list(figure_legend(fig)) == ["grid, 1e-11, alleyne-c2", "c1, 2e-11, alleyne-c1"]
-    assert fig.legends[0].get_title().get_text() == "run, controller.K3, controller.model"
+    # (a parameter with its unit, from the plugin's declaration: issue 27 item 4)
+    assert fig.legends[0].get_title().get_text() == "run, controller.K3 [m/Pa], controller.model"
     lines = series_lines(panels(fig)[0])
     line = lines[("grid", "0", "p_load")]
     stored_p = pd.read_parquet(grid / "timeseries" / "case-000000.parquet")

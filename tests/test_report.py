@@ -133,7 +133,7 @@ def test_the_report_holds_every_figure_and_table(two_runs, cli, tmp_path):
     assert header[:2] == ["case", "status"] and header[-1] == "error"
     assert [int(r[0]) for r in rows] == list(bad["case"]) and len(rows) == 2
     assert [r[-1] for r in rows] == list(bad["error"])
-    assert page.tables["table-mc-not-ok"] == [["case", "status", "plant.a", "error"]]
+    assert page.tables["table-mc-not-ok"] == [["case", "status", "plant.a [Pa/m]", "error"]]
     # every case's row, with the stored values to six digits
     header, *rows = page.tables["table-mc-cases"]
     mc_cases = pd.read_parquet(mc / "cases.parquet")
@@ -142,7 +142,7 @@ def test_the_report_holds_every_figure_and_table(two_runs, cli, tmp_path):
     assert [float(r[column]) for r in rows] == [float(f"{v:.6g}") for v in mc_cases["rms_error"]]
     # the sweep's points: mean ± sd over the ok cases, the diverged point counted apart
     header, *rows = page.tables["table-tau-points"]
-    assert header[:3] == ["plant.tau", "ok cases", "not ok"]
+    assert header[:3] == ["plant.tau [s]", "ok cases", "not ok"]
     ok = cases[cases["status"] == "ok"]["rms_error"]
     assert [r[:4] for r in rows] == [  # ascending tau: the diverged point first, no statistic
         ["1e-05", "0", "2", ""],

@@ -134,7 +134,7 @@ def test_a_monte_carlo_draws_a_histogram_and_scatters_with_correlations(
     assert sum(heights) == 40 and heights == list(counts)
     lines = {line.get_label().split()[0]: line for line in histogram.get_lines()}
     assert lines["mean"].get_xdata()[0] == pytest.approx(cases["rms_error"].mean(), rel=1e-12)
-    assert [ax.get_xlabel() for ax in scatters] == ["plant.a", "controller.K3"]
+    assert [ax.get_xlabel() for ax in scatters] == ["plant.a [Pa/m]", "controller.K3 [m/Pa]"]
     for ax, key in zip(scatters, ["plant.a", "controller.K3"], strict=True):
         (points,) = [c for c in ax.collections if isinstance(c, PathCollection)]
         np.testing.assert_array_equal(points.get_offsets(), cases[[key, "rms_error"]].to_numpy())
@@ -145,7 +145,7 @@ def test_a_monte_carlo_draws_a_histogram_and_scatters_with_correlations(
     assert result.exit_code == 2 and "--by plant.a: a drawn key" in result.stderr
     ecdf = sweep_figure([run], x="plant.a", ecdf=True)
     first, only = ecdf.figure.axes
-    assert first.get_ylabel() == "fraction of cases" and only.get_xlabel() == "plant.a"
+    assert first.get_ylabel() == "fraction of cases" and only.get_xlabel() == "plant.a [Pa/m]"
     (curve,) = [line for line in first.get_lines() if line.get_label() == "_"][:1] or [
         first.get_lines()[0]
     ]
