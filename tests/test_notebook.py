@@ -145,14 +145,37 @@ def test_run_file_refuses_bad_options_before_anything_runs(write_experiment, tmp
     assert not (tmp_path / "x").exists()
 
 
-def test_run_file_on_dask(write_experiment, tmp_path):
-    pytest.importorskip("dask.distributed")
+def test_run_file_hands_executor_scheduler_and_batch_size_to_the_runner(
+    write_experiment, tmp_path, monkeypatch
+):
+    # a Dask run itself is tests/test_dask_cluster.py's: here what run_file hands on
+    from ehcli.run import runner
+
+    given = {}
+    real = runner.run_experiment
+
+    def recorded(experiment, folder, **options):
+        given.update(options)
+        return real(experiment, folder, **{**options, "executor": "local", "scheduler": None})
+
+    monkeypatch.setattr(runner, "run_experiment", recorded)
     path = write_experiment(base_experiment(experiment={"duration": 0.2}, sweep={"repeat": 2}))
-    run = ehcli.run_file(path, out=tmp_path / "d", executor="dask", jobs=1, progress=False)
-    assert run.info["executor"] == "dask" and run.info["ehcli_command"][-2:] == [
-        "--executor",
+    run = ehcli.run_file(
+        path,
+        out=tmp_path / "d",
+        executor="dask",
+        scheduler="tcp://host:8786",
+        batch_size=1,
+        progress=False,
+    )
+    assert (given["executor"], given["scheduler"], given["batch_size"]) == (
         "dask",
-    ]
+        "tcp://host:8786",
+        1,
+    )
+    assert given["command"][-6:] == [
+        "--executor", "dask", "--scheduler", "tcp://host:8786", "--batch-size", "1",
+    ]  # fmt: skip
     assert (run.cases["status"] == "ok").all()
 
 

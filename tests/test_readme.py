@@ -16,16 +16,21 @@ none of them):
     the block is not run (a diagram, a plugin's two files);
 ``<!-- readme-test: skip-line "make test" (why) -->``
     its lines starting so are not run (``make test`` is this suite);
-``<!-- readme-test: append "--set tune.budget=20" to "tune" (why) -->``
-    every ``ehcli tune`` line of the block (without ``to``: every ``ehcli``
-    line) gets these arguments last (a tuning of 20 evaluations instead of
-    300: the same commands, in the suite's time).
+``<!-- readme-test: append "--set tune.budget=10" to "tune" (why) -->``
+    every ``ehcli`` line of the block whose arguments start so (``tune``,
+    ``run experiments/sweeps/plant-monte-carlo.toml``; without ``to``:
+    every line) gets these arguments last: a tuning of one generation
+    instead of 300 evaluations, a Monte Carlo of 30 plants instead of 300:
+    the same commands, in the suite's time.
 
 What is chosen to stay within the suite's five minutes: commands and Python
 blocks run in-process (no interpreter, numpy and numba start-up per line,
-about 1.5 s each), and the tuning block's evaluations are capped by
-``append``; every other command runs as written, on the shipped experiment
-files (their compiled loops make a 10 s case take 0.05 s).
+about 1.5 s each); the tuning's evaluations and the Monte Carlo's draws are
+capped by ``append``, and those two run on this process (``--jobs 1``: a
+worker spawned from the suite's threaded process costs seconds to start,
+and --jobs gives the same store, tests/test_sweeps.py); every other command
+runs as written, on the shipped experiment files (their compiled loops make
+a 10 s case take 0.05 s).
 """
 
 from __future__ import annotations
@@ -64,7 +69,7 @@ class Block:
     run: bool = False  # marked to run (docs/*.md)
     skip: bool = False
     skip_lines: list[str] = field(default_factory=list)
-    append: dict[str, list[str]] = field(default_factory=dict)  # subcommand ("": any) -> args
+    append: dict[str, list[str]] = field(default_factory=dict)  # args' start ("": any) -> args
 
     @property
     def where(self) -> str:
@@ -178,7 +183,9 @@ def _run_shell_line(line: str, block: Block, folder: Path) -> None:
         at = words.index(">")
         words, redirect = words[:at], words[at + 1]
     args = words[1:]
-    args += block.append.get("", []) + block.append.get(args[0] if args else "", [])
+    for start, extra in block.append.items():
+        if " ".join(args).startswith(start):
+            args += extra
     result = CliRunner().invoke(main, args, catch_exceptions=False)
     assert result.exit_code == 0, (
         f"{block.where}: `{line}` exited {result.exit_code}:\n{result.output}\n{result.stderr}"

@@ -291,15 +291,10 @@ def test_monte_carlo_draws_follow_their_distributions():
 
 
 def test_a_grown_monte_carlo_stores_the_same_first_cases(write_experiment, cli, tmp_path):
-    # the stored rows too (sensor noise and parameters), whatever the batch size or jobs
+    # the stored rows too (sensor noise and parameters), in other batches (the same for
+    # any jobs and executor: test_same_cases_whatever_batch_size_jobs_or_executor)
     small = run_cases(cli, write_experiment(_monte_carlo(3), "n3.toml"), tmp_path / "n3")
     large = run_cases(
-        cli,
-        write_experiment(_monte_carlo(8), "n8.toml"),
-        tmp_path / "n8",
-        "--batch-size",
-        3,
-        "--jobs",
-        2,
+        cli, write_experiment(_monte_carlo(8), "n8.toml"), tmp_path / "n8", "--batch-size", 3
     )
     pd.testing.assert_frame_equal(small, large.head(3), check_exact=True)
