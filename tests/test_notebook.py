@@ -72,21 +72,22 @@ def test_run_file_says_which_key_is_wrong(write_experiment, tmp_path):
     assert not (tmp_path / "bad").exists()
 
 
-def test_run_file_takes_jobs_and_records_the_command_that_does_the_same(
+def test_run_file_records_the_command_that_does_the_same_and_shows_progress(
     write_experiment, tmp_path, capsys
 ):
     # issue 27: the Python API had no jobs/executor/scheduler, showed no progress, and its
     # runs were recorded with the command `ehcli` alone (a kernel's argv)
+    # (jobs=2 on real processes: the README's notebook block, run by tests/test_readme.py;
+    # here in this process, where spawning workers would cost seconds)
     path = write_experiment(
         base_experiment(experiment={"duration": 0.2}, sweep={"repeat": 3, "batch_size": 1})
     )
-    run = ehcli.run_file(path, set={"controller.K3": 3e-11}, out=tmp_path / "j", jobs=2)
+    run = ehcli.run_file(path, set={"controller.K3": 3e-11}, out=tmp_path / "j")
     info = run.info
-    assert info["executor"] == "processes" and info["processes"] == 2
+    assert info["executor"] == "inline" and info["processes"] == 1
     command = info["ehcli_command"]
     assert command == [
         "ehcli", "run", str(path), "--out", str(tmp_path / "j"), "--set", "controller.K3=3e-11",
-        "--jobs", "2",
     ]  # fmt: skip
     # the command does what the call did (here into another folder)
     from click.testing import CliRunner
@@ -102,7 +103,8 @@ def test_run_file_takes_jobs_and_records_the_command_that_does_the_same(
     # the progress, as the CLI's when not in Jupyter: plain lines on stderr
     assert "progress: 3/3 cases in" in capsys.readouterr().err
     quiet = ehcli.run_file(path, out=tmp_path / "q", progress=False)
-    assert capsys.readouterr().err == "" and quiet.info["executor"] == "inline"
+    assert capsys.readouterr().err == ""
+    assert quiet.info["ehcli_command"][-2:] == ["--out", str(tmp_path / "q")]
 
 
 def test_run_file_in_jupyter_draws_tqdms_notebook_bar(
@@ -145,7 +147,7 @@ def test_run_file_refuses_bad_options_before_anything_runs(write_experiment, tmp
     assert not (tmp_path / "x").exists()
 
 
-def test_run_file_hands_executor_scheduler_and_batch_size_to_the_runner(
+def test_run_file_hands_jobs_executor_scheduler_and_batch_size_to_the_runner(
     write_experiment, tmp_path, monkeypatch
 ):
     # a Dask run itself is tests/test_dask_cluster.py's: here what run_file hands on
@@ -156,25 +158,25 @@ def test_run_file_hands_executor_scheduler_and_batch_size_to_the_runner(
 
     def recorded(experiment, folder, **options):
         given.update(options)
-        return real(experiment, folder, **{**options, "executor": "local", "scheduler": None})
+        local = {"jobs": 1, "executor": "local", "scheduler": None}
+        return real(experiment, folder, **{**options, **local})
 
     monkeypatch.setattr(runner, "run_experiment", recorded)
     path = write_experiment(base_experiment(experiment={"duration": 0.2}, sweep={"repeat": 2}))
     run = ehcli.run_file(
         path,
         out=tmp_path / "d",
+        jobs=2,
         executor="dask",
         scheduler="tcp://host:8786",
         batch_size=1,
         progress=False,
     )
-    assert (given["executor"], given["scheduler"], given["batch_size"]) == (
-        "dask",
-        "tcp://host:8786",
-        1,
-    )
-    assert given["command"][-6:] == [
-        "--executor", "dask", "--scheduler", "tcp://host:8786", "--batch-size", "1",
+    handed = (given["jobs"], given["executor"], given["scheduler"], given["batch_size"])
+    assert handed == (2, "dask", "tcp://host:8786", 1)
+    assert given["command"][-8:] == [
+        "--jobs", "2", "--executor", "dask", "--scheduler", "tcp://host:8786",
+        "--batch-size", "1",
     ]  # fmt: skip
     assert (run.cases["status"] == "ok").all()
 
