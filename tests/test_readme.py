@@ -19,8 +19,9 @@ none of them):
 ``<!-- readme-test: append "--set tune.budget=10" to "tune" (why) -->``
     every ``ehcli`` line of the block whose arguments start so (``tune``,
     ``run experiments/sweeps/plant-monte-carlo.toml``; without ``to``:
-    every line) gets these arguments last: a tuning of one generation
-    instead of 300 evaluations, a Monte Carlo of 30 plants instead of 300:
+    every line) gets these arguments last: a tuning of one generation on
+    two conditions and one replicate instead of up to 400 evaluations on 24
+    conditions x 4 replicates, a Monte Carlo of 30 plants instead of 300:
     the same commands, in the suite's time.
 
 What is chosen to stay within the suite's five minutes: commands and Python
