@@ -12,7 +12,7 @@ import pandas as pd
 import pytest
 
 from ehcli.config import load_experiment
-from tests.conftest import EHCLI, base_experiment
+from tests.conftest import EHCLI, base_experiment, cases_of
 
 
 def sweep_doc(n=12, duration=0.4):
@@ -55,7 +55,7 @@ def test_grid_zip_and_random_combine(write_experiment):
 def run_cases(cli, path, out, *args):
     result = cli("run", path, "--out", out, *args)
     assert result.exit_code == 0, result.output + result.stderr
-    return pd.read_parquet(out / "cases.parquet")
+    return cases_of(out)
 
 
 def test_same_cases_whatever_batch_size_jobs_or_executor(write_experiment, cli, tmp_path):
@@ -163,7 +163,7 @@ def test_resume_after_sigkill_equals_an_uninterrupted_run(write_experiment, cli,
     assert f"from run pid {proc.pid} (started " in resumed.stderr
     assert f"resumed: {4 * committed} case(s)" in resumed.output
     whole = run_cases(cli, path, tmp_path / "whole", *args)
-    final = pd.read_parquet(tmp_path / "run" / "cases.parquet")
+    final = cases_of(tmp_path / "run")
     pd.testing.assert_frame_equal(final, whole, check_exact=True)
     assert final["case"].is_unique and len(final) == 24
     parts = sorted(p.name for p in (tmp_path / "run" / "timeseries").iterdir())
@@ -235,3 +235,66 @@ def test_metrics_only_batches_give_the_same_metrics(write_experiment, cli, tmp_p
         lean.drop(columns="output.timeseries"),
         check_exact=True,
     )
+
+
+def _monte_carlo(n, repeat=1):
+    doc = sweep_doc(n=2 * n, duration=0.2)
+    del doc["sweep"]["grid"]
+    doc["sweep"]["repeat"] = repeat
+    return doc
+
+
+def test_a_monte_carlo_keeps_its_first_cases_when_it_grows(write_experiment):
+    # issue 27 item 5: between n = 3000 and n = 5000 the first 3000 cases' draws differed
+    # (one stream drew every key's n values in turn); draw i depends on the seed and i alone
+    small = load_experiment(write_experiment(_monte_carlo(100), "n100.toml"))
+    large = load_experiment(write_experiment(_monte_carlo(1000), "n1000.toml"))
+    assert len(small.cases) == 100 and len(large.cases) == 1000
+    first = [c.values for c in large.cases[:100]]
+    assert [c.values for c in small.cases] == first
+    # and past a block of draws (ehcli.config.sweeps.DRAW_BLOCK = 1024)
+    bigger = _monte_carlo(1500)
+    again = load_experiment(write_experiment(bigger, "n1500.toml")).config.sweep
+    assert [again.point(i)[0] for i in range(1000)] == [c.values for c in large.cases]
+    # a key added to the file leaves the others' draws alone
+    extra = _monte_carlo(100)
+    extra["sweep"]["random"]["controller.rho_K"] = {"dist": "uniform", "mean": 5e-8, "spread": 1e-8}
+    widened = load_experiment(write_experiment(extra, "extra.toml"))
+    for case, before in zip(widened.cases, small.cases, strict=True):
+        assert {k: case.values[k] for k in before.values} == before.values
+    # replicates repeat a draw: case i's draw is draw i // repeat
+    replicated = load_experiment(write_experiment(_monte_carlo(50, repeat=2), "rep.toml"))
+    assert [c.values["plant.a"] for c in replicated.cases[::2]] == [
+        c.values["plant.a"] for c in small.cases[:50]
+    ]
+
+
+def test_monte_carlo_draws_follow_their_distributions():
+    # checked against scipy.stats' distributions (independent of numpy's samplers)
+    from scipy import stats
+
+    from ehcli.config.sweeps import Distribution, draw_column
+
+    n = 5000
+    normal = draw_column(Distribution(dist="normal", mean=2.0, spread=0.5), 3, "plant.a", n)
+    assert stats.kstest(normal, stats.norm(2.0, 0.5).cdf).pvalue > 1e-3
+    uniform = draw_column(Distribution(dist="uniform", mean=7e9, spread=1e9), 3, "plant.c", n)
+    assert stats.kstest(uniform, stats.uniform(6e9, 2e9).cdf).pvalue > 1e-3
+    lognormal = draw_column(Distribution(dist="lognormal", mean=2e-11, relative=0.2), 3, "k", n)
+    assert stats.kstest(lognormal, stats.lognorm(0.2, scale=2e-11).cdf).pvalue > 1e-3
+    # distinct keys and seeds are distinct streams
+    other = draw_column(Distribution(dist="normal", mean=2.0, spread=0.5), 3, "plant.b", n)
+    assert abs(np.corrcoef(normal, other)[0, 1]) < 0.05
+    assert not np.array_equal(
+        normal, draw_column(Distribution(dist="normal", mean=2.0, spread=0.5), 4, "plant.a", n)
+    )
+
+
+def test_a_grown_monte_carlo_stores_the_same_first_cases(write_experiment, cli, tmp_path):
+    # the stored rows too (sensor noise and parameters), in other batches (the same for
+    # any jobs and executor: test_same_cases_whatever_batch_size_jobs_or_executor)
+    small = run_cases(cli, write_experiment(_monte_carlo(3), "n3.toml"), tmp_path / "n3")
+    large = run_cases(
+        cli, write_experiment(_monte_carlo(8), "n8.toml"), tmp_path / "n8", "--batch-size", 3
+    )
+    pd.testing.assert_frame_equal(small, large.head(3), check_exact=True)
