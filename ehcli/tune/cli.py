@@ -131,11 +131,24 @@ def run_tuning(options: TuneOptions, again: str) -> None:
     unit = OBJECTIVE_UNITS[spec.objective]
     _announce(problem)
     writer = TuneWriter(out, problem.identity, options.resume)
+    if options.executor == "local":  # a Dask worker compiles, or not, with its own cache
+        _compile_note(problem)
     try:
         with _terminate_as_interrupt():
             _tune_into(problem, writer, options, again, started, unit)
     finally:
         writer.close()
+
+
+def _compile_note(problem: TuneProblem) -> None:
+    """The line before a first tuning's silent half minute: what numba compiles first."""
+    from ehcli.config import build_case
+    from ehcli.engine.loop import compile_note
+
+    case = build_case(problem.base, 0, {}, str(problem.tune_path), problem.duration)
+    line = compile_note(case, problem.search_set.per_candidate, problem.recording)
+    if line is not None:
+        click.echo(f"note: {line}", err=True)
 
 
 def _tune_into(
