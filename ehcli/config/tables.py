@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from typing import Any, Literal, Self
 
-from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+from pydantic import BaseModel, ConfigDict, Field, create_model, field_validator, model_validator
 
 from ehcli.config.limits import MAX_SAMPLES
 from ehcli.config.recording import ReplayTable
@@ -13,6 +13,8 @@ from ehcli.plugin.waveforms import WaveformParams
 
 __all__ = [
     "AUTO_TIMESERIES_CASES",
+    "ESTIMATOR_PLANT_KEYS",
+    "EstimatorPlantTable",
     "EstimatorTable",
     "ExperimentFile",
     "ExperimentTable",
@@ -216,12 +218,44 @@ class OutputTable(_Table):
 AUTO_TIMESERIES_CASES = 100
 
 
+#: The plant parameters the ``hydraulic`` estimator's model may take apart from the
+#: plant's (its force formula F = m x'' + k x + b x' keeps the plant's m, k, b, as
+#: every estimate of ehcli does).
+ESTIMATOR_PLANT_KEYS = (
+    "A",
+    "Ps",
+    "a",
+    "lam",
+    "c_pos",
+    "c_neg",
+    "tau",
+    "K",
+    "u_max",
+    "x4_max",
+    "eps",
+)
+
+#: ``[estimator.plant]``: the same fields (bounds, units) as :class:`PlantTable`'s.
+EstimatorPlantTable = create_model(  # type: ignore[call-overload]
+    "EstimatorPlantTable",
+    __base__=_Table,
+    __doc__=(
+        "``[estimator.plant]``: the hydraulic model's parameters where they differ from "
+        "the plant's (a model error on purpose)"
+    ),
+    **{
+        key: (PlantTable.model_fields[key].annotation, PlantTable.model_fields[key])
+        for key in ESTIMATOR_PLANT_KEYS
+    },
+)
+
+
 class EstimatorTable(BaseModel):
-    """``[estimator]``: how x, x', x'' and the force are estimated from the position."""
+    """``[estimator]``: how x, x', x'' and the force are estimated (docs/model.md section 6)."""
 
     model_config = STRICT
 
-    model: Literal["constant-acceleration", "constant-jerk", "butterworth", "none"] = (
+    model: Literal["constant-acceleration", "constant-jerk", "butterworth", "hydraulic", "none"] = (
         "constant-acceleration"
     )
     bandwidth: float = Field(
@@ -246,6 +280,41 @@ class EstimatorTable(BaseModel):
     )
     cutoff: float = Field(default=70.0, gt=0.0, description="Hz, for model = butterworth")
     smooth: bool = Field(default=False, description="also compute force_hat_smooth offline")
+    # model = "hydraulic": an extended Kalman filter on the plant's own equations
+    flow_noise: float = Field(
+        default=1.0e5,
+        gt=0.0,
+        le=1e12,
+        description="Pa/s^0.5, white noise on the pressure equation (hydraulic)",
+    )
+    force_noise: float = Field(
+        default=10.0,
+        gt=0.0,
+        le=1e9,
+        description="N/s^0.5, random walk of the unmodelled force d (hydraulic)",
+    )
+    friction_noise: float = Field(
+        default=1.0,
+        gt=0.0,
+        le=1e9,
+        description="N/s^0.5, random walk of the Coulomb friction's magnitude (hydraulic)",
+    )
+    flow_gain_noise: float = Field(
+        default=1.0e-3,
+        gt=0.0,
+        le=1e3,
+        description="1/s^0.5, random walk of the flow gains' ratios to the model's (hydraulic)",
+    )
+    friction_velocity: float = Field(
+        default=1.0e-3,
+        gt=0.0,
+        le=10.0,
+        description="m/s, width of the Coulomb friction's reversal, F_c tanh(v / width)",
+    )
+    plant: EstimatorPlantTable = Field(  # type: ignore[valid-type]
+        default_factory=EstimatorPlantTable,
+        description="the hydraulic model's parameters where they differ from [plant]'s",
+    )
 
 
 #: Largest |offset| and |amplitude| of the reference [N]: the preset's force is 3.4 kN.

@@ -6,7 +6,8 @@ for a block of samples at a time: no Python per sample. It does the same
 arithmetic in the same order as the numpy objects it stands in for
 (:class:`~ehcli.engine.sensors.Sensors`, :class:`~ehcli.engine.estimator.KalmanBank`,
 :class:`~ehcli.engine.estimator.ButterworthEstimator`, the controller's
-``step``), so a case gives the same numbers either way
+``step``; the hydraulic estimator's step is the function its numpy class
+calls), so a case gives the same numbers either way
 (tests/test_compiled_loop.py compares them). Blocks are the sensors' and the
 reference's 1024 samples, so the noise is drawn and the reference evaluated
 by the numpy code itself; between blocks the loop reports progress.
@@ -26,7 +27,8 @@ from typing import TYPE_CHECKING
 import numba as nb
 import numpy as np
 
-from ehcli.engine.estimator import ButterworthEstimator, KalmanBank
+from ehcli.engine.estimator import ButterworthEstimator, Estimator, HydraulicEstimator, KalmanBank
+from ehcli.engine.hydraulic_estimator import HYDRAULIC_OUTPUTS, HYDRAULIC_STATES, hydraulic_step
 from ehcli.engine.kernels import controller_from_address, kernel_from_address
 from ehcli.engine.plant import advance_case
 from ehcli.engine.sensors import NOISE_BLOCK, Sensors
@@ -42,7 +44,8 @@ if TYPE_CHECKING:
 
 __all__ = ["CompiledRun", "EstimatorArrays", "run_compiled_blocks"]
 
-_ESTIMATOR_NONE, _ESTIMATOR_KALMAN, _ESTIMATOR_BUTTERWORTH = 0, 1, 2
+_ESTIMATOR_NONE, _ESTIMATOR_KALMAN, _ESTIMATOR_BUTTERWORTH, _ESTIMATOR_HYDRAULIC = 0, 1, 2, 3
+_HYDRAULIC_STATES, _HYDRAULIC_OUTPUTS = len(HYDRAULIC_STATES), len(HYDRAULIC_OUTPUTS)
 _IN = {name: j for j, name in enumerate(CONTROLLER_INPUTS)}
 _IN_X, _IN_P, _IN_XS = _IN["x"], _IN["p_load"], _IN["x_spool"]
 _IN_XH, _IN_VH, _IN_AH, _IN_FH = _IN["x_hat"], _IN["v_hat"], _IN["a_hat"], _IN["force_hat"]
@@ -63,9 +66,12 @@ class EstimatorArrays:
     coefficients: np.ndarray  # (d,) dt^p / p!
     filter_params: np.ndarray  # (n, 8) Butterworth coefficients
     filter_state: np.ndarray  # (n, 13)
+    covariance: np.ndarray  # (n, 8, 8) the hydraulic filter's
+    model_plant: np.ndarray  # (n, 14) its model's plant parameters
+    settings: np.ndarray  # (n, 10) its settings row
 
     @classmethod
-    def of(cls, estimator: KalmanBank | ButterworthEstimator | None, n: int) -> EstimatorArrays:
+    def of(cls, estimator: Estimator | None, n: int) -> EstimatorArrays:
         """Arrays for ``estimator`` (None: no estimator)."""
         empty = np.zeros((n, 1))
         none = cls(
@@ -75,6 +81,9 @@ class EstimatorArrays:
             np.ones(1, dtype=np.int64),
             np.zeros(n, dtype=np.int64),
             np.zeros(3),
+            empty,
+            empty,
+            np.zeros((n, 1, 1)),
             empty,
             empty,
         )
@@ -93,6 +102,11 @@ class EstimatorArrays:
             none.kind = _ESTIMATOR_BUTTERWORTH
             none.filter_params = np.ascontiguousarray(pack_lowpass(estimator.motion.position))
             none.filter_state = np.zeros((n, 3 * LOWPASS_STATES + 4))
+        elif isinstance(estimator, HydraulicEstimator):
+            none.kind = _ESTIMATOR_HYDRAULIC
+            none.s = np.zeros((n, _HYDRAULIC_STATES))
+            none.covariance = np.zeros((n, _HYDRAULIC_STATES, _HYDRAULIC_STATES))
+            none.model_plant, none.settings = estimator.plant, estimator.settings
         return none
 
 
@@ -133,6 +147,7 @@ def _run_block(  # type: ignore[no-untyped-def]
               stick_band, alive, diverged_at, friction_now, z_all, zt_all, kz_all, work_all,
               noisy, sigma, noise, quantum, ref_values, ref_derivatives, est_kind, est_s,
               gains, gain_lengths, group_of, coefficients, filter_params, filter_state,
+              est_covariance, est_plant, est_settings,
               controller_address, cparams, cstate, estimate_address, inputs_all, out_all,
               record_all, states, readings, pressures, frictions, fstates, estimates,
               estimated_force, commands, references, signals, signal_slots) -> None:
@@ -153,6 +168,10 @@ def _run_block(  # type: ignore[no-untyped-def]
         d = s.shape[0]
         n_fstates = fstates.shape[2]
         rate = 1.0 / dt
+        # the hydraulic estimator's scratch and outputs (HydraulicEstimator's step)
+        work = np.empty((6, _HYDRAULIC_STATES, _HYDRAULIC_STATES))
+        vec = np.empty((6, _HYDRAULIC_STATES))
+        est_out = np.zeros(_HYDRAULIC_OUTPUTS)
         for k in range(k0, k1):
             t = k * dt
             F_d, dF_d = ref_values[k - k0, i], ref_derivatives[k - k0, i]
@@ -206,6 +225,14 @@ def _run_block(  # type: ignore[no-untyped-def]
                 v_hat = _differentiate(meas0, rate, fp, fs, _BW_VELOCITY)
                 x_hat = _lowpass(meas0, fp, fs, _BW_POSITION)
                 a_hat = _differentiate(v_hat, rate, fp, fs, _BW_ACCELERATION)
+            elif est_kind == 3:
+                # the command held over the last period: u_now, 0 V before the first
+                hydraulic_step(s, est_covariance[i], meas0, meas1, meas2, u_now[i], k == 0,
+                               est_plant[i], est_settings[i], work, vec, est_out)
+                x_hat, v_hat, a_hat = est_out[0], est_out[1], est_out[2]
+                if record_all:
+                    for j in range(3, _HYDRAULIC_OUTPUTS):
+                        estimates[k, i, j] = est_out[j]
             if est_kind != 0:
                 # F^ = m a^ + k x^ + b v^ (force_from_motion)
                 force_hat = m * a_hat + k_spring * x_hat + b * v_hat
@@ -242,13 +269,13 @@ class CompiledRun:
 
     commands: np.ndarray  # (samples, n)
     references: np.ndarray  # (samples, n)
-    estimates: np.ndarray | None  # (samples, n, 3), or (samples, n) force_hat, or None
+    estimates: np.ndarray | None  # (samples, n, width), or (samples, n) force_hat, or None
     signals: dict[str, np.ndarray]  # (samples, n) each
 
 
 def run_compiled_blocks(
     source: SimulatedSource,
-    estimator: KalmanBank | ButterworthEstimator | None,
+    estimator: Estimator | None,
     step: CompiledStep,
     reference_blocks: ReferenceBlocks,
     samples: int,
@@ -262,7 +289,7 @@ def run_compiled_blocks(
     ----------
     source : ehcli.engine.loop.SimulatedSource
         The plant, its friction and sensors, and the arrays it records into.
-    estimator : KalmanBank, ButterworthEstimator or None
+    estimator : KalmanBank, ButterworthEstimator, HydraulicEstimator or None
         Without a history (no smoothing).
     step : CompiledStep
         The controller's compiled step for this batch.
@@ -281,7 +308,8 @@ def run_compiled_blocks(
     estimate_kernel = getattr(type(friction), "estimate_kernel", None)
     estimate_address = 0 if estimate_kernel is None else estimate_kernel.address
     commands, references = np.empty((samples, n)), np.empty((samples, n))
-    estimates = np.empty((samples, n, 3)) if record_all else np.empty((0, n, 3))
+    width = 3 if estimator is None else estimator.width
+    estimates = np.empty((samples, n, width)) if record_all else np.empty((0, n, width))
     estimated_force = np.empty((0, n)) if record_all else np.empty((samples, n))
     names = [name for name, _ in step.signals] if record_all else []
     signals = np.full((len(names), samples, n), np.nan)
@@ -318,7 +346,8 @@ def run_compiled_blocks(
               source.diverged_at, source.friction_now, *scratch, sensors.noisy, sensors.sigma,
               sensors.draws, sensors.quantum, values, derivatives, arrays.kind, arrays.s,
               arrays.gains, arrays.lengths, arrays.group_of, arrays.coefficients,
-              arrays.filter_params, arrays.filter_state, step.kernel.address, cparams, cstate,
+              arrays.filter_params, arrays.filter_state, arrays.covariance, arrays.model_plant,
+              arrays.settings, step.kernel.address, cparams, cstate,
               estimate_address, inputs, out, record_all, states, readings, pressures,
               source.frictions, fstates, estimates, estimated_force, commands, references,
               signals, slots)

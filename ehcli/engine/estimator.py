@@ -4,7 +4,9 @@ The derivatives of the measured position come from a Kalman filter on a
 kinematic model (filterpy), causal in the loop, with a Rauch-Tung-Striebel
 smoother offline; or, as on the paper's rig, from numerical differentiation
 through the 70 Hz Butterworth filter (causal), with its zero-phase version
-(``filtfilt``) offline.
+(``filtfilt``) offline; or, with ``model = "hydraulic"``, from an extended
+Kalman filter on the actuator's own equations that also reads the load
+pressure, the spool and the command (:mod:`ehcli.engine.hydraulic_estimator`).
 
 Models, state ``s`` of dimension d, measurement ``z = x + noise``:
 
@@ -47,14 +49,20 @@ from typing import TYPE_CHECKING
 import numba as nb
 import numpy as np
 
-from ehcli.config.tables import EstimatorTable
+from ehcli.config.tables import EstimatorTable, SensorsTable
+from ehcli.engine.hydraulic_estimator import HydraulicEstimator
 from ehcli.plugin.filters import ButterworthDerivatives
+from ehcli.plugin.plant_params import PlantParams
 
 if TYPE_CHECKING:
     from filterpy.kalman import KalmanFilter
 
+    from ehcli.plugin.contracts import Measurement
+
 __all__ = [
     "ButterworthEstimator",
+    "Estimator",
+    "HydraulicEstimator",
     "KalmanBank",
     "build_estimator",
     "kinematic_model",
@@ -242,6 +250,13 @@ class KalmanBank:
     def _shared_posterior(self, k: int) -> np.ndarray:
         return self._per_case([g.posterior for g in self.groups], k)
 
+    #: estimates recorded a sample: x, x', x''
+    width = 3
+
+    def update(self, meas: Measurement, u: np.ndarray) -> np.ndarray:
+        """:meth:`step` on the measured position; returns [x, x', x''], shape (n, 3)."""
+        return self.step(meas.x)[:, :3]
+
     def step(self, z: np.ndarray) -> np.ndarray:
         """Advance with the position measurement z (shape (n,), NaN = missing).
 
@@ -376,6 +391,13 @@ class ButterworthEstimator:
         self.history_z: np.ndarray | None = np.empty((samples, n)) if keep_history else None
         self.k = 0
 
+    #: estimates recorded a sample: x, x', x''
+    width = 3
+
+    def update(self, meas: Measurement, u: np.ndarray) -> np.ndarray:
+        """:meth:`step` on the measured position; returns [x, x', x''], shape (n, 3)."""
+        return self.step(meas.x)
+
     def step(self, z: np.ndarray) -> np.ndarray:
         """Estimated [x, x', x''] at this sample, shape (n, 3)."""
         if self.history_z is not None:
@@ -399,14 +421,39 @@ class ButterworthEstimator:
         return out
 
 
+#: Any of the estimators: ``update(meas, u)`` gives the sample's estimates, ``width`` wide.
+Estimator = KalmanBank | ButterworthEstimator | HydraulicEstimator
+
+
 def build_estimator(
-    tables: Sequence[EstimatorTable], position_noise: Sequence[float], dt: float, samples: int
-) -> KalmanBank | ButterworthEstimator | None:
-    """The estimator for a batch (None when ``model = "none"``)."""
+    tables: Sequence[EstimatorTable],
+    sensors: Sequence[SensorsTable],
+    plant: PlantParams,
+    dt: float,
+    samples: int,
+    substeps: int,
+) -> Estimator | None:
+    """The estimator for a batch (None when ``model = "none"``).
+
+    Parameters
+    ----------
+    tables, sensors : list of EstimatorTable, list of SensorsTable
+        One of each per case (the same model across the batch).
+    plant : PlantParams
+        The batch's plant (the hydraulic model's parameters).
+    dt : float
+        Sample period [s].
+    samples : int
+        Length of the run [samples].
+    substeps : int
+        ``[experiment] substeps``: the hydraulic model's RK4 steps a period.
+    """
     model = tables[0].model
     keep = any(t.smooth for t in tables)
     if model == "none":
         return None
     if model == "butterworth":
         return ButterworthEstimator(tables, dt, samples, keep)
-    return KalmanBank(tables, position_noise, dt, samples, keep)
+    if model == "hydraulic":
+        return HydraulicEstimator(tables, sensors, plant, dt, substeps)
+    return KalmanBank(tables, [s.position_noise for s in sensors], dt, samples, keep)

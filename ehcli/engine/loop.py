@@ -19,7 +19,13 @@ import numpy as np
 from ehcli.config import Case, resolved_plant
 from ehcli.config.recording import Recording
 from ehcli.engine.compiled_loop import run_compiled_blocks
-from ehcli.engine.estimator import ButterworthEstimator, KalmanBank, build_estimator
+from ehcli.engine.estimator import (
+    ButterworthEstimator,
+    Estimator,
+    KalmanBank,
+    build_estimator,
+)
+from ehcli.engine.hydraulic_estimator import HYDRAULIC_OUTPUTS
 from ehcli.engine.kernels import bound_entry_point
 from ehcli.engine.plant import PARALLEL_MIN_CASES, advance, advance_parallel
 from ehcli.engine.replay import ReplaySource
@@ -69,6 +75,12 @@ TIMESERIES_UNITS: dict[str, str] = {
     "a_hat": "m/s^2",
     "force_hat": "N",
     "force_hat_smooth": "N",
+    # the hydraulic estimator's own (ehcli.engine.hydraulic_estimator)
+    **{
+        name: unit
+        for name, unit in HYDRAULIC_OUTPUTS.items()
+        if name not in ("x_hat", "v_hat", "a_hat")
+    },
 }
 _STATE_COLUMNS = ("x", "v", "p_load", "x_spool")
 
@@ -139,9 +151,27 @@ class ReferenceBlocks:
 
 
 def _estimate_columns(estimates: np.ndarray, plant: PlantParams) -> dict[str, np.ndarray]:
-    """x_hat, v_hat, a_hat and force_hat = m a_hat + k x_hat + b v_hat from (samples, n, 3)."""
+    """x_hat, v_hat, a_hat and force_hat = m a_hat + k x_hat + b v_hat from (samples, n, 3),
+    and the hydraulic estimator's own columns from (samples, n, 6) (HYDRAULIC_OUTPUTS)."""
     x, v, a = estimates[:, :, 0], estimates[:, :, 1], estimates[:, :, 2]
-    return {"x_hat": x, "v_hat": v, "a_hat": a, "force_hat": force_from_motion(plant, x, v, a)}
+    out = {"x_hat": x, "v_hat": v, "a_hat": a, "force_hat": force_from_motion(plant, x, v, a)}
+    if estimates.shape[2] > 3:
+        for j, name in enumerate(HYDRAULIC_OUTPUTS):
+            if j >= 3:
+                out[name] = estimates[:, :, j]
+    return out
+
+
+def _recorded_command(source: SimulatedSource | ReplaySource, n: int) -> np.ndarray | None:
+    """A replay's recorded command per sample, shape (samples, n), each missing value
+    the last one before it (0 V before the first); None in a simulation or without ``u``."""
+    if not isinstance(source, ReplaySource) or "u" not in source.recording.signals:
+        return None
+    recorded = source.recording.signals["u"].astype(np.float64)
+    finite = np.isfinite(recorded)
+    last = np.maximum.accumulate(np.where(finite, np.arange(recorded.size), -1))
+    held = np.where(last >= 0, recorded[np.maximum(last, 0)], 0.0)
+    return np.repeat(held[:, None], n, axis=1)
 
 
 def _initial_state(cases: list[Case], plant: PlantParams, force0: np.ndarray) -> np.ndarray:
@@ -298,7 +328,7 @@ class _Loop:
     plant: PlantParams
     ref_args: _RefArgs
     source: SimulatedSource | ReplaySource
-    estimator: KalmanBank | ButterworthEstimator | None
+    estimator: Estimator | None
     controller: Controller
     record_all: bool
 
@@ -349,9 +379,11 @@ def _build_loop(cases: list[Case], recording: Recording | None, record_all: bool
     try:
         estimator = build_estimator(
             [case.config.estimator for case in cases],
-            [case.config.sensors.position_noise for case in cases],
+            [case.config.sensors for case in cases],
+            plant,
             dt,
             samples,
+            first.experiment.substeps,
         )
     except Exception as exc:  # e.g. a cut-off the filter design refuses: its batch fails
         raise StepError(
@@ -423,13 +455,19 @@ def _run_loop(loop: _Loop, progress: ProgressHook | None = None, compiled: bool 
     estimates: np.ndarray
     if estimator is None:
         estimates = np.empty((0, n))  # never written: the loop writes it with an estimator only
+    elif loop.record_all:
+        estimates = np.empty((samples, n, estimator.width))
     else:
-        estimates = np.empty((samples, n, 3)) if loop.record_all else np.empty((samples, n))
+        estimates = np.empty((samples, n))
     signal_columns: dict[str, np.ndarray] = {}
     reference_blocks = ReferenceBlocks(loop.ref_args, t_axis)
     # a replayed sample with a missing reading: the command is held, the controller not stepped
     missing = source.missing if isinstance(source, ReplaySource) else np.zeros(samples, bool)
     u = np.zeros(n)
+    # the command the valve got over the last period (the hydraulic estimator's input):
+    # the loop's own in a simulation, the recorded one in a replay
+    applied = u
+    recorded_u = _recorded_command(source, n)
     told = time.monotonic()
     for k in range(samples):
         if progress is not None and k % 64 == 0 and time.monotonic() - told >= PROGRESS_INTERVAL:
@@ -439,7 +477,9 @@ def _run_loop(loop: _Loop, progress: ProgressHook | None = None, compiled: bool 
         F_d, dF_d = reference_blocks.at(k)
         meas = source.measure(k, t)
         if estimator is not None:
-            s = estimator.step(meas.x)[:, :3]
+            if recorded_u is not None:
+                applied = recorded_u[k - 1] if k > 0 else applied
+            s = estimator.update(meas, applied)
             meas.x_hat, meas.v_hat, meas.a_hat = s[:, 0], s[:, 1], s[:, 2]
             meas.force_hat = force_from_motion(loop.plant, s[:, 0], s[:, 1], s[:, 2])
             estimates[k] = s if loop.record_all else meas.force_hat
@@ -459,6 +499,7 @@ def _run_loop(loop: _Loop, progress: ProgressHook | None = None, compiled: bool 
             ) from exc
         commands[k] = u
         references[k] = F_d
+        applied = u
         for name, value in signals.items():
             buffer = signal_columns.get(name)
             if buffer is None:
