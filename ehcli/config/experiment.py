@@ -268,6 +268,33 @@ def _check_estimator_context(
             f"{context.nyquist:g} Hz at sample_rate {context.sample_rate:g} Hz "
             f"(got {estimator.cutoff!r})"
         )
+    if estimator.model == "hydraulic":
+        _check_hydraulic_estimator(config, where)
+
+
+def _check_hydraulic_estimator(config: ExperimentFile, where: str) -> None:
+    """What the hydraulic estimator reads must be there (docs/model.md section 6)."""
+    model = '[estimator] model = "hydraulic"'
+    if config.estimator.smooth:
+        raise UserError(
+            f"{where}: [estimator] smooth: not available with {model} (the smoother is the "
+            "kinematic filters'); set smooth = false or choose constant-acceleration"
+        )
+    replay = config.replay
+    if replay is None:
+        return
+    pressure = replay.p_load is not None or replay.p1 is not None
+    needs = (
+        ("position", replay.position is not None, "the position"),
+        ("p_load", pressure, "the load pressure (p_load, or p1 and p2)"),
+        ("u", replay.u is not None, "the recorded valve command, which drives its model"),
+    )
+    for key, mapped, what in needs:
+        if not mapped:
+            raise UserError(
+                f"{where}: [replay] {key}: not mapped, and {model} reads {what}; map it or "
+                "choose another estimator"
+            )
 
 
 def _copy_tables(value: Any) -> Any:
