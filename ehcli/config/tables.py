@@ -299,6 +299,12 @@ class EstimatorTable(BaseModel):
         le=1e9,
         description="N/s^0.5, random walk of the Coulomb friction's magnitude (hydraulic)",
     )
+    viscous_noise: float = Field(
+        default=10.0,
+        gt=0.0,
+        le=1e9,
+        description="N s/m/s^0.5, random walk of the friction's viscous coefficient (hydraulic)",
+    )
     flow_gain_noise: float = Field(
         default=1.0e-3,
         gt=0.0,

@@ -66,9 +66,9 @@ class EstimatorArrays:
     coefficients: np.ndarray  # (d,) dt^p / p!
     filter_params: np.ndarray  # (n, 8) Butterworth coefficients
     filter_state: np.ndarray  # (n, 13)
-    covariance: np.ndarray  # (n, 8, 8) the hydraulic filter's
+    covariance: np.ndarray  # (n, 9, 9) the hydraulic filter's
     model_plant: np.ndarray  # (n, 14) its model's plant parameters
-    settings: np.ndarray  # (n, 10) its settings row
+    settings: np.ndarray  # (n, 11) its settings row
 
     @classmethod
     def of(cls, estimator: Estimator | None, n: int) -> EstimatorArrays:

@@ -6,26 +6,29 @@ kinematic filters see the position only, this one runs the plant's equations
 them with every sensor: position, load pressure and (when measured) spool.
 State, one row per case::
 
-    s = [x, x', P_L, x_spool, d, theta+, theta-, F_c]
+    s = [x, x', P_L, x_spool, d, theta+, theta-, F_c, sigma]
 
     x'       = v
-    v'       = (-k x - b v + A P_L - d - F_c tanh(v / v_f)) / m
+    v'       = (-k x - b v + A P_L - F_f) / m,   F_f = d + F_c tanh(v / v_f) + sigma v
     P_L'     = -a v - lam P_L + theta c sqrt(max(Ps - sgn(x_spool) P_L, eps)) x_spool
                (theta, c: theta+ and c_pos for x_spool >= 0, theta- and c_neg below)
     x_spool' = (-x_spool + K sat(u)) / tau,            |x_spool| <= x4_max
-    d' = w_d,  F_c' = w_F,  theta+-' = w_theta,        and w_P white on P_L'
+    d' = w_d,  F_c' = w_F,  sigma' = w_sigma,  theta+-' = w_theta,  and w_P white on P_L'
 
-``d`` is an unmodelled force [N] (a random walk), ``F_c`` the magnitude of a
+The friction ``F_f`` is estimated with the motion: ``F_c`` the magnitude of a
 Coulomb friction that reverses with the velocity over a width ``v_f`` [m/s]
-(``friction_velocity``), and ``theta+``, ``theta-`` the ratios of the true
-flow gains (``c_pos``, ``c_neg``) to the model's: the filter finds the
-valve's gains (and a wrong bulk modulus, which scales the same flow) as the
-paper's switched adaptation does. The force on the environment is
+(``friction_velocity``; steeper than the environment's damper, it holds the
+mass still while the other forces are below F_c, as Karnopp's stick does),
+``sigma`` a viscous coefficient [N s/m] (negative for a Stribeck drop), and
+``d`` whatever force is left [N], each a random walk. ``theta+``, ``theta-``
+are the ratios of the true flow gains (``c_pos``, ``c_neg``) to the model's:
+the filter finds the valve's gains (and a wrong bulk modulus, which scales
+the same flow) as the paper's switched adaptation does. The force on the
+environment is
 
-    F^ = A P^_L - d^ - F^_c tanh(v^ / v_f) = m a^ + k x^ + b v^,
-    a^ = (A P^_L - k x^ - b v^ - d^ - F^_c tanh(v^ / v_f)) / m
+    F^ = A P^_L - F^_f = m a^ + k x^ + b v^,   a^ = (A P^_L - k x^ - b v^ - F^_f) / m
 
-and ``friction_hat = d^ + F^_c tanh(v^ / v_f)`` is what it puts down to friction.
+and ``friction_hat = F^_f`` is what it puts down to friction.
 
 One step, at sample k with the command ``u_{k-1}`` held over the period before it:
 
@@ -35,7 +38,7 @@ One step, at sample k with the command ``u_{k-1}`` held over the period before i
   of the equations linearised at the state the period starts from (the
   4th-order Taylor step of each substep, raised to the substeps) and
   ``Q = (Phi Qc Phi' + Qc) dt / 2``, ``Qc = diag(0, 0, q_P, 0, q_d, q_theta,
-  q_theta, q_F)`` the noise densities (each key squared);
+  q_theta, q_F, q_sigma)`` the noise densities (each key squared);
 - update with each finite measurement in turn (position, pressure, spool;
   a NaN is skipped): ``K = P h / (h' P h + r)``, ``s += K (z - h' s)``,
   ``P = (I - K h') P (I - K h')' + r K K'`` (Joseph's form, written out).
@@ -67,7 +70,7 @@ __all__ = [
 ]
 
 #: The filter's state, in order (docs/model.md section 6).
-HYDRAULIC_STATES = ("x", "v", "p_load", "x_spool", "d", "theta_pos", "theta_neg", "F_c")
+HYDRAULIC_STATES = ("x", "v", "p_load", "x_spool", "d", "theta_pos", "theta_neg", "F_c", "sigma")
 #: What one step returns for each case, in order: the estimates and their units.
 HYDRAULIC_OUTPUTS = {
     "x_hat": "m",
@@ -80,11 +83,12 @@ HYDRAULIC_OUTPUTS = {
 _NS = len(HYDRAULIC_STATES)
 # columns of PlantParams.matrix (PLANT_PARAMETERS)
 _M, _K, _B, _A, _PS, _AH, _LAM, _CP, _CN, _TAU, _KV, _UMAX, _X4MAX, _EPS = range(14)
-# the settings row: measurement variances, noise densities, friction width, substeps, dt
-_RX, _RP, _RS, _QP, _QD, _QT, _QF, _VF, _SUB, _DT = range(10)
-_SETTINGS = 10
+# the settings row: measurement variances, noise densities, friction width, substeps, dt,
+# and the viscous coefficient's noise density
+_RX, _RP, _RS, _QP, _QD, _QT, _QF, _VF, _SUB, _DT, _QS = range(11)
+_SETTINGS = 11
 # the initial spreads (standard deviations) of what no sensor gives at the first sample
-_V0, _D0, _THETA0, _F0 = 0.1, 100.0, 0.5, 100.0  # m/s, N, 1, N
+_V0, _D0, _THETA0, _F0, _S0 = 0.1, 100.0, 0.5, 100.0, 1000.0  # m/s, N, 1, N, N s/m
 _WORK_ROWS = 6  # scratch matrices: J, M, term, product, Phi, power
 
 
@@ -101,14 +105,15 @@ def _derivatives(s, u, p, vf, out):
     if drop < p[_EPS]:
         drop = p[_EPS]
     out[0] = v
-    out[1] = (-p[_K] * x - p[_B] * v + p[_A] * pl - s[4] - s[7] * np.tanh(v / vf)) / p[_M]
+    friction = s[4] + s[7] * np.tanh(v / vf) + s[8] * v
+    out[1] = (-p[_K] * x - p[_B] * v + p[_A] * pl - friction) / p[_M]
     out[2] = -p[_AH] * v - p[_LAM] * pl + c * np.sqrt(drop) * xs
     out[3] = (-xs + p[_KV] * u) / p[_TAU]
 
 
 @nb.njit(cache=True, inline="always")
 def _jacobian(s, p, vf, J):
-    """d(s')/ds at ``s``, shape (8, 8)."""
+    """d(s')/ds at ``s``, shape (9, 9)."""
     for i in range(_NS):
         for j in range(_NS):
             J[i, j] = 0.0
@@ -117,10 +122,11 @@ def _jacobian(s, p, vf, J):
     m = p[_M]
     J[0, 1] = 1.0
     J[1, 0] = -p[_K] / m
-    J[1, 1] = (-p[_B] - s[7] * (1.0 - slope * slope) / vf) / m
+    J[1, 1] = (-p[_B] - s[7] * (1.0 - slope * slope) / vf - s[8]) / m
     J[1, 2] = p[_A] / m
     J[1, 4] = -1.0 / m
     J[1, 7] = -slope / m
+    J[1, 8] = -v / m
     if xs >= 0.0:
         drop, c0, theta, column = p[_PS] - pl, p[_CP], s[5], 5
     else:
@@ -137,9 +143,9 @@ def _jacobian(s, p, vf, J):
     J[3, 3] = -1.0 / p[_TAU]
 
 
-# Only the first four states have dynamics: J's rows 4..7 are zero, so every
+# Only the first four states have dynamics: J's rows from 4 on are zero, so every
 # transition is [[A, B], [0, I]] and only its first four rows are computed
-# (a quarter of the products of full 8 x 8 matrices).
+# (under a fifth of the products of full 9 x 9 matrices).
 _DYN = 4
 
 
@@ -243,12 +249,13 @@ def _predict(s, P, u, p, settings, work, vec):
     q = vec[5]
     for j in range(_NS):
         q[j] = 0.0
-    q[2], q[4], q[5], q[6], q[7] = (
+    q[2], q[4], q[5], q[6], q[7], q[8] = (
         settings[_QP],
         settings[_QD],
         settings[_QT],
         settings[_QT],
         settings[_QF],
+        settings[_QS],
     )
     # product = Phi P (its rows from 4 on are P's)
     for i in range(_NS):
@@ -304,9 +311,9 @@ def hydraulic_step(s, P, zx, zp, zs, u, first, p, settings, work, vec, out):
 
     Parameters
     ----------
-    s : ndarray, shape (8,)
+    s : ndarray, shape (9,)
         The state (:data:`HYDRAULIC_STATES`), updated in place.
-    P : ndarray, shape (8, 8)
+    P : ndarray, shape (9, 9)
         Its covariance, updated in place.
     zx, zp, zs : float
         Position [m], load pressure [Pa] and spool [m] readings (NaN: missing).
@@ -316,9 +323,9 @@ def hydraulic_step(s, P, zx, zp, zs, u, first, p, settings, work, vec, out):
         The first sample: the state starts from the readings, nothing is predicted.
     p : ndarray, shape (14,)
         The model's plant parameters (:data:`PLANT_PARAMETERS`' order).
-    settings : ndarray, shape (10,)
+    settings : ndarray, shape (11,)
         :func:`hydraulic_settings`' row.
-    work : ndarray, shape (6, 8, 8); vec : ndarray, shape (6, 8)
+    work : ndarray, shape (6, 9, 9); vec : ndarray, shape (6, 9)
         Scratch.
     out : ndarray, shape (6,)
         Set to :data:`HYDRAULIC_OUTPUTS`.
@@ -341,6 +348,7 @@ def hydraulic_step(s, P, zx, zp, zs, u, first, p, settings, work, vec, out):
         P[5, 5] = _THETA0 * _THETA0
         P[6, 6] = _THETA0 * _THETA0
         P[7, 7] = _F0 * _F0
+        P[8, 8] = _S0 * _S0
     else:
         _predict(s, P, u, p, settings, work, vec)
         gain, column = vec[0], vec[1]
@@ -350,7 +358,7 @@ def hydraulic_step(s, P, zx, zp, zs, u, first, p, settings, work, vec, out):
             _update(s, P, zp, 2, settings[_RP], gain, column)
         if not np.isnan(zs):
             _update(s, P, zs, 3, settings[_RS], gain, column)
-    friction = s[4] + s[7] * np.tanh(s[1] / settings[_VF])
+    friction = s[4] + s[7] * np.tanh(s[1] / settings[_VF]) + s[8] * s[1]
     out[0] = s[0]
     out[1] = s[1]
     out[2] = (p[_A] * s[2] - p[_K] * s[0] - p[_B] * s[1] - friction) / p[_M]
@@ -385,7 +393,7 @@ def hydraulic_plant(tables: Sequence[EstimatorTable], plant: PlantParams) -> np.
 def hydraulic_settings(
     tables: Sequence[EstimatorTable], sensors: Sequence[SensorsTable], dt: float, substeps: int
 ) -> np.ndarray:
-    """The settings row of every case, shape (n, 10).
+    """The settings row of every case, shape (n, 11).
 
     The measurement variances are the sensors' (position: ``measurement_noise``
     when given), floored at 1 nm, 1 Pa and 1 nm so that a noiseless sensor
@@ -406,6 +414,7 @@ def hydraulic_settings(
                 table.friction_velocity,
                 float(substeps),
                 dt,
+                table.viscous_noise**2,
             ]
         )
     return np.ascontiguousarray(rows, dtype=np.float64)
