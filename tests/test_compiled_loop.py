@@ -79,6 +79,16 @@ CONFIGURATIONS = {
         "sensors": NOISY,
         "controller": {"model": "alleyne-c1", "velocity": "true", "friction_feedforward": True},
     },
+    "c2 hydraulic estimator, its model 20 % off, karnopp, noise": {
+        "estimator": {"model": "hydraulic", "plant": {"c_neg": 8e9, "a": 1.2e10}},
+        "friction": {"model": "karnopp-stribeck"},
+        "sensors": NOISY,
+        "controller": {
+            "velocity": "kalman",
+            "friction_feedforward": True,
+            "feedforward_velocity": "desired-sign",
+        },
+    },
 }
 
 
@@ -111,6 +121,21 @@ def test_a_threaded_batch_of_varied_cases_equals_the_numpy_loop(write_experiment
                 "plant.a": [1.4e10, 1.45e10, 1.5e10, 1.55e10, 1.6e10],
             }
         },
+    )
+    experiment = load_experiment(write_experiment(doc))
+    (batch,) = plan_batches(experiment.cases)
+    assert len(batch) == 20
+    _assert_same(batch)
+
+
+def test_a_threaded_batch_with_the_hydraulic_estimator_equals_the_numpy_loop(write_experiment):
+    # the hydraulic filter's scratch is each case's own on numba's threads
+    doc = base_experiment(
+        experiment={"duration": 0.3},
+        sensors=NOISY,
+        estimator={"model": "hydraulic", "plant": {"c_neg": 8e9}},
+        controller={"velocity": "kalman"},
+        sweep={"grid": {"plant.c_neg": [5e9, 6e9, 7e9, 8e9, 9e9]}, "repeat": 4},
     )
     experiment = load_experiment(write_experiment(doc))
     (batch,) = plan_batches(experiment.cases)
