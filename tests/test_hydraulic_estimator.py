@@ -233,7 +233,7 @@ def butterworth_errors(result, start):
 #: above at 5 Hz steps from 30 to 100 Hz (docs/model.md section 6 gives the numbers)
 ITEM_4 = {
     "no friction": (["friction.model=none"], 70.0),
-    "no friction, the model 20 % off": (
+    "no friction, the plant 10-20 % off the model": (
         [
             "friction.model=none",
             "plant.a=1.2104e10",
@@ -255,7 +255,7 @@ def test_the_force_estimate_beats_the_best_butterworth_on_fig14(name):
     estimate's rms error is at most 0.85 of the paper's Butterworth differentiation at its
     best cut-off within 30-100 Hz, the Butterworth run on the same run's position readings.
     Measured: 1.16 against 2.93 N (0.40) without friction; 1.09 against 2.79 N with the
-    model's bulk modulus, c_neg and supply pressure 20 %, 25 % and 11 % off the plant's;
+    plant's bulk modulus and c_neg 20 % and its supply pressure 10 % below the model's;
     3.18 against 10.0 N with Karnopp friction, which it does not take for force."""
     overrides, best_cutoff = ITEM_4[name]
     result, start = fig14(*overrides)
