@@ -120,8 +120,9 @@ def reference_estimates(z, u, table, sensors, dt):
             kf.F = Phi
             kf.Q = 0.5 * dt * (Phi @ Qc @ Phi.T + Qc)
             kf.predict()  # P = F P F' + Q (its x = F x is replaced below)
+            held = u[k - 1]
             flow = solve_ivp(
-                lambda t, s: documented_rhs(s, u[k - 1], p, vf),
+                lambda t, s, held=held: documented_rhs(s, held, p, vf),
                 (0.0, dt),
                 s0,
                 method="DOP853",
@@ -261,7 +262,9 @@ def test_the_force_estimate_beats_the_best_butterworth_on_fig14(name):
     result, start = fig14(*overrides)
     ours = rms_from(result, start, result.columns["force_hat"]).mean()
     butterworth = butterworth_errors(result, start)
-    assert CUTOFFS[np.argmin(butterworth)] == best_cutoff, dict(zip(CUTOFFS, butterworth))
+    assert CUTOFFS[np.argmin(butterworth)] == best_cutoff, dict(
+        zip(CUTOFFS, butterworth, strict=True)
+    )
     assert ours <= 0.85 * butterworth.min(), (ours, butterworth.min())
 
 

@@ -9,6 +9,7 @@ from pydantic import BaseModel, ConfigDict, Field, create_model, field_validator
 from ehcli.config.limits import MAX_SAMPLES
 from ehcli.config.recording import ReplayTable
 from ehcli.config.sweeps import SweepTable
+from ehcli.plugin.plant_params import PLANT_PARAMETERS
 from ehcli.plugin.waveforms import WaveformParams
 
 __all__ = [
@@ -221,19 +222,7 @@ AUTO_TIMESERIES_CASES = 100
 #: The plant parameters the ``hydraulic`` estimator's model may take apart from the
 #: plant's (its force formula F = m x'' + k x + b x' keeps the plant's m, k, b, as
 #: every estimate of ehcli does).
-ESTIMATOR_PLANT_KEYS = (
-    "A",
-    "Ps",
-    "a",
-    "lam",
-    "c_pos",
-    "c_neg",
-    "tau",
-    "K",
-    "u_max",
-    "x4_max",
-    "eps",
-)
+ESTIMATOR_PLANT_KEYS = tuple(key for key in PLANT_PARAMETERS if key not in ("m", "k", "b"))
 
 #: ``[estimator.plant]``: the same fields (bounds, units) as :class:`PlantTable`'s.
 EstimatorPlantTable = create_model(  # type: ignore[call-overload]
@@ -248,6 +237,11 @@ EstimatorPlantTable = create_model(  # type: ignore[call-overload]
         for key in ESTIMATOR_PLANT_KEYS
     },
 )
+
+
+def _hydraulic_noise(default: float, unit: str, what: str) -> Any:
+    """A process noise of the hydraulic estimator: positive, below 1e12 of its unit."""
+    return Field(default=default, gt=0.0, le=1e12, description=f"{unit}, {what} (hydraulic)")
 
 
 class EstimatorTable(BaseModel):
@@ -280,36 +274,18 @@ class EstimatorTable(BaseModel):
     )
     cutoff: float = Field(default=70.0, gt=0.0, description="Hz, for model = butterworth")
     smooth: bool = Field(default=False, description="also compute force_hat_smooth offline")
-    # model = "hydraulic": an extended Kalman filter on the plant's own equations
-    flow_noise: float = Field(
-        default=1.0e5,
-        gt=0.0,
-        le=1e12,
-        description="Pa/s^0.5, white noise on the pressure equation (hydraulic)",
+    # model = "hydraulic": an extended Kalman filter on the plant's own equations; its
+    # process noises, each the square root of a noise density
+    flow_noise: float = _hydraulic_noise(1.0e5, "Pa/s^0.5", "white noise on the pressure equation")
+    force_noise: float = _hydraulic_noise(10.0, "N/s^0.5", "random walk of the unmodelled force d")
+    friction_noise: float = _hydraulic_noise(
+        1.0, "N/s^0.5", "random walk of the Coulomb friction's magnitude"
     )
-    force_noise: float = Field(
-        default=10.0,
-        gt=0.0,
-        le=1e9,
-        description="N/s^0.5, random walk of the unmodelled force d (hydraulic)",
+    viscous_noise: float = _hydraulic_noise(
+        10.0, "N s/m/s^0.5", "random walk of the friction's viscous coefficient"
     )
-    friction_noise: float = Field(
-        default=1.0,
-        gt=0.0,
-        le=1e9,
-        description="N/s^0.5, random walk of the Coulomb friction's magnitude (hydraulic)",
-    )
-    viscous_noise: float = Field(
-        default=10.0,
-        gt=0.0,
-        le=1e9,
-        description="N s/m/s^0.5, random walk of the friction's viscous coefficient (hydraulic)",
-    )
-    flow_gain_noise: float = Field(
-        default=1.0e-3,
-        gt=0.0,
-        le=1e3,
-        description="1/s^0.5, random walk of the flow gains' ratios to the model's (hydraulic)",
+    flow_gain_noise: float = _hydraulic_noise(
+        1.0e-3, "1/s^0.5", "random walk of the flow gains' ratios to the model's"
     )
     friction_velocity: float = Field(
         default=1.0e-3,

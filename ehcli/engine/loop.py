@@ -533,6 +533,8 @@ def _assemble(loop: _Loop, run: _LoopRun) -> BatchResult:
             else {"force_hat": estimates}
         )
         if any(case.config.estimator.smooth for case in loop.cases):
+            # validated: the hydraulic estimator has no smoother
+            assert isinstance(loop.estimator, KalmanBank | ButterworthEstimator)
             smoothed = loop.estimator.smooth()
             ordered["force_hat_smooth"] = _estimate_columns(smoothed[:, :, :3], loop.plant)[
                 "force_hat"
