@@ -16,8 +16,8 @@ Friction kernels
     :class:`StickSlipFriction` with :class:`StickBandParams`.
 Control blocks and filters
     :class:`VelocitySource`, :class:`SwitchedEstimate`, :class:`DesiredMotion`,
-    :class:`FilteredForceEstimate`, :class:`ButterworthDerivatives`,
-    :class:`LowPass`, :class:`Differentiator`,
+    :class:`FilteredForceEstimate`, :class:`FrictionMagnitudeEstimate`,
+    :class:`ButterworthDerivatives`, :class:`LowPass`, :class:`Differentiator`,
     :func:`force_from_motion`.
 Compiled steps (optional, for speed: :mod:`ehcli.plugin.compiled`)
     :class:`CompiledStep`, :func:`controller_kernel`, :data:`CONTROLLER_INPUTS`,
@@ -33,6 +33,9 @@ The plant a controller is given
     :func:`equilibrium_state`.
 Conformance suite (for a plugin's tests)
     :func:`check_controller`, :func:`check_friction_model`, :func:`nominal_inputs`.
+Plugins by name (for a plugin's tests)
+    :func:`registered_plugins` (classes under names for the duration, without
+    installing them), :func:`load_plugin` (an installed or registered class).
 """
 
 from ehcli import API_VERSION
@@ -40,6 +43,7 @@ from ehcli.plugin.blocks import (
     VELOCITY_SOURCES,
     DesiredMotion,
     FilteredForceEstimate,
+    FrictionMagnitudeEstimate,
     SwitchedEstimate,
     VelocityName,
     VelocitySource,
@@ -81,6 +85,7 @@ from ehcli.plugin.friction_laws import (
 )
 from ehcli.plugin.motion import force_from_motion
 from ehcli.plugin.plant_params import PLANT_PARAMETERS, PRESETS, PlantParams, equilibrium_state
+from ehcli.plugin.registry import load_plugin, registered_plugins
 from ehcli.plugin.waveforms import WaveformParams, evaluate_waveform
 from ehcli.testing.conformance import (
     check_compiled_step,
@@ -116,6 +121,7 @@ __all__ = [
     "ExperimentContext",
     "Differentiator",
     "FilteredForceEstimate",
+    "FrictionMagnitudeEstimate",
     "FrictionModel",
     "LowPass",
     "Measurement",
@@ -136,7 +142,9 @@ __all__ = [
     "force_from_motion",
     "friction_kernel",
     "karnopp_stick",
+    "load_plugin",
     "nominal_inputs",
+    "registered_plugins",
     "stack_params",
     "stribeck_magnitude",
 ]

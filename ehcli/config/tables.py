@@ -62,7 +62,7 @@ class ExperimentTable(_Table):
         ),
     )
     sample_rate: float = Field(
-        default=1000.0, ge=1.0, le=1.0e6, description="controller rate, Hz (1 to 1e6)"
+        default=1000.0, ge=1.0, le=1.0e6, description="Hz, the controller's rate (1 to 1e6)"
     )
     substeps: int = Field(default=10, ge=1, le=10_000, description="plant RK4 steps per period")
     seed: int = Field(
@@ -95,6 +95,13 @@ class PlantTable(_Table):
     u_max: float | None = _bounded(0.0, 1e6, "V", open_low=True)
     x4_max: float | None = _bounded(0.0, 1.0, "m", open_low=True)
     eps: float | None = _bounded(0.0, 1e10, "Pa", open_low=True)
+    beta_scale: float = Field(
+        default=1.0,
+        gt=0.0,
+        le=10.0,
+        description="factor on the effective bulk modulus: a, lam, c_pos and c_neg scale "
+        "with it (docs/model.md section 1), -",
+    )
     x0: str | list[float] = Field(
         default="equilibrium",
         description=(
@@ -169,7 +176,7 @@ class MetricsTable(_Table):
         ge=0.0,
         le=1e5,
         description=(
-            "s after each jump of a square or step reference left out of settled_rms_error"
+            "s, left out of settled_rms_error after each jump of a square or step reference"
         ),
     )
 

@@ -2,10 +2,10 @@
 
 Desired pressure (eq. 23, with the optional outer force loop beyond the paper):
 
-    x3d = (F_d + F̂_f + Ki ∫ (F_d - F̂) dt) / A
+    x3d = (F_d + κ θ̂ F̂_f(v_ff) + Ki ∫ (F_d - F̂) dt) / A
 
-F̂_f is the friction model's own estimate, scaled by ``feedforward_scale``,
-at the ``feedforward_velocity``:
+F̂_f is the friction model's own estimate at the ``feedforward_velocity``
+v_ff:
 
 - ``measured``: the fed-back velocity v (the paper's way);
 - ``desired``: the desired velocity x2d (from F_d through the known m, k, b);
@@ -22,6 +22,16 @@ at the ``feedforward_velocity``:
 (the reference is known): the feedforward then flips the friction before
 the reversal by about the valve's lag, beyond the paper.
 
+θ̂ is the friction's magnitude against the model's: ``feedforward_scale``,
+the magnitude assumed (the paper's exact knowledge at 1), or, beyond the
+paper, with ``friction_rate`` > 0, adapted on-line from the friction the
+measurements show, ``A P_L − F̂`` (paper eq. 4), starting from
+``feedforward_scale`` (:class:`ehcli.api.FrictionMagnitudeEstimate`,
+docs/model.md section 3). A float key, not a mode, switches it: cases with
+and without it share a batch (the rate 0 holds θ̂ exactly).
+κ, ``friction_margin``, over- or under-compensates the magnitude on
+purpose (a loop may track best a little above the true friction).
+
 F̂ = m x'' + k x + b x' is the force estimate from the measured
 position (no load cell, as on the paper's rig): the estimator's (``[estimator]``,
 Kalman by default) when it runs, else a Butterworth-filtered differentiation
@@ -30,16 +40,17 @@ pressure loop, so a pressure-tracking law cannot see it; the outer loop
 closes on the estimated force instead.
 """
 
-from typing import ClassVar, Literal, cast
+from typing import ClassVar, Literal, Self, cast
 
 import numpy as np
-from pydantic import BaseModel, Field
+from pydantic import BaseModel, Field, model_validator
 
 from ehcli.api import (
     Controller,
     DesiredMotion,
     ExperimentContext,
     FilteredForceEstimate,
+    FrictionMagnitudeEstimate,
     LowPass,
     Measurement,
     PluginParams,
@@ -67,7 +78,11 @@ class ForceControllerParams(PluginParams):
         "desired-sign: the desired velocity's sign, the measured speed",
     )
     feedforward_scale: float = Field(
-        1.0, ge=0.0, le=10.0, description="factor on the friction estimate, -"
+        1.0,
+        ge=0.0,
+        le=10.0,
+        description="the friction's magnitude assumed against the model's (where an adapted "
+        "one starts), -",
     )
     feedforward_lead: float = Field(
         0.0,
@@ -75,8 +90,53 @@ class ForceControllerParams(PluginParams):
         le=0.1,
         description=("s: the desired velocity taken this far ahead (desired and desired-sign)"),
     )
+    friction_rate: float = Field(
+        0.0,
+        ge=0.0,
+        le=1.0e3,
+        description="1/s: rate of the feedforward's magnitude adapted on-line while sliding; "
+        "0 = fixed at feedforward_scale (the paper's)",
+    )
+    friction_min_speed: float = Field(
+        5.0e-3, ge=0.0, le=1.0, description="m/s: below this speed the magnitude is not adapted"
+    )
+    friction_holdoff: float = Field(
+        0.03,
+        ge=0.0,
+        le=1.0,
+        description="s: sliding one way this long (past a reversal's transient) before it adapts",
+    )
+    friction_scale_min: float = Field(
+        0.5, ge=0.0, le=10.0, description="projection floor of the adapted magnitude, -"
+    )
+    friction_scale_max: float = Field(
+        2.0, ge=0.0, le=10.0, description="projection ceiling of the adapted magnitude, -"
+    )
+    friction_margin: float = Field(
+        1.0,
+        ge=0.5,
+        le=2.0,
+        description="factor on the friction feedforward, - (1 = the magnitude assumed or adapted)",
+    )
     force_loop_Ki: float = Field(0.0, ge=0.0, description="outer force loop gain, 1/s; 0 = off")
     force_estimate_cutoff: float = Field(70.0, gt=0.0, description="Hz, filter of F̂")
+
+    @model_validator(mode="after")
+    def _magnitude_starts_within_its_bounds(self) -> Self:
+        if self.friction_rate == 0.0:
+            return self
+        if self.friction_scale_min > self.friction_scale_max:
+            raise ValueError(
+                f"friction_scale_min ({self.friction_scale_min}) must not exceed "
+                f"friction_scale_max ({self.friction_scale_max})"
+            )
+        if not self.friction_scale_min <= self.feedforward_scale <= self.friction_scale_max:
+            raise ValueError(
+                f"feedforward_scale ({self.feedforward_scale}), where the adapted magnitude "
+                f"starts, must lie in [friction_scale_min, friction_scale_max] = "
+                f"[{self.friction_scale_min}, {self.friction_scale_max}]"
+            )
+        return self
 
 
 class ForceController(Controller):
@@ -88,6 +148,9 @@ class ForceController(Controller):
     SIGNALS = {
         "x3d": Signal("Pa", "pressure", "x3d"),
         "force_hat": Signal("N", "force", "F̂"),
+        "friction_hat": Signal("N", "friction-estimate", "F̂_f"),
+        "friction_observed": Signal("N", "friction-estimate", "A P_L - F̂"),
+        "friction_scale": Signal("", "friction-scale", "θ̂_f"),
     }
     #: Cut-off keys [Hz], each checked against the Nyquist frequency.
     CUTOFFS: tuple[str, ...] = ("velocity_cutoff", "pressure_cutoff", "force_estimate_cutoff")
@@ -122,36 +185,77 @@ class ForceController(Controller):
         # float keys are arrays over the batch: the loop is on when any case has it
         self.force_loop = bool(np.any(params.force_loop_Ki > 0.0))
         self.force_integral = np.zeros(n)
+        # the adapted magnitude, with the feedforward it scales: on when any case adapts
+        # (a rate of 0 holds the others' exactly)
+        self.adapts_friction = params.friction_feedforward and bool(
+            np.any(params.friction_rate > 0.0)
+        )
+        self.friction_magnitude = FrictionMagnitudeEstimate(
+            params.feedforward_scale,
+            params.friction_rate,
+            params.friction_min_speed,
+            params.friction_holdoff,
+            params.friction_scale_min,
+            params.friction_scale_max,
+            dt,
+            n,
+        )
         self._x3d = np.zeros(n)
         self._force_hat = np.zeros(n)
+        self._friction_hat = np.zeros(n)
+        self._friction_observed = np.zeros(n)
 
     def desired_pressure(
         self, meas: Measurement, ref: ReferenceSample, v: np.ndarray
     ) -> np.ndarray:
-        """x3d [Pa] at this sample (eq. 23 and the outer loop); advances the loop's integral."""
+        """x3d [Pa] at this sample (eq. 23 and the outer loop); advances the loop's integral
+        and the adapted friction magnitude."""
         p = self.params
         force = ref.F_d
+        v_ff = v
         if p.friction_feedforward:
-            # eq. 23: x3d = (F_d + s F̂_f(v_ff)) / A
-            if p.feedforward_velocity == "measured":
-                v_ff = v
-            else:
-                # x2d(t + lead) ~ x2d + lead x2d'
-                v_ff = self.desired.step(ref.F_d, ref.dF_d) + (
-                    p.feedforward_lead * self.desired.acceleration
-                )
-                if p.feedforward_velocity == "desired-sign":
-                    v_ff = np.sign(v_ff) * np.abs(v)
-            force = force + p.feedforward_scale * self.friction.estimate(v_ff)
-        if self.force_loop:
+            v_ff = self.feedforward_velocity(ref, v)
+            # eq. 23 with the magnitude θ̂: feedforward_scale, or its adapted value
+            magnitude = p.friction_margin * self.friction_magnitude.scale
+            self._friction_hat = magnitude * self.friction.estimate(v_ff)
+            force = force + self._friction_hat
+        if self.force_loop or self.adapts_friction:
             # the estimator's force when there is one (Kalman), else the filtered one
             self._force_hat = (
                 meas.force_hat if meas.force_hat is not None else self.force_estimate(meas.x)
             )
+        if self.force_loop:
             force = force + p.force_loop_Ki * self.force_integral
             self.force_integral = self.force_integral + (ref.F_d - self._force_hat) * self.dt
+        if self.adapts_friction:
+            # the observed friction against the model's shape at the measured velocity,
+            # where the friction acts
+            self._friction_observed = self.observed_friction(meas, self._force_hat)
+            self.friction_magnitude.update(
+                self._friction_observed, self.friction.estimate(v), v, v_ff
+            )
         self._x3d = force / self.plant.A
         return self._x3d
+
+    def feedforward_velocity(self, ref: ReferenceSample, v: np.ndarray) -> np.ndarray:
+        """The velocity [m/s] the friction feedforward is taken at (``feedforward_velocity``)."""
+        p = self.params
+        if p.feedforward_velocity == "measured":
+            return v
+        # x2d(t + lead) ~ x2d + lead x2d'
+        v_ff = self.desired.step(ref.F_d, ref.dF_d) + p.feedforward_lead * self.desired.acceleration
+        if p.feedforward_velocity == "desired-sign":
+            return np.sign(v_ff) * np.abs(v)
+        return v_ff
+
+    def observed_friction(self, meas: Measurement, force_hat: np.ndarray) -> np.ndarray:
+        """The friction [N] the measurements show: ``A P_L − F̂`` (paper eq. 4).
+
+        What the adapted magnitude learns from; an estimator that estimates the
+        friction (a disturbance) itself could give it here instead (the compiled
+        step computes the same, :mod:`.compiled_steps`).
+        """
+        return self.plant.A * meas.p_load - force_hat
 
     def pressure(self, meas: Measurement) -> np.ndarray:
         """The load pressure through the controller's filter [Pa]."""
@@ -161,4 +265,8 @@ class ForceController(Controller):
         out = {"x3d": self._x3d}
         if self.force_loop:
             out["force_hat"] = self._force_hat
+        if self.adapts_friction:
+            out["friction_hat"] = self._friction_hat
+            out["friction_observed"] = self._friction_observed
+            out["friction_scale"] = self.friction_magnitude.scale
         return out
