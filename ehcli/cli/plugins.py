@@ -387,7 +387,9 @@ def _check_friction(name: str | None, items: tuple[str, ...]) -> tuple[Any, dict
 @click.option(
     "--estimator",
     # [estimator] model's values (a test keeps them equal): the CLI imports no config here
-    type=click.Choice(["constant-acceleration", "constant-jerk", "butterworth", "none"]),
+    type=click.Choice(
+        ["constant-acceleration", "constant-jerk", "butterworth", "hydraulic", "none"]
+    ),
     default="constant-acceleration",
     show_default=True,
     help="The [estimator] model a controller is checked with (none: no estimates).",
