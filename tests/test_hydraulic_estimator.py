@@ -13,12 +13,12 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 import pytest
+import reproduction as claims
 import tomli_w
 from conftest import REPO, base_experiment
 
 from ehcli.config import load_experiment
 from ehcli.config.tables import EstimatorTable, SensorsTable
-from ehcli.engine.estimator import ButterworthEstimator
 from ehcli.engine.hydraulic_estimator import HydraulicEstimator
 from ehcli.engine.loop import simulate_batch
 from ehcli.plugin.plant_params import PRESETS, PlantParams
@@ -198,38 +198,6 @@ def load_experiment_doc(doc):
 
 # --- issue 24, item 4: against the paper's Butterworth differentiation ------------
 
-#: The Butterworth cut-offs searched [Hz] (2nd order, the paper's way: ButterworthEstimator).
-CUTOFFS = np.arange(30.0, 101.0, 10.0)
-
-
-def fig14(*overrides):
-    """fig14 with the hydraulic estimator in the loop, 4 noise replicates."""
-    experiment = load_experiment(FIG14, ["estimator.model=hydraulic", "sweep.repeat=4", *overrides])
-    return simulate_batch(experiment.cases), experiment.cases[0].config.metrics.start
-
-
-def rms_from(result, start, estimate):
-    window = result.t >= start
-    error = estimate[window] - result.columns["force"][window]
-    return np.sqrt(np.mean(error**2, axis=0))
-
-
-def butterworth_errors(result, start):
-    """Mean rms error [N] over the replicates of the Butterworth estimate at each of
-    CUTOFFS, from the same run's position readings (causal, as it would run in the loop)."""
-    z = result.columns["meas.x"]
-    n = z.shape[1]
-    tiled = np.tile(z, (1, CUTOFFS.size))  # every cut-off beside every replicate
-    tables = [EstimatorTable(model="butterworth", cutoff=c) for c in CUTOFFS for _ in range(n)]
-    estimator = ButterworthEstimator(tables, 1e-3, z.shape[0])
-    s = np.array([estimator.step(tiled[k]) for k in range(z.shape[0])])
-    m, k, b = (PRESETS["alleyne2000"][key] for key in ("m", "k", "b"))
-    force = m * s[:, :, 2] + k * s[:, :, 0] + b * s[:, :, 1]  # (samples, cut-offs x n)
-    window = result.t >= start
-    error = force[window] - np.tile(result.columns["force"][window], (1, CUTOFFS.size))
-    return np.sqrt(np.mean(error**2, axis=0)).reshape(CUTOFFS.size, n).mean(axis=1)
-
-
 #: (overrides, the Butterworth's best cut-off on that run [Hz]), found by the search
 #: above at 5 Hz steps from 30 to 100 Hz (docs/model.md section 6 gives the numbers)
 ITEM_4 = {
@@ -259,13 +227,10 @@ def test_the_force_estimate_beats_the_best_butterworth_on_fig14(name):
     plant's bulk modulus and c_neg 20 % and its supply pressure 10 % below the model's;
     3.18 against 10.0 N with Karnopp friction, which it does not take for force."""
     overrides, best_cutoff = ITEM_4[name]
-    result, start = fig14(*overrides)
-    ours = rms_from(result, start, result.columns["force_hat"]).mean()
-    butterworth = butterworth_errors(result, start)
-    assert CUTOFFS[np.argmin(butterworth)] == best_cutoff, dict(
-        zip(CUTOFFS, butterworth, strict=True)
-    )
-    assert ours <= 0.85 * butterworth.min(), (ours, butterworth.min())
+    out = claims.claim_force_estimate(REPO / "experiments" / "paper", overrides)
+    print(out)
+    assert out["butterworth_cutoff"] == best_cutoff, out["butterworth_all"]
+    assert out["ratio"] <= 0.85 and out["holds"]
 
 
 def test_the_filter_finds_the_valves_flow_gains():

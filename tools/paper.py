@@ -308,6 +308,36 @@ The worst row against nominal: {ratio}.
 """
 
 
+def force_estimate_section() -> str:
+    """Issue 24 item 4: the hydraulic estimator against the paper's Butterworth, on fig14."""
+    rows = []
+    for label, overrides in (("none", ["friction.model=none"]), ("Karnopp–Stribeck", [])):
+        out = claims.claim_force_estimate(PAPER, overrides)
+        rows.append(
+            f"| {label} | {fmt(out['hydraulic'], 3)} | {fmt(out['butterworth'], 3)} "
+            f"({out['butterworth_cutoff']:.0f} Hz) | {out['ratio']:.2f} | "
+            f"{'holds' if out['holds'] else '**no**'} |"
+        )
+    table_rows = "\n".join(rows)
+    return f"""## The force estimate without a load cell
+
+fig14 with `[estimator] model = "hydraulic"` (an extended Kalman filter on the
+plant's own equations, docs/model.md section 6) in the loop, 4 noise replicates,
+rms error of F̂ against the true force from 5 s; beside it the paper's way, the
+2nd-order Butterworth differentiation of the same run's position readings at
+its best cut-off within 30–100 Hz. The issue's bar: at most 0.85 of it.
+
+| friction | hydraulic [N] | Butterworth, best [N] | ratio | ≤ 0.85 |
+|---|---:|---:|---:|---|
+{table_rows}
+
+The shipped files keep their kinematic Kalman filter for the velocity they feed
+back: with friction on, the hydraulic filter's velocity is worse within about
+15 ms of a reversal, which a feedforward at the measured velocity pays for
+(fig10 3.5 → 12 N with today's gains); without friction it is better everywhere.
+"""
+
+
 def main() -> int:
     t0 = time.time()
     DOCS.mkdir(parents=True, exist_ok=True)
@@ -367,6 +397,7 @@ the adapted values are the last sample's, averaged over the replicates.
 
 {claims_section()}
 {robustness_section()}
+{force_estimate_section()}
 {beyond_section()}"""
     (DOCS / "RESULTS.md").write_text(text)
     print(f"wrote {DOCS / 'RESULTS.md'} in {time.time() - t0:.0f} s")

@@ -14,11 +14,17 @@ from pathlib import Path
 import numpy as np
 
 from ehcli.config import load_experiment
+from ehcli.config.tables import EstimatorTable
+from ehcli.engine.estimator import ButterworthEstimator
 from ehcli.engine.loop import simulate_batch
+from ehcli.plugin.plant_params import PRESETS
 from ehcli.run.batch import case_rows
 
 __all__ = [
+    "BUTTERWORTH_CUTOFFS",
     "REPLICATES",
+    "butterworth_force_errors",
+    "claim_force_estimate",
     "claim_adaptation_recovers_from_30_percent",
     "claim_c2_lags_c1",
     "claim_friction_compensation",
@@ -224,4 +230,56 @@ def claim_friction_compensation(folder: Path, force_loop_Ki: float = 5.0) -> dic
         "force_loop_Ki": force_loop_Ki,
         "feedforward_helps": bool(rms["feedforward"] < rms["no compensation"]),
         "force_loop_helps": bool(rms["feedforward + force loop"] < rms["feedforward"]),
+    }
+
+
+#: The Butterworth cut-offs searched [Hz] (2nd order, the paper's way: ButterworthEstimator).
+BUTTERWORTH_CUTOFFS = np.arange(30.0, 101.0, 10.0)
+
+
+def _rms_from(result, start, estimate):
+    window = result.t >= start
+    error = estimate[window] - result.columns["force"][window]
+    return np.sqrt(np.mean(error**2, axis=0))
+
+
+def butterworth_force_errors(result, start: float) -> np.ndarray:
+    """Mean rms force error [N] over the replicates of the paper's Butterworth estimate
+    at each of :data:`BUTTERWORTH_CUTOFFS`, from the same run's position readings
+    (causal, as it would run in the loop)."""
+    z = result.columns["meas.x"]
+    n = z.shape[1]
+    tiled = np.tile(z, (1, BUTTERWORTH_CUTOFFS.size))  # every cut-off beside every replicate
+    tables = [
+        EstimatorTable(model="butterworth", cutoff=c) for c in BUTTERWORTH_CUTOFFS for _ in range(n)
+    ]
+    estimator = ButterworthEstimator(tables, 1e-3, z.shape[0])
+    s = np.array([estimator.step(tiled[k]) for k in range(z.shape[0])])
+    m, k, b = (PRESETS["alleyne2000"][key] for key in ("m", "k", "b"))
+    force = m * s[:, :, 2] + k * s[:, :, 0] + b * s[:, :, 1]  # (samples, cut-offs x n)
+    window = result.t >= start
+    error = force[window] - np.tile(result.columns["force"][window], (1, BUTTERWORTH_CUTOFFS.size))
+    return np.sqrt(np.mean(error**2, axis=0)).reshape(BUTTERWORTH_CUTOFFS.size, n).mean(axis=1)
+
+
+def claim_force_estimate(folder: Path, overrides=(), replicates: int = 4) -> dict:
+    """Issue 24 item 4 on fig14: the in-loop hydraulic estimate's rms force error against
+    the paper's Butterworth differentiation at its best cut-off (30-100 Hz) on the same
+    run's readings; holds at a ratio of 0.85 or less."""
+    experiment = load_experiment(
+        folder / "fig14-c2.toml",
+        ["estimator.model=hydraulic", f"sweep.repeat={replicates}", *overrides],
+    )
+    result = simulate_batch(experiment.cases)
+    start = experiment.cases[0].config.metrics.start
+    ours = float(_rms_from(result, start, result.columns["force_hat"]).mean())
+    butterworth = butterworth_force_errors(result, start)
+    best = int(np.argmin(butterworth))
+    return {
+        "hydraulic": ours,
+        "butterworth": float(butterworth[best]),
+        "butterworth_cutoff": float(BUTTERWORTH_CUTOFFS[best]),
+        "butterworth_all": butterworth,
+        "ratio": ours / float(butterworth[best]),
+        "holds": bool(ours <= 0.85 * butterworth[best]),
     }
