@@ -30,7 +30,7 @@ from ehcli.config.plugin_tables import (
     check_plugin_context,
     plugin_params,
 )
-from ehcli.config.recording import Recording, read_recording
+from ehcli.config.recording import Recording, read_recording, require_command
 from ehcli.config.sweeps import SweepTable
 from ehcli.config.tables import ExperimentFile, PlantTable
 from ehcli.errors import UserError
@@ -169,7 +169,7 @@ class Experiment:
     config: ExperimentFile  # the file without its sweep
     cases: Sequence[Case] = field(default_factory=list)
     varied_keys: list[str] = field(default_factory=list)
-    recording: Recording | None = None  # the replayed recording, when source = "replay"
+    recording: Recording | None = None  # the recording, when source = "replay" or "driven"
 
 
 def resolved_plant(plant: PlantTable) -> dict[str, float]:
@@ -214,7 +214,7 @@ def validate_base(
     base_config = _validate(base, where)
     check_values(raw, where)  # keys without a bound of their own (a plugin's) get the floor
     recording = None
-    if config.experiment.source == "replay":
+    if config.experiment.source in ("replay", "driven"):
         assert config.replay is not None  # ExperimentFile's check: a replay has its table
         recording = read_recording(
             config.replay,
@@ -222,6 +222,8 @@ def validate_base(
             config.experiment.sample_rate,
             config.experiment.duration,
         )
+        if config.experiment.source == "driven":
+            require_command(recording, config.replay)
     duration = recording.duration if recording is not None else config.experiment.duration
     assert duration is not None  # ExperimentFile's check: a simulation has a duration
     # the file's own values, before a sweep replaces any: a wrong one is an error even then

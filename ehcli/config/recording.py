@@ -4,8 +4,9 @@ A ``[replay]`` table names a file (CSV, TSV or Parquet) and maps its columns
 to the signals a rig records, each with a ``scale`` and ``offset`` to SI
 units (``SI = raw * scale + offset``):
 
-    position [m], p_load [Pa] or p1 and p2 [Pa] (p_load = p1 - p2),
-    x_spool [m], u [V] (the recorded valve command), force [N] (a load cell)
+    position [m], p_load [Pa] or p1 and p2 [Pa] (p_load = p1 - p2; the
+    chambers are kept as well), x_spool [m], u [V] (the recorded valve
+    command), force [N] (a load cell)
 
 All optional except that position or a pressure must be there. Time comes
 from a ``time`` column (scaled to s) or from the sample index and
@@ -14,7 +15,9 @@ from a ``time`` column (scaled to s) or from the sample index and
 nearest recorded samples; a grid point next to a missing (NaN or empty)
 recorded value is missing too, and the estimator treats it as a
 predict-only step. Replay runs open loop: the controller's commands are
-recorded as ``u``, the recording's as ``u_recorded``.
+recorded as ``u``, the recording's as ``u_recorded``. A driven run
+(``source = "driven"``, :mod:`ehcli.engine.driven`) drives the simulated
+plant with the recorded ``u`` instead.
 """
 
 from __future__ import annotations
@@ -33,7 +36,15 @@ from ehcli.errors import UserError
 if TYPE_CHECKING:  # pandas only when a recording is read: `ehcli validate` starts faster
     import pandas as pd
 
-__all__ = ["MAX_SAMPLES", "SIGNALS", "ColumnMap", "Recording", "ReplayTable", "read_recording"]
+__all__ = [
+    "MAX_SAMPLES",
+    "SIGNALS",
+    "ColumnMap",
+    "Recording",
+    "ReplayTable",
+    "read_recording",
+    "require_command",
+]
 
 #: Signals a recording may carry, with their SI units.
 SIGNALS: dict[str, str] = {
@@ -100,7 +111,7 @@ class ReplayTable(BaseModel):
 
     @model_validator(mode="after")
     def _check(self) -> Self:
-        if self.position is None and self.p_load is None and self.p1 is None:
+        if not self.measures() and self.u is None:
             raise ValueError("map position or a pressure (p_load, or p1 and p2)")
         if (self.p1 is None) != (self.p2 is None):
             raise ValueError("p1 and p2 go together (p_load = p1 - p2)")
@@ -109,6 +120,13 @@ class ReplayTable(BaseModel):
         if (self.time is None) == (self.sample_rate is None):
             raise ValueError("give exactly one of time (a column) and sample_rate (Hz)")
         return self
+
+    def measures(self) -> bool:
+        """Whether a measurement is mapped (position or a pressure): what a replay needs.
+
+        A driven run needs the command ``u`` alone.
+        """
+        return self.position is not None or self.p_load is not None or self.p1 is not None
 
 
 @dataclass
@@ -237,7 +255,8 @@ def read_recording(
         if mapping is not None:
             raw[key] = _numeric(frame, mapping, where, key)
     if "p1" in raw:
-        raw["p_load"] = raw.pop("p1") - raw.pop("p2")
+        # the chambers are kept too: a driven run compares them (ehcli.engine.driven)
+        raw["p_load"] = raw["p1"] - raw["p2"]
     if not np.all(np.isfinite(t)):
         raise UserError(f"{where}: [replay] time: non-finite times")
     end = t[-1] if duration is None else min(t[-1], t[0] + duration)
@@ -263,5 +282,21 @@ def read_recording(
         exact = np.searchsorted(t, grid)
         hit = (exact < t.size) & (t[np.minimum(exact, t.size - 1)] == grid)
         signals[key][hit] = values[exact[hit]]
-        missing[key] = int(np.isnan(signals[key]).sum())
+        if key not in ("p1", "p2"):  # counted in p_load's
+            missing[key] = int(np.isnan(signals[key]).sum())
     return Recording(path, grid - grid[0], signals, missing)
+
+
+def require_command(recording: Recording, table: ReplayTable) -> None:
+    """A driven run's recorded command: mapped, with at least one value (UserError else).
+
+    A blank or non-finite sample holds the last value (:mod:`ehcli.engine.driven`).
+    """
+    where = str(recording.path)
+    if table.u is None or "u" not in recording.signals:
+        raise UserError(f"{where}: [replay] u: no command mapped; map the valve command's column")
+    if not np.isfinite(recording.signals["u"]).any():
+        raise UserError(
+            f"{where}: column {clip(repr(table.u.column))} ([replay] u): no value; a driven "
+            "run needs the recorded valve command"
+        )

@@ -6,6 +6,7 @@ from typing import Any, Literal, Self
 
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
+from ehcli.config.identify import IdentifyTable
 from ehcli.config.limits import MAX_SAMPLES
 from ehcli.config.recording import ReplayTable
 from ehcli.config.sweeps import SweepTable
@@ -65,7 +66,13 @@ class ExperimentTable(_Table):
     seed: int = Field(
         default=0, ge=0, le=2**63 - 1, description="seed of every case's random streams"
     )
-    source: Literal["simulation", "replay"] = "simulation"
+    source: Literal["simulation", "replay", "driven"] = Field(
+        default="simulation",
+        description=(
+            "simulation (closed loop), replay (the controller on a recording, open loop) or "
+            "driven (the plant driven by a recording's command, ehcli.engine.driven)"
+        ),
+    )
 
 
 #: |x0| bounds: m, m/s, Pa, m.
@@ -96,14 +103,15 @@ class PlantTable(_Table):
         default="equilibrium",
         description=(
             "initial state: 'equilibrium' (at rest with the reference at t = 0), 'zero', "
-            "or [x, v, p_load, x_spool] in m, m/s, Pa, m"
+            "'recording' (a driven run: at rest at the first recorded position and load "
+            "pressure), or [x, v, p_load, x_spool] in m, m/s, Pa, m"
         ),
     )
 
     @field_validator("x0", mode="before")
     @classmethod
     def _check_x0(cls, value: Any) -> str | list[float]:
-        if value in ("equilibrium", "zero"):
+        if value in ("equilibrium", "zero", "recording"):
             return value
         if (
             isinstance(value, list)
@@ -118,7 +126,8 @@ class PlantTable(_Table):
                 + " (m, m/s, Pa, m)"
             )
         raise ValueError(
-            "must be 'equilibrium', 'zero' or a list of 4 numbers [x, v, p_load, x_spool]"
+            "must be 'equilibrium', 'zero', 'recording' (a driven run) or a list of 4 "
+            "numbers [x, v, p_load, x_spool]"
         )
 
 
@@ -312,6 +321,21 @@ class ExperimentFile(_Table):
             "what `ehcli tune` optimizes (validated by ehcli.tune.spec); `ehcli run` ignores it"
         ),
     )
+    identify: IdentifyTable | None = Field(
+        default=None,
+        description="what `ehcli identify plant` fits (ehcli.config.identify); `ehcli run` "
+        "ignores it",
+    )
+
+    @model_validator(mode="before")
+    @classmethod
+    def _driven_runs_no_controller(cls, data: Any) -> Any:
+        """A driven run's command is the recording's: its [controller] may be left out."""
+        if isinstance(data, dict) and "controller" not in data:
+            experiment = data.get("experiment")
+            if isinstance(experiment, dict) and experiment.get("source") == "driven":
+                return {**data, "controller": {"model": "open-loop"}}
+        return data
 
     @model_validator(mode="after")
     def _check_source(self) -> Self:
@@ -320,10 +344,23 @@ class ExperimentFile(_Table):
             raise ValueError("[experiment] duration: missing required key (a simulation needs one)")
         _check_samples(self.experiment)
         _check_reference(self.reference, self.experiment.sample_rate)
-        if source == "replay" and self.replay is None:
-            raise ValueError('[experiment] source = "replay" needs a [replay] table')
+        if source != "simulation" and self.replay is None:
+            raise ValueError(f'[experiment] source = "{source}" needs a [replay] table')
         if source == "simulation" and self.replay is not None:
             raise ValueError(
-                '[replay] is given but [experiment] source is "simulation"; set source = "replay"'
+                '[replay] is given but [experiment] source is "simulation"; set source = '
+                '"replay" (or "driven")'
+            )
+        if source == "replay" and self.replay is not None and not self.replay.measures():
+            raise ValueError("[replay]: map position or a pressure (p_load, or p1 and p2)")
+        if source == "driven" and self.replay is not None and self.replay.u is None:
+            raise ValueError(
+                '[replay] u: missing; source = "driven" drives the plant with the recorded '
+                'valve command: map it, e.g. u = { column = "valve_V" }'
+            )
+        if self.plant.x0 == "recording" and source != "driven":
+            raise ValueError(
+                '[plant] x0: "recording" starts a driven run at its first recorded '
+                f'sample; with source = "{source}" use "equilibrium", "zero" or a list'
             )
         return self

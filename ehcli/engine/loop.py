@@ -69,6 +69,15 @@ TIMESERIES_UNITS: dict[str, str] = {
     "a_hat": "m/s^2",
     "force_hat": "N",
     "force_hat_smooth": "N",
+    # a driven run's (ehcli.engine.driven.DRIVEN_UNITS): the chambers, the recorded channels
+    "p1": "Pa",
+    "p2": "Pa",
+    "x_recorded": "m",
+    "p_load_recorded": "Pa",
+    "p1_recorded": "Pa",
+    "p2_recorded": "Pa",
+    "x_spool_recorded": "m",
+    "force_recorded": "N",
 }
 _STATE_COLUMNS = ("x", "v", "p_load", "x_spool")
 
@@ -505,6 +514,8 @@ def _assemble(loop: _Loop, run: _LoopRun) -> BatchResult:
 
 def runs_compiled(cases: list[Case], recording: Recording | None = None) -> bool:
     """Whether a batch of ``cases`` runs on the compiled loop (see :func:`simulate_batch`)."""
+    if _driven(cases, recording):
+        return True
     return _compiled_step(_build_loop(cases, recording, record_all=False)) is not None
 
 
@@ -516,9 +527,20 @@ def load_compiled_code(cases: list[Case], recording: Recording | None = None) ->
     batch's first case here so that a batch's timing is its own computation.
     Changes nothing: the sample is run on objects of its own.
     """
+    if _driven(cases, recording):
+        from ehcli.engine.driven import load_driven_code
+
+        assert recording is not None  # _driven checked it
+        load_driven_code(cases, recording)
+        return
     loop = _build_loop(cases[:1], recording, record_all=False)
     loop.samples = min(loop.samples, 1)
     _run_loop(loop)
+
+
+def _driven(cases: list[Case], recording: Recording | None) -> bool:
+    """Whether a batch runs the plant driven by a recorded command (ehcli.engine.driven)."""
+    return recording is not None and cases[0].config.experiment.source == "driven"
 
 
 def simulate_batch(
@@ -535,7 +557,9 @@ def simulate_batch(
     cases : list of Case
         Grouped by :func:`ehcli.run.runner.batch_key`.
     recording : ehcli.config.recording.Recording, optional
-        Replay this recording (open loop) instead of simulating the plant.
+        Replay this recording (open loop) instead of simulating the plant; or,
+        for ``source = "driven"``, drive the plant with its command
+        (:func:`ehcli.engine.driven.simulate_driven`).
     record_all : bool
         Record every column; else only what the metrics need (``u``,
         ``force``, ``force_ref``, ``force_hat``, ``p_load``, ``friction``), a
@@ -558,5 +582,10 @@ def simulate_batch(
         When a plugin fails to start, or the controller raises or returns a
         command of the wrong shape.
     """
+    if _driven(cases, recording):  # open loop on a recorded command: no controller, no estimator
+        from ehcli.engine.driven import simulate_driven
+
+        assert recording is not None  # _driven checked it
+        return simulate_driven(cases, recording, record_all, progress)
     loop = _build_loop(cases, recording, record_all)
     return _assemble(loop, _run_loop(loop, progress, compiled))

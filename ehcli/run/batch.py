@@ -26,6 +26,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
+from ehcli.analysis.fit import FIT_CHANNELS, fit_metrics
 from ehcli.analysis.metrics import METRIC_UNITS, estimate_metrics, tracking_metrics
 from ehcli.analysis.stability import unstable_reason
 from ehcli.config import Case, resolved_plant
@@ -118,8 +119,16 @@ def failure_reason(stage: str, case: Case, exc: BaseException) -> str:
     return _one_line(f"{stage} failed ({_plugins(case)}): {type(exc).__name__}: {exc}")
 
 
-#: The recorded columns the metrics read.
-_METRIC_INPUTS = ("force", "force_ref", "u", "u_recorded", "force_hat", "force_hat_smooth")
+#: The recorded columns the metrics read (a driven run's fit: both columns of each channel).
+_METRIC_INPUTS = (
+    "force",
+    "force_ref",
+    "u",
+    "u_recorded",
+    "force_hat",
+    "force_hat_smooth",
+    *(name for columns in FIT_CHANNELS.values() for name in columns[:2]),
+)
 
 
 def _metrics(result: BatchResult, at: list[int], cases: list[Case]) -> list[dict[str, float]]:
@@ -156,6 +165,8 @@ def _metrics(result: BatchResult, at: list[int], cases: list[Case]) -> list[dict
         n: columns[n] for n in ("force_hat", "force_hat_smooth") if n in columns
     }
     metrics.update(estimate_metrics(result.t, columns["force"], estimates, config.metrics.start))
+    # a driven run: how well each simulated channel reproduces the recorded one
+    metrics.update(fit_metrics(result.t, columns, config.metrics.start))
     return [{key: float(values[j]) for key, values in metrics.items()} for j in range(len(at))]
 
 

@@ -27,6 +27,7 @@ from typing import Any, Protocol
 
 import pandas as pd
 
+from ehcli.analysis.fit import FIT_METRIC_UNITS
 from ehcli.analysis.metrics import ESTIMATE_METRIC_UNITS, METRIC_UNITS
 from ehcli.config import Case, Experiment
 from ehcli.config.recording import Recording
@@ -867,6 +868,7 @@ ROW_UNITS: dict[str, str] = {
     "u_rms_difference": "V",
     **METRIC_UNITS,
     **ESTIMATE_METRIC_UNITS,
+    **FIT_METRIC_UNITS,  # a driven run's
 }
 
 
