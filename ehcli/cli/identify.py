@@ -1,7 +1,8 @@
-"""``ehcli identify friction``: friction fitted from a run or an experiment."""
+"""``ehcli identify``: the plant fitted to a rig's recordings, friction from a run."""
 
 from __future__ import annotations
 
+import sys
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -17,13 +18,178 @@ __all__ = ["identify"]
 
 @click.group()
 def identify():
-    """Identify model parameters from a run or an experiment.
+    """Identify model parameters from a run, an experiment or a rig's recordings.
 
     \b
     Examples:
+      ehcli identify plant experiments/identify/rig-plant.toml --write-toml plant.toml
       ehcli identify friction results/fig14-c2
       ehcli identify friction experiments/replay/vtnsi-act5.toml --write-toml fit.toml
     """
+
+
+def _listed(text: str | None) -> list[str]:
+    return [item.strip() for item in text.split(",") if item.strip()] if text else []
+
+
+@identify.command(
+    "plant", short_help="Fit the plant (and friction) to a rig's recordings, with intervals."
+)
+@click.argument("file", type=click.Path(path_type=Path))
+@click.option(
+    "--out",
+    type=click.Path(file_okay=False, path_type=Path),
+    help="Folder to write (default: results/<[identify] name, else the experiment's>).",
+)
+@click.option(
+    "--set",
+    "overrides",
+    multiple=True,
+    metavar="KEY=VALUE",
+    help="Override a key, e.g. --set identify.bootstrap=50 (repeatable).",
+)
+@click.option(
+    "--fit",
+    "keys",
+    metavar="KEYS",
+    help="Comma-separated keys to fit, e.g. plant.c_pos,plant.a (bounds from "
+    "[identify.keys], else a decade either side of the file's value, log scale).",
+)
+@click.option(
+    "--channels", metavar="CHANNELS", help="Comma-separated channels: x, p_load, p1, p2, x_spool."
+)
+@click.option(
+    "--bootstrap",
+    type=click.IntRange(min=0),
+    help="Also refit this many resamples of recording segments (intervals by percentile).",
+)
+@click.option(
+    "--jobs",
+    type=click.IntRange(min=1),
+    default=1,
+    show_default=True,
+    help="Run each set of candidates on this many local processes (or Dask workers).",
+)
+@click.option(
+    "--executor",
+    type=click.Choice(["local", "dask"]),
+    default="local",
+    show_default=True,
+    help="dask: run the candidates on a Dask cluster (pip install 'ehcli[dask]').",
+)
+@click.option("--scheduler", metavar="ADDR", help="Dask scheduler address, e.g. tcp://host:8786.")
+@click.option(
+    "--write-toml",
+    type=click.Path(dir_okay=False, path_type=Path),
+    metavar="FILE",
+    help="Write the fitted [plant] (and [friction]) tables to FILE, for ehcli run and tune.",
+)
+@click.option(
+    "--tune",
+    "template",
+    type=click.Path(dir_okay=False, path_type=Path),
+    metavar="TEMPLATE",
+    help="With --write-tune: the experiment (with its [tune] table) whose gains to tune.",
+)
+@click.option(
+    "--write-tune",
+    type=click.Path(dir_okay=False, path_type=Path),
+    metavar="FILE",
+    help="Write TEMPLATE with the fitted plant and the intervals as its [tune.conditions] "
+    "box, with a [tune.validation] of its own: a robust tuning (ehcli tune FILE).",
+)
+@click.option(
+    "--box",
+    type=click.Choice(["random", "grid"]),
+    default="random",
+    show_default=True,
+    help="The box's scenarios: random points inside it, or every corner.",
+)
+@click.option(
+    "--box-points",
+    type=click.IntRange(min=1, max=10_000),
+    default=16,
+    show_default=True,
+    help="Random points of the box (and of its validation sample).",
+)
+@click.option(
+    "--box-widen",
+    type=click.FloatRange(min=1.0, max=1e6),
+    default=1.0,
+    show_default=True,
+    help="Widen the box: each end this many times as far from the value as the interval's "
+    "(a rig drifts between days more than one recording's noise allows).",
+)
+def identify_plant(
+    file,
+    out,
+    overrides,
+    keys,
+    channels,
+    bootstrap,
+    jobs,
+    executor,
+    scheduler,
+    write_toml,
+    template,
+    write_tune,
+    box,
+    box_points,
+    box_widen,
+):
+    """Fit the plant that reproduces a rig's recordings, with its uncertainty.
+
+    FILE is an experiment file with a [replay] mapping of the recording (the
+    valve command u, the position and the pressures) and an [identify] table
+    (the keys to fit with their bounds, the channels, more recordings, the
+    search); source = "driven" (or "replay"). Every candidate plant is driven
+    by the recorded command; its simulated position and pressures are
+    compared with the recorded ones, each channel weighted by its noise.
+    CMA-ES generations and the least-squares Jacobians run as batches.
+
+    Prints every key's value, standard error and interval (keys the data do
+    not see are held, and said so), the correlations, and each channel's
+    fit; stores the run (one case per recording) with parameters.parquet,
+    plant.toml, fit.png and identify.json. Exit 0, 1 when the fit did not
+    converge (its last figures printed, no table written), 2 on bad input.
+
+    \b
+    Examples:
+      ehcli identify plant experiments/identify/rig-plant.toml --write-toml plant.toml
+      ehcli identify plant rig.toml --fit plant.c_pos,plant.c_neg,plant.a --jobs 2
+      ehcli identify plant experiments/identify/rig-plant.toml \\
+          --tune experiments/identify/c2-rig.toml --write-tune results/c2-robust.toml
+    """
+    from ehcli.identify.cli import IdentifyOptions, run_identification
+    from ehcli.store import StoreError
+
+    if scheduler and executor != "dask":
+        raise UserError("--scheduler goes with --executor dask")
+    if (template is None) != (write_tune is None):
+        raise UserError("--tune TEMPLATE and --write-tune FILE go together")
+    options = IdentifyOptions(
+        file,
+        out,
+        list(overrides),
+        _listed(keys),
+        _listed(channels),
+        bootstrap,
+        jobs,
+        executor,
+        scheduler,
+        write_toml,
+        template,
+        write_tune,
+        box,
+        box_points,
+        box_widen,
+    )
+    try:
+        status = run_identification(options)
+    except StoreError as exc:
+        click.echo(f"error: --out {out or 'results'}: {exc}", err=True)
+        sys.exit(1)
+    sys.exit(status)
 
 
 @identify.command(
@@ -86,20 +252,10 @@ def identify_friction(target, case, min_speed, output, write_toml, model, keys):
     )
     click.echo(f"plot: {path}")
     if write_toml is not None:
-        _write_text(write_toml, fit.toml())
+        from ehcli.identify.cli import write_text
+
+        write_text(write_toml, fit.toml(), "--write-toml")
         click.echo(f"friction table: {write_toml}")
-
-
-def _write_text(path: Path, text: str) -> None:
-    """Write ``text`` to ``path`` whole or not at all (a temporary file, then renamed)."""
-    temporary = path.with_name(f".{path.name}.tmp")
-    try:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        temporary.write_text(text, encoding="utf-8")
-        temporary.replace(path)
-    except OSError as exc:
-        temporary.unlink(missing_ok=True)
-        raise UserError(f"--write-toml {path}: cannot write: {exc.strerror or exc}") from None
 
 
 def _measurements(

@@ -381,7 +381,9 @@ def validate(file, overrides, strict):
 
     \b
     A [tune] table is checked as a tuning (`ehcli tune`): its keys, bounds
-    and scenarios, and the experiment it names (or the one it is in).
+    and scenarios, and the experiment it names (or the one it is in); an
+    [identify] table as an identification (`ehcli identify plant`): its
+    keys, bounds, channels and recordings.
 
     \b
     Examples:
@@ -414,6 +416,15 @@ def validate(file, overrides, strict):
                 if spec.held_out
                 else ""
             )
+        )
+    if "identify" in raw:  # an identification: its keys, bounds, channels and recordings
+        from ehcli.identify.problem import load_problem as load_identification
+
+        fit = load_identification(file, list(overrides))
+        found.append(
+            f"{file}: valid identification, {len(fit.keys)} key(s) on "
+            f"{', '.join(fit.channels)} of {len(fit.fitted)} recording(s)"
+            + (f", {len(fit.held_out)} held out" if fit.held_out else "")
         )
     click.echo("\n".join(found))
 

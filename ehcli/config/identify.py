@@ -13,7 +13,7 @@
     population = 8                 # candidates a generation (default 4 + 3 ln n)
     sigma0 = 0.2                   # CMA-ES's first step, a fraction of each key's range
     seed = 0                       # of CMA-ES
-    iterations = 40                # least-squares evaluations at most
+    iterations = 50                # least-squares evaluations at most
     bootstrap = 0                  # resamples over recording segments (0: none)
     segments = 10                  # segments a recording is cut into for the bootstrap
     level = 0.95                   # of the intervals
@@ -95,7 +95,7 @@ class IdentifyTable(BaseModel):
     population: int | None = Field(None, ge=2, le=1000)
     sigma0: float = Field(0.2, gt=0.0, le=0.3, description="CMA-ES's first step, of each range")
     seed: int = Field(0, ge=0, le=2**32 - 1)
-    iterations: int = Field(40, ge=1, le=10_000, description="least-squares evaluations at most")
+    iterations: int = Field(50, ge=1, le=10_000, description="least-squares evaluations at most")
     bootstrap: int = Field(0, ge=0, le=10_000, description="resamples over segments (0: none)")
     segments: int = Field(10, ge=2, le=10_000, description="segments a recording is cut into")
     level: float = Field(0.95, gt=0.0, lt=1.0, description="of the intervals")

@@ -65,6 +65,15 @@ def experiment_schema() -> dict[str, Any]:
     schema["$schema"] = "https://json-schema.org/draft/2020-12/schema"
     schema["title"] = "ehcli experiment file"
     defs = schema.setdefault("$defs", {})
+    # a driven run's command is its recording's: [controller] is required of the others only
+    schema["required"] = [name for name in schema.get("required", []) if name != "controller"]
+    schema["if"] = {
+        "properties": {
+            "experiment": {"properties": {"source": {"const": "driven"}}, "required": ["source"]}
+        },
+        "required": ["experiment"],
+    }
+    schema["else"] = {"required": ["controller"]}
     for table, kind in (("controller", "controller"), ("friction", "friction")):
         alternatives = _plugin_alternatives(kind, defs)
         if alternatives:

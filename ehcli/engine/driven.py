@@ -86,7 +86,7 @@ def held_command(u: np.ndarray) -> np.ndarray:
 
 # fmt: off
 @nb.njit(cache=True, parallel=True)
-def _drive_block(k0, k1, dt, substeps, u, state, fstate, u_now, params, fparams,  # type: ignore[no-untyped-def]
+def _drive_block(k0, k1, dt, substeps, u, state, fstate, u_now, params, fparams,
                  kernel_address, stick_band, alive, diverged_at, friction_now, z_all, zt_all,
                  kz_all, work_all, record_all, states, pressures, frictions, fstates):
     # fmt: on
