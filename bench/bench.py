@@ -23,6 +23,10 @@ sensor noise, the Kalman estimator on), with overrides:
 (k) a robust tuning of fig14 over 24 scenarios x 4 replicates (bench/robust-fig14.toml,
     96 cases a candidate) on 2 processes, to convergence: its generations against the
     budget's, and the wall time a generation idle and with one busy process per core.
+(l) `ehcli identify plant`: a 5-parameter fit (c+, c-, a, tau, lam) on one 10 s
+    recording at 1 kHz with the paper's noise, made by ehcli with hidden values: wall
+    time idle and with one busy process per core, simulated seconds per second, the
+    largest error against the hidden values (identify_bench, printed after the rest).
 """
 
 from __future__ import annotations
@@ -34,6 +38,8 @@ import sys
 import tempfile
 import time
 from pathlib import Path
+
+import pandas as pd
 
 from ehcli.config import load_experiment
 from ehcli.run.runner import run_experiment
@@ -61,6 +67,8 @@ def peak_memory(cases: int, out: Path) -> float:
     code = f"""
 import resource, sys
 from pathlib import Path
+import pandas as pd
+
 from ehcli.config import load_experiment
 from ehcli.run.runner import run_experiment
 e = load_experiment({str(FIG14)!r}, [{MONTE_CARLO % cases!r}, {METRICS_ONLY!r},
@@ -419,5 +427,67 @@ def main():
         )
 
 
+def identify_bench() -> None:
+    """(l): a 5-parameter `ehcli identify plant` on one 10 s recording, idle and loaded."""
+    import tomli_w
+
+    from ehcli.testing.plant_rig import (
+        FIT_BOUNDS,
+        HIDDEN_PLANT,
+        PAPER_NOISE,
+        fit_document,
+        record_rig,
+    )
+
+    hidden = {**HIDDEN_PLANT, "plant.lam": 1.6}
+    keys = {**FIT_BOUNDS, "plant.lam": {"low": 0.1, "high": 10.0, "scale": "log"}}
+    with tempfile.TemporaryDirectory() as work:
+        tmp = Path(work)
+        recording = record_rig(tmp / "rig.parquet", hidden, 10.0, 1, PAPER_NOISE)
+        fit = tmp / "fit.toml"
+        fit.write_text(tomli_w.dumps(fit_document(recording, keys)))
+        out = tmp / "fitted"
+        arguments = ["identify", "plant", str(fit), "--out", str(out)]
+        cli_wall(arguments)  # numba's cache warm
+        idle = cli_wall(arguments)
+        timings = json.loads((out / "identify.json").read_text())["timings"]
+        spinners = [
+            subprocess.Popen([sys.executable, "-c", "while True: pass"])
+            for _ in range(os.cpu_count() or 1)
+        ]
+        try:
+            loaded = cli_wall(arguments)
+        finally:
+            for spinner in spinners:
+                spinner.kill()
+        busy = json.loads((out / "identify.json").read_text())["timings"]
+        values = pd.read_parquet(out / "parameters.parquet").set_index("key")["value"]
+    error = max(abs(values[k] / hidden[k] - 1.0) for k in keys)
+    rate = timings["simulated_seconds"] / timings["executor_seconds"]
+    busy_rate = busy["simulated_seconds"] / busy["executor_seconds"]
+    print(
+        "(l) ehcli identify plant, 5 keys (c+, c-, a, tau, lam) on one 10 s recording at 1 kHz "
+        "(x and p_load, the paper's noise):\n"
+        f"    wall idle {idle:.1f} s, with one busy process per core {loaded:.1f} s   ratio "
+        f"{loaded / idle:.2f}x\n"
+        f"    {timings['simulations']} simulations, {timings['simulated_seconds']:.0f} simulated "
+        f"s: {rate:.0f} simulated s per s idle, {busy_rate:.0f} loaded; largest error against "
+        f"the hidden values {100 * error:.4f} %"
+    )
+    print(
+        json.dumps(
+            {
+                "identify_idle_s": idle,
+                "identify_busy_s": loaded,
+                "identify_simulations": timings["simulations"],
+                "identify_simulated_s_per_s": rate,
+                "identify_simulated_s_per_s_busy": busy_rate,
+                "identify_largest_error": error,
+            }
+        )
+    )
+
+
 if __name__ == "__main__":
     main()
+    identify_bench()

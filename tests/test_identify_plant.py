@@ -110,6 +110,30 @@ def test_the_plant_driven_by_a_runs_command_reproduces_the_run(cli, tmp_path, wr
     assert cases["rmse_p1"][0] == pytest.approx(1e4, rel=0.1)  # half of p_load's 2e4
     # (force control holds the piston nearly still: its position's variation is the noise)
     assert cases["fit_x"][0] == pytest.approx(100 * (1 - cases["nrmse_x"][0]))
+    assert np.isnan(cases["rms_error"][0]), "a driven run tracks nothing"
+
+
+def test_x0_recording_starts_a_driven_run_at_the_first_recorded_sample(cli, tmp_path):
+    t = np.arange(500) * 1e-3
+    frame = pd.DataFrame(
+        {"t": t, "u": 0.01 * np.sin(2 * np.pi * 5 * t), "position": 2e-3, "p_load": 1.5e6}
+    )
+    frame.to_parquet(tmp_path / "offset.parquet")
+    doc = {
+        "experiment": {"name": "x0", "source": "driven"},
+        "plant": {"x0": "recording"},
+        "replay": {"file": "offset.parquet", **REPLAY_COLUMNS},
+    }
+    assert cli("run", _write(tmp_path / "x0.toml", doc), "--out", tmp_path / "r").exit_code == 0
+    series = pd.read_parquet(tmp_path / "r" / "timeseries")
+    assert series["x"][0] == 2e-3 and series["p_load"][0] == 1.5e6 and series["v"][0] == 0.0
+    assert series["x_spool"][0] == 0.0  # settled on the first command, u(0) = 0
+    doc["experiment"]["source"] = "simulation"
+    doc["experiment"]["duration"] = 1.0
+    doc.pop("replay")
+    doc["controller"] = {"model": "open-loop"}
+    result = cli("run", _write(tmp_path / "sim.toml", doc), "--out", tmp_path / "s")
+    assert result.exit_code == 2 and '[plant] x0: "recording" starts a driven run' in result.output
 
 
 def test_fit_metrics_and_noise_level_against_their_definitions():

@@ -1,7 +1,12 @@
-"""`make docs` (second half): docs/replay.md, the vtnsi replay figure and the identified friction.
+"""`make docs` (second half): docs/replay.md, the vtnsi replay figure, the identified
+friction and the identified plant.
 
 Replays experiments/replay/vtnsi-act5.toml (on the recording copied into
-data/vtnsi-rotary-actuator/) and identifies friction on a fig14 run.
+data/vtnsi-rotary-actuator/), identifies friction on a fig14 run, and goes
+from the rig recordings of data/synthetic-rig/ to an identified plant
+(experiments/identify/rig-plant.toml), a robust tuning of C2 over its
+intervals (experiments/identify/c2-rig.toml), and the tuned gains checked on
+the rig itself (its hidden values, tools/rig_recordings.py).
 """
 
 from __future__ import annotations
@@ -9,6 +14,8 @@ from __future__ import annotations
 import subprocess
 import sys
 from pathlib import Path
+
+import pandas as pd
 
 REPO = Path(__file__).resolve().parents[1]
 DOCS = REPO / "docs"
@@ -20,6 +27,152 @@ def ehcli(*args) -> str:
     if out.returncode not in (0,):
         raise SystemExit(f"ehcli {' '.join(map(str, args))} failed: {out.stderr.strip()}")
     return out.stdout
+
+
+def on_the_rig(experiment: str, name: str, hidden: dict, plant: str) -> tuple[float, float]:
+    """rms_error mean and sd of ``experiment`` over 8 noise replicates [N], on the rig's
+    plant (``hidden``) or the preset's (``plant = "preset"``)."""
+    sets = ["--set", "sweep.repeat=8", "--set", 'output.timeseries="none"']
+    if plant == "rig":
+        sets += [f"--set={k}={v!r}" for k, v in hidden.items() if k != "friction.model"]
+    else:  # the preset's values of the keys identified
+        sets += [f"--set={key}={value!r}" for key, value in PRESET.items()]
+    out = f"results/{name}"
+    ehcli("run", experiment, *sets, "--out", out)
+    cases = pd.read_parquet(REPO / out / "cases.parquet")
+    return float(cases["rms_error"].mean()), float(cases["rms_error"].std(ddof=1))
+
+
+#: The preset's (docs/model.md section 7, Table 1 III) values of the keys the example fits.
+PRESET = {
+    "plant.c_pos": 8.0e9,
+    "plant.c_neg": 8.0e9,
+    "plant.a": 1.513e10,
+    "plant.tau": 3.0e-3,
+    "plant.lam": 1.0,
+    "friction.Fc": 131.0,
+}
+
+
+def plant_section(figures: Path) -> str:
+    """The identified plant of the rig recordings, the robust tuning, the rig's check."""
+    sys.path.insert(0, str(REPO / "tools"))
+    from rig_recordings import HIDDEN
+
+    fit_command = [
+        "identify", "plant", "experiments/identify/rig-plant.toml",
+        "--tune", "experiments/identify/c2-rig.toml",
+        "--write-tune", "results/c2-rig-robust.toml", "--box-widen", "400",
+    ]  # fmt: skip
+    identified = ehcli(*fit_command)
+    figure = figures / "rig-plant-fit.png"
+    (REPO / figure).write_bytes((REPO / "results/rig-plant/fit.png").read_bytes())
+    frame = pd.read_parquet(REPO / "results/rig-plant/parameters.parquet")
+    rows = ["| key | start (the preset) | fitted | standard error | the rig | error / se |"]
+    rows.append("|---|---|---|---|---|---|")
+    z_scores = {}
+    for row in frame.to_dict("records"):
+        truth = HIDDEN[row["key"]]
+        z_scores[row["key"]] = (row["value"] - truth) / row["se"]
+        rows.append(
+            f"| `{row['key']}` | {row['start']:.6g} | {row['value']:.6g} | {row['se']:.3g} | "
+            f"{truth:.6g} | {z_scores[row['key']]:+.2f} |"
+        )
+    largest = max(z_scores, key=lambda k: abs(z_scores[k]))
+    flow = frame.set_index("key").loc["plant.c_pos"]
+    half = 100 * (flow["high"] - flow["low"]) / 2 / flow["value"]
+    cases = pd.read_parquet(REPO / "results/rig-plant/cases.parquet").set_index("role")
+    held = cases.loc["held-out"]
+    tuned = ehcli("tune", "results/c2-rig-robust.toml", "--jobs", "2")
+    kept = [line for line in tuned.splitlines() if not line.startswith("  scenario c")]
+    best = "results/c2-rig-tune/best.toml"
+    template = "experiments/identify/c2-rig.toml"
+    checks = [
+        ("fig14's gains (tuned on the preset)", template, "fig14-gains"),
+        ("the robust best (tuned on the identified box)", best, "robust-best"),
+    ]
+    table = ["| gains | on the preset | on the rig |", "|---|---|---|"]
+    found = {}
+    for label, experiment, name in checks:
+        found[name] = {
+            plant: on_the_rig(experiment, f"{name}-{plant}", HIDDEN, plant)
+            for plant in ("preset", "rig")
+        }
+        table.append(
+            f"| {label} | "
+            + " | ".join(f"{m:.2f} ± {sd:.2f} N" for m, sd in found[name].values())
+            + " |"
+        )
+    nominal, robust = found["fig14-gains"], found["robust-best"]
+    if nominal["rig"][0] > robust["rig"][0] and nominal["preset"][0] < robust["preset"][0]:
+        verdict = (
+            "The gains tuned on the preset are the better on the preset, and the worse on "
+            "the rig they were meant for; those tuned over the identified box do on the rig "
+            "about as well as on their box."
+        )
+    elif nominal["rig"][0] > robust["rig"][0]:
+        verdict = "The gains tuned over the identified box are the better on the rig."
+    else:
+        verdict = (
+            "Here the gains tuned on the preset do no worse on the rig than those tuned over "
+            "the identified box."
+        )
+    command = "ehcli " + " ".join(fit_command)
+    return f"""## The plant of a rig, identified, then robust gains for it
+
+A rig's recordings say which plant it is: `ehcli identify plant` drives the
+simulated plant with each recording's valve command (`source = "driven"`)
+and fits the keys of `[identify.keys]` so that its position and load
+pressure reproduce the recorded ones, each channel weighted by its noise.
+The recordings here (data/synthetic-rig/, its PROVENANCE.md) are of a rig
+made by ehcli itself, so that the truth is known: the paper's plant with
+its flow gains, stiffness, valve lag and leakage changed and the paper's
+sensor noise; rig-1 and rig-2 are fitted from the preset, rig-3 is held
+back. `experiments/identify/rig-plant.toml`:
+
+    {command}
+
+```
+{identified.strip()}
+```
+
+![recorded against the fitted plant, with residuals](replay/rig-plant-fit.png)
+
+The fit against the rig's hidden values (tools/rig_recordings.py):
+
+{chr(10).join(rows)}
+
+Every error is within {abs(z_scores[largest]):.1f} standard errors (the
+largest, `{largest}`'s, {z_scores[largest]:+.2f}). With friction in the plant
+the cost is rough at this fine a scale (a stick starts on an RK4 substep),
+which the Jacobian's intervals do not know, so they may be a little short;
+without friction, tools/identify_coverage.py measures their coverage over
+20 noise seeds (the README gives it). The held-back rig-3 is reproduced as
+well as the fitted recordings (x {held["fit_x"]:.2f} %, p_load
+{held["fit_p_load"]:.2f} %: the rest is the sensors' noise). The intervals
+are narrow (±{half:.4f} % for the flow gain c+): 20 s of a rich command pin
+the plant far better than a rig stays put from one day to the next (the
+oil's temperature moves its bulk modulus, and with it a, by percents), so
+`--box-widen 400` widens each interval 400 times, to ±{400 * half:.2g} % for
+c+, to make the box of a robust tuning. `--write-tune` writes a copy of
+`experiments/identify/c2-rig.toml` (C2, as fig14) with the identified plant
+in its `[plant]` and `[friction]`, that box as `[tune.conditions]` (16
+random points) and a `[tune.validation]` of 16 points of its own:
+
+    ehcli tune results/c2-rig-robust.toml --jobs 2
+
+```
+{chr(10).join(kept).strip()}
+```
+
+(the per-scenario lines of the search left out.) Checked on the rig itself,
+which only a synthetic rig allows, each over 8 noise replicates (rms force
+error, mean ± sd):
+
+{chr(10).join(table)}
+
+{verdict}
+"""
 
 
 def main() -> int:
@@ -99,6 +252,7 @@ trade off against each other, and their 95% intervals are wide. A run that
 slides faster (a larger amplitude or frequency) separates them. `v_s` has no
 effect within that speed range and is held, as the table says.
 """
+    text += "\n" + plant_section(figures)
     (DOCS / "replay.md").write_text(text)
     print(f"wrote {DOCS / 'replay.md'}")
     return 0

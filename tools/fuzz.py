@@ -73,6 +73,9 @@ def shipped_experiments() -> dict[str, dict[str, Any]]:
         replay = doc.get("replay")
         if isinstance(replay, dict) and "file" in replay:
             replay["file"] = str((path.parent / replay["file"]).resolve())
+        identify = doc.get("identify")
+        for key in ("recordings", "held_out") if isinstance(identify, dict) else ():
+            identify[key] = [str((path.parent / f).resolve()) for f in identify.get(key, [])]
         found[path.stem] = doc
     return found
 
@@ -340,7 +343,9 @@ def experiment_mutations(rng: random.Random) -> Iterator[Mutation]:
         est = set_path(doc, ("estimator", "model"), "butterworth")
         est["estimator"]["cutoff"] = rate
         yield make("nyquist", "estimator cutoff past Nyquist", dump(est), "[estimator] cutoff")
-        cutoffs = [k for k in doc["controller"] if k.endswith("_cutoff")]
+        cutoffs = [
+            k for k in doc.get("controller", {}) if k.endswith("_cutoff")
+        ]  # (a driven file has none)
         if cutoffs:
             low = set_path(doc, ("experiment", "sample_rate"), 250.0)
             for key in cutoffs:

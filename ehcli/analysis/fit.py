@@ -28,6 +28,7 @@ from ehcli.engine.driven import RECORDED_CHANNELS
 
 __all__ = [
     "FIT_CHANNELS",
+    "FORCE_ERROR_METRICS",
     "FIT_METRIC_UNITS",
     "channel_window",
     "fit_metrics",
@@ -53,6 +54,20 @@ FIT_METRIC_UNITS: dict[str, str] = {
         (f"fit_{channel}", "%"),
     )
 }
+
+
+#: The tracking metrics of the force error: a driven run tracks nothing (its force is
+#: the plant's response to a recorded command), so they are NaN there.
+FORCE_ERROR_METRICS = (
+    "rms_error",
+    "max_error",
+    "phase_lag_deg",
+    "gain_ratio",
+    "settled_rms_error",
+    "relative_rms_error",
+    "error_growth",
+    "peak_error",
+)
 
 
 def channel_window(t: np.ndarray, recorded: np.ndarray, start: float) -> np.ndarray:

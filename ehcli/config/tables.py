@@ -330,10 +330,16 @@ class ExperimentFile(_Table):
     @model_validator(mode="before")
     @classmethod
     def _driven_runs_no_controller(cls, data: Any) -> Any:
-        """A driven run's command is the recording's: its [controller] may be left out."""
+        """A driven run's command is the recording's: its [controller] may be left out.
+
+        (Also for a source that is no source at all: its own error is the one to say.)
+        """
         if isinstance(data, dict) and "controller" not in data:
             experiment = data.get("experiment")
-            if isinstance(experiment, dict) and experiment.get("source") == "driven":
+            source = (
+                experiment.get("source", "simulation") if isinstance(experiment, dict) else None
+            )
+            if source is not None and source not in ("simulation", "replay"):
                 return {**data, "controller": {"model": "open-loop"}}
         return data
 

@@ -41,7 +41,13 @@ from ehcli.plugin.contracts import stack_params
 from ehcli.plugin.plant_params import PlantParams
 from ehcli.plugin.waveforms import evaluate_waveform
 
-__all__ = ["DRIVEN_UNITS", "RECORDED_CHANNELS", "held_command", "simulate_driven"]
+__all__ = [
+    "DRIVEN_UNITS",
+    "RECORDED_CHANNELS",
+    "held_command",
+    "load_driven_code",
+    "simulate_driven",
+]
 
 #: Recorded channel (a [replay] signal) -> the column it is stored as in a driven run.
 RECORDED_CHANNELS: dict[str, str] = {

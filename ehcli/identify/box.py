@@ -30,7 +30,7 @@ import pandas as pd
 from ehcli.config import read_toml
 from ehcli.errors import UserError
 
-__all__ = ["MAX_CORNERS", "box_of", "robust_tune_text"]
+__all__ = ["MAX_CORNERS", "Box", "box_of", "robust_tune_text"]
 
 #: A grid box of more corners than this is refused (``--box random`` samples it).
 MAX_CORNERS = 64

@@ -11,7 +11,6 @@ import math
 from collections.abc import Sequence
 from typing import TYPE_CHECKING, Any
 
-import numpy as np
 import pandas as pd
 
 from ehcli.analysis.fit import FIT_CHANNELS
@@ -24,17 +23,14 @@ if TYPE_CHECKING:  # matplotlib is imported when the figure is drawn
     from matplotlib.figure import Figure
 
 __all__ = [
-    "PARAMETER_UNITS",
     "correlation_lines",
     "fit_figure",
     "fit_lines",
+    "info",
     "parameters_frame",
     "parameter_lines",
     "plant_tables",
 ]
-
-#: Units of parameters.parquet's columns other than the keys' own (``unit`` says those).
-PARAMETER_UNITS = {"key": "", "unit": "", "status": "", "note": ""}
 
 
 def _fmt(value: float) -> str:
@@ -234,8 +230,9 @@ def fit_figure(
             y = frame[recorded_column].to_numpy()
             s = frame[simulated].to_numpy()
             top, bottom = axes[2 * c, col], axes[2 * c + 1, col]
-            top.plot(t, y * scale, color="0.55", lw=0.8, label="recorded")
-            top.plot(t, s * scale, color="C3", lw=0.8, label="simulated (fitted)")
+            # the simulated line broad beneath the recorded one: both show where they agree
+            top.plot(t, s * scale, color="C3", lw=1.6, alpha=0.8, label="simulated (fitted)")
+            top.plot(t, y * scale, color="k", lw=0.4, label="recorded")
             top.set_ylabel(f"{channel} [{shown_unit}]")
             top.set_title(
                 f"{recorded.label} ({recorded.role}): {channel}, fit "
@@ -247,9 +244,9 @@ def fit_figure(
             bottom.set_ylabel(f"residual [{shown_unit}]", fontsize=8)
             for ax in (top, bottom):
                 ax.grid(True, lw=0.3)
-            if c == 0 and col == 0:
-                top.legend(fontsize=8, loc="upper right")
         axes[-1, col].set_xlabel("t [s]")
+    handles, labels = axes[0, 0].get_legend_handles_labels()
+    fig.legend(handles, labels, loc="upper right", fontsize=8, ncols=2)
     fig.suptitle(f"{problem.name}: recorded against the fitted plant, driven by the recorded u")
     return fig
 
@@ -316,9 +313,3 @@ def info(
         ),
         "timings": timings,
     }
-
-
-def residual_summary(result: Fit) -> dict[str, float]:
-    """The rms of the weighted residuals (1 when the weights are the noise the fit leaves)."""
-    r = result.residuals
-    return {"rms_weighted_residual": float(np.sqrt(np.mean(r**2))) if r.size else math.nan}

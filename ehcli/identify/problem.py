@@ -269,8 +269,12 @@ def load_problem(
             recording, span = main_recording, duration
         else:
             table_r = config.replay.model_copy(update={"file": file})  # type: ignore[union-attr]
-            recording = read_recording(table_r, base_dir, rate, config.experiment.duration)
-            require_command(recording, table_r)
+            key = "recordings" if role == "fit" else "held_out"
+            try:
+                recording = read_recording(table_r, base_dir, rate, config.experiment.duration)
+                require_command(recording, table_r)
+            except UserError as exc:  # the recording's own line, with the key that names it
+                raise UserError(f"{path}: [identify] {key}: {exc}") from None
             span = recording.duration
         base = _base(raw, table.start)
         base["replay"]["file"] = str(recording.path)

@@ -40,7 +40,7 @@ from ehcli.identify.evaluate import PENALTY_RESIDUAL, Evaluator
 from ehcli.identify.problem import IdentifyProblem, negated
 from ehcli.identify.uncertainty import Uncertainty, from_jacobian, unseen
 
-__all__ = ["STEP", "Checked", "Fit", "Stage", "check_start", "fit"]
+__all__ = ["STEP", "Checked", "Fit", "Say", "Stage", "check_start", "fit"]
 
 #: Central-difference step in the unit box (a key's range is 1): large enough to step
 #: over the small kinks friction's stick events put in the cost (a stick starts on a

@@ -26,7 +26,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from ehcli.analysis.fit import FIT_CHANNELS, fit_metrics
+from ehcli.analysis.fit import FIT_CHANNELS, FORCE_ERROR_METRICS, fit_metrics
 from ehcli.analysis.metrics import METRIC_UNITS, estimate_metrics, tracking_metrics
 from ehcli.analysis.stability import unstable_reason
 from ehcli.config import Case, resolved_plant
@@ -165,8 +165,10 @@ def _metrics(result: BatchResult, at: list[int], cases: list[Case]) -> list[dict
         n: columns[n] for n in ("force_hat", "force_hat_smooth") if n in columns
     }
     metrics.update(estimate_metrics(result.t, columns["force"], estimates, config.metrics.start))
-    # a driven run: how well each simulated channel reproduces the recorded one
-    metrics.update(fit_metrics(result.t, columns, config.metrics.start))
+    if config.experiment.source == "driven":
+        # a driven run tracks nothing; how well each channel reproduces the recorded one
+        metrics.update(dict.fromkeys(FORCE_ERROR_METRICS, np.full(len(at), np.nan)))
+        metrics.update(fit_metrics(result.t, columns, config.metrics.start))
     return [{key: float(values[j]) for key, values in metrics.items()} for j in range(len(at))]
 
 
