@@ -120,23 +120,7 @@ def _listed(text: str | None) -> list[str]:
     help="Widen the box: each end this many times as far from the value as the interval's "
     "(a rig drifts between days more than one recording's noise allows).",
 )
-def identify_plant(
-    file,
-    out,
-    overrides,
-    keys,
-    channels,
-    bootstrap,
-    jobs,
-    executor,
-    scheduler,
-    write_toml,
-    template,
-    write_tune,
-    box,
-    box_points,
-    box_widen,
-):
+def identify_plant(**given):
     """Fit the plant that reproduces a rig's recordings, with its uncertainty.
 
     FILE is an experiment file with a [replay] mapping of the recording (the
@@ -163,31 +147,17 @@ def identify_plant(
     from ehcli.identify.cli import IdentifyOptions, run_identification
     from ehcli.store import StoreError
 
-    if scheduler and executor != "dask":
+    if given["scheduler"] and given["executor"] != "dask":
         raise UserError("--scheduler goes with --executor dask")
-    if (template is None) != (write_tune is None):
+    if (given["template"] is None) != (given["write_tune"] is None):
         raise UserError("--tune TEMPLATE and --write-tune FILE go together")
-    options = IdentifyOptions(
-        file,
-        out,
-        list(overrides),
-        _listed(keys),
-        _listed(channels),
-        bootstrap,
-        jobs,
-        executor,
-        scheduler,
-        write_toml,
-        template,
-        write_tune,
-        box,
-        box_points,
-        box_widen,
-    )
+    given["overrides"] = list(given["overrides"])
+    given["keys"], given["channels"] = _listed(given["keys"]), _listed(given["channels"])
+    options = IdentifyOptions(**given)
     try:
         status = run_identification(options)
     except StoreError as exc:
-        click.echo(f"error: --out {out or 'results'}: {exc}", err=True)
+        click.echo(f"error: --out {given['out'] or 'results'}: {exc}", err=True)
         sys.exit(1)
     sys.exit(status)
 

@@ -11,7 +11,8 @@ simulated ones::
 
     x_recorded, p_load_recorded, p1_recorded, p2_recorded, x_spool_recorded, force_recorded
 
-(those the ``[replay]`` table maps). What ``ehcli identify plant`` compares.
+(those the ``[replay]`` table maps; their units are in
+:data:`ehcli.engine.loop.TIMESERIES_UNITS`). What ``ehcli identify plant`` compares.
 
 The plant's state holds the load pressure only. With a symmetric cylinder
 and a symmetric, critically lapped valve returning to tank at zero pressure,
@@ -42,7 +43,6 @@ from ehcli.plugin.plant_params import PlantParams
 from ehcli.plugin.waveforms import evaluate_waveform
 
 __all__ = [
-    "DRIVEN_UNITS",
     "RECORDED_CHANNELS",
     "held_command",
     "load_driven_code",
@@ -57,19 +57,6 @@ RECORDED_CHANNELS: dict[str, str] = {
     "p2": "p2_recorded",
     "x_spool": "x_spool_recorded",
     "force": "force_recorded",
-}
-
-#: Units of the columns a driven run adds to a simulation's (also in
-#: :data:`ehcli.engine.loop.TIMESERIES_UNITS`, which the store takes them from).
-DRIVEN_UNITS: dict[str, str] = {
-    "p1": "Pa",
-    "p2": "Pa",
-    "x_recorded": "m",
-    "p_load_recorded": "Pa",
-    "p1_recorded": "Pa",
-    "p2_recorded": "Pa",
-    "x_spool_recorded": "m",
-    "force_recorded": "N",
 }
 
 

@@ -69,7 +69,7 @@ TIMESERIES_UNITS: dict[str, str] = {
     "a_hat": "m/s^2",
     "force_hat": "N",
     "force_hat_smooth": "N",
-    # a driven run's (ehcli.engine.driven.DRIVEN_UNITS): the chambers, the recorded channels
+    # a driven run's (ehcli.engine.driven): the chambers, the recorded channels
     "p1": "Pa",
     "p2": "Pa",
     "x_recorded": "m",

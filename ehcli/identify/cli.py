@@ -65,14 +65,14 @@ class IdentifyOptions:
     file: Path
     out: Path | None = None
     overrides: list[str] = field(default_factory=list)
-    fit: list[str] = field(default_factory=list)
+    keys: list[str] = field(default_factory=list)  # --fit
     channels: list[str] = field(default_factory=list)
     bootstrap: int | None = None
     jobs: int = 1
     executor: str = "local"
     scheduler: str | None = None
     write_toml: Path | None = None
-    tune: Path | None = None
+    template: Path | None = None  # --tune
     write_tune: Path | None = None
     box: Box = "random"
     box_points: int = 16
@@ -126,10 +126,10 @@ def run_identification(options: IdentifyOptions) -> int:
     """
     started = time.time()
     problem = load_problem(
-        options.file, options.overrides, options.fit, options.channels, options.bootstrap
+        options.file, options.overrides, options.keys, options.channels, options.bootstrap
     )
-    if options.tune is not None and not options.tune.is_file():
-        raise UserError(f"--tune {options.tune}: no such file")
+    if options.template is not None and not options.template.is_file():
+        raise UserError(f"--tune {options.template}: no such file")
     out = options.out or Path("results") / problem.name
     if out.exists() and not out.is_dir():
         raise UserError(f"--out {out}: exists and is not a folder")
@@ -228,17 +228,17 @@ def _write_tables(
         )
         click.echo(f"plant table: {options.write_toml}")
     if options.write_tune is not None:
-        assert options.tune is not None  # the command checks it
+        assert options.template is not None  # the command checks it
         box = box_of(frame, options.box_widen)
         level = f"{100 * problem.table.level:g} %"
         widened = f" x {options.box_widen:g}" if options.box_widen != 1.0 else ""
         described = "; ".join(f"{k} {lo:.6g} .. {hi:.6g}" for k, (lo, hi) in box.items())
         header = (
             f"{_header(problem)}\nRobust tuning over the fitted keys' {level} intervals"
-            f"{widened} ({options.box} box): {described}.\nMade from {options.tune}."
+            f"{widened} ({options.box} box): {described}.\nMade from {options.template}."
         )
         text = robust_tune_text(
-            options.tune,
+            options.template,
             result.values,
             box,
             header,

@@ -188,18 +188,22 @@ def _initial_weights(
     return dict(noise)
 
 
+def _command(problem: IdentifyProblem) -> str:
+    """The first recording and its command's column, for a message: ``FILE: column 'u' ...``."""
+    replay = problem.config.replay
+    assert replay is not None and replay.u is not None  # a driven run maps its command
+    return f"{problem.fitted[0].path}: column {replay.u.column!r} ([replay] u)"
+
+
 def _check_sign(problem: IdentifyProblem, evaluator: Evaluator, start: dict[str, float]) -> float:
     """The start's cost; a UserError when the command reversed fits much better."""
     forward = evaluator.costs([start])[0]
     backward = evaluator.costs([start], [negated(r) for r in problem.fitted])[0]
     if math.isfinite(backward) and backward < SIGN_RATIO * forward:
-        replay = problem.config.replay
-        assert replay is not None and replay.u is not None
         raise UserError(
-            f"{problem.fitted[0].path}: column {replay.u.column!r} ([replay] u): the command's "
-            f"sign looks reversed: the plant driven by -u reproduces "
-            f"{', '.join(problem.channels)} better (weighted cost {backward:.4g} against "
-            f"{forward:.4g}); negate its [replay] u scale, or check the valve's wiring"
+            f"{_command(problem)}: the command's sign looks reversed: the plant driven by -u "
+            f"reproduces {', '.join(problem.channels)} better (weighted cost {backward:.4g} "
+            f"against {forward:.4g}); negate its [replay] u scale, or check the valve's wiring"
         )
     return forward
 
@@ -362,12 +366,9 @@ def check_start(problem: IdentifyProblem, evaluator: Evaluator) -> Checked:
         for j in np.flatnonzero(hidden)
     }
     if len(held) == len(keys):
-        replay = problem.config.replay
-        assert replay is not None and replay.u is not None
         raise UserError(
-            f"{problem.fitted[0].path}: column {replay.u.column!r} ([replay] u): the "
-            f"recording does not excite {', '.join(keys)} (their effect on "
-            f"{', '.join(problem.channels)} is below the noise over "
+            f"{_command(problem)}: the recording does not excite {', '.join(keys)} (their "
+            f"effect on {', '.join(problem.channels)} is below the noise over "
             f"{problem.fitted[0].duration:.3g} s); record longer, or under a richer command"
         )
     return Checked(noise, dict(evaluator.weights), cost, held)
