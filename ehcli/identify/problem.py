@@ -174,8 +174,8 @@ def _key_error(key: str, error: ValidationError) -> str:
 def _file_value(case: Case, key: str) -> Any:
     """The value ``key`` has in a validated case (the preset's or the plugin's default)."""
     table, name = key.split(".", 1)
-    if table == "plant":
-        return resolved_plant(case.config.plant).get(name)
+    if table == "plant":  # a parameter by its docs/model.md name, else a key such as beta_scale
+        return resolved_plant(case.config.plant).get(name, getattr(case.config.plant, name, None))
     return getattr(case.friction_params, name, None)
 
 
