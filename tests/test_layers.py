@@ -3,7 +3,7 @@
 An ast walk over every module (imports inside functions too), checked
 against the rules the README's design section draws:
 
-    cli, tune        (commands, the tuner)
+    cli, tune, identify  (commands, the tuner, the plant's fit)
     run              (batches on executors, into the store)
     analysis         (metrics, compare, plot, identify)
     engine           (plant, sensors, estimator, loop, replay)
@@ -20,7 +20,14 @@ import pytest
 
 REPO = Path(__file__).resolve().parents[1]
 
-UPPER = ("ehcli.cli", "ehcli.tune", "ehcli.testing", "ehcli.api", "ehcli.core_plugins")
+UPPER = (
+    "ehcli.cli",
+    "ehcli.tune",
+    "ehcli.identify",
+    "ehcli.testing",
+    "ehcli.api",
+    "ehcli.core_plugins",
+)
 #: package -> what it must not import
 FORBIDDEN = {
     "ehcli.plugin": (
