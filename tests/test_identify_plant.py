@@ -348,8 +348,23 @@ def test_a_reversed_or_silent_command_is_refused(cli, tmp_path, rigs):
     assert "the command is zero throughout" in line
 
 
+def test_a_template_without_a_tune_table_is_refused_before_the_fit(cli, tmp_path, rigs):
+    template = _write(tmp_path / "plain.toml", base_experiment())
+    result = cli(
+        "identify", "plant", _write(tmp_path / "f.toml", fit_document(rigs["noisy"])),
+        "--out", tmp_path / "out", "--tune", template, "--write-tune", tmp_path / "r.toml",
+    )  # fmt: skip
+    assert result.exit_code == 2
+    assert result.output.strip().splitlines() == [
+        f"error: --tune {template}: no [tune] table; give the experiment whose gains to tune, "
+        "with its [tune] keys (README, 'Tuning gains')"
+    ]
+    assert not (tmp_path / "out").exists() and not (tmp_path / "r.toml").exists()
+
+
 def test_a_fit_that_does_not_converge_says_so_with_its_last_figures(cli, tmp_path, rigs):
-    doc = fit_document(rigs["noisy"], iterations=2)
+    # (two recordings fitted jointly: one residual vector over both)
+    doc = fit_document(rigs["noisy"], iterations=2, recordings=[str(rigs["held"])])
     written = tmp_path / "plant.toml"
     result = cli(
         "identify", "plant", _write(tmp_path / "short.toml", doc), "--out", tmp_path / "s",
@@ -358,8 +373,12 @@ def test_a_fit_that_does_not_converge_says_so_with_its_last_figures(cli, tmp_pat
     assert result.exit_code == 1, result.output
     assert "WARNING: the fit did not converge" in result.output
     assert "its last figures: weighted cost" in result.output and "plant.c_pos = " in result.output
+    assert "nothing written for --write-toml" in result.output
     assert not written.exists(), "no table from a fit that did not converge"
-    assert json.loads((tmp_path / "s" / "identify.json").read_text())["converged"] is False
+    info = json.loads((tmp_path / "s" / "identify.json").read_text())
+    assert info["converged"] is False
+    assert [r["role"] for r in info["recordings"]] == ["fit", "fit"]
+    assert "over 16000 samples" in result.output  # 2 recordings x 2 channels x 4000
 
 
 def test_cmaes_generations_run_as_batches_on_two_processes(cli, tmp_path, rigs):
@@ -388,3 +407,24 @@ def test_the_shipped_example_validates_as_an_identification(cli):
         result.output
     )
     assert REPLAY_COLUMNS["u"] == {"column": "u"}
+
+
+def test_the_jacobian_covariance_against_a_monte_carlo_of_linear_fits():
+    # independent: the spread of least-squares estimates over many noise draws of a linear
+    # model must be the standard errors from_jacobian gives from one draw
+    from ehcli.identify.uncertainty import from_jacobian
+
+    rng = np.random.default_rng(1)
+    design = rng.standard_normal((200, 3))
+    truth = np.array([0.2, 0.5, 0.7])
+    estimates, errors = [], []
+    for _ in range(400):
+        y = design @ truth + 0.1 * rng.standard_normal(200)
+        z = np.linalg.lstsq(design, y, rcond=None)[0]
+        estimates.append(z)
+        errors.append(from_jacobian(["a", "b", "c"], design, design @ z - y).se)
+    np.testing.assert_allclose(np.std(estimates, axis=0), np.mean(errors, axis=0), rtol=0.1)
+    # keys that only trade off (two equal columns): huge standard errors, not an error
+    twin = np.column_stack([design[:, 0], design[:, 0], design[:, 1]])
+    se = from_jacobian(["a", "b", "c"], twin, rng.standard_normal(200)).se
+    assert se[0] > 1e3 and se[1] > 1e3 and se[2] < 1.0

@@ -104,19 +104,13 @@ def robust_tune_text(
     Raises
     ------
     UserError
-        When the template has no ``[tune]``, or the grid has too many corners.
+        When no key has a finite interval, or the grid has too many corners.
     """
     import tomlkit
 
     from ehcli.tune.output import set_dotted_toml
 
-    raw = read_toml(template)
-    tune = raw.get("tune")
-    if not isinstance(tune, dict):
-        raise UserError(
-            f"--tune {template}: no [tune] table; give the experiment whose gains to tune, with "
-            "its [tune] keys (README, 'Tuning gains')"
-        )
+    tune = read_toml(template)["tune"]  # the command checked that there is one
     if not box:
         raise UserError("--write-tune: no fitted key has a finite interval to make a box of")
     if kind == "grid" and 2 ** len(box) > MAX_CORNERS:

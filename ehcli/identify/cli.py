@@ -24,7 +24,7 @@ from typing import Any
 import click
 import pandas as pd
 
-from ehcli.config import Experiment
+from ehcli.config import Experiment, read_toml
 from ehcli.config.overrides import set_dotted
 from ehcli.errors import UserError
 from ehcli.identify.bootstrap import Bootstrap, bootstrap
@@ -128,8 +128,13 @@ def run_identification(options: IdentifyOptions) -> int:
     problem = load_problem(
         options.file, options.overrides, options.keys, options.channels, options.bootstrap
     )
-    if options.template is not None and not options.template.is_file():
-        raise UserError(f"--tune {options.template}: no such file")
+    if options.template is not None:  # checked before the fit, not after it
+        template = read_toml(options.template)
+        if not isinstance(template.get("tune"), dict):
+            raise UserError(
+                f"--tune {options.template}: no [tune] table; give the experiment whose gains "
+                "to tune, with its [tune] keys (README, 'Tuning gains')"
+            )
     out = options.out or Path("results") / problem.name
     if out.exists() and not out.is_dir():
         raise UserError(f"--out {out}: exists and is not a folder")
@@ -178,7 +183,7 @@ def run_identification(options: IdentifyOptions) -> int:
         f"{IDENTIFY_INFO})"
     )
     if not result.converged:
-        _not_converged(problem, result)
+        _not_converged(problem, result, options)
         return 1
     _write_tables(problem, options, result, frame)
     return 0
@@ -198,14 +203,22 @@ def _report(
         )
 
 
-def _not_converged(problem: IdentifyProblem, result: Fit) -> None:
+def _not_converged(problem: IdentifyProblem, result: Fit, options: IdentifyOptions) -> None:
     last = result.stages[-1]
     values = ", ".join(f"{k} = {result.values[k]:.6g}" for k in result.free)
+    unwritten = [
+        name
+        for name, path in (
+            ("--write-toml", options.write_toml),
+            ("--write-tune", options.write_tune),
+        )
+        if path is not None
+    ]
     click.echo(
         f"WARNING: the fit did not converge ({last.name}: {last.message}); its last figures: "
         f"weighted cost {last.cost:.6g} after {last.evaluations} evaluations, {values}. Raise "
-        "[identify] iterations (least squares) or budget (CMA-ES), or narrow the keys' bounds; "
-        "no table was written",
+        "[identify] iterations (least squares) or budget (CMA-ES), or narrow the keys' bounds"
+        + (f"; nothing written for {' and '.join(unwritten)}" if unwritten else ""),
         err=True,
     )
 

@@ -129,8 +129,13 @@ def from_jacobian(keys: Sequence[str], jacobian: np.ndarray, residuals: np.ndarr
     if seen.any():
         index = np.flatnonzero(seen)
         block = information[np.ix_(index, index)]
-        # pinv: an (almost) exact collinearity gives huge variances rather than an error
-        covariance[np.ix_(index, index)] = s2 * np.linalg.pinv(block, rcond=1e-15, hermitian=True)
+        # by its eigenvectors, each eigenvalue floored far below the largest: a direction
+        # the data do not see (keys that only trade off) gets a huge variance, not an error
+        # (nor, as a pseudo-inverse would give it, none)
+        eigenvalues, vectors = np.linalg.eigh(block)
+        floor = max(float(eigenvalues.max()), np.finfo(float).tiny) * 1e-18
+        inverse = (vectors / np.maximum(eigenvalues, floor)) @ vectors.T
+        covariance[np.ix_(index, index)] = s2 * inverse
     covariance[~seen, ~seen] = np.inf
     return Uncertainty(list(keys), covariance, s2, dof)
 
