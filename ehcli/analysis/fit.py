@@ -24,7 +24,7 @@ from collections.abc import Mapping
 
 import numpy as np
 
-from ehcli.engine.driven import RECORDED_CHANNELS
+from ehcli.config.recording import RECORDED_CHANNELS
 
 __all__ = [
     "FIT_CHANNELS",

@@ -68,7 +68,8 @@ def _listed(text: str | None) -> list[str]:
     type=click.IntRange(min=1),
     default=1,
     show_default=True,
-    help="Run each set of candidates on this many local processes (or Dask workers).",
+    help="Run each set of candidates on this many local processes (or Dask workers); 1 "
+    "runs them in this process on every core, numba's threads (the fastest on one machine).",
 )
 @click.option(
     "--executor",

@@ -38,6 +38,7 @@ if TYPE_CHECKING:  # pandas only when a recording is read: `ehcli validate` star
 
 __all__ = [
     "MAX_SAMPLES",
+    "RECORDED_CHANNELS",
     "SIGNALS",
     "ColumnMap",
     "Recording",
@@ -57,6 +58,17 @@ SIGNALS: dict[str, str] = {
     "force": "N",
 }
 
+
+#: A recorded signal -> the column a driven run (ehcli.engine.driven) stores it as, beside
+#: the simulated one.
+RECORDED_CHANNELS: dict[str, str] = {
+    "position": "x_recorded",
+    "p_load": "p_load_recorded",
+    "p1": "p1_recorded",
+    "p2": "p2_recorded",
+    "x_spool": "x_spool_recorded",
+    "force": "force_recorded",
+}
 
 #: Strict values, as in every table (see :mod:`ehcli.config.tables`).
 _STRICT = ConfigDict(extra="forbid", strict=True, allow_inf_nan=False)

@@ -33,7 +33,7 @@ import numba as nb
 import numpy as np
 
 from ehcli.config import Case, resolved_plant
-from ehcli.config.recording import Recording
+from ehcli.config.recording import RECORDED_CHANNELS, Recording
 from ehcli.engine.kernels import kernel_from_address
 from ehcli.engine.loop import PROGRESS_INTERVAL, BatchResult, ProgressHook, SimulatedSource
 from ehcli.engine.plant import advance_case
@@ -43,21 +43,10 @@ from ehcli.plugin.plant_params import PlantParams
 from ehcli.plugin.waveforms import evaluate_waveform
 
 __all__ = [
-    "RECORDED_CHANNELS",
     "held_command",
     "load_driven_code",
     "simulate_driven",
 ]
-
-#: Recorded channel (a [replay] signal) -> the column it is stored as in a driven run.
-RECORDED_CHANNELS: dict[str, str] = {
-    "position": "x_recorded",
-    "p_load": "p_load_recorded",
-    "p1": "p1_recorded",
-    "p2": "p2_recorded",
-    "x_spool": "x_spool_recorded",
-    "force": "force_recorded",
-}
 
 
 def held_command(u: np.ndarray) -> np.ndarray:

@@ -20,9 +20,9 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
+from statistics import NormalDist
 
 import numpy as np
-from scipy.stats import norm
 
 from ehcli.tune.spec import KeyRange
 
@@ -39,7 +39,7 @@ __all__ = [
 
 def quantile(level: float) -> float:
     """The two-sided normal quantile of ``level`` (1.96 for 0.95)."""
-    return float(norm.ppf(0.5 + level / 2.0))
+    return NormalDist().inv_cdf(0.5 + level / 2.0)
 
 
 def value_at(bounds: KeyRange, z: float) -> float:
