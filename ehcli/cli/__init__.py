@@ -39,6 +39,7 @@ COMMANDS = {
     "run": ("running", "run"),
     "tune": ("running", "tune"),
     "validate": ("running", "validate"),
+    "new": ("new", "new"),
     "plugins": ("plugins", "plugins"),
     "compare": ("results", "compare"),
     "plot": ("results", "plot"),
@@ -91,7 +92,7 @@ def main():
     \b
     Examples:
       ehcli run experiments/paper/fig14-c2.toml --plot
-      ehcli compare results/fig14-c2 results/fig15-c2ff
+      ehcli compare results/fig14-c2 results/fig15-c2-step
       ehcli runs
 
     \b

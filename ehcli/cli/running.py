@@ -7,7 +7,7 @@ import math
 import os
 import shutil
 import sys
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -19,7 +19,7 @@ if TYPE_CHECKING:  # the CLI imports the rest of ehcli only when a command runs
     from ehcli.config import Experiment
     from ehcli.run.runner import RunSummary
 
-__all__ = ["run", "schema", "tune", "validate"]
+__all__ = ["command_words", "run", "schema", "tune", "validate"]
 
 
 def _refuse_broken_plugins() -> None:
@@ -125,9 +125,10 @@ def run(file, out, overrides, batch_size, jobs, executor, scheduler, resume, wit
     \b
     Examples:
       ehcli run experiments/paper/fig14-c2.toml --plot
-      ehcli run sweep.toml --set controller.K3=2e-11 --jobs 2
-      ehcli run sweep.toml --out results/k3 --resume
-      ehcli run sweep.toml --executor dask --scheduler tcp://host:8786
+      ehcli run experiments/friction/compare-models.toml --set sweep.repeat=4 --jobs 2
+      ehcli run experiments/paper/fig14-c2.toml --set controller.K3=2e-11 --out results/k3
+      ehcli run experiments/friction/compare-models.toml --resume
+      ehcli run experiments/friction/compare-models.toml --executor dask --scheduler tcp://host:8786
     """
     if strict:
         _refuse_broken_plugins()
@@ -162,7 +163,11 @@ def run(file, out, overrides, batch_size, jobs, executor, scheduler, resume, wit
         line = stale_note(writer)
         if line is not None:
             click.echo(f"note: {line}", err=True)
+        if executor == "local":  # a Dask worker compiles, or not, with its own cache
+            _compile_note(experiment, batch_size)
 
+    # where a run this one replaces goes (<name>.history/<its start>): what is new there after
+    kept_before = _kept_runs(run_dir)
     # what resumes this run: every option as given, --out the folder it writes
     flags = ["--batch-size", str(batch_size)] if batch_size is not None else []
     flags += ["--plot"] * with_plot + ["--strict"] * strict
@@ -197,8 +202,43 @@ def run(file, out, overrides, batch_size, jobs, executor, scheduler, resume, wit
     progress.close()
     if not early_notes:
         _notes(experiment)
-    _summarize(summary, total, with_plot)
+    _summarize(summary, total, with_plot, sorted(_kept_runs(run_dir) - kept_before))
     sys.exit(1 if summary.failed else 0)
+
+
+def _kept_runs(run_dir: Path) -> set[Path]:
+    """The earlier runs of ``run_dir`` kept in its history folder."""
+    from ehcli.store import history_folder
+
+    history = history_folder(run_dir)
+    return set(history.iterdir()) if history.is_dir() else set()
+
+
+def command_words(
+    command: str,
+    file: str | Path,
+    out: Path | None,
+    overrides: Sequence[str],
+    jobs: int,
+    executor: str,
+    scheduler: str | None,
+    flags: Sequence[str] = (),
+    program: str = "ehcli",
+) -> list[str]:
+    """The argv of ``ehcli COMMAND FILE`` with these options (those at their default
+    left out): what a resume line, and run.json for the Python API, say."""
+    words = [program, command, str(file)]
+    if out is not None:
+        words += ["--out", str(out)]
+    for override in overrides:
+        words += ["--set", override]
+    if jobs != 1:
+        words += ["--jobs", str(jobs)]
+    if executor != "local":
+        words += ["--executor", executor]
+    if scheduler is not None:
+        words += ["--scheduler", scheduler]
+    return [*words, *flags]
 
 
 def _resume_command(
@@ -215,18 +255,10 @@ def _resume_command(
     ``--resume`` (``--out`` only when given: a run's is its folder, always)."""
     import shlex
 
-    words = [_program(), command, str(file)]
-    if out is not None:
-        words += ["--out", str(out)]
-    for override in overrides:
-        words += ["--set", override]
-    if jobs != 1:
-        words += ["--jobs", str(jobs)]
-    if executor != "local":
-        words += ["--executor", executor]
-    if scheduler is not None:
-        words += ["--scheduler", scheduler]
-    return shlex.join([*words, *flags, "--resume"])
+    words = command_words(
+        command, file, out, overrides, jobs, executor, scheduler, flags, _program()
+    )
+    return shlex.join([*words, "--resume"])
 
 
 def _program() -> str:
@@ -256,6 +288,16 @@ def _announce(experiment: Experiment, notes: bool = True) -> None:
         _notes(experiment)
 
 
+def _compile_note(experiment: Experiment, batch_size: int | None) -> None:
+    """A line before a first run's silent half minute: what numba compiles, how long."""
+    from ehcli.engine.loop import compile_note
+
+    per_batch = min(len(experiment.cases), batch_size or experiment.config.sweep.batch_size)
+    line = compile_note(experiment.cases[0], per_batch, experiment.recording)
+    if line is not None:
+        click.echo(f"note: {line}", err=True)
+
+
 def _notes(experiment: Experiment) -> None:
     """The analysis notes (``note: ...`` lines), as run.json keeps them."""
     from ehcli.run.runner import analysis_notes
@@ -278,8 +320,11 @@ def _case_line(row: dict, varied_keys: list[str]) -> str:
     return line
 
 
-def _summarize(summary: RunSummary, total: int, with_plot: bool) -> None:
-    """The run's last lines: resumed and status counts, where the results (and plot) are."""
+def _summarize(
+    summary: RunSummary, total: int, with_plot: bool, kept: list[Path] | None = None
+) -> None:
+    """The run's last lines: resumed and status counts, where the results (and plot) are,
+    and where the run it replaced was kept."""
     if summary.resumed_cases:
         click.echo(f"resumed: {summary.resumed_cases} case(s) were already stored")
     if total > CASE_LINES:
@@ -295,6 +340,8 @@ def _summarize(summary: RunSummary, total: int, with_plot: bool) -> None:
     click.echo(
         f"results: {summary.run_dir}/  (cases.parquet, timeseries/, experiment.toml, run.json)"
     )
+    for folder in kept or []:
+        click.echo(f"previous run: kept in {folder}/  (ehcli runs {summary.run_dir} lists them)")
     if with_plot:
         _plot_run(summary.run_dir)
 
@@ -401,7 +448,7 @@ def validate(file, overrides, strict):
     \b
     Examples:
       ehcli validate experiments/paper/fig14-c2.toml
-      ehcli validate sweep.toml --set sweep.random.n=1000 --strict
+      ehcli validate experiments/friction/compare-models.toml --set sweep.repeat=8 --strict
       ehcli validate experiments/paper/tune/fig14-c2.toml
     """
     from ehcli.config import load_experiment

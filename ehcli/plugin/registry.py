@@ -39,7 +39,7 @@ from typing import Literal, cast, overload
 import numpy as np
 from pydantic import BaseModel
 
-from ehcli.errors import UserError
+from ehcli.errors import UserError, did_you_mean
 from ehcli.plugin.contracts import (
     Controller,
     FrictionModel,
@@ -481,9 +481,10 @@ def resolve_plugin(
     distribution, bare = split_name(name)
     offered = _named(kind, bare)
     if not offered:
+        installed = _installed_names(kind)
+        hint = did_you_mean(bare, installed.split(", "))
         raise UserError(
-            f"{where}: unknown {kind} {bare!r}; installed: {_installed_names(kind)} "
-            "(see `ehcli plugins`)"
+            f"{where}: unknown {kind} {bare!r}{hint}; installed: {installed} (see `ehcli plugins`)"
         )
     if distribution is not None:
         wanted = normalize_distribution(distribution)

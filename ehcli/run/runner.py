@@ -31,6 +31,7 @@ from ehcli.analysis.fit import FIT_METRIC_UNITS
 from ehcli.analysis.metrics import ESTIMATE_METRIC_UNITS, METRIC_UNITS
 from ehcli.config import Case, Experiment
 from ehcli.config.recording import Recording
+from ehcli.config.units import experiment_plugins, parameter_units
 from ehcli.engine.loop import load_compiled_code
 from ehcli.errors import UserError
 from ehcli.plugin.registry import resolve_plugin
@@ -47,6 +48,7 @@ from ehcli.run.batch import (
 from ehcli.run.progress import Progress
 from ehcli.run.provenance import file_sha256, git_commit, library_versions, source_state
 from ehcli.store import RunWriter, StoreError
+from ehcli.store.schema import RUN_ID, new_run_id
 
 __all__ = [
     "BatchProgress",
@@ -65,6 +67,7 @@ __all__ = [
     "run_info",
     "split_for_jobs",
     "stale_note",
+    "stored_units",
 ]
 
 
@@ -671,6 +674,7 @@ def run_experiment(
     resume: bool = False,
     progress: Progress | None = None,
     opened: Callable[[RunWriter], None] | None = None,
+    command: Sequence[str] | None = None,
 ) -> RunSummary:
     """Run every case of ``experiment`` and store the run in ``run_dir``.
 
@@ -698,6 +702,9 @@ def run_experiment(
         Called with the :class:`~ehcli.store.RunWriter` once the folder is
         locked and opened, before any batch runs (its ``stale`` tells whose
         dead run's folder it took over: :func:`stale_note`).
+    command : sequence of str, optional
+        The command run.json records (default ``sys.argv``; the Python API
+        gives the ``ehcli run`` command that does what it did).
 
     Raises
     ------
@@ -770,7 +777,7 @@ def run_experiment(
             "batches": len(tracker.jobs),
         }
         cases = pd.DataFrame(rows).sort_values("case", ignore_index=True)
-        info = run_info(experiment, identity, started, timings, resumed, executor, jobs)
+        info = run_info(experiment, identity, started, timings, resumed, executor, jobs, command)
         info["executor"] = runner.kind
         info["processes"] = runner.processes
         info["threads_per_process"] = runner.threads
@@ -782,7 +789,10 @@ def run_experiment(
         if runner is not None:
             runner.close()
             runner = None
-        path = writer.finish(cases, ROW_UNITS, experiment.raw, info)
+        info["run_id"] = run_id = new_run_id(experiment.config.experiment.name, started)
+        cases.insert(0, RUN_ID, run_id)  # rows of several runs read together say whose
+        cases["error"] = cases["error"].astype("string")  # text, also when no case failed
+        path = writer.finish(cases, stored_units(experiment), experiment.raw, info)
     except KeyboardInterrupt:
         raise Interrupted(len(rows), len(experiment.cases)) from None
     except OSError as exc:  # what the store's own writes did not already say
@@ -863,6 +873,13 @@ def _load_compiled_code(jobs: list[BatchJob], recording: Recording | None) -> No
             load_compiled_code(job.cases, recording)
         except Exception:  # noqa: BLE001 -- the batch itself reports it, labelled
             pass
+
+
+def stored_units(experiment: Experiment) -> dict[str, str]:
+    """The unit of every column of the run's cases.parquet: its metrics' (:data:`ROW_UNITS`)
+    and its parameters', as the core tables and the run's plugins declare them."""
+    plugins = experiment_plugins(experiment.raw)
+    return {**ROW_UNITS, RUN_ID: "", **parameter_units(experiment.varied_keys, plugins)}
 
 
 #: Units of the columns of cases.parquet.
@@ -946,13 +963,14 @@ def run_info(
     resumed: int,
     executor: str,
     jobs: int,
+    command: Sequence[str] | None = None,
 ) -> dict:
     """run.json: what ran, where, with which versions and plugins, how long it took."""
     import ehcli
 
     experiment_repository = source_state(experiment.path.resolve(), whole_repository=True)
     info = {
-        "ehcli_command": sys.argv,
+        "ehcli_command": list(sys.argv if command is None else command),
         "versions": library_versions(("dask",) if executor == "dask" else ()),
         # the code that ran: ehcli's checkout (an editable install), else null
         "code": source_state(Path(ehcli.__file__).resolve().parent),
