@@ -428,3 +428,25 @@ def test_the_jacobian_covariance_against_a_monte_carlo_of_linear_fits():
     twin = np.column_stack([design[:, 0], design[:, 0], design[:, 1]])
     se = from_jacobian(["a", "b", "c"], twin, rng.standard_normal(200)).se
     assert se[0] > 1e3 and se[1] > 1e3 and se[2] < 1.0
+
+
+def test_the_box_is_the_widened_intervals_within_the_keys_bounds():
+    from ehcli.identify.box import box_of
+    from ehcli.tune.spec import KeyRange
+
+    frame = pd.DataFrame(
+        [
+            {"key": "plant.lam", "value": 1.0, "low": 0.9, "high": 1.2, "status": "fitted"},
+            {"key": "plant.a", "value": 2.0, "low": 1.9, "high": 2.1, "status": "fitted"},
+            {"key": "plant.tau", "value": 3.0, "low": np.nan, "high": np.nan, "status": "held"},
+        ]
+    )
+    bounds = {
+        "plant.lam": KeyRange(low=0.5, high=10.0),
+        "plant.a": KeyRange(low=1.0, high=3.0),
+    }
+    box = box_of(frame, bounds, widen=10.0)
+    assert sorted(box) == ["plant.a", "plant.lam"], "a held key has no interval to make a box of"
+    # lam: 1 - 10 x 0.1 = 0 below its bound 0.5, 1 + 10 x 0.2 = 3 inside; a: 1 .. 3, clipped
+    np.testing.assert_allclose(box["plant.lam"], (0.5, 3.0))
+    np.testing.assert_allclose(box["plant.a"], (1.0, 3.0))

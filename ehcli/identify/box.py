@@ -16,12 +16,14 @@ comments kept (tomlkit). Held keys stay at their value. ``ehcli tune
 OUT.toml`` then tunes the gains for the plant the recordings allow, not for
 a guess. The box is the Jacobian intervals', widened to the bootstrap's
 where one ran and gives a wider one, and by ``--box-widen`` (the intervals
-of long, clean recordings are narrower than a rig drifts between days).
+of long, clean recordings are narrower than a rig drifts between days),
+within each key's ``[identify.keys]`` bounds.
 """
 
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Any, Literal
 
@@ -29,6 +31,7 @@ import pandas as pd
 
 from ehcli.config import read_toml
 from ehcli.errors import UserError
+from ehcli.tune.spec import KeyRange
 
 __all__ = ["MAX_CORNERS", "Box", "box_of", "robust_tune_text"]
 
@@ -42,9 +45,12 @@ def _round(value: float) -> float:
     return float(f"{value:.6g}")
 
 
-def box_of(frame: pd.DataFrame, widen: float = 1.0) -> dict[str, tuple[float, float]]:
+def box_of(
+    frame: pd.DataFrame, bounds: Mapping[str, KeyRange], widen: float = 1.0
+) -> dict[str, tuple[float, float]]:
     """Each fitted key's (low, high): its interval (widened to the bootstrap's if that is
-    wider), each end ``widen`` times as far from the value."""
+    wider), each end ``widen`` times as far from the value, within the key's bounds (its
+    ``[identify.keys]`` range: where it may be at all)."""
     box = {}
     for row in frame.to_dict("records"):
         finite = math.isfinite(row["low"]) and math.isfinite(row["high"])
@@ -53,8 +59,11 @@ def box_of(frame: pd.DataFrame, widen: float = 1.0) -> dict[str, tuple[float, fl
         low, high = row["low"], row["high"]
         if math.isfinite(row.get("boot_low", math.nan)):
             low, high = min(low, row["boot_low"]), max(high, row["boot_high"])
-        value = row["value"]
-        box[row["key"]] = (value - widen * (value - low), value + widen * (high - value))
+        value, key = row["value"], row["key"]
+        box[key] = (
+            max(value - widen * (value - low), bounds[key].low),
+            min(value + widen * (high - value), bounds[key].high),
+        )
     return box
 
 

@@ -242,7 +242,7 @@ def _write_tables(
         click.echo(f"plant table: {options.write_toml}")
     if options.write_tune is not None:
         assert options.template is not None  # the command checks it
-        box = box_of(frame, options.box_widen)
+        box = box_of(frame, problem.keys, options.box_widen)
         level = f"{100 * problem.table.level:g} %"
         widened = f" x {options.box_widen:g}" if options.box_widen != 1.0 else ""
         described = "; ".join(f"{k} {lo:.6g} .. {hi:.6g}" for k, (lo, hi) in box.items())
