@@ -93,5 +93,7 @@ def test_help_examples_name_shipped_files_and_the_runs_they_make(path, command, 
     written = set(re.findall(r"ehcli new (\S+)", examples))
     for toml in re.findall(r"(?<![\w/-])([\w./-]+\.toml)", examples):
         shipped = (repo / toml).is_file()
-        output = toml in written or re.search(rf"(-o|--write-toml|>) {re.escape(toml)}", examples)
+        output = toml in written or re.search(
+            rf"(-o|--write-toml|--write-tune|>) {re.escape(toml)}", examples
+        )
         assert shipped or output, f"{toml} in `ehcli {' '.join(path)} -h` is not shipped"

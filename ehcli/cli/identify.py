@@ -141,9 +141,9 @@ def identify_plant(**given):
     \b
     Examples:
       ehcli identify plant experiments/identify/rig-plant.toml --write-toml plant.toml
-      ehcli identify plant rig.toml --fit plant.c_pos,plant.c_neg,plant.a --jobs 2
+      ehcli identify plant experiments/identify/rig-plant.toml --bootstrap 20 --out results/rig-boot
       ehcli identify plant experiments/identify/rig-plant.toml \\
-          --tune experiments/identify/c2-rig.toml --write-tune results/c2-robust.toml
+          --tune experiments/identify/c2-rig.toml --write-tune c2-robust.toml
     """
     from ehcli.identify.cli import IdentifyOptions, run_identification
     from ehcli.store import StoreError
