@@ -26,7 +26,6 @@ from __future__ import annotations
 
 import math
 import time
-import warnings
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
@@ -39,6 +38,7 @@ from ehcli.errors import UserError
 from ehcli.identify.evaluate import PENALTY_RESIDUAL, Evaluator
 from ehcli.identify.problem import IdentifyProblem, negated
 from ehcli.identify.uncertainty import Uncertainty, from_jacobian, unseen
+from ehcli.tune.cmaes import default_population, unit_box_cmaes
 
 __all__ = ["STEP", "Checked", "Fit", "Say", "Stage", "check_start", "fit"]
 
@@ -217,28 +217,13 @@ def _cmaes(
     say: Say,
 ) -> tuple[np.ndarray, Stage, list[dict[str, Any]]]:
     """CMA-ES over the free keys, a generation a set of batches; the best point found."""
-    import cma
-
     table = problem.table
     t0 = time.perf_counter()
-    n = len(free)
-    population = table.population or 4 + int(3 * math.log(max(n, 1)))
-    rng = np.random.default_rng(np.random.SeedSequence(table.seed))
-    options: dict[str, Any] = {
-        "bounds": [0.0, 1.0],
-        "seed": np.nan,
-        "verbose": -9,
-        "randn": lambda lam, dim: rng.standard_normal((lam, dim)),
-        "popsize": population,
-        # least squares takes over once CMA-ES is within its reach
-        "tolx": 1e-3 if then_lsq else 1e-7,
-        "tolflatfitness": 10**6,
-    }
-    if n == 1:
-        options["maxstd"] = np.inf
-    with warnings.catch_warnings():  # pycma warns about one-dimensional problems
-        warnings.simplefilter("ignore")
-        es = cma.CMAEvolutionStrategy(z[free], table.sigma0, options)
+    population = table.population or default_population(len(free))
+    # least squares takes over once CMA-ES is within its reach
+    es = unit_box_cmaes(
+        z[free].tolist(), table.sigma0, table.seed, population, 1e-3 if then_lsq else 1e-7
+    )
     generations = max(1, table.budget // population)
     best_z, best_cost = z.copy(), math.inf
     trials: list[dict[str, Any]] = []

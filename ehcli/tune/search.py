@@ -12,11 +12,10 @@ from __future__ import annotations
 
 import math
 import time
-import warnings
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
 
 import numpy as np
 import pandas as pd
@@ -24,6 +23,7 @@ import pandas as pd
 from ehcli.errors import UserError
 from ehcli.run.batch import BatchJob
 from ehcli.run.runner import Executor, open_executor, plan_batches
+from ehcli.tune.cmaes import default_population, unit_box_cmaes
 from ehcli.tune.problem import ScenarioSet, TuneProblem
 from ehcli.tune.scoring import score
 from ehcli.tune.spec import TuneTable
@@ -71,37 +71,15 @@ class TuneResult:
 
 def population_of(spec: TuneTable) -> int:
     """Candidates a generation: ``[tune] population``, else CMA-ES's 4 + 3 ln n for n keys."""
-    if spec.population is not None:
-        return spec.population
-    return 4 + int(3 * math.log(len(spec.keys)))
+    return spec.population or default_population(len(spec.keys))
 
 
 def _optimizer(problem: TuneProblem) -> CMAEvolutionStrategy:
-    """A fresh CMA-ES in the unit box, seeded by ``[tune] seed``."""
-    import cma
-
+    """A fresh CMA-ES in the unit box, seeded by ``[tune] seed``; converged when its step
+    is below the values' rounding (the candidates would repeat)."""
     spec = problem.spec
-    keys = list(spec.keys)
-    x0 = [spec.keys[k].to_unit(problem.starts[k]) for k in keys]
-    rng = np.random.default_rng(np.random.SeedSequence(spec.seed))
-    options: dict[str, Any] = {
-        "bounds": [0.0, 1.0],
-        "seed": np.nan,
-        "verbose": -9,
-        "randn": lambda lam, n: rng.standard_normal((lam, n)),
-        # converged when the step in the unit box is below the values' rounding (the
-        # candidates would repeat); a penalized, flat generation is no reason to stop
-        "tolx": 10.0**-spec.digits,
-        "tolflatfitness": 10**6,
-    }
-    options["popsize"] = population_of(spec)
-    if len(keys) == 1:
-        # pycma cannot cap the step of a one-dimensional problem at the bound range
-        # (its diagonal scaling needs a dimension > 1); the box bounds it anyway
-        options["maxstd"] = np.inf
-    with warnings.catch_warnings():  # pycma warns about one-dimensional problems
-        warnings.simplefilter("ignore")
-        return cma.CMAEvolutionStrategy(x0, spec.sigma0, options)
+    x0 = [spec.keys[k].to_unit(problem.starts[k]) for k in spec.keys]
+    return unit_box_cmaes(x0, spec.sigma0, spec.seed, population_of(spec), 10.0**-spec.digits)
 
 
 def _values(problem: TuneProblem, unit_point: Iterable[float]) -> dict[str, float]:
