@@ -118,3 +118,56 @@ def test_friction_feedforward(compensation):
 )
 def test_outer_force_loop_lowers_the_error_further(compensation):
     assert compensation["feedforward + force loop"] < compensation["feedforward"]
+
+
+# -- off the tuned point (issue 24): tools/robustness.py on the shipped files ------------
+
+#: The conditions of the box without its friction rows (the shipped files keep the
+#: paper's exact-knowledge feedforward; the friction rows are met by the on-line estimate).
+_BOX = (
+    "nominal", "0.5 Hz", "2 Hz", "1000 ± 50 N", "1000 ± 250 N", "c_neg 5e9", "c_neg 8e9",
+    "β −20 %", "β +20 %", "Ps −20 %", "Ps +20 %",
+)  # fmt: skip
+_ONLINE = {"controller.friction_rate": 5.0}
+
+
+@pytest.fixture(scope="module")
+def box():
+    """Every paper controller over every condition, 4 noise replicates each (one batch a file)."""
+    import robustness
+
+    labels, cells = robustness.study(replicates=4, online=_ONLINE)
+    print(robustness.markdown(labels, cells))
+    return cells
+
+
+@pytest.mark.parametrize("controller", ["full", "C1", "C2"])
+def test_no_paper_controller_runs_away_anywhere_in_the_box(box, controller):
+    bad = {row: box[controller][row] for row in _BOX if box[controller][row].unstable}
+    bad.update({row: c for row, c in box[controller].items() if c.diverged})
+    assert not bad, {row: cell.text() for row, cell in bad.items()}
+
+
+@pytest.mark.parametrize(("controller", "bound"), [("full", 4.0), ("C1", 6.0), ("C2", 12.0)])
+def test_nominal_targets_and_worst_case_within_three_times_nominal(box, controller, bound):
+    nominal = box[controller]["nominal"].mean
+    worst = max(box[controller][row].mean for row in _BOX)
+    print(f"{controller}: nominal {nominal:.3g} N, worst {worst:.3g} N")
+    assert nominal <= bound
+    assert worst <= 3.0 * nominal
+
+
+@pytest.mark.parametrize("row", ["nominal", "2 Hz"])
+def test_the_papers_order_full_c1_c2_at_nominal_and_2_hz(box, row):
+    full, c1, c2 = (box[name][row].mean for name in ("full", "C1", "C2"))
+    assert full < c1 < c2
+
+
+@pytest.mark.parametrize(("controller", "bound"), [("full", 8.0), ("C1", 10.0), ("C2", 15.0)])
+@pytest.mark.parametrize("row", ["friction +25 %", "friction −25 %"])
+def test_friction_off_the_feedforwards_model_with_the_on_line_estimate(box, controller, bound, row):
+    """With the paper's exact-knowledge feedforward the same rows cost 35-45 N (C1 runs
+    away); the on-line magnitude (friction_rate 5/s) brings them within the bounds."""
+    online = box[controller][f"{row}, on-line estimate"]
+    assert online.unstable == 0 and online.mean <= bound, online.text()
+    assert box[controller][row].mean > bound  # the paper's feedforward alone does not
