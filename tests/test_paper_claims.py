@@ -15,7 +15,23 @@ from tests.conftest import REPO
 PAPER = REPO / "experiments" / "paper"
 
 
-@pytest.mark.parametrize("friction", [True, False], ids=["karnopp", "no-friction"])
+_C1_NOT_WITHIN_1_5 = pytest.mark.xfail(
+    strict=True,
+    reason="not reproduced with the robust gains (issue 24): with friction C1 gives 5.73 N, "
+    "1.504x the full controller's 3.81 N (8 replicates). The single-point gains gave 1.34x "
+    "(4.67 against 3.49 N), but C1 ran away at 2 Hz and at 250 N; the box's tuning (also at "
+    "nominal weights 0.75 and 0.9) finds no C1 nearer. Strict, so that it is noticed if it "
+    "holds again.",
+)
+
+
+@pytest.mark.parametrize(
+    "friction",
+    [
+        pytest.param(True, id="karnopp", marks=_C1_NOT_WITHIN_1_5),
+        pytest.param(False, id="no-friction"),
+    ],
+)
 def test_full_controller_tracks_the_sine_and_c1_is_nearly_as_good(friction):
     """Paper: the full controller tracks the 1 Hz sine closely (Fig. 10); C1 is
     nearly as good (Fig. 12). Checked: full within 35% rms, 10 deg, gain 0.8-1.2;
@@ -55,7 +71,22 @@ def test_square_wave_and_step_are_held_on_their_flat_parts(file, bound):
     assert out["holds"]
 
 
-@pytest.mark.parametrize("friction", [True, False], ids=["karnopp", "no-friction"])
+_C2_LEADS_WITH_FRICTION = pytest.mark.xfail(
+    strict=True,
+    reason="not reproduced with the robust gains (issue 24) under friction: C2's phase lag "
+    "is -0.08 deg (a lead), C1's 0.28 deg (8 replicates); without friction C2 lags more, as "
+    "the paper says. The single-point gains reproduced it (C2's K3 was 1.61e-11, now "
+    "2.26e-11: a faster pressure loop). Strict, so that it is noticed if it holds again.",
+)
+
+
+@pytest.mark.parametrize(
+    "friction",
+    [
+        pytest.param(True, id="karnopp", marks=_C2_LEADS_WITH_FRICTION),
+        pytest.param(False, id="no-friction"),
+    ],
+)
 def test_c2_lags_more_than_c1(friction):
     """Paper: C2 shows a visibly larger phase lag than C1 (Fig. 14 against Fig. 12),
     with the rig's measurement chain (noise, filtered differentiation)."""
