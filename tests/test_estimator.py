@@ -265,8 +265,13 @@ def test_missing_samples_are_predict_only_steps(write_experiment):
 
 def fig14_estimates(friction):
     """All four estimators on one simulated fig14 trajectory (same noise), 4 replicates."""
-    # the trajectory of fig14 with the rig's velocity differentiation (no estimator in the loop)
+    # the trajectory of fig14 with the rig's velocity differentiation (no estimator in the
+    # loop), under the gains it was measured with (the single-point tuning's). On the robust
+    # gains' trajectory the default Kalman filter loses: 6.15 against 5.23 N without friction,
+    # 18.0 against 17.6 N with; the estimate that beats the Butterworth by a margin there is
+    # the hydraulic one (tests/test_hydraulic_estimator.py, issue 24 item 4)
     overrides = ["estimator.model=none", "sweep.repeat=4", 'controller.velocity="butterworth"']
+    overrides += ["controller.K3=1.608e-11", "controller.rho_K=2.605e-08"]
     if not friction:
         overrides.append("friction.model=none")
     experiment = load_experiment(REPO / "experiments/paper/fig14-c2.toml", overrides)

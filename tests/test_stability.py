@@ -86,9 +86,19 @@ def test_inside_the_limits_is_not_unstable(values):
 
 
 def test_a_c1_runaway_at_2_hz_is_unstable_and_run_exits_0(cli, tmp_path):
-    """The issue's case: fig12's C1 gains at twice their frequency bang the valve."""
+    """The issue's case: fig12's C1 gains of then (tuned at 1 Hz alone; the shipped ones
+    are robust) at twice their frequency bang the valve."""
     fig12 = REPO / "experiments" / "paper" / "fig12-c1.toml"
-    result = cli("run", fig12, "--set", "reference.frequency=2.0", "--out", "results/c1-2hz")
+    single_point = [
+        "controller.K3=1.357e-11",
+        "controller.k4=136.8",
+        "controller.rho_K=1.056e-06",
+        "controller.derivative_cutoff=446.0",
+        "estimator.bandwidth=45.98",
+        "reference.frequency=2.0",
+    ]
+    sets = [word for key in single_point for word in ("--set", key)]
+    result = cli("run", fig12, *sets, "--out", "results/c1-2hz")
     assert result.exit_code == 0, result.output
     assert "unstable: 1 of 1 case(s) ran away" in result.output
     cases = pd.read_parquet(tmp_path / "results" / "c1-2hz" / "cases.parquet")
