@@ -12,6 +12,7 @@ from __future__ import annotations
 import dataclasses
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -292,11 +293,19 @@ ONLINE_FRICTION = {"controller.friction_rate": 5.0}
 def robustness_section() -> str:
     """The four controllers over the conditions of tools/robustness.py, with the verdicts."""
     labels, cells = robustness.study(online=ONLINE_FRICTION)
-    worst = {
-        name: max(cells[name][label].mean for label in labels if label in cells[name])
-        for name in cells
-    }
-    ratio = ", ".join(f"{name} {worst[name] / cells[name]['nominal'].mean:.2g}x" for name in cells)
+
+    def worst_ratio(keep: Callable[[str], bool]) -> str:
+        """The worst kept row's mean over nominal, per controller."""
+        kept = {name: [c.mean for row, c in cells[name].items() if keep(row)] for name in cells}
+        return ", ".join(
+            f"{name} {max(means) / cells[name]['nominal'].mean:.2g}x"
+            for name, means in kept.items()
+            if means
+        )
+
+    ratio = worst_ratio(lambda row: True)
+    box = worst_ratio(lambda row: not row.startswith("friction"))
+    online = worst_ratio(lambda row: "on-line" in row)
     return f"""## Off the tuned point
 
 Every controller file run over the conditions of issue 24 (`tools/robustness.py`),
@@ -311,7 +320,9 @@ the file's, so the feedforward is 25 % off. The verdicts are the paper's
 claims checked on each row.
 
 {robustness.markdown(labels, cells)}
-The worst row against nominal: {ratio}.
+The worst row against nominal, without the friction rows (the box of the tunings):
+{box}; with them: {ratio} (the paper's exact-knowledge feedforward 25 % off;
+the on-line estimate's rows alone: {online}).
 """
 
 
@@ -341,7 +352,7 @@ its best cut-off within 30–100 Hz. The issue's bar: at most 0.85 of it.
 The shipped files keep their kinematic Kalman filter for the velocity they feed
 back: with friction on, the hydraulic filter's velocity is worse within about
 15 ms of a reversal, which a feedforward at the measured velocity pays for
-(fig10 3.5 → 12 N with today's gains); without friction it is better everywhere.
+(fig10 3.5 → 12 N with the single-point gains); without friction it is better everywhere.
 """
 
 
