@@ -139,7 +139,7 @@ def _find_module(name: str) -> bool:
 
 
 def _has_attributes(module: str, attributes: list[str]) -> bool:
-    """The attributes, in turn, of the module; its own name if it is a module's import."""
+    """The attributes, in turn, of the module, the first its own or exported (:func:`_lives_in`)."""
     try:
         obj = importlib.import_module(module)
     except ImportError:  # a 1.x shim (ehcli.contracts) says how to port by raising
