@@ -55,14 +55,7 @@ NOT_CODE = {
 #: who is to fix each. They are not reported while they stay stale; once one
 #: is fixed, test_pending_references_are_still_stale asks for its removal
 #: here, so the list only shrinks.
-PENDING = {
-    ("docs/friction.md", "ehcli.friction_rig"): "generated: tools/docs_friction.py's text",
-    ("ehcli/analysis/identify.py", "ehcli.estimator"): "the module's docstring",
-    ("ehcli/engine/plant.py", "ehcli.contracts.FRICTION_KERNEL_SIGNATURE"): "a docstring",
-    ("ehcli/engine/sensors.py", "ehcli.config.SensorsTable"): "Sensors' docstring",
-    ("ehcli/plugin/compiled.py", "ehcli.testing.check_compiled_step"): "the module's docstring",
-    ("ehcli/run/runner.py", "ehcli.contracts.stack_params"): "the module's docstring",
-}
+PENDING: dict[tuple[str, str], str] = {}
 
 _TOP = r"(?:ehcli|ehcli_builtin|ehcli_plugin_template)"
 #: A dotted name: a top package and at least one more part. Not inside a

@@ -1,7 +1,7 @@
 """The layers of the tree hold: no module imports a layer above its own.
 
 An ast walk over every module (imports inside functions too), checked
-against the rules the README's design section draws:
+against the rules docs/design.md section 3 draws:
 
     cli, tune, identify  (commands, the tuner, the plant's fit)
     run              (batches on executors, into the store)

@@ -3,7 +3,7 @@
 For each friction model of experiments/friction/compare-models.toml: its
 configured steady-state friction-velocity curve (the model's estimate) with
 the steady states the plant's compiled loop actually reaches on the friction
-rig (ehcli.friction_rig), as a PNG; then the compare-models sweep is run and
+rig (ehcli.testing.friction_rig), as a PNG; then the compare-models sweep is run and
 its metrics tabled.
 """
 
@@ -115,7 +115,7 @@ itself (presliding, a spring of stiffness sigma0).
 
 The line is each model's configured curve; the circles are steady sliding
 states reached by the simulated plant on the friction rig (constant force, a
-stiff damper, `ehcli.friction_rig`), which the tests hold to within 1% of the
+stiff damper, `ehcli.testing.friction_rig`), which the tests hold to within 1% of the
 curve.
 
 {chr(10).join(sections)}

@@ -5,7 +5,7 @@ The paper's eq. 4, with the spring and damper of the environment:
     F_f = A p_load - m x'' - k x - b x'
 
 with x, x', x'' the RTS-smoothed estimates of the measured position
-(constant-acceleration Kalman filter, ehcli.estimator). Sliding samples
+(constant-acceleration Kalman filter, ehcli.engine.estimator). Sliding samples
 (|x'| above a floor; stuck samples sit inside the stick band, off the curve)
 are fitted by scipy's least squares to the chosen friction plugin's own
 ``estimate(v)`` (by default ``karnopp-stribeck``,

@@ -2,7 +2,7 @@
 
 Layer: config imports only :mod:`ehcli.plugin` (to validate a plugin's
 table) and :mod:`ehcli.errors`; the engine, the store and the analysis build
-on it. See the README's design section.
+on it. See docs/design.md section 3.
 """
 
 from ehcli.config.experiment import (

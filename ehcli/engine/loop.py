@@ -240,7 +240,7 @@ class SimulatedSource:
         self.alive = np.ones(n, dtype=bool)
         self.diverged_at = np.full(n, np.nan)
         self.friction_now = np.zeros(n)
-        # the kernel goes to the compiled loop as its address (see plant.kernel_from_address)
+        # the kernel goes to the compiled loop as its address (see kernels.kernel_from_address)
         self.kernel = friction_cls.kernel.address
         self.stick_band = np.ascontiguousarray(self.friction.stick_band(), dtype=np.float64)
         dispatcher = advance_parallel if n >= PARALLEL_MIN_CASES else advance

@@ -191,7 +191,7 @@ def _make_advance(parallel: bool) -> Dispatcher[Callable[..., None]]:
             The friction model's kernel parameters.
         kernel : numba cfunc
             Friction force kernel of signature
-            :data:`ehcli.contracts.FRICTION_KERNEL_SIGNATURE`.
+            :data:`ehcli.api.FRICTION_KERNEL_SIGNATURE`.
         stick_band : ndarray, shape (n,)
             After a substep that ends with |v| below this speed [m/s], the
             kernel is asked again and, where it says "stick", the velocity is

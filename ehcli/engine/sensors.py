@@ -37,7 +37,7 @@ class Sensors:
 
     Parameters
     ----------
-    tables : list of ehcli.config.SensorsTable
+    tables : list of ehcli.config.tables.SensorsTable
         One ``[sensors]`` table per case.
     seed : int
         The experiment seed.

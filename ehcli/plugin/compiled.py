@@ -6,7 +6,7 @@ cost more than the compiled plant itself. A controller may also offer a
 *compiled step* (:meth:`~ehcli.api.Controller.compiled`): a numba cfunc that
 does the same for one case, which the loop then calls from compiled code for
 every sample of every case, with the sensors, the estimator and the plant. It
-must give the same numbers as ``step`` (``ehcli.testing.check_compiled_step``
+must give the same numbers as ``step`` (``ehcli.testing.conformance.check_compiled_step``
 compares them); a controller without one runs through ``step`` unchanged.
 
 The kernel, of :func:`controller_kernel_signature`::

@@ -2,7 +2,7 @@
 
 Cases batch together (arrays of cases, one compiled plant call per period)
 when they share their plugins and every non-float setting; float settings
-become per-case arrays (:func:`ehcli.contracts.stack_params`). Batches run
+become per-case arrays (:func:`ehcli.plugin.contracts.stack_params`). Batches run
 inline, on local processes (``jobs``) or on a Dask cluster; each finished
 batch is committed to the store at once, so memory stays flat as a sweep
 grows and an interrupted run can be resumed.
