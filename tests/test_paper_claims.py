@@ -65,10 +65,10 @@ def test_full_controller_tracks_10hz_without_friction():
 _SQUARE_NOT_HELD = pytest.mark.xfail(
     strict=True,
     reason="not reproduced with robust gains (issue 24): the square wave's flat parts are "
-    "22.2 N rms (8 replicates). Gains tuned at this point alone held 5.8 N here but 46-137 N "
+    "20.3 N rms (8 replicates). Gains tuned at this point alone held 5.8 N here but 46-137 N "
     "over the box's held-out draws (102 N at 0.47 Hz, c_neg 5.95e9, beta -8 %); the box's "
-    "tuning at nominal weights 0.5 / 0.75 / 0.9 gives 28.5 / 22.2 / 5.8 N here against "
-    "35 / 52 / 116 N in the held-out tail: no gains of this law hold both. Strict, so that "
+    "tuning at nominal weights 0.5 / 0.75 / 0.9 gives 28.5 / 20.3 / 5.8 N here against "
+    "35 / 41 / 116 N in the held-out tail: no gains of this law hold both. Strict, so that "
     "it is noticed if it holds again.",
 )
 
