@@ -14,7 +14,7 @@ sensor noise, the Kalman estimator on), with overrides:
 (e) the estimator's cost: 1000 cases of 2 s with it on against off;
 (f) peak memory (max RSS of a fresh process) of 1,000- and 10,000-case
     metrics-only sweeps (2 s each, to keep the run short);
-(g) a 40-generation tuning of fig14 on 2 processes;
+(g) a 40-generation single-scenario tuning of fig14 on 2 processes (bench/single-fig14.toml);
 (h) idle against loaded (one CPU-bound process per core beside it): one run
     of 2 threaded batches, and one of many small batches on 2 processes;
 (i) start-up: `ehcli validate` of fig14 against `python -c "import pydantic, numpy"`,
@@ -83,9 +83,10 @@ print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024)
 
 
 def timed_tuning(tmp: Path) -> tuple[float, float]:
-    """Wall time of a 40-generation tuning of fig14 (population 10, 4 replicates), 2 jobs."""
+    """Wall time of a 40-generation single-scenario tuning of fig14 (population 10,
+    4 replicates; bench/single-fig14.toml), 2 jobs."""
 
-    tune_file = REPO / "experiments" / "paper" / "tune" / "fig14-c2.toml"
+    tune_file = REPO / "bench" / "single-fig14.toml"
     t0 = time.perf_counter()
     subprocess.run(
         [
@@ -346,9 +347,10 @@ def main():
         )
         tune_s, tune_gen = timed_tuning(tmp)
         print(
-            f"(g) ehcli tune fig14-c2: 40 generations x 10 candidates x 4 replicates "
-            f"(1,600 cases of 10 s), jobs = 2: wall {tune_s:.1f} s, {tune_gen:.2f} s a "
-            f"generation, {1600 * 10 / tune_s:.0f} simulated case-seconds per second"
+            f"(g) ehcli tune fig14-c2 at its point alone: 40 generations x 10 candidates "
+            f"x 4 replicates (1,600 cases of 10 s), jobs = 2: wall {tune_s:.1f} s, "
+            f"{tune_gen:.2f} s a generation, {1600 * 10 / tune_s:.0f} simulated case-seconds "
+            "per second"
         )
         threaded = ["run", str(FIG14), *BUSY_SWEEP, "--set", "sweep.batch_size=20"]
         threaded += ["--out", str(tmp / "busy-threads")]
