@@ -158,8 +158,9 @@ def test_friction_feedforward(compensation):
 @pytest.mark.xfail(
     strict=True,
     reason=(
-        "beyond the paper: with the tuned gains (full controller 3.5 N) the outer force loop "
-        "on the Kalman force estimate (Ki = 5) gives 3.7 N: the estimate's own error is larger "
+        "beyond the paper: with the robust gains (full controller 3.81 N) the outer force loop "
+        "on the Kalman force estimate (Ki = 5) gives 3.87 N (3.5 -> 3.7 N with the single-point "
+        "gains): the estimate's own error is larger "
         "than what is left to correct. It helped with the earlier gains (39 -> 36 N). Strict, "
         "so that it is noticed if it starts to hold."
     ),
