@@ -8,11 +8,13 @@ STAMP  := $(VENV)/.installed
 
 setup: $(STAMP)
 
-# the venv, the project and its built-in plugins (a distribution of their own)
+# the venv, the project and its built-in plugins (a distribution of their own); then
+# numba's cache filled with what the shipped experiments run (about a minute, once)
 $(STAMP): pyproject.toml plugins/ehcli-builtin/pyproject.toml
 	@test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --disable-pip-version-check \
 		-e '.[dev]' -e plugins/ehcli-builtin
+	$(BIN)/python tools/warm_numba_cache.py
 	@touch $(STAMP)
 
 run: $(STAMP)
