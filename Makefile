@@ -9,7 +9,7 @@ STAMP  := $(VENV)/.installed
 setup: $(STAMP)
 
 # the venv, the project and its built-in plugins (a distribution of their own); then
-# numba's cache filled with what the shipped experiments run (about a minute, once)
+# numba's cache filled with what the shipped experiments run (about two minutes, once)
 $(STAMP): pyproject.toml plugins/ehcli-builtin/pyproject.toml
 	@test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --disable-pip-version-check \
