@@ -599,10 +599,10 @@ def load_compiled_code(cases: list[Case], recording: Recording | None = None) ->
 
     The first compiled call in a process pays for numba's start-up and cache
     loads (about half a second), whatever the batch; run one sample of the
-    batch here so that a batch's timing is its own computation. The whole
-    batch, not its first case: the plant's dispatcher depends on the batch's
-    size (the parallel one from ``PARALLEL_MIN_CASES`` cases). Changes
-    nothing: the sample is run on objects of its own.
+    batch here so that a batch's timing is its own computation. Up to
+    ``PARALLEL_MIN_CASES`` of its cases, not only its first: the plant's
+    dispatcher depends on the batch's size (the parallel one from that many
+    cases). Changes nothing: the sample is run on objects of its own.
     """
     if _driven(cases, recording):
         from ehcli.engine.driven import load_driven_code
@@ -610,7 +610,7 @@ def load_compiled_code(cases: list[Case], recording: Recording | None = None) ->
         assert recording is not None  # _driven checked it
         load_driven_code(cases, recording)
         return
-    loop = _build_loop(cases, recording, record_all=False)
+    loop = _build_loop(cases[:PARALLEL_MIN_CASES], recording, record_all=False)
     loop.samples = min(loop.samples, 1)
     _run_loop(loop)
 
