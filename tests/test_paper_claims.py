@@ -15,6 +15,17 @@ from tests.conftest import REPO
 PAPER = REPO / "experiments" / "paper"
 
 
+def _with_and_without_friction(marks_with_friction):
+    """Parametrize ``friction`` over Karnopp (with these marks) and no friction."""
+    return pytest.mark.parametrize(
+        "friction",
+        [
+            pytest.param(True, id="karnopp", marks=marks_with_friction),
+            pytest.param(False, id="no-friction"),
+        ],
+    )
+
+
 _C1_NOT_WITHIN_1_5 = pytest.mark.xfail(
     strict=True,
     reason="not reproduced with the robust gains (issue 24): with friction C1 gives 5.73 N, "
@@ -25,13 +36,7 @@ _C1_NOT_WITHIN_1_5 = pytest.mark.xfail(
 )
 
 
-@pytest.mark.parametrize(
-    "friction",
-    [
-        pytest.param(True, id="karnopp", marks=_C1_NOT_WITHIN_1_5),
-        pytest.param(False, id="no-friction"),
-    ],
-)
+@_with_and_without_friction(_C1_NOT_WITHIN_1_5)
 def test_full_controller_tracks_the_sine_and_c1_is_nearly_as_good(friction):
     """Paper: the full controller tracks the 1 Hz sine closely (Fig. 10); C1 is
     nearly as good (Fig. 12). Checked: full within 35% rms, 10 deg, gain 0.8-1.2;
@@ -97,13 +102,7 @@ _C2_LEADS_WITH_FRICTION = pytest.mark.xfail(
 )
 
 
-@pytest.mark.parametrize(
-    "friction",
-    [
-        pytest.param(True, id="karnopp", marks=_C2_LEADS_WITH_FRICTION),
-        pytest.param(False, id="no-friction"),
-    ],
-)
+@_with_and_without_friction(_C2_LEADS_WITH_FRICTION)
 def test_c2_lags_more_than_c1(friction):
     """Paper: C2 shows a visibly larger phase lag than C1 (Fig. 14 against Fig. 12),
     with the rig's measurement chain (noise, filtered differentiation)."""
