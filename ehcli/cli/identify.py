@@ -8,6 +8,7 @@ from typing import TYPE_CHECKING
 
 import click
 
+from ehcli.cli.running import executor_options
 from ehcli.errors import UserError
 
 if TYPE_CHECKING:  # the CLI imports numpy only when a command runs
@@ -63,22 +64,11 @@ def _listed(text: str | None) -> list[str]:
     type=click.IntRange(min=0),
     help="Also refit this many resamples of recording segments (intervals by percentile).",
 )
-@click.option(
-    "--jobs",
-    type=click.IntRange(min=1),
-    default=1,
-    show_default=True,
-    help="Run each set of candidates on this many local processes (or Dask workers); 1 "
+@executor_options(
+    "Run each set of candidates on this many local processes (or Dask workers); 1 "
     "runs them in this process on every core, numba's threads (the fastest on one machine).",
+    "the candidates",
 )
-@click.option(
-    "--executor",
-    type=click.Choice(["local", "dask"]),
-    default="local",
-    show_default=True,
-    help="dask: run the candidates on a Dask cluster (pip install 'ehcli[dask]').",
-)
-@click.option("--scheduler", metavar="ADDR", help="Dask scheduler address, e.g. tcp://host:8786.")
 @click.option(
     "--write-toml",
     type=click.Path(dir_okay=False, path_type=Path),

@@ -19,7 +19,7 @@ if TYPE_CHECKING:  # the CLI imports the rest of ehcli only when a command runs
     from ehcli.config import Experiment
     from ehcli.run.runner import RunSummary
 
-__all__ = ["command_words", "run", "schema", "tune", "validate"]
+__all__ = ["command_words", "executor_options", "run", "schema", "tune", "validate"]
 
 
 def _refuse_broken_plugins() -> None:
@@ -40,6 +40,41 @@ def _fmt(value: float | None, unit: str, digits: int = 4) -> str:
 #: Up to this many cases, ``ehcli run`` prints a line per case (and the progress), beyond
 #: the progress alone.
 CASE_LINES = 20
+
+
+def executor_options(
+    jobs_help: str, what: str, scheduler_default: str = ""
+) -> Callable[[Callable[..., Any]], Callable[..., Any]]:
+    """A decorator adding ``--jobs``, ``--executor`` and ``--scheduler``: where ``what``
+    runs (run, tune, identify)."""
+    options = (
+        click.option(
+            "--jobs",
+            type=click.IntRange(min=1),
+            default=1,
+            show_default=True,
+            help=jobs_help,
+        ),
+        click.option(
+            "--executor",
+            type=click.Choice(["local", "dask"]),
+            default="local",
+            show_default=True,
+            help=f"dask: run {what} on a Dask cluster (pip install 'ehcli[dask]').",
+        ),
+        click.option(
+            "--scheduler",
+            metavar="ADDR",
+            help=f"Dask scheduler address, e.g. tcp://host:8786{scheduler_default}.",
+        ),
+    )
+
+    def decorate(command: Callable[..., Any]) -> Callable[..., Any]:
+        for option in reversed(options):
+            command = option(command)
+        return command
+
+    return decorate
 
 
 def _experiment_options(command: Callable[..., Any]) -> Callable[..., Any]:
@@ -64,25 +99,11 @@ def _experiment_options(command: Callable[..., Any]) -> Callable[..., Any]:
             help="Override a key, e.g. --set plant.c_neg=6e9 or --set tune.budget=60 "
             "(repeatable; TOML value, else string).",
         ),
-        click.option(
-            "--jobs",
-            type=click.IntRange(min=1),
-            default=1,
-            show_default=True,
-            help="Run batches on this many local processes (or Dask workers); a tuning "
+        executor_options(
+            "Run batches on this many local processes (or Dask workers); a tuning "
             "splits each generation so.",
-        ),
-        click.option(
-            "--executor",
-            type=click.Choice(["local", "dask"]),
-            default="local",
-            show_default=True,
-            help="dask: run batches on a Dask cluster (pip install 'ehcli[dask]').",
-        ),
-        click.option(
-            "--scheduler",
-            metavar="ADDR",
-            help="Dask scheduler address, e.g. tcp://host:8786 (default: a local cluster).",
+            "batches",
+            " (default: a local cluster)",
         ),
         click.option(
             "--resume",
