@@ -42,6 +42,7 @@ from pathlib import Path
 import pandas as pd
 
 from ehcli.config import load_experiment
+from ehcli.run.options import RunOptions
 from ehcli.run.runner import run_experiment
 
 REPO = Path(__file__).resolve().parents[1]
@@ -55,10 +56,11 @@ MONTE_CARLO = (
 METRICS_ONLY = "output.timeseries=none"
 
 
-def timed_run(overrides, out, **kwargs):
+def timed_run(overrides, out, **options):
+    """Seconds to run fig14 with ``overrides`` into ``out``; ``options``: RunOptions' fields."""
     experiment = load_experiment(FIG14, overrides)
     t0 = time.perf_counter()
-    run_experiment(experiment, out, **kwargs)
+    run_experiment(experiment, out, RunOptions(FIG14, out, overrides, **options))
     return time.perf_counter() - t0, experiment
 
 

@@ -186,6 +186,7 @@ def run_file(
     """
     from ehcli.config import load_experiment
     from ehcli.errors import UserError
+    from ehcli.run.options import RunOptions
     from ehcli.run.runner import run_experiment
 
     if executor not in ("local", "dask"):
@@ -197,25 +198,16 @@ def run_file(
     overrides = [_override(key, value) for key, value in (set or {}).items()]
     experiment = load_experiment(Path(path), overrides)
     folder = Path(out) if out is not None else Path("results") / experiment.config.experiment.name
-    from ehcli.cli.running import command_words
-
-    flags = ["--batch-size", str(batch_size)] if batch_size is not None else []
-    # what run.json records: the ehcli run command that does what this call does
-    command = command_words("run", path, folder, overrides, jobs, executor, scheduler, flags)
+    options = RunOptions(
+        Path(path), folder, overrides, jobs, executor, scheduler, resume, batch_size
+    )
     shown = _progress(len(experiment.cases)) if progress else None
     if progress and executor == "local":
         _compile_line(experiment, batch_size)
     try:
+        # run.json records the ehcli run command that does what this call does
         summary = run_experiment(
-            experiment,
-            folder,
-            batch_size=batch_size,
-            jobs=jobs,
-            executor=executor,
-            scheduler=scheduler,
-            resume=resume,
-            progress=shown,
-            command=command,
+            experiment, folder, options, progress=shown, command=options.words()
         )
     finally:
         if shown is not None:

@@ -5,7 +5,7 @@ import pandas as pd
 import pytest
 
 from ehcli.config import load_experiment
-from ehcli.run.runner import plan_batches
+from ehcli.run.planning import plan_batches
 from ehcli.store import RunFolder
 from tests.conftest import REPO, base_experiment
 
@@ -98,7 +98,7 @@ def test_threaded_batch_equals_serial_single_runs(write_experiment, cli, tmp_pat
 
 def test_jobs_split_one_batch_so_every_process_works(write_experiment, cli, tmp_path):
     """--jobs 2 on a sweep that fits one batch: two processes, the same store."""
-    from ehcli.run.runner import split_for_jobs
+    from ehcli.run.planning import split_for_jobs
 
     doc = base_experiment(
         experiment={"duration": 0.3}, sweep={"grid": {"controller.K3": K3_VALUES}}

@@ -124,24 +124,24 @@ def test_real_process_prints_no_traceback(write_experiment, tmp_path):
 def test_the_resume_command_calls_ehcli_as_it_was_run(tmp_path, monkeypatch):
     # `ehcli` when the one on the PATH is this one; else the path it ran by
     # (.venv/bin/ehcli without the venv active); `ehcli` for python -m ehcli
-    from ehcli.cli import running
+    from ehcli.run import options
 
     program = tmp_path / "venv" / "bin" / "ehcli"
     program.parent.mkdir(parents=True)
     program.write_text("")
 
     def resume_line():
-        return running._resume_command("run", Path("e.toml"), Path("out"), (), 1, "local", None, [])
+        return options.RunOptions(Path("e.toml"), Path("out")).resume_command()
 
     monkeypatch.setattr(sys, "argv", [str(program), "run"])
-    monkeypatch.setattr(running.shutil, "which", lambda name: None)
+    monkeypatch.setattr(options.shutil, "which", lambda name: None)
     assert resume_line() == f"{program} run e.toml --out out --resume"
-    monkeypatch.setattr(running.shutil, "which", lambda name: str(program))
+    monkeypatch.setattr(options.shutil, "which", lambda name: str(program))
     assert resume_line() == "ehcli run e.toml --out out --resume"
     other = tmp_path / "elsewhere" / "ehcli"  # another install first on the PATH
     other.parent.mkdir()
     other.write_text("")
-    monkeypatch.setattr(running.shutil, "which", lambda name: str(other))
+    monkeypatch.setattr(options.shutil, "which", lambda name: str(other))
     assert resume_line() == f"{program} run e.toml --out out --resume"
     monkeypatch.setattr(sys, "argv", ["/x/ehcli/__main__.py", "run"])
     assert resume_line() == "ehcli run e.toml --out out --resume"

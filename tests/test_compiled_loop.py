@@ -18,7 +18,7 @@ from ehcli.api import check_compiled_step, check_friction_model
 from ehcli.config import load_experiment
 from ehcli.engine.loop import runs_compiled, simulate_batch
 from ehcli.plugin.registry import load_plugin
-from ehcli.run.runner import plan_batches
+from ehcli.run.planning import plan_batches
 
 NOISY = {"position_noise": 1.0e-6, "pressure_noise": 2.0e4, "spool_noise": 1.0e-7}
 

@@ -1,5 +1,6 @@
 """The Python API for notebooks (``ehcli.run_file``, ``ehcli.open``) over the CLI's store."""
 
+import dataclasses
 import io
 import json
 
@@ -156,10 +157,10 @@ def test_run_file_hands_jobs_executor_scheduler_and_batch_size_to_the_runner(
     given = {}
     real = runner.run_experiment
 
-    def recorded(experiment, folder, **options):
-        given.update(options)
-        local = {"jobs": 1, "executor": "local", "scheduler": None}
-        return real(experiment, folder, **{**options, **local})
+    def recorded(experiment, folder, options, **hooks):
+        given.update(options=options, **hooks)
+        local = dataclasses.replace(options, jobs=1, executor="local", scheduler=None)
+        return real(experiment, folder, local, **hooks)
 
     monkeypatch.setattr(runner, "run_experiment", recorded)
     path = write_experiment(base_experiment(experiment={"duration": 0.2}, sweep={"repeat": 2}))
@@ -172,7 +173,8 @@ def test_run_file_hands_jobs_executor_scheduler_and_batch_size_to_the_runner(
         batch_size=1,
         progress=False,
     )
-    handed = (given["jobs"], given["executor"], given["scheduler"], given["batch_size"])
+    options = given["options"]
+    handed = (options.jobs, options.executor, options.scheduler, options.batch_size)
     assert handed == (2, "dask", "tcp://host:8786", 1)
     assert given["command"][-8:] == [
         "--jobs", "2", "--executor", "dask", "--scheduler", "tcp://host:8786",

@@ -79,20 +79,20 @@ def test_a_sweep_planned_window_by_window_gives_the_same_store(
     # issue 16 item 5: a sweep larger than PLAN_WINDOW is planned as it runs, a window
     # of cases at a time, with a few batches in flight per worker: the same cases
     # whatever the executor, and no more cases held than the window's
-    from ehcli.run import runner
+    from ehcli.run import executors, planning
 
     path = write_experiment(sweep_doc())
     reference = run_cases(cli, path, tmp_path / "whole", "--batch-size", 4)
-    monkeypatch.setattr(runner, "PLAN_WINDOW", 5)
-    monkeypatch.setattr(runner, "IN_FLIGHT", 1)
+    monkeypatch.setattr(planning, "PLAN_WINDOW", 5)
+    monkeypatch.setattr(executors, "IN_FLIGHT", 1)
     built = []
-    real = runner._batch_jobs
+    real = planning.batch_jobs
 
     def counted(experiment, todo, *args, **kwargs):
         built.append(len(todo))
         return real(experiment, todo, *args, **kwargs)
 
-    monkeypatch.setattr(runner, "_batch_jobs", counted)
+    monkeypatch.setattr(planning, "batch_jobs", counted)
     for args in (["--batch-size", 4], ["--jobs", 2, "--batch-size", 2]):
         other = run_cases(cli, path, tmp_path / f"windows{len(args)}", *args)
         pd.testing.assert_frame_equal(reference, other, check_exact=True)
@@ -107,10 +107,10 @@ def test_a_large_sweep_builds_each_case_once_and_notes_come_at_its_end(
     # once each (they were built three times: for the notes, for the progress count
     # of stored cases, and to run), its analysis notes printed after the cases
     from ehcli.config import experiment as experiment_module
-    from ehcli.run import runner
+    from ehcli.run import planning
 
     monkeypatch.setattr(experiment_module, "VALIDATE_EVERY_CASE", 5)
-    monkeypatch.setattr(runner, "PLAN_WINDOW", 5)
+    monkeypatch.setattr(planning, "PLAN_WINDOW", 5)
     builds = []
     real = experiment_module.CaseSequence._build
 

@@ -5,7 +5,6 @@ from __future__ import annotations
 import json
 import math
 import os
-import shutil
 import sys
 from collections.abc import Callable, Sequence
 from pathlib import Path
@@ -19,7 +18,7 @@ if TYPE_CHECKING:  # the CLI imports the rest of ehcli only when a command runs
     from ehcli.config import Experiment
     from ehcli.run.runner import RunSummary
 
-__all__ = ["command_words", "executor_options", "run", "schema", "tune", "validate"]
+__all__ = ["executor_options", "run", "schema", "tune", "validate"]
 
 
 def _refuse_broken_plugins() -> None:
@@ -154,6 +153,7 @@ def run(file, out, overrides, batch_size, jobs, executor, scheduler, resume, wit
     if strict:
         _refuse_broken_plugins()
     from ehcli.config import load_experiment
+    from ehcli.run.options import RunOptions
     from ehcli.run.progress import Progress
     from ehcli.run.runner import Interrupted, run_experiment, stale_note
     from ehcli.store import StoreError
@@ -189,22 +189,13 @@ def run(file, out, overrides, batch_size, jobs, executor, scheduler, resume, wit
 
     # where a run this one replaces goes (<name>.history/<its start>): what is new there after
     kept_before = _kept_runs(run_dir)
-    # what resumes this run: every option as given, --out the folder it writes
-    flags = ["--batch-size", str(batch_size)] if batch_size is not None else []
-    flags += ["--plot"] * with_plot + ["--strict"] * strict
-    again = _resume_command("run", file, run_dir, overrides, jobs, executor, scheduler, flags)
+    options = RunOptions(
+        file, out, overrides, jobs, executor, scheduler, resume, batch_size, with_plot, strict
+    )
+    again = options.resume_command(out=run_dir)  # every option as given, --out its folder
     try:
         summary = run_experiment(
-            experiment,
-            run_dir,
-            report,
-            batch_size,
-            jobs,
-            executor,
-            scheduler,
-            resume,
-            progress,
-            opened,
+            experiment, run_dir, options, report=report, progress=progress, opened=opened
         )
     except Interrupted as exc:
         progress.close(summary=False)
@@ -222,7 +213,7 @@ def run(file, out, overrides, batch_size, jobs, executor, scheduler, resume, wit
         raise
     progress.close()
     if not early_notes:
-        _notes(experiment)
+        _notes(summary.notes)
     _summarize(summary, total, with_plot, sorted(_kept_runs(run_dir) - kept_before))
     sys.exit(1 if summary.failed else 0)
 
@@ -233,65 +224,6 @@ def _kept_runs(run_dir: Path) -> set[Path]:
 
     history = history_folder(run_dir)
     return set(history.iterdir()) if history.is_dir() else set()
-
-
-def command_words(
-    command: str,
-    file: str | Path,
-    out: Path | None,
-    overrides: Sequence[str],
-    jobs: int,
-    executor: str,
-    scheduler: str | None,
-    flags: Sequence[str] = (),
-    program: str = "ehcli",
-) -> list[str]:
-    """The argv of ``ehcli COMMAND FILE`` with these options (those at their default
-    left out): what a resume line, and run.json for the Python API, say."""
-    words = [program, command, str(file)]
-    if out is not None:
-        words += ["--out", str(out)]
-    for override in overrides:
-        words += ["--set", override]
-    if jobs != 1:
-        words += ["--jobs", str(jobs)]
-    if executor != "local":
-        words += ["--executor", executor]
-    if scheduler is not None:
-        words += ["--scheduler", scheduler]
-    return [*words, *flags]
-
-
-def _resume_command(
-    command: str,
-    file: Path,
-    out: Path | None,
-    overrides: tuple[str, ...],
-    jobs: int,
-    executor: str,
-    scheduler: str | None,
-    flags: list[str],
-) -> str:
-    """The shell command that resumes a run or a tuning: every option as given, then
-    ``--resume`` (``--out`` only when given: a run's is its folder, always)."""
-    import shlex
-
-    words = command_words(
-        command, file, out, overrides, jobs, executor, scheduler, flags, _program()
-    )
-    return shlex.join([*words, "--resume"])
-
-
-def _program() -> str:
-    """How to call this ehcli again: ``ehcli`` when that is the one on the PATH, else
-    the path it was run by (``.venv/bin/ehcli`` without the venv active)."""
-    invoked = sys.argv[0]
-    if os.path.basename(invoked) != "ehcli":  # python -m ehcli, or a test's runner
-        return "ehcli"
-    found = shutil.which("ehcli")
-    if found is not None and os.path.exists(invoked) and os.path.samefile(found, invoked):
-        return "ehcli"
-    return invoked
 
 
 def _announce(experiment: Experiment, notes: bool = True) -> None:
@@ -306,7 +238,9 @@ def _announce(experiment: Experiment, notes: bool = True) -> None:
             f"{experiment.config.experiment.sample_rate:g} Hz; missing: {missing})"
         )
     if notes:
-        _notes(experiment)
+        from ehcli.run.record import analysis_notes
+
+        _notes(analysis_notes(experiment))
 
 
 def _compile_note(experiment: Experiment, batch_size: int | None) -> None:
@@ -319,11 +253,9 @@ def _compile_note(experiment: Experiment, batch_size: int | None) -> None:
         click.echo(f"note: {line}", err=True)
 
 
-def _notes(experiment: Experiment) -> None:
-    """The analysis notes (``note: ...`` lines), as run.json keeps them."""
-    from ehcli.run.runner import analysis_notes
-
-    for note in analysis_notes(experiment):
+def _notes(notes: Sequence[str]) -> None:
+    """The analysis notes as ``note: ...`` lines (run.json keeps them)."""
+    for note in notes:
         click.echo(f"note: {note}")
 
 
@@ -428,19 +360,9 @@ def tune(file, out, overrides, jobs, executor, scheduler, resume, apply_best, fo
     if force and not apply_best:
         raise UserError("--force goes with --apply")
     options = TuneOptions(
-        file, out, list(overrides), jobs, executor, scheduler, resume, apply_best, force
+        file, out, overrides, jobs, executor, scheduler, resume, apply_best, force
     )
-    again = _resume_command(
-        "tune",
-        file,
-        out,
-        overrides,
-        jobs,
-        executor,
-        scheduler,
-        ["--apply"] * apply_best + ["--force"] * force,
-    )
-    run_tuning(options, again)
+    run_tuning(options)
 
 
 @click.command()

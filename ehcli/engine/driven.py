@@ -196,7 +196,7 @@ def simulate_driven(
     ----------
     cases : list of Case
         Of one experiment with ``source = "driven"``, grouped by
-        :func:`ehcli.run.runner.batch_key` (they differ in float settings).
+        :func:`ehcli.run.planning.batch_key` (they differ in float settings).
     recording : Recording
         Resampled onto the controller's grid; maps ``u``.
     record_all : bool

@@ -632,7 +632,7 @@ def simulate_batch(
     Parameters
     ----------
     cases : list of Case
-        Grouped by :func:`ehcli.run.runner.batch_key`.
+        Grouped by :func:`ehcli.run.planning.batch_key`.
     recording : ehcli.config.recording.Recording, optional
         Replay this recording (open loop) instead of simulating the plant; or,
         for ``source = "driven"``, drive the plant with its command

@@ -41,8 +41,9 @@ from ehcli.identify.output import (
 )
 from ehcli.identify.problem import IdentifyProblem, Recorded, load_problem
 from ehcli.identify.search import Fit, check_start, fit
+from ehcli.run.executors import open_executor
 from ehcli.run.provenance import file_sha256
-from ehcli.run.runner import ROW_UNITS, config_hash, open_executor, run_info
+from ehcli.run.record import ROW_UNITS, run_info
 from ehcli.store import RunWriter, StoreError, atomic_write_bytes, part_name, write_parquet
 from ehcli.tune.output import figure_png
 
@@ -312,7 +313,6 @@ def _store(
     )
     run = run_info(
         experiment,
-        config_hash(experiment),
         time.time() - timings["wall_seconds"],
         timings,
         0,

@@ -1,7 +1,7 @@
 """Candidate plants run as batches through the runner: their costs and their residuals.
 
 Every candidate runs on every fitted recording as one case of a driven run;
-a call's cases go to the executor as batches (:func:`ehcli.run.runner.plan_batches`,
+a call's cases go to the executor as batches (:func:`ehcli.run.planning.plan_batches`,
 :class:`ehcli.run.batch.BatchJob`), split over ``jobs`` processes, or sent to
 Dask, as ``ehcli tune``'s generations are. Two things come back:
 
@@ -33,7 +33,8 @@ from ehcli.analysis.fit import FIT_CHANNELS, channel_window
 from ehcli.config.identify import CHANNELS
 from ehcli.identify.problem import IdentifyProblem, Recorded
 from ehcli.run.batch import BatchJob, run_batch
-from ehcli.run.runner import Executor, plan_batches
+from ehcli.run.executors import Executor
+from ehcli.run.planning import plan_batches
 from ehcli.store import part_name
 
 __all__ = ["PENALTY_RESIDUAL", "ChannelData", "Evaluator"]
@@ -66,7 +67,7 @@ class Evaluator:
     ----------
     problem : IdentifyProblem
     executor : Executor
-        Open (:func:`ehcli.run.runner.open_executor`).
+        Open (:func:`ehcli.run.executors.open_executor`).
     jobs : int
         Local processes: a call's cases are split into at least so many batches.
     scratch : Path

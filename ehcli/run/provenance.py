@@ -13,11 +13,12 @@ from __future__ import annotations
 import hashlib
 import platform
 import subprocess
+from collections.abc import Sequence
 from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
 from typing import Any
 
-__all__ = ["file_sha256", "git_commit", "library_versions", "source_state"]
+__all__ = ["file_sha256", "git_commit", "library_versions", "origin", "source_state"]
 
 _LIBRARIES = ["numpy", "scipy", "numba", "pandas", "pyarrow", "pydantic", "filterpy"]
 _ENGINES = {"dask": ["dask", "distributed"]}
@@ -81,3 +82,33 @@ def library_versions(engines: tuple[str, ...] = ()) -> dict[str, str]:
         except PackageNotFoundError:
             found[name] = "absent"
     return found
+
+
+def origin(experiment_file: Path, command: Sequence[str], engines: tuple[str, ...] = ()) -> dict:
+    """What run.json and tune.json alike say of where a run came from.
+
+    The command, the versions (:func:`library_versions`), the code that ran
+    (ehcli's checkout, an editable install, else null), the experiment file
+    and its repository's commit and dirty flag (``git_commit`` repeats the
+    commit), and the host.
+
+    Parameters
+    ----------
+    experiment_file : Path
+    command : sequence of str
+        The command to record (``ehcli ...``).
+    engines : tuple of str
+        Optional engines whose versions to add (``"dask"``).
+    """
+    import ehcli
+
+    repository = source_state(experiment_file.resolve(), whole_repository=True)
+    return {
+        "ehcli_command": list(command),
+        "versions": library_versions(engines),
+        "code": source_state(Path(ehcli.__file__).resolve().parent),
+        "experiment_file": str(experiment_file),
+        "experiment_repository": repository,
+        "git_commit": None if repository is None else repository["commit"],
+        "host": platform.node(),
+    }

@@ -167,7 +167,7 @@ def fit_file(path: Path, overrides: tuple[str, ...] = ()) -> pd.DataFrame:
     from ehcli.identify.output import parameters_frame
     from ehcli.identify.problem import load_problem
     from ehcli.identify.search import fit
-    from ehcli.run.runner import open_executor
+    from ehcli.run.executors import open_executor
 
     problem = load_problem(path, overrides)
     runner = open_executor()

@@ -10,12 +10,14 @@ import time
 from collections.abc import Iterator
 from dataclasses import dataclass, replace
 from pathlib import Path
+from typing import ClassVar
 
 import click
 import numpy as np
 import pandas as pd
 
 from ehcli.errors import UserError
+from ehcli.run.options import Invocation
 from ehcli.store import StoreError, TuneWriter
 from ehcli.tune.apply import refusal, write_back
 from ehcli.tune.output import (
@@ -34,18 +36,17 @@ __all__ = ["TuneOptions", "run_tuning"]
 
 
 @dataclass
-class TuneOptions:
-    """How ``ehcli tune`` was asked to run (the command's options)."""
+class TuneOptions(Invocation):
+    """How ``ehcli tune`` was asked to run (the command's options; see
+    :class:`~ehcli.run.options.Invocation` for the shared ones)."""
 
-    file: Path
-    out: Path | None
-    overrides: list[str]
-    jobs: int = 1
-    executor: str = "local"
-    scheduler: str | None = None
-    resume: bool = False
+    command: ClassVar[str] = "tune"
+
     apply_best: bool = False
     force: bool = False
+
+    def flags(self) -> list[str]:
+        return ["--apply"] * self.apply_best + ["--force"] * self.force
 
 
 class Terminated(KeyboardInterrupt):
@@ -113,16 +114,16 @@ def _announce(problem: TuneProblem) -> None:
         )
 
 
-def run_tuning(options: TuneOptions, again: str) -> None:
+def run_tuning(options: TuneOptions) -> None:
     """Run ``ehcli tune``: see :func:`ehcli.tune.search.tune` and :mod:`ehcli.store.tuning`.
 
     Parameters
     ----------
     options : TuneOptions
-    again : str
-        The shell command that resumes this tuning (every option as given).
+        What resumes the tuning is derived from them (every option as given).
     """
     started = time.time()
+    again = options.resume_command()
     problem = load_problem(options.file, options.overrides)
     spec = problem.spec
     out = options.out or Path("results") / problem.name

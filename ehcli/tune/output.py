@@ -156,8 +156,11 @@ def run_info(
     command: list[str],
     started: float,
 ) -> dict[str, Any]:
-    """tune.json: what ran, on what, how it ended (``best`` None when no candidate ran ok)."""
-    from ehcli.run.provenance import git_commit, library_versions
+    """tune.json: what ran, on what, how it ended (``best`` None when no candidate ran ok).
+
+    Where it came from is said as run.json says it (:func:`ehcli.run.provenance.origin`).
+    """
+    from ehcli.run.provenance import origin
 
     spec = problem.spec
 
@@ -169,12 +172,10 @@ def run_info(
 
     return {
         "kind": "tuning",
-        "ehcli_command": command,
-        "versions": library_versions(),
+        # as run.json says it: command, versions, code, experiment and its repository, host
+        **origin(problem.experiment_path, command),
         "identity": problem.identity,
         "tune_file": str(problem.tune_path),
-        "experiment_file": str(problem.experiment_path),
-        "git_commit": git_commit(problem.experiment_path.resolve().parent),
         "tune": spec.model_dump(),
         "overrides": problem.overrides,
         "scenarios": dict(problem.search_set.scenarios),

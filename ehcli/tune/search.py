@@ -22,7 +22,8 @@ import pandas as pd
 
 from ehcli.errors import UserError
 from ehcli.run.batch import BatchJob
-from ehcli.run.runner import Executor, open_executor, plan_batches
+from ehcli.run.executors import Executor, open_executor
+from ehcli.run.planning import plan_batches
 from ehcli.tune.cmaes import default_population, unit_box_cmaes
 from ehcli.tune.problem import ScenarioSet, TuneProblem
 from ehcli.tune.scoring import score

@@ -14,7 +14,7 @@ from typing import Any
 
 import pandas as pd
 
-from ehcli.run.runner import open_executor
+from ehcli.run.executors import open_executor
 from ehcli.tune.problem import OBJECTIVE_UNITS, TuneProblem
 from ehcli.tune.search import evaluate
 
