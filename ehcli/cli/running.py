@@ -132,15 +132,25 @@ def _experiment_options(command: Callable[..., Any]) -> Callable[..., Any]:
 @click.option(
     "--strict", is_flag=True, help="Refuse to run while any installed plugin is broken (exit 2)."
 )
-def run(file, out, overrides, batch_size, jobs, executor, scheduler, resume, with_plot, strict):
+@click.option(
+    "--case-timeout",
+    type=click.FloatRange(min=0, min_open=True),
+    metavar="SECONDS",
+    help="Fail a case whose simulation runs longer (wall time), its batch-mates rerun "
+    "without it: [experiment] case_timeout (local executors).",
+)
+def run(
+    file, out, overrides, batch_size, jobs, executor, scheduler, resume, with_plot, strict,
+    case_timeout,
+):  # fmt: skip
     """Run the experiment FILE and store its results.
 
     The store is results/<[experiment] name>/ (or --out): cases.parquet,
     timeseries/, units.parquet, experiment.toml, run.json; a rerun keeps the
     run it replaces in <name>.history/. Exit 0 when every case ran, 1 when a
     case failed (a plugin raised) or the filesystem failed during the run, 2
-    on bad input (nothing written), 130 on Ctrl-C (resume with the printed
-    command).
+    on bad input (nothing written), 130 on Ctrl-C and 143 on SIGTERM (resume
+    with the printed command).
 
     \b
     Examples:
@@ -153,6 +163,7 @@ def run(file, out, overrides, batch_size, jobs, executor, scheduler, resume, wit
     if strict:
         _refuse_broken_plugins()
     from ehcli.config import load_experiment
+    from ehcli.run.interrupts import terminate_as_interrupt
     from ehcli.run.options import RunOptions
     from ehcli.run.progress import Progress
     from ehcli.run.runner import Interrupted, run_experiment, stale_note
@@ -160,6 +171,8 @@ def run(file, out, overrides, batch_size, jobs, executor, scheduler, resume, wit
 
     if scheduler and executor != "dask":
         raise UserError("--scheduler goes with --executor dask")
+    if case_timeout is not None:  # the key, so run.json, --resume and a rerun all say it
+        overrides = (*overrides, f"experiment.case_timeout={case_timeout!r}")
     experiment = load_experiment(file, list(overrides))
     run_dir = out or Path("results") / experiment.config.experiment.name
     if run_dir.exists() and not run_dir.is_dir():
@@ -194,13 +207,14 @@ def run(file, out, overrides, batch_size, jobs, executor, scheduler, resume, wit
     )
     again = options.resume_command(out=run_dir)  # every option as given, --out its folder
     try:
-        summary = run_experiment(
-            experiment, run_dir, options, report=report, progress=progress, opened=opened
-        )
+        with terminate_as_interrupt():  # SIGTERM as Ctrl-C: the batches kept, the resume line
+            summary = run_experiment(
+                experiment, run_dir, options, report=report, progress=progress, opened=opened
+            )
     except Interrupted as exc:
         progress.close(summary=False)
         click.echo(f"{exc}; the finished batches are kept. Resume with: {again}", err=True)
-        sys.exit(130)
+        sys.exit(143 if exc.terminated else 130)
     except StoreError as exc:  # the filesystem failed during the run: exit 1, no traceback
         progress.close(summary=False)
         click.echo(

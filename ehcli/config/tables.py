@@ -76,6 +76,16 @@ class ExperimentTable(_Table):
             "driven (the plant driven by a recording's command, ehcli.engine.driven)"
         ),
     )
+    case_timeout: float | None = Field(
+        default=None,
+        gt=0.0,
+        le=1.0e6,
+        description=(
+            "s; the wall time a batch's simulation may take (a case's, run alone): past it the "
+            "batch's cases are rerun in parts and a case that still runs over fails as "
+            "timed out (default: no limit; local executors only)"
+        ),
+    )
 
 
 #: |x0| bounds: m, m/s, Pa, m.

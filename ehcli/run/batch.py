@@ -38,6 +38,7 @@ from ehcli.engine.loop import (
     StepError,
     simulate_batch,
 )
+from ehcli.run.time_limit import CaseTimedOut, time_limit
 from ehcli.store import StoreError, part_name, write_parquet
 
 __all__ = [
@@ -45,6 +46,7 @@ __all__ = [
     "SeriesPart",
     "batch_samples",
     "case_rows",
+    "case_timeout",
     "execute",
     "failure_reason",
     "run_batch",
@@ -296,18 +298,36 @@ def signal_metadata(
     return units, described
 
 
+def case_timeout(cases: list[Case]) -> float | None:
+    """The time limit of a batch of ``cases``: their largest ``[experiment] case_timeout``
+    [s] (None: no limit)."""
+    limits = [c.config.experiment.case_timeout for c in cases]
+    given = [limit for limit in limits if limit is not None]
+    return max(given) if given else None
+
+
 def _simulate(
     cases: list[Case],
     recording: Recording | None,
     record_all: bool,
     progress: ProgressHook | None,
 ) -> tuple[BatchResult | None, str | None]:
-    """:func:`simulate_batch`, a raise turned into its labelled reason."""
+    """:func:`simulate_batch` within the cases' time limit, a raise turned into its
+    labelled reason.
+
+    Whatever a plugin raises fails the batch (``SystemExit`` too); only
+    ``KeyboardInterrupt``, the user's Ctrl-C or SIGTERM, goes through.
+    """
     try:
-        return simulate_batch(cases, recording, record_all, progress), None
+        with time_limit(case_timeout(cases)):
+            return simulate_batch(cases, recording, record_all, progress), None
     except StepError as exc:  # the engine labelled it: which plugin, when
         return None, _one_line(str(exc))
-    except Exception as exc:  # anything else the engine or numpy raised
+    except CaseTimedOut as exc:
+        return None, _one_line(f"timed out ({_plugins(cases[0])}): {exc}")
+    except KeyboardInterrupt:
+        raise
+    except BaseException as exc:  # anything else the engine, numpy or a plugin raised
         return None, failure_reason("simulation", cases[0], exc)
 
 

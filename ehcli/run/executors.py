@@ -25,6 +25,7 @@ __all__ = [
     "BatchProgress",
     "Executor",
     "Throttled",
+    "WorkerDied",
     "failed_rows",
     "open_executor",
     "set_numba_threads",
@@ -122,19 +123,56 @@ class _Inline:
 _worker_queue: Any = None
 
 
-def _worker_setup(threads: int, queue: Any = None) -> None:
-    """A local worker process: leave Ctrl-C to the parent, share the cores, report progress.
+def _worker_setup(threads: int, queue: Any = None, parent: int | None = None) -> None:
+    """A local worker process: leave Ctrl-C to the parent, share the cores, report
+    progress, and die with the run's process (``parent``), however that one ends.
 
     SIGTERM gets its default action back: a forked worker would otherwise run
-    the handler its parent set (``ehcli tune`` turns SIGTERM into an interrupt).
+    the handler its parent set (``ehcli run`` and ``ehcli tune`` turn SIGTERM
+    into an interrupt).
     """
     import signal
 
     global _worker_queue
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     signal.signal(signal.SIGTERM, signal.SIG_DFL)
+    if parent is not None:
+        die_with_parent(parent)
     set_numba_threads(threads)
     _worker_queue = queue
+
+
+#: Seconds between two looks at the parent, where the kernel cannot be asked (not Linux).
+PARENT_POLL = 0.5
+
+
+def die_with_parent(parent: int) -> None:
+    """End this process when ``parent`` ends, be it by kill -9.
+
+    On Linux the kernel sends SIGKILL when the parent dies
+    (``prctl(PR_SET_PDEATHSIG)``), even while this process computes in
+    compiled code; elsewhere a thread looks at the parent every
+    :data:`PARENT_POLL` seconds. A worker left behind would hold its run's
+    cores, and a parent blocked on a pipe would never end it.
+    """
+    import signal
+
+    if sys.platform.startswith("linux"):
+        import ctypes
+
+        pr_set_pdeathsig = 1  # <linux/prctl.h>
+        ctypes.CDLL(None, use_errno=True).prctl(pr_set_pdeathsig, signal.SIGKILL, 0, 0, 0)
+        if os.getppid() != parent:  # it died before the kernel was told
+            os._exit(1)
+        return
+    import threading
+
+    def watch() -> None:
+        while os.getppid() == parent:
+            time.sleep(PARENT_POLL)
+        os._exit(1)
+
+    threading.Thread(target=watch, name="ehcli-parent-watch", daemon=True).start()
 
 
 def set_numba_threads(threads: int) -> None:
@@ -178,25 +216,47 @@ def _start_method() -> str:
 IN_FLIGHT = 2
 
 
+class WorkerDied(Exception):
+    """A batch killed its worker process, run alone (a plugin that exits it, a crash)."""
+
+    def __init__(self) -> None:
+        super().__init__(
+            "the process died running this batch alone (a plugin that exits it, a crash or "
+            "a kill); the batches beside it were rerun without it"
+        )
+
+
 class _ProcessPool:
     """Runs batches on local processes (forked while that is safe, else spawned).
 
     Workers write their batches' time series themselves (the store is on
     this machine, and the parts need not cross a pipe); their progress comes
     back through a multiprocessing queue given to each worker at its start.
+
+    A worker that dies (a plugin that calls ``os._exit`` or crashes the
+    interpreter) breaks the whole pool, and every batch in flight with it:
+    those batches are rerun one at a time on a new pool, so that the one that
+    kills its worker alone fails, and the others get their numbers.
     """
 
     def __init__(self, workers: int) -> None:
         import multiprocessing
-        from concurrent.futures import ProcessPoolExecutor
 
         self.start_method = _start_method()
-        context = multiprocessing.get_context(self.start_method)
-        threads = max(1, usable_cores() // workers)
-        self.kind, self.processes, self.threads, self.slots = "processes", workers, threads, workers
-        self.queue = context.Queue()
-        self.pool = ProcessPoolExecutor(
-            workers, mp_context=context, initializer=_worker_setup, initargs=(threads, self.queue)
+        self.context = multiprocessing.get_context(self.start_method)
+        self.threads = max(1, usable_cores() // workers)
+        self.kind, self.processes, self.slots = "processes", workers, workers
+        self.queue = self.context.Queue()
+        self.pool = self._new_pool()
+
+    def _new_pool(self) -> Any:
+        from concurrent.futures import ProcessPoolExecutor
+
+        return ProcessPoolExecutor(
+            self.processes,
+            mp_context=self.context,
+            initializer=_worker_setup,
+            initargs=(self.threads, self.queue, os.getpid()),
         )
 
     def _drain(self, progress: BatchProgress | None) -> None:
@@ -214,37 +274,77 @@ class _ProcessPool:
         self, jobs: Iterable[BatchJob], progress: BatchProgress | None = None
     ) -> Iterator[list[dict]]:
         from concurrent.futures import FIRST_COMPLETED, wait
+        from concurrent.futures.process import BrokenProcessPool
 
         report = progress is not None
         planned = enumerate(jobs)
-        futures: dict[Any, BatchJob] = {}
+        # future -> (index, job, alone): alone, a batch rerun with nothing beside it
+        futures: dict[Any, tuple[int, BatchJob, bool]] = {}
+        suspects: list[tuple[int, BatchJob]] = []  # in flight when a worker died
+        broken = False
 
-        def submit() -> None:
-            # the next batch, if any: a few at a time, so a large sweep is planned as it runs
-            for index, job in planned:
-                futures[self.pool.submit(_execute_in_worker, job, index if report else None)] = job
-                return
+        def fill() -> None:
+            # a few batches at a time, so a large sweep is planned as it runs; a
+            # suspect alone, so that a pool it breaks says it was this one
+            while len(futures) < IN_FLIGHT * self.processes:
+                if suspects:
+                    if futures:
+                        return
+                    (index, job), alone = suspects.pop(0), True
+                else:
+                    taken = next(planned, None)
+                    if taken is None:
+                        return
+                    (index, job), alone = taken, False
+                try:
+                    future = self.pool.submit(_execute_in_worker, job, index if report else None)
+                except BaseException:
+                    suspects.insert(0, (index, job))  # not submitted: it runs on the next pool
+                    raise
+                futures[future] = (index, job, alone)
+                if alone:
+                    return
 
-        for _ in range(IN_FLIGHT * self.processes):
-            submit()
+        def fill_unless_broken() -> None:
+            nonlocal broken
+            try:
+                fill()
+            except BrokenProcessPool:  # it broke since the last look: the next round says why
+                broken = True
+
+        fill_unless_broken()
         while futures:
             finished, _ = wait(list(futures), timeout=MESSAGE_INTERVAL, return_when=FIRST_COMPLETED)
             self._drain(progress)
             for future in finished:
-                job = futures.pop(future)
+                index, job, alone = futures.pop(future)
                 try:
                     rows = future.result()
                 except StoreError:  # the worker could not write the store: the run stops
                     raise
-                except Exception as exc:  # a worker died (a plugin crashed it): fail its batch
+                except BrokenProcessPool as exc:  # a worker died: which batch killed it?
+                    broken = True
+                    if not alone:
+                        suspects.append((index, job))
+                        continue
+                    rows = failed_rows(job, "worker process", WorkerDied())
+                except Exception as exc:  # the batch could not reach its worker, or come back
                     rows = failed_rows(job, "worker process", exc)
-                submit()
                 yield rows
+            if broken and not futures:  # every batch of the broken pool is back: a new one
+                self._close_pool()
+                self.pool, broken = self._new_pool(), False
+                suspects.sort(key=lambda item: item[0])
+            if not broken:
+                fill_unless_broken()
 
-    def close(self) -> None:
-        for process in list(getattr(self.pool, "_processes", {}).values()):
+    def _close_pool(self) -> None:
+        for process in list((getattr(self.pool, "_processes", None) or {}).values()):
             process.terminate()
         self.pool.shutdown(wait=False, cancel_futures=True)
+
+    def close(self) -> None:
+        self._close_pool()
         self.queue.close()
         self.queue.cancel_join_thread()
 

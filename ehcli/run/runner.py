@@ -19,13 +19,16 @@ import pandas as pd
 from ehcli.config import Experiment
 from ehcli.config.recording import Recording
 from ehcli.engine.loop import load_compiled_code
+from ehcli.errors import UserError
 from ehcli.run import planning
-from ehcli.run.batch import BatchJob, batch_samples
+from ehcli.run.batch import BatchJob, batch_samples, case_timeout
 from ehcli.run.executors import open_executor
+from ehcli.run.interrupts import Terminated
 from ehcli.run.options import RunOptions
 from ehcli.run.planning import CaseSummary, planned_jobs
 from ehcli.run.progress import Progress
 from ehcli.run.record import ROW_UNITS, config_hash, run_info, stored_units
+from ehcli.run.time_limit import time_limit
 from ehcli.store import RunWriter, StoreError
 from ehcli.store.schema import RUN_ID, new_run_id
 
@@ -33,11 +36,13 @@ __all__ = ["Interrupted", "RunSummary", "run_experiment", "stale_note"]
 
 
 class Interrupted(Exception):
-    """Ctrl-C during a run: the finished batches are kept for ``--resume``."""
+    """Ctrl-C (or SIGTERM, ``terminated``) during a run: the finished batches are kept
+    for ``--resume``."""
 
-    def __init__(self, done: int, total: int):
-        super().__init__(f"interrupted after {done} of {total} cases")
-        self.done, self.total = done, total
+    def __init__(self, done: int, total: int, terminated: bool = False):
+        what = "terminated (SIGTERM)" if terminated else "interrupted"
+        super().__init__(f"{what} after {done} of {total} cases")
+        self.done, self.total, self.terminated = done, total, terminated
 
 
 @dataclass
@@ -116,6 +121,11 @@ def run_experiment(
     options = options or RunOptions(experiment.path)
     batch_size, jobs, executor = options.batch_size, options.jobs, options.executor
     scheduler = options.scheduler
+    if executor == "dask" and experiment.config.experiment.case_timeout is not None:
+        raise UserError(
+            "[experiment] case_timeout: kept on local executors only (a Dask task runs in a "
+            "worker's thread, where no timer can stop it); leave it out with --executor dask"
+        )
     started = time.time()
     identity = config_hash(experiment)
     # a cluster is reached before any folder is made: an unreachable one leaves nothing
@@ -190,8 +200,9 @@ def run_experiment(
         cases.insert(0, RUN_ID, run_id)  # rows of several runs read together say whose
         cases["error"] = cases["error"].astype("string")  # text, also when no case failed
         path = writer.finish(cases, stored_units(experiment), experiment.raw, info)
-    except KeyboardInterrupt:
-        raise Interrupted(len(rows), len(experiment.cases)) from None
+    except KeyboardInterrupt as exc:  # Ctrl-C, or SIGTERM where it is turned into one
+        terminated = isinstance(exc, Terminated)
+        raise Interrupted(len(rows), len(experiment.cases), terminated) from None
     except OSError as exc:  # what the store's own writes did not already say
         if writer is None:
             raise
@@ -256,8 +267,9 @@ def _load_compiled_code(jobs: list[BatchJob], recording: Recording | None) -> No
 
     Numba's start-up and cache loads (about half a second in a fresh process,
     whatever the batch) then count as ``startup_seconds`` in run.json, not as
-    the first batch's computation; a plugin that fails here fails its batch
-    later, with its reason, as it would have anyway.
+    the first batch's computation; a plugin that fails (or hangs past the
+    cases' time limit) here fails its batch later, with its reason, as it
+    would have anyway.
     """
     seen = set()
     for job in jobs:
@@ -267,6 +279,9 @@ def _load_compiled_code(jobs: list[BatchJob], recording: Recording | None) -> No
             continue
         seen.add(kind)
         try:
-            load_compiled_code(job.cases, recording)
-        except Exception:  # noqa: BLE001 -- the batch itself reports it, labelled
+            with time_limit(case_timeout(job.cases)):
+                load_compiled_code(job.cases, recording)
+        except KeyboardInterrupt:
+            raise
+        except BaseException:  # noqa: BLE001 -- the batch itself reports it, labelled
             pass

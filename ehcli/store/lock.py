@@ -5,6 +5,11 @@ start time, command) of the run that holds it. The kernel releases a
 ``flock`` when its process dies, however it dies, so a lock file left by a
 killed run (its JSON still there) is free and the next run takes it over;
 while the run lives, a second run to the same folder is refused at once.
+
+A ``flock`` belongs to the open file, which a forked process shares: a
+worker forked by the run closes its copy at once (:func:`os.register_at_fork`),
+so that the lock is held by the run's own process alone and is free the
+moment that process dies, whatever its workers do.
 """
 
 from __future__ import annotations
@@ -22,6 +27,22 @@ __all__ = ["LOCK", "FolderBusy", "RunLock"]
 
 #: The lock file's name in the staging folder.
 LOCK = "lock"
+
+#: The descriptors of the locks this process holds (a forked child closes them).
+_HELD: set[int] = set()
+
+
+def _close_inherited_locks() -> None:
+    """In a forked child: close the lock files' descriptors (the parent keeps the locks)."""
+    for fd in list(_HELD):
+        try:
+            os.close(fd)
+        except OSError:
+            pass
+    _HELD.clear()
+
+
+os.register_at_fork(after_in_child=_close_inherited_locks)
 
 
 class FolderBusy(Exception):
@@ -87,6 +108,7 @@ class RunLock:
         except BaseException:
             os.close(self.fd)
             raise
+        _HELD.add(self.fd)
 
     def _acquire(self) -> int:
         while True:
@@ -127,5 +149,6 @@ class RunLock:
             (remove or self.path).unlink(missing_ok=True)
         except OSError:
             pass  # a read-only place: the kernel's unlock below is what counts
+        _HELD.discard(self.fd)
         os.close(self.fd)
         self.fd = -1

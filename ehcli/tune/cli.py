@@ -2,12 +2,9 @@
 
 from __future__ import annotations
 
-import contextlib
 import os
-import signal
 import sys
 import time
-from collections.abc import Iterator
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import ClassVar
@@ -17,6 +14,7 @@ import numpy as np
 import pandas as pd
 
 from ehcli.errors import UserError
+from ehcli.run.interrupts import Terminated, terminate_as_interrupt
 from ehcli.run.options import Invocation
 from ehcli.store import StoreError, TuneWriter
 from ehcli.tune.apply import refusal, write_back
@@ -47,36 +45,6 @@ class TuneOptions(Invocation):
 
     def flags(self) -> list[str]:
         return ["--apply"] * self.apply_best + ["--force"] * self.force
-
-
-class Terminated(KeyboardInterrupt):
-    """SIGTERM, handled as Ctrl-C is: the finished generations kept, a resume hint."""
-
-
-@contextlib.contextmanager
-def _terminate_as_interrupt() -> Iterator[None]:
-    """Turn SIGTERM into :class:`Terminated` while the block runs (main thread only).
-
-    Only in this process: a worker forked meanwhile that still has the handler
-    dies of SIGTERM as usual.
-    """
-    me = os.getpid()
-
-    def handler(signum: int, frame: object) -> None:
-        if os.getpid() != me:
-            signal.signal(signal.SIGTERM, signal.SIG_DFL)
-            os.kill(os.getpid(), signal.SIGTERM)
-        raise Terminated
-
-    try:
-        previous = signal.signal(signal.SIGTERM, handler)
-    except ValueError:  # not the main thread (a notebook's worker): leave it
-        yield
-        return
-    try:
-        yield
-    finally:
-        signal.signal(signal.SIGTERM, previous)
 
 
 def _fmt(value: float) -> str:
@@ -135,7 +103,7 @@ def run_tuning(options: TuneOptions) -> None:
     if options.executor == "local":  # a Dask worker compiles, or not, with its own cache
         _compile_note(problem)
     try:
-        with _terminate_as_interrupt():
+        with terminate_as_interrupt():
             _tune_into(problem, writer, options, again, started, unit)
     finally:
         writer.close()
