@@ -175,3 +175,42 @@ def test_unreachable_scheduler_is_one_line_exit_2_and_nothing_written(
     assert len(lines) == 1 and lines[0].startswith("error: --scheduler tcp://127.0.0.1:1: "), lines
     assert "cannot connect" in lines[0] and "Traceback" not in result.output
     assert not (tmp_path / "out").exists()
+
+
+@pytest.fixture
+def silent_port():
+    """A port that accepts connections and never says a word (an HTTP server's manner)."""
+    import socket
+
+    with socket.socket() as listener:
+        listener.bind(("127.0.0.1", 0))
+        listener.listen(8)
+        yield listener.getsockname()[1]
+
+
+@pytest.mark.parametrize(
+    "form, says",
+    [
+        ("tcp://127.0.0.1:{port}", "it is not a Dask scheduler (no handshake within 1 s)"),
+        ("127.0.0.1:{port}", "it is not a Dask scheduler (no handshake within 1 s)"),
+        ("ws://127.0.0.1:{port}", "cannot connect"),
+        ("foo://127.0.0.1:{port}", "scheme 'foo' is not one a client reaches a scheduler by"),
+        ("inproc://x", "scheme 'inproc' is not one a client reaches a scheduler by"),
+    ],
+)
+def test_a_scheduler_address_that_is_no_scheduler_is_one_line_in_bounded_time(
+    write_experiment, cli, tmp_path, monkeypatch, silent_port, form, says
+):
+    # before: a plain HTTP port hung the client over 90 s with no output; ws:// gave a
+    # tornado traceback; the limit (1 s here, 10 s by default) holds for every form
+    from ehcli.run import dask_executor
+
+    monkeypatch.setattr(dask_executor, "DASK_TIMEOUT", 1.0)
+    address = form.format(port=silent_port)
+    path = write_experiment(base_experiment(experiment={"duration": 0.2}))
+    result = cli("run", path, "--executor", "dask", "--scheduler", address, "--out", "o")
+    assert result.exit_code == 2, result.output
+    lines = result.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith(f"error: --scheduler {address}: "), lines
+    assert says in lines[0] and "Traceback" not in result.output
+    assert not (tmp_path / "o").exists()

@@ -48,15 +48,26 @@ def _dask_task(
     return run_batch(job, hook)
 
 
+#: The address schemes a client reaches a scheduler by (a bare host:port is tcp).
+SCHEMES = ("tcp", "tls", "ws", "wss")
+
+
 def check_reachable(scheduler: str) -> None:
-    """Fail at once, in one line, when nothing listens at a ``tcp://`` scheduler address."""
+    """Fail in one line, within :data:`DASK_TIMEOUT` s, unless a scheduler may be at
+    ``scheduler``: a known scheme, host and port, something listening, and, over
+    plain ``tcp://``, a Dask handshake (a scheduler speaks first; an HTTP server,
+    say, waits for a request, and the client would wait on it for ever)."""
     import socket
     from urllib.parse import urlsplit
 
     address = scheduler if "://" in scheduler else f"tcp://{scheduler}"
     parts = urlsplit(address)
-    if parts.scheme != "tcp":
-        return  # tls://, ucx://, ...: the client's own connect says what fails
+    if parts.scheme not in SCHEMES:
+        raise UserError(
+            f"--scheduler {scheduler}: scheme {parts.scheme!r} is not one a client reaches a "
+            f"scheduler by; give {', '.join(f'{s}://' for s in SCHEMES)} host:port, e.g. "
+            "tcp://host:8786"
+        )
     try:
         host, port = parts.hostname, parts.port
     except ValueError as exc:
@@ -64,9 +75,54 @@ def check_reachable(scheduler: str) -> None:
     if not host or port is None:
         raise UserError(f"--scheduler {scheduler}: give host and port, e.g. tcp://host:8786")
     try:
-        socket.create_connection((host, port), timeout=DASK_TIMEOUT).close()
+        connection = socket.create_connection((host, port), timeout=DASK_TIMEOUT)
     except OSError as exc:
         raise UserError(f"--scheduler {scheduler}: cannot connect: {exc}") from None
+    with connection:
+        if parts.scheme != "tcp":
+            return  # tls, ws: the handshake is the client's (bounded by _connect)
+        try:
+            first = connection.recv(16)
+        except OSError:  # a timeout: it listens, but says nothing
+            first = b""
+    if not first or first.startswith(b"HTTP"):
+        raise UserError(
+            f"--scheduler {scheduler}: something listens there but it is not a Dask "
+            f"scheduler (no handshake within {DASK_TIMEOUT:g} s); a scheduler's port is "
+            "8786 by default (`dask scheduler` prints its address)"
+        )
+
+
+def _connect(scheduler: str) -> Any:
+    """A client of the scheduler at ``scheduler``, or one line why not, within twice
+    :data:`DASK_TIMEOUT` whatever the address (the client's own wait is not bounded
+    for every transport)."""
+    import threading
+
+    from dask.distributed import Client
+
+    made: dict[str, Any] = {}
+
+    def connect() -> None:
+        try:
+            made["client"] = Client(scheduler, timeout=DASK_TIMEOUT)
+        except BaseException as exc:  # noqa: BLE001 -- said in one line below
+            made["error"] = exc
+
+    thread = threading.Thread(target=connect, name="ehcli-dask-connect", daemon=True)
+    thread.start()
+    thread.join(2 * DASK_TIMEOUT)
+    if "client" in made:
+        return made["client"]
+    if "error" in made:
+        error = made["error"]
+        text = str(error).strip().splitlines()[0] if str(error).strip() else ""
+        raise UserError(
+            f"--scheduler {scheduler}: cannot connect: {type(error).__name__}: {text}"
+        ) from None
+    raise UserError(
+        f"--scheduler {scheduler}: no Dask scheduler answered within {2 * DASK_TIMEOUT:g} s"
+    )
 
 
 class DaskExecutor:
@@ -93,7 +149,7 @@ class DaskExecutor:
                 self.client = Client(self.cluster)
             else:
                 check_reachable(scheduler)
-                self.client = Client(scheduler, timeout=DASK_TIMEOUT)
+                self.client = _connect(scheduler)
         except (OSError, ValueError, TypeError) as exc:
             raise UserError(f"--scheduler {scheduler}: cannot connect: {exc}") from None
         try:

@@ -322,7 +322,7 @@ class _ProcessPool:
                     rows = future.result()
                 except StoreError:  # the worker could not write the store: the run stops
                     raise
-                except BrokenProcessPool as exc:  # a worker died: which batch killed it?
+                except BrokenProcessPool:  # a worker died: which batch killed it?
                     broken = True
                     if not alone:
                         suspects.append((index, job))
