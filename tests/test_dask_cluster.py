@@ -64,7 +64,8 @@ def cluster(tmp_path):
 
     try:
         start([*SCHEDULER, "--port", "0", "--no-dashboard", "--scheduler-file", "scheduler.json"])
-        deadline = time.monotonic() + 30
+        # it starts in about 2 s; 120 s is a generous multiple for a busy CI machine
+        deadline = time.monotonic() + 120
         while not (home / "scheduler.json").is_file():
             assert time.monotonic() < deadline, (home / "0.log").read_text()
             time.sleep(0.05)

@@ -178,11 +178,12 @@ def test_a_huge_sweep_is_counted_without_expanding(write_experiment, cli, tmp_pa
     grid["controller.Ka_neg0"] = [float(v) for v in np.linspace(4e-4, 5e-4, 10)]
     doc = base_experiment(sweep={"grid": grid})
     path = write_experiment(doc)
-    start = time.perf_counter()
+    # CPU time of this process (validate runs in it), not wall time: a busy machine passes
+    start = time.process_time()
     result = cli("validate", path)
     assert result.exit_code == 0, result.stderr
     assert "1000000 case(s)" in result.output
-    assert time.perf_counter() - start < 5.0
+    assert time.process_time() - start < 5.0  # expanding every case took minutes
     experiment = load_experiment(path)
     assert len(experiment.cases) == 10**6
     last = experiment.cases[-1]
@@ -195,9 +196,9 @@ def test_a_sweep_over_the_cap_is_refused_fast(write_experiment, cli, tmp_path):
     grid["controller.rho_K"] = [float(v) for v in np.linspace(1e-8, 5e-8, 1000)]
     grid["controller.Ka_pos0"] = [float(v) for v in np.linspace(5e-4, 7e-4, 1000)]
     path = write_experiment(base_experiment(sweep={"grid": grid}))
-    start = time.perf_counter()
+    start = time.process_time()  # CPU time of this process, where validate runs
     stderr = refused(cli, tmp_path, path, "[sweep]", "grid 1000 x 1000 x 1000", f"{MAX_CASES:.0e}")
-    assert time.perf_counter() - start < 2.0, stderr
+    assert time.process_time() - start < 2.0, stderr
     doc = base_experiment(
         sweep={
             "repeat": 100,
