@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import re
 from typing import Any, Literal, Self
 
 from pydantic import BaseModel, ConfigDict, Field, create_model, field_validator, model_validator
@@ -212,10 +213,11 @@ class OutputTable(_Table):
             return value
         if value in ("auto", "all", "none"):
             return value
-        words = value.split()
-        if len(words) == 2 and words[0] == "first" and words[1].isdigit():
+        if _first_count(value) is not None:
             return value
-        raise ValueError('must be "auto", "all", "none", "first N" or a list of case ids')
+        raise ValueError(
+            'must be "auto", "all", "none", "first N" (N in the digits 0-9) or a list of case ids'
+        )
 
     def stores(self, case: int, total: int) -> bool:
         """Whether case ``case`` of ``total`` keeps its time series."""
@@ -228,7 +230,20 @@ class OutputTable(_Table):
             return True
         if choice == "none":
             return False
-        return case < int(choice.split()[1])
+        count = _first_count(choice)
+        assert count is not None  # the validator's check
+        return case < count
+
+
+#: ``"first N"``: ASCII digits only (``str.isdigit`` takes "³", which ``int`` refuses, and
+#: "٣", which it reads as 3).
+_FIRST = re.compile(r"\s*first\s+([0-9]+)\s*", re.ASCII)
+
+
+def _first_count(choice: str) -> int | None:
+    """N of ``[output] timeseries = "first N"``; None when ``choice`` is not of that form."""
+    found = _FIRST.fullmatch(choice)
+    return None if found is None else int(found[1])
 
 
 #: Up to this many cases, ``[output] timeseries = "auto"`` keeps every time series.

@@ -27,7 +27,7 @@ __all__ = ["experiment_plugins", "field_unit", "key_unit", "parameter_units"]
 
 _UNIT_SYMBOL = re.compile(
     r"^(?:1|(?:m|s|N|Pa|V|Hz|kg|rad|W|J|bar|mm|um|ms|deg|A)"
-    r"(?:\^-?\d+(?:\.\d+)?)?)$"
+    r"(?:\^-?[0-9]+(?:\.[0-9]+)?)?)$"  # not \d: it takes any script's digits
 )
 
 
