@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import re
 import tomllib
+import unicodedata
 from collections.abc import Iterable, Sequence
 from pathlib import Path
 from typing import Any
@@ -20,8 +21,32 @@ from ehcli.errors import UserError
 __all__ = ["apply_overrides", "blame_override", "parse_override", "read_toml", "set_dotted"]
 
 
+def _control_character(text: str) -> str | None:
+    """What the first line break or control character of ``text`` is, if it has one
+    (a tab is none: TOML takes it in a string)."""
+    for char in text:
+        if char == "\t":
+            continue
+        category = unicodedata.category(char)
+        if char in "\n\r\x85" or category in ("Zl", "Zp"):
+            return "a line break"
+        if category == "Cc":
+            return f"a control character (U+{ord(char):04X})"
+    return None
+
+
 def parse_override(text: str) -> tuple[str, Any]:
-    """Parse ``--set dotted.key=value``: the value as TOML, else as a string."""
+    """Parse ``--set dotted.key=value``: the value as TOML, else as a string.
+
+    A line break or control character is refused: TOML would read a second
+    line as another key and drop it (``--set 'controller.K3=2e-11<newline>plant.m=1'``).
+    """
+    bad = _control_character(text)
+    if bad is not None:
+        raise UserError(
+            f"--set {clip(text)!r}: holds {bad}; a --set is one key=value on one line "
+            "(repeat --set for another key)"
+        )
     key, sep, value = text.partition("=")
     key = key.strip()
     if not sep or not key:
