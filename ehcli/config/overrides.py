@@ -15,7 +15,14 @@ from collections.abc import Iterable, Sequence
 from pathlib import Path
 from typing import Any
 
-from ehcli.config.limits import MAX_DEPTH, MAX_FILE_BYTES, check_values, clip
+from ehcli.config.limits import (
+    MAX_DEPTH,
+    MAX_FILE_BYTES,
+    MAX_KEY_PARTS,
+    check_key_parts,
+    check_values,
+    clip,
+)
 from ehcli.errors import UserError
 
 __all__ = ["apply_overrides", "blame_override", "parse_override", "read_toml", "set_dotted"]
@@ -72,9 +79,18 @@ def parse_override(text: str) -> tuple[str, Any]:
 
 def _key_parts(key: str, where: str) -> list[str]:
     """The tables and key of a dotted key, TOML's quoting honoured:
-    ``tune.keys."controller.K3"`` is ``["tune", "keys", "controller.K3"]``."""
+    ``tune.keys."controller.K3"`` is ``["tune", "keys", "controller.K3"]``.
+
+    More than :data:`~ehcli.config.limits.MAX_KEY_PARTS` parts are refused
+    before a table is made (or TOML parses the key)."""
     if '"' not in key and "'" not in key:
+        if key.count(".") >= MAX_KEY_PARTS:
+            raise UserError(
+                f"{where}: {clip(key)}: a dotted key of {key.count('.') + 1} parts, nested "
+                f"deeper than {MAX_DEPTH} tables; an experiment file needs at most 4"
+            )
         return key.split(".")
+    check_key_parts(key, where)
     try:
         node: Any = tomllib.loads(f"{key} = 0")
     except tomllib.TOMLDecodeError:
@@ -108,9 +124,11 @@ def read_toml(path: Path) -> dict[str, Any]:
     """Read a TOML file, or a UserError naming it and the problem.
 
     A UTF-8 byte-order mark is skipped (Windows editors write one). Files
-    over :data:`~ehcli.config.limits.MAX_FILE_BYTES`, nesting beyond
-    :data:`~ehcli.config.limits.MAX_DEPTH` and integers too long to convert
-    are refused with one line.
+    over :data:`~ehcli.config.limits.MAX_FILE_BYTES` (by ``stat``, before a
+    byte is read), dotted keys of more than
+    :data:`~ehcli.config.limits.MAX_KEY_PARTS` parts (on the text, before it
+    parses), nesting beyond :data:`~ehcli.config.limits.MAX_DEPTH` and
+    integers too long to convert are refused with one line.
     """
     where = str(path)
     try:
@@ -121,11 +139,14 @@ def read_toml(path: Path) -> dict[str, Any]:
         if not path.is_file():
             # a FIFO or a device would block or never end
             raise UserError(f"{where}: not a regular file; give an experiment file (TOML)")
-        with path.open("rb") as handle:
-            data = handle.read(MAX_FILE_BYTES + 1)
+        too_large = path.stat().st_size > MAX_FILE_BYTES  # a sparse file is large for free
+        data = b""
+        if not too_large:
+            with path.open("rb") as handle:  # at most one byte more: it may have grown
+                data = handle.read(MAX_FILE_BYTES + 1)
     except (OSError, ValueError) as exc:  # ValueError: a NUL in the path
         raise UserError(f"{where}: cannot read: {clip(str(exc), 200)}") from None
-    if len(data) > MAX_FILE_BYTES:
+    if too_large or len(data) > MAX_FILE_BYTES:
         raise UserError(
             f"{where}: larger than {MAX_FILE_BYTES // 2**20} MB, the most an experiment "
             "file may be (one is a few kB)"
@@ -136,6 +157,7 @@ def read_toml(path: Path) -> dict[str, Any]:
         raise UserError(
             f"{where}: not UTF-8 text (byte {exc.start}); save the file as UTF-8"
         ) from None
+    check_key_parts(text, where)
     try:
         doc = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
