@@ -30,7 +30,7 @@ from typing import TYPE_CHECKING, Self
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
-from ehcli.config.limits import MAX_SAMPLES, clip
+from ehcli.config.limits import MAX_RECORDING_BYTES, MAX_SAMPLES, clip
 from ehcli.errors import UserError
 
 if TYPE_CHECKING:  # pandas only when a recording is read: `ehcli validate` starts faster
@@ -171,13 +171,15 @@ def _read_table(path: Path, delimiter: str | None) -> pd.DataFrame:
                 f"{where}: not a regular file; [replay] file must name a recording "
                 "(CSV, TSV or Parquet)"
             )
+        parquet = path.suffix.lower() == ".parquet"
+        _check_size(path, parquet)
     except OSError as exc:
         raise UserError(f"{where}: cannot read ([replay] file): {exc.strerror}") from None
     try:
         # pandas warns (ParserWarning, DtypeWarning) on stderr: not in a one-line error
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
-            if path.suffix.lower() == ".parquet":
+            if parquet:
                 return pd.read_parquet(path)
             sep = delimiter or ("," if path.suffix.lower() == ".csv" else "\t")
             # the C engine takes a one-character separator only
@@ -187,6 +189,49 @@ def _read_table(path: Path, delimiter: str | None) -> pd.DataFrame:
     except Exception as exc:
         message = " ".join(str(exc).split()) or type(exc).__name__
         raise UserError(f"{where}: cannot read it as a table: {clip(message, 200)}") from None
+
+
+#: Bytes of a text recording looked at for a NUL before pandas reads it.
+_TEXT_PROBE = 1 << 16
+
+
+def _check_size(path: Path, parquet: bool) -> None:
+    """Refuse a recording too large to read, or no text, before pandas reads it.
+
+    The size is the file's (``stat``: a sparse file costs no disk and would
+    cost gigabytes of memory), for Parquet its columns' decoded size as its
+    footer says, at least 8 bytes a value (a compressed file may decode to
+    much more than it holds); a text file's first bytes must hold no NUL.
+    """
+    where = str(path)
+    size = path.stat().st_size
+    what = f"{size / 2**20:.0f} MB"
+    if parquet and size <= MAX_RECORDING_BYTES:
+        import pyarrow.parquet as pq
+
+        try:
+            metadata = pq.read_metadata(path)
+        except Exception:  # not Parquet at all: reading it says so in its own line
+            return
+        # its columns as encoded (dictionaries, run lengths), and 8 bytes a value decoded
+        encoded = sum(metadata.row_group(i).total_byte_size for i in range(metadata.num_row_groups))
+        size = max(encoded, 8 * metadata.num_rows * metadata.num_columns)
+        what = f"{size / 2**20:.0f} MB decoded ({metadata.num_rows} rows)"
+    if size > MAX_RECORDING_BYTES:
+        raise UserError(
+            f"{where}: {what}, larger than the {MAX_RECORDING_BYTES // 2**20} MB a recording "
+            "may be ([replay] file); keep the span to replay, or fewer columns"
+        )
+    if parquet:
+        return
+    with path.open("rb") as handle:
+        head = handle.read(_TEXT_PROBE)
+    nul = head.find(b"\0")
+    if nul >= 0:
+        raise UserError(
+            f"{where}: not a text table: a NUL byte at byte {nul} (binary data, or UTF-16 "
+            "text); [replay] file must be CSV or TSV in UTF-8, or Parquet"
+        )
 
 
 def _numeric(frame: pd.DataFrame, mapping: ColumnMap, where: str, key: str) -> np.ndarray:
