@@ -234,6 +234,14 @@ def _check_size(path: Path, parquet: bool) -> None:
         )
 
 
+#: What a column of these dtype kinds holds: never a physical signal's numbers.
+_NOT_NUMBERS = {
+    "M": "dates and times",
+    "m": "durations",
+    "b": "booleans",
+}
+
+
 def _numeric(frame: pd.DataFrame, mapping: ColumnMap, where: str, key: str) -> np.ndarray:
     if mapping.column not in frame.columns:
         shown = ", ".join(map(str, list(frame.columns)[:20]))
@@ -245,6 +253,13 @@ def _numeric(frame: pd.DataFrame, mapping: ColumnMap, where: str, key: str) -> n
     import pandas as pd
 
     name = f"column {clip(repr(mapping.column))} ([replay] {key})"
+    kind = getattr(raw.dtype, "kind", "O")
+    if kind in _NOT_NUMBERS:
+        unit = SIGNALS.get(key, "s")
+        raise UserError(
+            f"{where}: {name}: {_NOT_NUMBERS[kind]} ({raw.dtype}), not numbers; map a column "
+            f"of numbers, in {unit} or with scale and offset to {unit}"
+        )
     binary = raw.map(lambda v: isinstance(v, bytes | bytearray)) if raw.dtype == object else None
     if binary is not None and binary.any():
         row = int(np.argmax(binary.to_numpy()))
