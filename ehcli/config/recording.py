@@ -340,6 +340,17 @@ def read_recording(
             f"{samples:.3g} samples at {sample_rate:g} Hz (at most {MAX_SAMPLES:.0e}); "
             "check the time column's scale"
         )
+    if samples + 1e-9 < 1.0:
+        name = (
+            f"column {clip(repr(table.time.column))} ([replay] time)"
+            if table.time is not None
+            else f"[replay] sample_rate ({table.sample_rate:g} Hz)"
+        )
+        raise UserError(
+            f"{where}: {name}: the recording spans {end - t[0]:.4g} s, less than one "
+            f"sample period at {sample_rate:g} Hz ([experiment] sample_rate); check the "
+            "time's scale (to s)"
+        )
     # the same arithmetic as the loop's own clock (k * dt), so that grid points hit exactly
     grid = t[0] + np.arange(int(np.floor((end - t[0]) * sample_rate + 1e-9)) + 1) * (
         1.0 / sample_rate
