@@ -283,3 +283,16 @@ def test_the_bounds_leave_a_good_recording_alone(tmp_path, cli):
         (tmp_path / "rp.toml").write_text(tomli_w.dumps(replay_doc(name, **SMALL)))
         result = cli("validate", "rp.toml")
         assert result.exit_code == 0, result.output
+
+
+# -- siblings: other parses of digits ---------------------------------------------------------
+
+
+@pytest.mark.parametrize("unit, taken", [("m^2", True), ("m^٢", False), ("Pa^0.5", True)])
+def test_a_unit_power_is_in_the_digits_0_9(unit, taken):
+    # the pattern's \d took any script's digits: a description "area, m^٢" gave a unit
+    from pydantic import Field
+
+    from ehcli.config.units import field_unit
+
+    assert field_unit(Field(description=f"area, {unit}"))[0] == (unit if taken else "")
