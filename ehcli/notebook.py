@@ -14,15 +14,20 @@ between::
     run.plot(window=(4.0, 7.0))                 # a matplotlib Figure
     ehcli.open("results/fig14-c2").compare(run) # ehcli compare, as a Comparison
 
-Errors are :class:`ehcli.errors.UserError` with the CLI's one-line message.
+Errors are :class:`ehcli.errors.UserError` with the CLI's one-line message,
+a bad argument's too (``columns="force"``, ``jobs=0``, ``set=[...]``): named,
+with what it takes, before anything is read or run.
 """
 
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
+import os
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
+
+from ehcli.errors import UserError, did_you_mean
 
 if TYPE_CHECKING:
     import pandas as pd
@@ -85,14 +90,20 @@ class Run:
         """
         import pandas as pd
 
+        wanted_cases = _case_ids("cases", cases)
+        names = _names("columns", columns)
         folder = self._folder()
-        wanted = folder.stored_cases() if cases is None else list(cases)
-        keep = None if columns is None else list(dict.fromkeys(["case", "t", *columns]))
+        wanted = folder.stored_cases() if wanted_cases is None else wanted_cases
+        keep = None if names is None else list(dict.fromkeys(["case", "t", *names]))
+        if keep is not None and wanted:
+            _check_columns(folder, wanted[0], keep)
         frames = [folder.read_case(case, keep)[0] for case in wanted]
         return pd.concat(frames, ignore_index=True) if frames else pd.DataFrame()
 
     def timeseries_units(self, case: int | None = None) -> dict[str, str]:
         """The unit of each time-series column (of ``case``, default the first stored)."""
+        if case is not None:
+            case = _whole("case", case, 0)
         folder = self._folder()
         stored = folder.stored_cases()
         if not stored:
@@ -107,7 +118,11 @@ class Run:
         """
         from ehcli.analysis.plot import make_figure
 
-        return make_figure([self.path, *(_path(o) for o in others)], **options)
+        runs = [self.path, *(_path(o) for o in others)]
+        for key, check in (("cases", _case_ids), ("signals", _names)):
+            if key in options:
+                options[key] = check(key, options[key])
+        return make_figure(runs, **options)
 
     def compare(
         self, *others: Run | str | Path, baseline: Run | str | Path | None = None, **options: Any
@@ -116,7 +131,7 @@ class Run:
         ``.warnings``); ``options`` are :func:`ehcli.analysis.compare.compare`'s."""
         from ehcli.analysis.compare import compare
 
-        base = None if baseline is None else _path(baseline)
+        base = None if baseline is None else _path(baseline, "baseline")
         return compare([self.path, *(_path(o) for o in others)], base, **options)
 
     def _folder(self) -> Any:
@@ -125,15 +140,108 @@ class Run:
         return RunFolder(self.path)
 
 
-def _path(run: Run | str | Path) -> Path:
-    return run.path if isinstance(run, Run) else Path(run)
+def _path(run: Run | str | Path, name: str = "a run") -> Path:
+    """A run's folder: a :class:`Run`'s, or a path (a UserError for anything else)."""
+    if isinstance(run, Run):
+        return run.path
+    return _file_path(name, run)
+
+
+def _kind(value: Any) -> str:
+    """``a str ('force')``: what a bad argument was, for its line."""
+    from ehcli.config.limits import clip
+
+    shown = f" ({clip(repr(value))})" if isinstance(value, str | int | float) else ""
+    return f"{type(value).__name__}{shown}"
+
+
+def _file_path(name: str, value: Any) -> Path:
+    """``value`` as a path: a str or os.PathLike, not empty, without a NUL."""
+    if not isinstance(value, str | os.PathLike) or isinstance(value, bytes):
+        raise UserError(f"{name}: give a path (a str or Path), not a {_kind(value)}")
+    text = os.fspath(value)
+    if not isinstance(text, str) or not text or "\0" in text:
+        raise UserError(f"{name}: {value!r} is no path; give a file or folder's name")
+    return Path(text)
+
+
+def _whole(name: str, value: Any, low: int) -> int:
+    """``value`` as an integer of at least ``low`` (a numpy integer too; not a bool)."""
+    import numbers
+
+    if isinstance(value, bool) or not isinstance(value, numbers.Integral):
+        raise UserError(f"{name}: give a whole number, at least {low}, not a {_kind(value)}")
+    if value < low:
+        raise UserError(f"{name}: at least {low} (got {int(value)})")
+    return int(value)
+
+
+def _choice(name: str, value: Any, choices: tuple[str, ...]) -> str:
+    """``value``, one of ``choices``."""
+    from ehcli.config.limits import clip
+
+    if not isinstance(value, str) or value not in choices:
+        shown = " or ".join(map(repr, choices))
+        raise UserError(f"{name}: {clip(repr(value))}; choose {shown}")
+    return value
+
+
+def _flag(name: str, value: Any) -> bool:
+    """A bool argument (a numpy bool too): ``"no"`` or ``0`` would be read as a choice."""
+    import numpy as np
+
+    if not isinstance(value, bool | np.bool_):
+        raise UserError(f"{name}: give True or False, not a {_kind(value)}")
+    return bool(value)
+
+
+def _listed(name: str, value: Any, example: str) -> list[Any] | None:
+    """``value`` as a list (None stays None): a list, tuple, array, Series...; a string or
+    a mapping is no list of them (``columns="force"`` is no list of characters)."""
+    if value is None:
+        return None
+    if isinstance(value, str | bytes | Mapping) or not isinstance(value, Iterable):
+        raise UserError(f"{name}: give a list, e.g. {name}={example}, not a {_kind(value)}")
+    return list(value)
+
+
+def _case_ids(name: str, value: Any) -> list[int] | None:
+    """Case ids: a list of whole numbers >= 0 (``cases=[0, 2]``), or None for every one."""
+    ids = _listed(name, value, "[0, 1]")
+    return None if ids is None else [_whole(f"{name}[{i}]", c, 0) for i, c in enumerate(ids)]
+
+
+def _names(name: str, value: Any) -> list[str] | None:
+    """Column or signal names: a list of str (``columns=["force"]``), or None for all."""
+    names = _listed(name, value, '["force"]')
+    if names is None:
+        return None
+    for i, item in enumerate(names):
+        if not isinstance(item, str):
+            raise UserError(f"{name}[{i}]: give a column's name (a str), not a {_kind(item)}")
+    return names
+
+
+def _check_columns(folder: Any, case: int, columns: list[str]) -> None:
+    """Every one of ``columns`` is in the stored time series (of ``case``; the parts share
+    one schema), else a UserError naming the first that is not and a few that are."""
+    from ehcli.config.limits import clip
+
+    stored = list(folder.signal_info(case))
+    for column in columns:
+        if column not in stored:
+            shown = clip(", ".join(stored), 200)
+            raise UserError(
+                f"{folder.path}: no time-series column {clip(repr(column))}"
+                f"{did_you_mean(column, stored)}; the columns are {shown}"
+            )
 
 
 def open_run(path: str | Path) -> Run:
     """The stored run at ``path`` (a UserError when it is not one)."""
     from ehcli.store import RunFolder
 
-    folder = RunFolder(path)  # refuses a folder that holds no run
+    folder = RunFolder(_file_path("path", path))  # refuses a folder that holds no run
     return Run(folder.path)
 
 
@@ -185,15 +293,9 @@ def run_file(
     the same (not the Python process's own command line, a kernel's).
     """
     from ehcli.config import load_experiment
-    from ehcli.errors import UserError
     from ehcli.run.runner import run_experiment
 
-    if executor not in ("local", "dask"):
-        raise UserError(f"executor: {executor!r}; choose 'local' or 'dask'")
-    if scheduler is not None and executor != "dask":
-        raise UserError("scheduler goes with executor='dask'")
-    if jobs < 1 or (batch_size is not None and batch_size < 1):
-        raise UserError("jobs and batch_size: at least 1")
+    _check_run_arguments(path, set, out, jobs, executor, scheduler, resume, batch_size, progress)
     overrides = [_override(key, value) for key, value in (set or {}).items()]
     experiment = load_experiment(Path(path), overrides)
     folder = Path(out) if out is not None else Path("results") / experiment.config.experiment.name
@@ -221,6 +323,45 @@ def run_file(
         if shown is not None:
             shown.close()
     return Run(summary.run_dir)
+
+
+def _check_run_arguments(
+    path: Any,
+    overrides: Any,
+    out: Any,
+    jobs: Any,
+    executor: Any,
+    scheduler: Any,
+    resume: Any,
+    batch_size: Any,
+    progress: Any,
+) -> None:
+    """:func:`run_file`'s arguments, each of its type and range, or a UserError naming it.
+
+    (The values a ``set`` maps to are :func:`_override`'s to check.)
+    """
+    _file_path("path", path)
+    if overrides is not None and not isinstance(overrides, Mapping):
+        raise UserError(
+            "set: give a mapping of dotted keys to values, e.g. "
+            f'set={{"controller.K3": 2e-11}}, not a {_kind(overrides)}'
+        )
+    if out is not None:
+        _file_path("out", out)
+    _whole("jobs", jobs, 1)
+    _choice("executor", executor, ("local", "dask"))
+    if scheduler is not None:
+        if executor != "dask":
+            raise UserError("scheduler goes with executor='dask'")
+        if not isinstance(scheduler, str) or not scheduler.strip():
+            raise UserError(
+                f"scheduler: give a Dask scheduler's address, e.g. 'tcp://host:8786', not a "
+                f"{_kind(scheduler)}"
+            )
+    _flag("resume", resume)
+    if batch_size is not None:
+        _whole("batch_size", batch_size, 1)
+    _flag("progress", progress)
 
 
 def _compile_line(experiment: Any, batch_size: int | None) -> None:
@@ -277,12 +418,52 @@ def _progress(total: int) -> Any:
     return NotebookProgress(total, stream=None)
 
 
-def _override(key: str, value: Any) -> str:
-    """``key=value`` in ``--set``'s syntax (a TOML value)."""
+def _override(key: Any, value: Any) -> str:
+    """``key=value`` in ``--set``'s syntax, on one line; a UserError for a key that is no
+    dotted key or a value TOML cannot hold. A numpy scalar or array is taken as its
+    Python value (``np.float64(2e-11)``, ``np.linspace(...)``)."""
+    from ehcli.config.limits import clip
+
+    if not isinstance(key, str) or not key.strip():
+        raise UserError(
+            f"set: a key must be a dotted key (a str such as 'controller.K3'), not a {_kind(key)}"
+        )
+    if "=" in key or not key.isprintable():
+        raise UserError(
+            f"set: {clip(repr(key))}: a dotted key holds no '=' and no line break or control "
+            "character"
+        )
+    return f"{key}={_literal(key, _python_value(value))}"
+
+
+def _literal(key: str, value: Any) -> str:
+    """``value`` as a one-line TOML literal (tomli-w writes an array over several lines,
+    which a ``--set`` refuses); a UserError naming ``key`` for what TOML cannot hold."""
     import tomli_w
 
+    if value is None:
+        raise UserError(f"set: {key}: None has no TOML form; leave the key out to keep the file's")
     if isinstance(value, Mapping):
-        raise TypeError(f"set: {key}: give each key of a table on its own ({key}.name = value)")
-    # tomli-w writes the value as TOML: strings quoted, floats exact, lists inline
-    line = tomli_w.dumps({"v": value}).strip()
-    return f"{key}={line.split('=', 1)[1].strip()}"
+        raise UserError(f"set: {key}: give each key of a table on its own ({key}.name = value)")
+    if isinstance(value, list):
+        return "[" + ", ".join(_literal(key, item) for item in value) + "]"
+    try:
+        # tomli-w writes a scalar as TOML: strings quoted and escaped, floats exact
+        line = tomli_w.dumps({"v": value}).strip()
+    except (TypeError, ValueError):
+        raise UserError(
+            f"set: {key}: a {_kind(value)} has no TOML form; give a number, a string, a "
+            "boolean or a list of them"
+        ) from None
+    return line.split("=", 1)[1].strip()
+
+
+def _python_value(value: Any) -> Any:
+    """``value`` with numpy scalars and arrays (in lists too) as Python's numbers and lists."""
+    import numpy as np
+
+    if isinstance(value, np.ndarray | np.generic):
+        return value.tolist()
+    if isinstance(value, list | tuple):
+        return [_python_value(v) for v in value]
+    return value
