@@ -63,8 +63,34 @@ def test_the_unmutated_recordings_replay(tmp_path):
         assert result.returncode == 0, (name, result.stderr)
 
 
+#: The families of issue 26 item 6, with at least how many of each ``make fuzz`` makes.
+INPUT_FAULTS = {
+    "unicode-digits": 40,
+    "set-newline": 30,
+    "deep-keys": 40,
+    "rec-datetime": 8,
+    "sparse": 1,
+    "rec-sparse": 12,
+}
+
+
+def test_the_input_fault_families_are_there_through_validate_and_run():
+    for kind, least in INPUT_FAULTS.items():
+        family = [m for m in mutations() if m.kind == kind]
+        assert len(family) >= least, kind
+        if len(family) > 1:
+            assert {m.command for m in family} == {"validate", "run"}, kind
+
+
+def test_the_seeded_sample_has_every_kind():
+    sample = fuzz.seeded_sample(mutations(), SAMPLE, 16)
+    assert len(sample) == SAMPLE and len({id(m) for m in sample}) == SAMPLE
+    assert {m.kind for m in sample} == {m.kind for m in mutations()}
+    assert [m.label for m in sample] == [m.label for m in fuzz.seeded_sample(mutations(), 100, 16)]
+
+
 def test_a_seeded_sample_is_refused_cleanly():
-    sample = random.Random(16).sample(mutations(), SAMPLE)
+    sample = fuzz.seeded_sample(mutations(), SAMPLE, 16)
     counts, failures = fuzz.run_all(sample, max(2, os.cpu_count() or 2), report=lambda _: None)
     assert sum(counts.values()) == SAMPLE
     assert not failures, "\n".join(

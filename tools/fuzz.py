@@ -13,7 +13,7 @@ the file and the key or column, no traceback, nothing written, within
 Usage::
 
     python tools/fuzz.py                 # all of them; counts per kind; exit 1 on a failure
-    python tools/fuzz.py --sample 100    # a seeded sample (tests/test_fuzz.py runs this)
+    python tools/fuzz.py --sample 100    # a seeded sample, every kind in it (tests/test_fuzz.py's)
 """
 
 from __future__ import annotations
@@ -532,6 +532,172 @@ def recording_mutations(rng: random.Random) -> Iterator[Mutation]:
     )
 
 
+# -- input faults (issue 26 item 6) ----------------------------------------------------------
+
+#: Digits of other scripts, which str.isdigit takes (and int() refuses, or reads as 0-9).
+UNICODE_DIGITS = ["³", "٣", "３", "१", "๓", "𝟑", "1²", "۴"]
+#: Line breaks and control characters a ``--set`` value must not hold.
+BREAKS = ["\n", "\r\n", "\r", "\u2028", "\x85", "\x07", "\x1b"]  # (argv holds no NUL)
+#: Size of a sparse file [bytes]: past every limit, and no disk spent.
+SPARSE = 300 * 2**20
+
+
+def sparse(size: int = SPARSE) -> bytes:
+    """The ``files`` entry of a sparse file of ``size`` bytes (:func:`_write` makes it)."""
+    return b"<sparse %d>" % size
+
+
+def unicode_digit_mutations(rng: random.Random) -> Iterator[Mutation]:
+    """``[output] timeseries = "first N"`` with N in another script's digits, in the file
+    and by ``--set``: validate took them (``int("³")`` raised at run time)."""
+    for stem, doc in shipped_experiments().items():
+        name = f"{stem}.toml"
+        for digits in rng.sample(UNICODE_DIGITS, 2):
+            bad = set_path(doc, ("output", "timeseries"), f"first {digits}")
+            yield Mutation(
+                "unicode-digits",
+                f"{stem}: timeseries = 'first {digits}'",
+                {name: dump(bad)},
+                name,
+                [name, "[output] timeseries"],
+                command=rng.choice(["validate", "run"]),
+            )
+        digits = rng.choice(UNICODE_DIGITS)
+        yield Mutation(
+            "unicode-digits",
+            f"{stem}: --set output.timeseries='first {digits}'",
+            {name: dump(doc)},
+            name,
+            ["--set", "[output] timeseries"],
+            command=rng.choice(["validate", "run"]),
+            extra_args=["--set", f'output.timeseries="first {digits}"'],
+        )
+
+
+def set_newline_mutations(rng: random.Random) -> Iterator[Mutation]:
+    """A ``--set`` holding a line break or a control character: TOML read the second line as
+    another key and dropped it."""
+    for stem, doc in shipped_experiments().items():
+        name = f"{stem}.toml"
+        key = rng.choice([".".join(p) for p, v in leaves(doc) if isinstance(v, float)])
+        for brk in rng.sample(BREAKS, 2):
+            text = rng.choice([f"{key}=1.0{brk}plant.m=-1", f"{key}{brk}=1.0", f"{key}=1{brk}"])
+            yield Mutation(
+                "set-newline",
+                f"{stem}: --set {text!r}",
+                {name: dump(doc)},
+                name,
+                ["--set", "line break" if brk not in ("\x07", "\x1b") else "control character"],
+                command=rng.choice(["validate", "run"]),
+                extra_args=["--set", text],
+            )
+
+
+def deep_key_mutations(rng: random.Random) -> Iterator[Mutation]:
+    """Dotted keys of thousands of parts (a key, a header, an inline table, a --set): TOML's
+    parser took 2.4 GB for 20,000 parts in a 40 kB file."""
+    for stem, doc in shipped_experiments().items():
+        name = f"{stem}.toml"
+        parts = rng.choice([2_000, 20_000, 60_000])
+        dotted = ".".join(["a"] * parts)
+        quoted = ".".join(['"a.b"'] * parts)
+        lines = {
+            "a key": f"{dotted} = 1",
+            "a table header": f"[{dotted}]",
+            "an array-of-tables header": f"[[{quoted}]]",
+            "an inline table's key": f"zz = {{ {quoted} = 1 }}",
+        }
+        for what in rng.sample(sorted(lines), 2):
+            yield Mutation(
+                "deep-keys",
+                f"{stem}: {what} of {parts} parts",
+                {name: dump(doc) + lines[what].encode() + b"\n"},
+                name,
+                [name, "nested"],
+                command=rng.choice(["validate", "run"]),
+            )
+        # 10,000 parts: an argument of argv holds at most 128 kB (MAX_ARG_STRLEN)
+        key = rng.choice(
+            ["a." * 10_000 + "b", '"a.b".' * 10_000 + "c", "sweep.grid." + "a." * 9_999]
+        )
+        yield Mutation(
+            "deep-keys",
+            f"{stem}: --set of a key of 10000 parts",
+            {name: dump(doc)},
+            name,
+            ["--set", "a dotted key of"],
+            command=rng.choice(["validate", "run"]),
+            extra_args=["--set", f"{key}=1"],
+        )
+
+
+def datetime_column_mutations(rng: random.Random) -> Iterator[Mutation]:
+    """A recorded signal (or the time) mapped to a column of dates, durations or booleans: a
+    datetime column as position ran (meas.x 3.6e10 m, its nanoseconds)."""
+    for i in range(8):
+        frame = small_frame(rng)
+        column, key = rng.choice([("x", "position"), ("p", "p_load"), ("t", "time")])
+        n = len(frame)
+        values, what = rng.choice(
+            [
+                (pd.date_range("2024-01-01", periods=n, freq="4ms"), "dates and times"),
+                (pd.date_range("2024-01-01", periods=n, freq="h", tz="UTC"), "dates and times"),
+                (pd.to_timedelta(np.arange(n) * 4, unit="ms"), "durations"),
+                (np.arange(n) % 2 == 0, "booleans"),
+            ]
+        )
+        frame[column] = values
+        rec = f"dates{i}.parquet"
+        yield Mutation(
+            "rec-datetime",
+            f"{rec}: {column} ({key}) holds {what}",
+            {"replay.toml": replay_experiment(rec, SMALL), rec: parquet_bytes(frame)},
+            "replay.toml",
+            [rec, f"'{column}' ([replay] {key})", what],
+            command=rng.choice(["validate", "run"]),
+        )
+
+
+def sparse_file_mutations(rng: random.Random) -> Iterator[Mutation]:
+    """Sparse files of 300 MB (no disk spent) as experiment files and recordings, and a
+    recording of NUL bytes: pandas took 2.3 GB of one before refusing it."""
+    stem, doc = rng.choice(sorted(shipped_experiments().items()))
+    name = f"{stem}.toml"
+    yield Mutation("sparse", f"{name}: 300 MB sparse", {name: sparse()}, name, [name, "16 MB"])
+    for suffix in (".csv", ".tsv", ".parquet", ".txt"):
+        rec = f"sparse{suffix}"
+        for command in ("validate", "run"):
+            yield Mutation(
+                "rec-sparse",
+                f"{rec}: 300 MB sparse [{command}]",
+                {"replay.toml": replay_experiment(rec, SMALL), rec: sparse()},
+                "replay.toml",
+                [rec, "300 MB", "256 MB"],
+                command=command,
+            )
+    for i in range(4):
+        rec = f"holes{i}.csv"
+        text = small_frame(rng).to_csv(index=False).encode()
+        cut = rng.randrange(len(text))
+        yield Mutation(
+            "rec-sparse",
+            f"{rec}: NUL bytes from byte {cut}",
+            {"replay.toml": replay_experiment(rec, SMALL), rec: text[:cut] + bytes(4096)},
+            "replay.toml",
+            [rec, f"a NUL byte at byte {cut}"],
+            command=rng.choice(["validate", "run"]),
+        )
+
+
+def input_fault_mutations(rng: random.Random) -> Iterator[Mutation]:
+    """Issue 26's input faults: the families above, in order."""
+    yield from unicode_digit_mutations(rng)
+    yield from set_newline_mutations(rng)
+    yield from deep_key_mutations(rng)
+    yield from datetime_column_mutations(rng)
+    yield from sparse_file_mutations(rng)
+
+
 # -- running them -----------------------------------------------------------------------------
 
 
@@ -551,6 +717,9 @@ def _write(folder: Path, files: dict[str, bytes]) -> None:
             path.mkdir()
         elif data == b"<fifo>":
             os.mkfifo(path)
+        elif data.startswith(b"<sparse "):  # sparse(): holes, no disk spent
+            with path.open("wb") as handle:
+                handle.truncate(int(data[8:-1]))
         else:
             path.write_bytes(data)
 
@@ -604,11 +773,28 @@ def check(mutation: Mutation, root: Path, index: int) -> str | None:
 def generate(seed: int) -> list[Mutation]:
     """Every mutation, in a fixed order for ``seed``; a seeded tenth given to ``run``."""
     rng = random.Random(seed)
-    mutations = [*experiment_mutations(rng), *recording_mutations(rng)]
+    mutations = [
+        *experiment_mutations(rng),
+        *recording_mutations(rng),
+        *input_fault_mutations(rng),
+    ]
     for mutation in mutations:
         if rng.random() < 0.1:
             mutation.command = "run"
     return mutations
+
+
+def seeded_sample(mutations: list[Mutation], n: int, seed: int) -> list[Mutation]:
+    """``n`` of ``mutations``, seeded: one of every kind first (while ``n`` allows), the rest
+    drawn from all the others, so that a small sample still has every family in it."""
+    rng = random.Random(seed)
+    kinds: dict[str, list[int]] = {}
+    for i, mutation in enumerate(mutations):
+        kinds.setdefault(mutation.kind, []).append(i)
+    first = [rng.choice(indices) for indices in kinds.values()][:n]
+    rest = sorted(set(range(len(mutations))) - set(first))
+    chosen = first + rng.sample(rest, min(n - len(first), len(rest)))
+    return [mutations[i] for i in chosen]
 
 
 def run_all(
@@ -639,7 +825,7 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     mutations = generate(args.seed)
     if args.sample:
-        mutations = random.Random(args.seed).sample(mutations, min(args.sample, len(mutations)))
+        mutations = seeded_sample(mutations, args.sample, args.seed)
     experiments = sum(1 for m in mutations if not m.kind.startswith("rec-"))
     print(
         f"fuzz: {len(mutations)} bad inputs ({experiments} experiment files, "
