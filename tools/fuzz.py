@@ -594,24 +594,29 @@ def set_newline_mutations(rng: random.Random) -> Iterator[Mutation]:
 
 
 def deep_key_mutations(rng: random.Random) -> Iterator[Mutation]:
-    """Dotted keys of thousands of parts (a key, a header, an inline table, a --set): TOML's
-    parser took 2.4 GB for 20,000 parts in a 40 kB file."""
+    """Dotted keys of thousands of parts (keys, a header, an inline table's, a --set): TOML's
+    parser took 2.4 GB for a key of 20,000 parts in a 40 kB file (its cost grows with the
+    square of a key's parts; a header's and an inline table's were refused as too deep)."""
     for stem, doc in shipped_experiments().items():
         name = f"{stem}.toml"
-        parts = rng.choice([2_000, 20_000, 60_000])
+        parts = rng.choice([20_000, 40_000, 60_000])  # 2,000 parts cost tomllib little
         dotted = ".".join(["a"] * parts)
         quoted = ".".join(['"a.b"'] * parts)
-        lines = {
+        keys = {
             "a key": f"{dotted} = 1",
+            "a key of quoted parts": f"{quoted} = 1",
+            "a key spaced out": " . ".join(["'a'"] * parts) + " = 1",
+        }
+        shapes = {
             "a table header": f"[{dotted}]",
             "an array-of-tables header": f"[[{quoted}]]",
             "an inline table's key": f"zz = {{ {quoted} = 1 }}",
         }
-        for what in rng.sample(sorted(lines), 2):
+        for what, line in (rng.choice(sorted(keys.items())), rng.choice(sorted(shapes.items()))):
             yield Mutation(
                 "deep-keys",
                 f"{stem}: {what} of {parts} parts",
-                {name: dump(doc) + lines[what].encode() + b"\n"},
+                {name: dump(doc) + line.encode() + b"\n"},
                 name,
                 [name, "nested"],
                 command=rng.choice(["validate", "run"]),
