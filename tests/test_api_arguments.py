@@ -33,10 +33,10 @@ def handed(monkeypatch):
     given = {}
 
     def recorded(*args, **kwargs):
+        # whatever the runner's signature (its options may become one object)
         values = [*args, *kwargs.values()]
         given["experiment"] = next(v for v in values if hasattr(v, "raw"))
-        folder = next(v for v in values if isinstance(v, Path))
-        return SimpleNamespace(run_dir=folder)
+        return SimpleNamespace(run_dir=Path("not-run"))
 
     monkeypatch.setattr(runner, "run_experiment", recorded)
     return given
