@@ -5,7 +5,7 @@ control for electro-hydraulic systems". See README.md for the user guide and
 ``ehcli.api`` for the plugin contracts.
 """
 
-__all__ = ["API_VERSION", "Run", "__version__", "open", "run_file"]
+__all__ = ["API_VERSION", "Run", "UserError", "__version__", "open", "run_file"]
 
 #: Version of the plugin contract (``ehcli.api``; CHANGELOG.md). Every plugin
 #: class declares ``api_version``; the loader refuses another major or a newer
@@ -28,6 +28,10 @@ def __getattr__(name: str) -> object:
     if name == "__version__":
         globals()["__version__"] = version = _version()
         return version
+    if name == "UserError":  # what the API raises for bad arguments (one line)
+        from ehcli.errors import UserError
+
+        return UserError
     if name in ("Run", "run_file", "open"):
         from ehcli import notebook
 

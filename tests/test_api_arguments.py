@@ -220,3 +220,31 @@ def test_plot_refuses_a_string_for_a_list(stored, options, fragment):
 def test_compare_refuses_a_baseline_that_is_no_run(stored):
     with pytest.raises(UserError, match="baseline: give a path"):
         stored.compare(baseline=3)
+
+
+def test_the_error_the_api_raises_is_ehcli_user_error(tmp_path):
+    # the name for it: ehcli.UserError, the CLI's one-line error class
+    import ehcli
+    from ehcli.errors import UserError
+
+    assert ehcli.UserError is UserError and "UserError" in ehcli.__all__
+    with pytest.raises(ehcli.UserError, match="jobs: at least 1"):
+        ehcli.run_file(tmp_path / "x.toml", jobs=0)
+
+
+@pytest.mark.parametrize("text", ["\u0662.\u0661", "२.१", "2.1\u00b2"])
+def test_an_api_version_in_other_digits_is_no_version(text):
+    # \d took Arabic-Indic "٢.١" for 2.1
+    from ehcli.plugin.versions import parse_api_version
+
+    assert parse_api_version(text) is None
+    assert parse_api_version("2.1") == (2, 1)
+
+
+def test_a_progress_interval_in_other_digits_is_the_default(monkeypatch):
+    from ehcli.run import progress
+
+    monkeypatch.setenv(progress.INTERVAL_VARIABLE, "\u0663")  # float() reads it as 3.0
+    assert progress._log_interval() == progress.LOG_INTERVAL
+    monkeypatch.setenv(progress.INTERVAL_VARIABLE, "3")
+    assert progress._log_interval() == 3.0

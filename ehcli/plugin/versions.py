@@ -59,8 +59,9 @@ def _pin(release: str) -> str:
 
 
 def parse_api_version(version: str) -> tuple[int, int] | None:
-    """``"2.1"`` -> ``(2, 1)``; None for anything but ``MAJOR.MINOR`` in digits."""
-    match = re.fullmatch(r"(\d+)\.(\d+)", version)
+    """``"2.1"`` -> ``(2, 1)``; None for anything but ``MAJOR.MINOR`` in the digits 0-9
+    (``\\d`` would take another script's digits, "٢.١", as 2.1)."""
+    match = re.fullmatch(r"([0-9]+)\.([0-9]+)", version)
     return None if match is None else (int(match[1]), int(match[2]))
 
 

@@ -68,6 +68,8 @@ class _LogLines:
 
 def _log_interval() -> float:
     text = os.environ.get(INTERVAL_VARIABLE, "")
+    if not text.isascii():  # float() reads other scripts' digits too
+        return LOG_INTERVAL
     try:
         value = float(text)
     except ValueError:
