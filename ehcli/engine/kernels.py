@@ -6,34 +6,12 @@ from __future__ import annotations
 from collections.abc import Callable
 from typing import Any
 
-from llvmlite import ir
-from numba import types
-from numba.core import cgutils
 from numba.core.dispatcher import Dispatcher
-from numba.extending import intrinsic
 
-from ehcli.plugin.compiled import controller_kernel_signature
+from ehcli.plugin.compiled import address_intrinsic, controller_kernel_signature
 from ehcli.plugin.contracts import friction_kernel_signature
 
 __all__ = ["bound_entry_point", "controller_from_address", "is_cached", "kernel_from_address"]
-
-
-def _from_address(function_type: types.FunctionType) -> Any:
-    """An intrinsic: the cfunc at an address (an integer) as a callable of ``function_type``."""
-
-    @intrinsic
-    def from_address(typingctx: Any, address: Any) -> Any:
-        def codegen(context: Any, builder: Any, signature: Any, args: Any) -> Any:
-            function = cgutils.create_struct_proxy(function_type)(context, builder)
-            voidptr = context.get_value_type(types.voidptr)
-            function.c_addr = builder.inttoptr(args[0], voidptr)
-            function.py_addr = ir.Constant(voidptr, None)
-            function.jit_addr = ir.Constant(voidptr, None)
-            return function._getvalue()
-
-        return function_type(types.intp), codegen
-
-    return from_address
 
 
 #: The friction kernel at ``address`` (a cfunc's ``.address``) as a callable.
@@ -42,12 +20,12 @@ def _from_address(function_type: types.FunctionType) -> Any:
 #: unboxes a function object on each call (about 10 µs a call, more than a
 #: period of the plant for one case), and the loop compiles, and caches, once
 #: for every friction model. The address must be a cfunc of
-#: :data:`~ehcli.contracts.FRICTION_KERNEL_SIGNATURE`.
-kernel_from_address = _from_address(types.FunctionType(friction_kernel_signature()))
+#: :func:`~ehcli.plugin.contracts.friction_kernel_signature`.
+kernel_from_address = address_intrinsic(friction_kernel_signature)()
 
 #: The compiled controller step at ``address`` (a cfunc of
 #: :func:`~ehcli.plugin.compiled.controller_kernel_signature`), likewise.
-controller_from_address = _from_address(types.FunctionType(controller_kernel_signature()))
+controller_from_address = address_intrinsic(controller_kernel_signature)()
 
 
 def bound_entry_point(dispatcher: Dispatcher[Any], *args: object) -> Callable[..., Any]:

@@ -29,6 +29,11 @@ arithmetic in the same order, so the same numbers): :func:`lowpass_step`,
 :func:`differentiator_step`, :func:`desired_motion_step`, with
 :func:`pack_lowpass` to lay a :class:`~ehcli.api.LowPass`'s coefficients
 into a params row.
+
+The numpy ``step`` of a controller whose law is its kernel calls
+:meth:`ControllerKernel.each_case` (the kernel over every case of the
+batch, from Python), so that the law is written once and both loops run
+the same code.
 """
 
 from __future__ import annotations
@@ -48,10 +53,13 @@ if TYPE_CHECKING:
 __all__ = [
     "CONTROLLER_INPUTS",
     "CompiledStep",
+    "ControllerKernel",
     "DESIRED_MOTION_STATES",
     "DIFFERENTIATOR_STATES",
     "LOWPASS_COEFFICIENTS",
     "LOWPASS_STATES",
+    "address_intrinsic",
+    "controller_from_address",
     "controller_kernel",
     "controller_kernel_signature",
     "desired_motion_step",
@@ -109,7 +117,104 @@ def friction_estimate_signature() -> Signature:
     return types.float64(types.float64, types.CPointer(types.float64))
 
 
-def controller_kernel(function: Callable[..., None]) -> LazyCFunc:
+def address_intrinsic(signature: Callable[[], Signature]) -> Callable[[], Any]:
+    """A factory of the intrinsic ``from_address(address)``: the cfunc at an address (an
+    integer) as a callable of ``signature()``, for :class:`LazyIntrinsic`."""
+
+    def factory() -> Any:
+        from llvmlite import ir
+        from numba import types
+        from numba.core import cgutils
+        from numba.extending import intrinsic
+
+        function_type = types.FunctionType(signature())
+
+        @intrinsic
+        def from_address(typingctx: Any, address: Any) -> Any:
+            def codegen(context: Any, builder: Any, sig: Any, args: Any) -> Any:
+                function = cgutils.create_struct_proxy(function_type)(context, builder)
+                voidptr = context.get_value_type(types.voidptr)
+                function.c_addr = builder.inttoptr(args[0], voidptr)
+                function.py_addr = ir.Constant(voidptr, None)
+                function.jit_addr = ir.Constant(voidptr, None)
+                return function._getvalue()
+
+            return function_type(types.intp), codegen
+
+        return from_address
+
+    return factory
+
+
+#: The compiled controller step at ``address`` (a cfunc of
+#: :func:`controller_kernel_signature`) as a callable, inside numba code.
+#:
+#: A loop takes the kernel as a plain integer: numba then neither types nor
+#: unboxes a function object on each call, and the loop compiles, and
+#: caches, once for every controller.
+controller_from_address = LazyIntrinsic(address_intrinsic(controller_kernel_signature))
+
+
+@lazy_njit(cache=True)
+def _each_case(
+    address: int,
+    t: float,
+    inputs: Any,
+    params: Any,
+    state: Any,
+    out: Any,
+    estimate: int,
+    friction_params: Any,
+) -> None:
+    """The kernel at ``address`` on row i of every array, for every case i."""
+    kernel = controller_from_address(address)
+    for i in range(inputs.shape[0]):
+        kernel(
+            t,
+            inputs[i].ctypes,
+            params[i].ctypes,
+            state[i].ctypes,
+            out[i].ctypes,
+            estimate,
+            friction_params[i].ctypes,
+        )
+
+
+class ControllerKernel(LazyCFunc):
+    """A compiled controller step (:func:`controller_kernel`), also callable over a batch."""
+
+    def each_case(
+        self,
+        t: float,
+        inputs: np.ndarray,
+        params: np.ndarray,
+        state: np.ndarray,
+        out: np.ndarray,
+        estimate: int = 0,
+        friction_params: np.ndarray | None = None,
+    ) -> None:
+        """Run the kernel once for every case, from Python: what a numpy ``step`` calls.
+
+        Parameters
+        ----------
+        t : float
+            Time [s].
+        inputs : ndarray, shape (n, len(CONTROLLER_INPUTS))
+            Each case's :data:`CONTROLLER_INPUTS`.
+        params, state, out : ndarray, shape (n, P), (n, S), (n, O)
+            C-contiguous float64; ``state`` and ``out`` are written in place.
+        estimate : int
+            A friction model's :attr:`~ehcli.api.FrictionModel.estimate_kernel`
+            address; 0 (none) when the kernel does not call ``friction_estimate``.
+        friction_params : ndarray, shape (n, q), optional
+            The friction model's kernel parameters (default: none).
+        """
+        if friction_params is None:
+            friction_params = np.zeros((inputs.shape[0], 1))
+        _each_case(self.address, t, inputs, params, state, out, estimate, friction_params)
+
+
+def controller_kernel(function: Callable[..., None]) -> ControllerKernel:
     """Make ``function`` a compiled controller step (a numba cfunc, cached, compiled on first use).
 
     Parameters
@@ -121,10 +226,11 @@ def controller_kernel(function: Callable[..., None]) -> LazyCFunc:
 
     Returns
     -------
-    ehcli.plugin.lazy_numba.LazyCFunc
-        For :attr:`CompiledStep.kernel`.
+    ControllerKernel
+        For :attr:`CompiledStep.kernel`; its :meth:`~ControllerKernel.each_case`
+        runs it over a batch from a numpy ``step``.
     """
-    return LazyCFunc(function, controller_kernel_signature, cache=True)
+    return ControllerKernel(function, controller_kernel_signature, cache=True)
 
 
 def friction_estimate_kernel(function: Callable[[float, Any], float]) -> LazyCFunc:
