@@ -38,6 +38,8 @@ from ehcli.plugin.waveforms import evaluate_waveform
 
 __all__ = [
     "BatchResult",
+    "COMPILED",
+    "NUMPY",
     "PROGRESS_INTERVAL",
     "ProgressHook",
     "ReferenceBlocks",
@@ -46,6 +48,7 @@ __all__ = [
     "TIMESERIES_UNITS",
     "compile_note",
     "load_compiled_code",
+    "loop_of",
     "runs_compiled",
     "simulate_batch",
 ]
@@ -103,14 +106,27 @@ class StepError(RuntimeError):
     """A plugin raised, or returned something unusable, during the loop."""
 
 
+#: :attr:`BatchResult.loop`'s values: the whole loop compiled, or numpy's per sample.
+COMPILED, NUMPY = "compiled", "numpy"
+
+
 @dataclass
 class BatchResult:
-    """What one batch recorded: arrays of shape ``(samples, n)`` by column name."""
+    """What one batch recorded: arrays of shape ``(samples, n)`` by column name.
+
+    ``loop`` is the loop the batch ran, ``"compiled"`` (:mod:`ehcli.engine.compiled_loop`,
+    or a driven run's compiled blocks) or ``"numpy"`` (a Python loop over
+    samples calling the controller's ``step``); ``loop_reason`` says why it
+    ran numpy's (one line, e.g. ``controller 'x' has no compiled step``), ""
+    when it ran compiled.
+    """
 
     case_ids: list[int]
     t: np.ndarray
     columns: dict[str, np.ndarray]
     diverged_at: np.ndarray  # (n,), time [s] or NaN
+    loop: str = COMPILED
+    loop_reason: str = ""
 
 
 class ReferenceBlocks:
@@ -354,6 +370,8 @@ class _LoopRun:
     #: when not recording everything; None without an estimator
     estimates: np.ndarray | None
     signals: dict[str, np.ndarray]  # the controller's, by name
+    loop: str = COMPILED  # BatchResult.loop
+    loop_reason: str = ""  # BatchResult.loop_reason
 
 
 def _build_loop(cases: list[Case], recording: Recording | None, record_all: bool) -> _Loop:
@@ -410,31 +428,48 @@ def _build_loop(cases: list[Case], recording: Recording | None, record_all: bool
     return _Loop(cases, n, dt, samples, plant, ref_args, source, estimator, controller, record_all)
 
 
-def _compiled_step(loop: _Loop) -> CompiledStep | None:
-    """The controller's compiled step when the whole loop can run compiled, else None.
+def _numpy_reason(loop: _Loop) -> str:
+    """Why the batch cannot run compiled whatever its controller ("" when it can)."""
+    estimator = loop.estimator
+    model = loop.cases[0].config.estimator.model
+    if not isinstance(loop.source, SimulatedSource):
+        return "replay: a recording is played on the numpy loop"
+    if isinstance(estimator, KalmanBank) and estimator.keep_history:
+        return f"estimator {model!r} smooths: its history is kept in numpy"
+    if isinstance(estimator, ButterworthEstimator) and estimator.history_z is not None:
+        return f"estimator {model!r} smooths: its history is kept in numpy"
+    return ""
+
+
+def _compiled_step(loop: _Loop) -> tuple[CompiledStep | None, str]:
+    """The controller's compiled step when the whole loop can run compiled, else None and why.
 
     A simulation (a replay runs in Python), an estimator without a history
     (smoothing keeps one in numpy), and a controller whose own class (not
-    only a parent) defines :meth:`~ehcli.api.Controller.compiled`.
+    only a parent) defines :meth:`~ehcli.api.Controller.compiled`, which
+    returns a step for these settings.
     """
-    estimator = loop.estimator
-    if not isinstance(loop.source, SimulatedSource):
-        return None
-    if isinstance(estimator, KalmanBank) and estimator.keep_history:
-        return None
-    if isinstance(estimator, ButterworthEstimator) and estimator.history_z is not None:
-        return None
+    reason = _numpy_reason(loop)
+    if reason:
+        return None, reason
+    model = loop.cases[0].config.controller.model
     if "compiled" not in vars(type(loop.controller)):
         # a subclass may change step() without its parent's kernel knowing: it runs
         # compiled only when it declares compiled() itself
-        return None
+        return None, f"controller {model!r} has no compiled step"
     try:
-        return loop.controller.compiled()
+        step = loop.controller.compiled()
     except Exception as exc:
-        model = loop.cases[0].config.controller.model
         raise StepError(
             f"controller {model!r} failed to start its compiled step: {type(exc).__name__}: {exc}"
         ) from exc
+    if step is None:
+        friction = loop.cases[0].config.friction.model
+        return None, (
+            f"controller {model!r} has no compiled step for these settings "
+            f"(with friction {friction!r})"
+        )
+    return step, ""
 
 
 def _run_loop(loop: _Loop, progress: ProgressHook | None = None, compiled: bool = True) -> _LoopRun:
@@ -446,7 +481,7 @@ def _run_loop(loop: _Loop, progress: ProgressHook | None = None, compiled: bool 
     n, samples, source, estimator = loop.n, loop.samples, loop.source, loop.estimator
     model = loop.cases[0].config.controller.model
     t_axis = np.arange(samples) * loop.dt
-    step = _compiled_step(loop) if compiled else None
+    step, reason = _compiled_step(loop) if compiled else (None, "the numpy loop was asked for")
     if step is not None:
         assert isinstance(source, SimulatedSource)  # _compiled_step checked it
         run = run_compiled_blocks(
@@ -460,6 +495,7 @@ def _run_loop(loop: _Loop, progress: ProgressHook | None = None, compiled: bool 
             PROGRESS_INTERVAL,
         )
         return _LoopRun(t_axis, run.commands, run.references, run.estimates, run.signals)
+    assert reason  # the numpy loop runs only for a reason it can tell
     commands = np.empty((samples, n))
     references = np.empty((samples, n))
     estimates: np.ndarray
@@ -518,9 +554,8 @@ def _run_loop(loop: _Loop, progress: ProgressHook | None = None, compiled: bool 
         source.apply(k, u, t)
     if progress is not None:
         progress(samples)
-    return _LoopRun(
-        t_axis, commands, references, estimates if estimator is not None else None, signal_columns
-    )
+    recorded_estimates = estimates if estimator is not None else None
+    return _LoopRun(t_axis, commands, references, recorded_estimates, signal_columns, NUMPY, reason)
 
 
 def _assemble(loop: _Loop, run: _LoopRun) -> BatchResult:
@@ -553,14 +588,22 @@ def _assemble(loop: _Loop, run: _LoopRun) -> BatchResult:
     ordered.update(
         {name: values for name, values in recorded.items() if name.startswith("friction.")}
     )
-    return BatchResult([case.index for case in loop.cases], run.t, ordered, loop.source.diverged_at)
+    ids = [case.index for case in loop.cases]
+    return BatchResult(ids, run.t, ordered, loop.source.diverged_at, run.loop, run.loop_reason)
+
+
+def loop_of(cases: list[Case], recording: Recording | None = None) -> tuple[str, str]:
+    """The loop a batch of ``cases`` runs on and why: :attr:`BatchResult.loop` and
+    :attr:`BatchResult.loop_reason`, without running it (see :func:`simulate_batch`)."""
+    if _driven(cases, recording):
+        return COMPILED, ""
+    step, reason = _compiled_step(_build_loop(cases, recording, record_all=False))
+    return (COMPILED, "") if step is not None else (NUMPY, reason)
 
 
 def runs_compiled(cases: list[Case], recording: Recording | None = None) -> bool:
     """Whether a batch of ``cases`` runs on the compiled loop (see :func:`simulate_batch`)."""
-    if _driven(cases, recording):
-        return True
-    return _compiled_step(_build_loop(cases, recording, record_all=False)) is not None
+    return loop_of(cases, recording)[0] == COMPILED
 
 
 #: What numba compiles on a first run, and about how long it takes [s] (2 idle cores).
