@@ -2,10 +2,14 @@
 
 The second method is the Python loop over samples calling the controller's
 numpy ``step`` (``simulate_batch(..., compiled=False)``), itself checked
-against solve_ivp, filterpy and the paper elsewhere. Every recorded column
-must be equal (NaN where NaN), for each controller with a compiled step and
-the settings its kernel branches on; and the conformance check compares each
-kernel with its numpy step on nominal inputs.
+against solve_ivp, filterpy and the paper elsewhere. The built-in
+controllers' numpy ``step`` runs the same per-case kernel as the compiled
+loop (ehcli_builtin.force_law), so what is compared is the two drivers: the
+sensors, the estimators, the inputs, the friction's estimate (the model's
+numpy ``estimate`` in one, its compiled one in the other). Every recorded
+column must be equal (NaN where NaN), for each controller with a compiled
+step and the settings its kernel branches on; and the conformance check
+compares each kernel with its numpy step on nominal inputs.
 """
 
 from __future__ import annotations
@@ -16,7 +20,7 @@ from conftest import REPO, base_experiment
 
 from ehcli.api import check_compiled_step, check_friction_model
 from ehcli.config import load_experiment
-from ehcli.engine.loop import runs_compiled, simulate_batch
+from ehcli.engine.loop import loop_of, runs_compiled, simulate_batch
 from ehcli.plugin.registry import load_plugin
 from ehcli.run.runner import plan_batches
 
@@ -26,6 +30,7 @@ NOISY = {"position_noise": 1.0e-6, "pressure_noise": 2.0e4, "spool_noise": 1.0e-
 def _assert_same(cases):
     compiled = simulate_batch(cases, None, True, compiled=True)
     reference = simulate_batch(cases, None, True, compiled=False)
+    assert reference.loop == "numpy" and reference.loop_reason == "the numpy loop was asked for"
     assert list(compiled.columns) == list(reference.columns)
     for name, values in reference.columns.items():
         np.testing.assert_array_equal(compiled.columns[name], values, err_msg=name)
@@ -40,6 +45,16 @@ def _cases(write_experiment, replace_controller=None, **tables):
         doc["controller"] = replace_controller
     return load_experiment(write_experiment(doc)).cases
 
+
+#: fig10-full's gains (the full controller, switched adaptation on a)
+FULL = {
+    "model": "alleyne-full",
+    "k3": 149.6,
+    "k4": 1662.0,
+    "coupling": 9.962e-22,
+    "gamma_a": 6.642e6,
+    "derivative_cutoff": 449.9,
+}
 
 CONFIGURATIONS = {
     "c2 butterworth, no estimator": {},
@@ -89,14 +104,67 @@ CONFIGURATIONS = {
             "feedforward_velocity": "desired-sign",
         },
     },
+    # the full backstepping controller (eq. 22): both adaptations, the friction feedforward
+    # with its on-line magnitude, the filtered force estimate, the hydraulic estimator
+    "full switched-a, kalman, measured feedforward, noise": {
+        "estimator": {"model": "constant-acceleration", "bandwidth": 43.0},
+        "friction": {"model": "karnopp-stribeck"},
+        "sensors": NOISY,
+        "controller": {**FULL, "velocity": "kalman", "friction_feedforward": True},
+    },
+    "full gradient-c, desired-sign feedforward adapted (friction_rate), LuGre": {
+        "estimator": {"model": "constant-acceleration", "bandwidth": 48.0},
+        "friction": {"model": "lugre"},
+        "sensors": NOISY,
+        "controller": {
+            **FULL,
+            "adaptation": "gradient-c",
+            "gamma_c": 1.0e5,
+            "c0": 6.4e9,
+            "velocity": "kalman",
+            "friction_feedforward": True,
+            "feedforward_velocity": "desired-sign",
+            "feedforward_lead": 0.002,
+            "friction_rate": 30.0,
+            "friction_min_speed": 0.0,
+            "friction_holdoff": 0.0,
+        },
+    },
+    "full butterworth velocity, adapted feedforward on the filtered force, force loop": {
+        "friction": {"model": "karnopp-stribeck"},
+        "controller": {
+            **FULL,
+            "friction_feedforward": True,
+            "feedforward_velocity": "desired",
+            "friction_rate": 30.0,
+            "friction_min_speed": 0.0,
+            "friction_holdoff": 0.0,
+            "force_loop_Ki": 2.0,
+            "pressure_cutoff": 200.0,
+        },
+    },
+    "full hydraulic estimator, no adaptation, coulomb-viscous, quantized": {
+        "estimator": {"model": "hydraulic", "plant": {"c_neg": 8e9, "a": 1.2e10}},
+        "friction": {"model": "coulomb-viscous"},
+        "sensors": {**NOISY, "position_quantum": 1e-6},
+        "controller": {
+            **FULL,
+            "adaptation": "none",
+            "velocity": "kalman",
+            "friction_feedforward": True,
+        },
+    },
 }
 
 
 @pytest.mark.parametrize("name", CONFIGURATIONS)
 def test_compiled_loop_equals_the_numpy_loop(name, write_experiment):
-    cases = _cases(write_experiment, **CONFIGURATIONS[name])
-    assert runs_compiled(cases), "this configuration should run compiled"
-    _assert_same(cases)
+    tables = dict(CONFIGURATIONS[name])
+    replace = tables.pop("controller") if name.startswith("full") else None  # not C2's keys
+    cases = _cases(write_experiment, replace, **tables)
+    assert loop_of(cases) == ("compiled", ""), "this configuration should run compiled"
+    compiled = _assert_same(cases)
+    assert compiled.loop == "compiled" and compiled.loop_reason == ""
 
 
 def test_pi_compiled_equals_numpy_with_saturation(write_experiment):
@@ -175,9 +243,31 @@ def test_a_subclass_that_does_not_declare_compiled_runs_its_own_step(write_exper
     assert not np.array_equal(result.columns["u"], plain.columns["u"])
 
 
-def test_smoothing_and_replay_stay_on_the_numpy_loop(write_experiment):
+def test_smoothing_stays_on_the_numpy_loop_and_says_so(write_experiment):
     cases = _cases(write_experiment, estimator={"model": "constant-acceleration", "smooth": True})
     assert not runs_compiled(cases)
+    reason = "estimator 'constant-acceleration' smooths: its history is kept in numpy"
+    assert loop_of(cases) == ("numpy", reason)
+    result = simulate_batch(cases, None, False)
+    assert (result.loop, result.loop_reason) == ("numpy", reason)
+
+
+def test_a_controller_without_a_compiled_step_says_so(write_experiment):
+    from ehcli_builtin.simplified import AlleyneC2
+
+    class Plain(AlleyneC2):  # inherits compiled() without declaring it
+        pass
+
+    cases = _cases(write_experiment)
+    for case in cases:
+        case.controller_cls = Plain
+    assert loop_of(cases) == ("numpy", "controller 'alleyne-c2' has no compiled step")
+
+
+def test_the_full_controllers_paper_files_run_compiled():
+    for name in ("fig08-full-10hz", "fig09-full-square", "fig10-full"):
+        cases = load_experiment(REPO / f"experiments/paper/{name}.toml").cases
+        assert loop_of(cases) == ("compiled", ""), name
 
 
 def test_fig14_runs_compiled_and_equals_the_numpy_loop():
@@ -193,6 +283,8 @@ def test_fig14_runs_compiled_and_equals_the_numpy_loop():
         ("alleyne-c2", {"velocity": "kalman", "friction_feedforward": True}),
         ("alleyne-c2ff", {"friction_feedforward": True, "feedforward_velocity": "desired-sign"}),
         ("alleyne-c1", {"force_loop_Ki": 3.0}),
+        ("alleyne-full", {"velocity": "kalman", "friction_feedforward": True}),
+        ("alleyne-full", {"adaptation": "gradient-c", "gamma_c": 1e5, "force_loop_Ki": 2.0}),
         ("pi", {"pressure_cutoff": 70.0}),
     ],
 )
@@ -203,12 +295,14 @@ def test_conformance_of_the_builtin_compiled_steps(model, params):
 
 
 def test_a_compiled_step_that_differs_is_caught():
+    from ehcli_builtin.force_law import PARAMS
+
     plugin = load_plugin("controller", "alleyne-c2", "test")
 
     class Off(plugin):  # type: ignore[misc, valid-type]
         def compiled(self):
             step = super().compiled()
-            step.params[:, 15] *= 1.0 + 1e-9  # K3, by a part in 10^9
+            step.params[:, PARAMS.at.K3] *= 1.0 + 1e-9  # K3, by a part in 10^9
             return step
 
     with pytest.raises(AssertionError, match="command differs"):

@@ -10,12 +10,13 @@ The law is checked against its closed form (the exact exponential of
 velocity alone) and against its Lyapunov function; the closed loop against
 the targets of issue 24 on the shipped paper files, with the plant's friction
 25 % above and below what the feedforward assumes (as tools/robustness.py's
-rows); the compiled C1/C2 step against its numpy twin; the conformance
+rows); the compiled step against the numpy loop (one kernel, two drivers); the conformance
 suite with the option on.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import tomllib
 
 import numpy as np
@@ -314,8 +315,7 @@ def test_every_builtin_conforms_with_the_adapted_magnitude(model, cli):
     plugin = load_plugin("controller", model, "test")
     friction = load_plugin("friction", "karnopp-stribeck", "test")
     check_controller(plugin, SLIDING_ALWAYS, friction)
-    if model != "alleyne-full":  # the full controller has no compiled step
-        check_compiled_step(plugin, SLIDING_ALWAYS, friction)
+    check_compiled_step(plugin, SLIDING_ALWAYS, friction)
 
 
 @pytest.mark.parametrize(
@@ -347,9 +347,15 @@ def test_the_feedforward_is_margin_times_magnitude_times_the_model():
     t, meas, ref = sequence[40]
     v = np.array([0.03])
     for margin in (1.0, 1.25):
-        keys = {"friction_feedforward": True, "feedforward_scale": 0.8, "friction_margin": margin}
+        keys = {
+            "velocity": "true",  # the velocity given, v
+            "friction_feedforward": True,
+            "feedforward_scale": 0.8,
+            "friction_margin": margin,
+        }
         params = stack_params([plugin.Params.model_validate(keys)])
         controller = plugin(params, plant, friction, 1, DT)
-        x3d = controller.desired_pressure(meas, ref, v)
+        controller.step(t, dataclasses.replace(meas, v_true=v), ref)
+        x3d = controller.signals()["x3d"]
         expected = (ref.F_d + margin * 0.8 * _karnopp_shape(v)) / plant.A
         np.testing.assert_allclose(x3d, expected, rtol=1e-14)

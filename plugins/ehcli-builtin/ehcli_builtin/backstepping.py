@@ -20,6 +20,10 @@ and is left out of it, as in the paper); x4d' is x4d differentiated through a
 integrated by RK4 at the controller rate with the law's inputs linear across
 the period; the law's right side does not depend on the estimate, so this is
 the trapezoidal rule on the last two samples.
+
+The law is :mod:`ehcli_builtin.force_law`'s kernel (variant ``full``), which
+both loops run; this class holds its keys, signals and the blocks it is set
+up from.
 """
 
 from typing import Literal
@@ -27,20 +31,15 @@ from typing import Literal
 import numpy as np
 from pydantic import Field
 
-from ehcli.api import (
-    Differentiator,
-    Measurement,
-    ReferenceSample,
-    Signal,
-    SwitchedEstimate,
-)
+from ehcli.api import CompiledStep, Differentiator, Signal, SwitchedEstimate
 
 from .common import ForceController, ForceControllerParams
+from .force_law import ForceLawController
 
 __all__ = ["AlleyneFull"]
 
 
-class AlleyneFull(ForceController):
+class AlleyneFull(ForceLawController):
     """Backstepping with switched adaptation on a, or gradient adaptation on c."""
 
     class Params(ForceControllerParams):
@@ -68,58 +67,15 @@ class AlleyneFull(ForceController):
     }
     CUTOFFS = (*ForceController.CUTOFFS, "derivative_cutoff")
 
+    VARIANT = "full"
+
     def setup(self) -> None:
         super().setup()
         params, plant, n, dt = self.params, self.plant, self.n, self.dt
         self.a_hat = SwitchedEstimate(params.a_pos0, params.a_neg0, n)
         self.c_hat = np.where(params.c0 > 0.0, params.c0, plant.c_pos).astype(float)
         self.spool_rate = Differentiator(params.derivative_cutoff, 1.0 / dt, n)
-        self._previous_rate: np.ndarray | None = None
-        self._x4d = np.zeros(n)
 
-    def step(self, t: float, meas: Measurement, ref: ReferenceSample) -> np.ndarray:
-        p, plant = self.params, self.plant
-        v = self.velocity(meas)
-        x3 = self.pressure(meas)
-        x4 = meas.x_spool
-        x3d = self.desired_pressure(meas, ref, v)
-        dx3d = ref.dF_d / plant.A
-        e3 = x3 - x3d
-        s = np.sqrt(np.maximum(plant.Ps - np.sign(x4) * x3, plant.eps))
-        a_hat = self.a_hat.current(x4)
-        # eq. 22: desired spool position, then the spool loop through the valve model
-        x4d = (a_hat * v + plant.lam * x3 + dx3d - p.k3 * e3) / (self.c_hat * s)
-        e4 = x4 - x4d
-        u = (
-            plant.tau
-            / plant.K
-            * (x4 / plant.tau + self.spool_rate(x4d) - p.k4 * e4 - p.coupling * self.c_hat * e3 * s)
-        )
-        self._adapt(x4, v, e3, s)
-        self._x4d = x4d
-        return u
-
-    def _adapt(self, x4: np.ndarray, v: np.ndarray, e3: np.ndarray, s: np.ndarray) -> None:
-        p = self.params
-        if p.adaptation == "switched-a":
-            rate = -p.gamma_a * v * e3
-        elif p.adaptation == "gradient-c":
-            rate = p.gamma_c * e3 * s * x4
-        else:
-            return
-        previous = rate if self._previous_rate is None else self._previous_rate
-        increment = 0.5 * self.dt * (previous + rate)
-        self._previous_rate = rate
-        if p.adaptation == "switched-a":
-            self.a_hat.update(x4, increment, p.a_min, p.a_max)
-        else:
-            self.c_hat = np.maximum(self.c_hat + increment, 1.0)
-
-    def signals(self) -> dict[str, np.ndarray]:
-        return {
-            **super().signals(),
-            "a_hat_pos": self.a_hat.positive,
-            "a_hat_neg": self.a_hat.negative,
-            "c_hat": self.c_hat,
-            "x4d": self._x4d,
-        }
+    def compiled(self) -> CompiledStep | None:
+        """The law for the compiled loop (:mod:`ehcli_builtin.force_law`)."""
+        return self.compiled_step()

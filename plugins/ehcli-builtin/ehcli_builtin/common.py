@@ -38,6 +38,9 @@ Kalman by default) when it runs, else a Butterworth-filtered differentiation
 at ``force_estimate_cutoff``. Friction acts outside the
 pressure loop, so a pressure-tracking law cannot see it; the outer loop
 closes on the estimated force instead.
+
+The arithmetic is :mod:`ehcli_builtin.force_law`'s kernel (one source for
+both loops); this module holds the keys and the blocks it is set up from.
 """
 
 from typing import ClassVar, Literal, Self, cast
@@ -47,14 +50,11 @@ from pydantic import BaseModel, Field, model_validator
 
 from ehcli.api import (
     Controller,
-    DesiredMotion,
     ExperimentContext,
     FilteredForceEstimate,
     FrictionMagnitudeEstimate,
     LowPass,
-    Measurement,
     PluginParams,
-    ReferenceSample,
     Signal,
     VelocityName,
     VelocitySource,
@@ -140,7 +140,13 @@ class ForceControllerParams(PluginParams):
 
 
 class ForceController(Controller):
-    """Base of the paper's controllers: velocity, filtered pressure, desired pressure."""
+    """Base of the paper's controllers: their shared keys, needs and blocks.
+
+    ``setup()`` builds the blocks whose coefficients and initial values the
+    law's rows take (:func:`ehcli_builtin.force_law.force_law_rows`); the law
+    itself, the desired pressure above included, is
+    :mod:`ehcli_builtin.force_law`'s kernel, which both loops run.
+    """
 
     api_version = "2.1"
 
@@ -178,13 +184,11 @@ class ForceController(Controller):
         rate = 1.0 / dt
         self.velocity = VelocitySource(params.velocity, params.velocity_cutoff, rate, n)
         self.pressure_filter = LowPass(params.pressure_cutoff, rate, n)
-        self.desired = DesiredMotion(plant.m, plant.k, plant.b, dt)
         self.force_estimate = FilteredForceEstimate(
             plant.m, plant.k, plant.b, params.force_estimate_cutoff, rate, n
         )
         # float keys are arrays over the batch: the loop is on when any case has it
         self.force_loop = bool(np.any(params.force_loop_Ki > 0.0))
-        self.force_integral = np.zeros(n)
         # the adapted magnitude, with the feedforward it scales: on when any case adapts
         # (a rate of 0 holds the others' exactly)
         self.adapts_friction = params.friction_feedforward and bool(
@@ -200,73 +204,3 @@ class ForceController(Controller):
             dt,
             n,
         )
-        self._x3d = np.zeros(n)
-        self._force_hat = np.zeros(n)
-        self._friction_hat = np.zeros(n)
-        self._friction_observed = np.zeros(n)
-
-    def desired_pressure(
-        self, meas: Measurement, ref: ReferenceSample, v: np.ndarray
-    ) -> np.ndarray:
-        """x3d [Pa] at this sample (eq. 23 and the outer loop); advances the loop's integral
-        and the adapted friction magnitude."""
-        p = self.params
-        force = ref.F_d
-        v_ff = v
-        if p.friction_feedforward:
-            v_ff = self.feedforward_velocity(ref, v)
-            # eq. 23 with the magnitude θ̂: feedforward_scale, or its adapted value
-            magnitude = p.friction_margin * self.friction_magnitude.scale
-            self._friction_hat = magnitude * self.friction.estimate(v_ff)
-            force = force + self._friction_hat
-        if self.force_loop or self.adapts_friction:
-            # the estimator's force when there is one (Kalman), else the filtered one
-            self._force_hat = (
-                meas.force_hat if meas.force_hat is not None else self.force_estimate(meas.x)
-            )
-        if self.force_loop:
-            force = force + p.force_loop_Ki * self.force_integral
-            self.force_integral = self.force_integral + (ref.F_d - self._force_hat) * self.dt
-        if self.adapts_friction:
-            # the observed friction against the model's shape at the measured velocity,
-            # where the friction acts
-            self._friction_observed = self.observed_friction(meas, self._force_hat)
-            self.friction_magnitude.update(
-                self._friction_observed, self.friction.estimate(v), v, v_ff
-            )
-        self._x3d = force / self.plant.A
-        return self._x3d
-
-    def feedforward_velocity(self, ref: ReferenceSample, v: np.ndarray) -> np.ndarray:
-        """The velocity [m/s] the friction feedforward is taken at (``feedforward_velocity``)."""
-        p = self.params
-        if p.feedforward_velocity == "measured":
-            return v
-        # x2d(t + lead) ~ x2d + lead x2d'
-        v_ff = self.desired.step(ref.F_d, ref.dF_d) + p.feedforward_lead * self.desired.acceleration
-        if p.feedforward_velocity == "desired-sign":
-            return np.sign(v_ff) * np.abs(v)
-        return v_ff
-
-    def observed_friction(self, meas: Measurement, force_hat: np.ndarray) -> np.ndarray:
-        """The friction [N] the measurements show: ``A P_L − F̂`` (paper eq. 4).
-
-        What the adapted magnitude learns from; an estimator that estimates the
-        friction (a disturbance) itself could give it here instead (the compiled
-        step computes the same, :mod:`.compiled_steps`).
-        """
-        return self.plant.A * meas.p_load - force_hat
-
-    def pressure(self, meas: Measurement) -> np.ndarray:
-        """The load pressure through the controller's filter [Pa]."""
-        return self.pressure_filter(meas.p_load)
-
-    def signals(self) -> dict[str, np.ndarray]:
-        out = {"x3d": self._x3d}
-        if self.force_loop:
-            out["force_hat"] = self._force_hat
-        if self.adapts_friction:
-            out["friction_hat"] = self._friction_hat
-            out["friction_observed"] = self._friction_observed
-            out["friction_scale"] = self.friction_magnitude.scale
-        return out
