@@ -281,7 +281,7 @@ class CompiledStep:
 
     Attributes
     ----------
-    kernel : LazyCFunc
+    kernel : ControllerKernel
         From :func:`controller_kernel`.
     params : ndarray, shape (n, P)
         One row of constants per case.
@@ -292,7 +292,7 @@ class CompiledStep:
         the ``out`` slot (>= 1) that holds it.
     """
 
-    kernel: LazyCFunc
+    kernel: ControllerKernel
     params: np.ndarray
     state: np.ndarray
     signals: tuple[tuple[str, int], ...]

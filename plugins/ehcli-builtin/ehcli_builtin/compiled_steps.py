@@ -1,8 +1,8 @@
-"""The ``pi`` controller's compiled step (the paper's force controllers': :mod:`.force_law`).
+"""The ``pi`` controller's law, as its per-case kernel (the force controllers': :mod:`.force_law`).
 
-The kernel repeats :class:`ehcli_builtin.pi.PIForce`'s numpy ``step`` in the
-same order, so both give the same numbers; ``ehcli.api.check_compiled_step``
-compares them (tests/test_compiled_loop.py).
+Both loops run it: the compiled loop for each case and sample, and
+:class:`ehcli_builtin.pi.PIForce`'s numpy ``step`` over the batch
+(``each_case``).
 """
 
 from typing import Any
@@ -10,7 +10,6 @@ from typing import Any
 import numpy as np
 
 from ehcli.api import (
-    CONTROLLER_INPUTS,
     LOWPASS_COEFFICIENTS,
     LOWPASS_STATES,
     CompiledStep,
@@ -19,11 +18,11 @@ from ehcli.api import (
     pack_lowpass,
 )
 
-from .rows import Row
+from .rows import INPUTS, Row
 
 __all__ = ["pi_step"]
 
-IN = Row("Inputs", CONTROLLER_INPUTS).at
+IN = INPUTS.at
 PI_PARAMS = Row("PIParams", ["A", "Kp", "Ki", "u_max", "dt", ("pressure_lp", LOWPASS_COEFFICIENTS)])
 PI_STATE = Row("PIState", [("pressure", LOWPASS_STATES), "integral"])
 P, S = PI_PARAMS.at, PI_STATE.at

@@ -28,7 +28,6 @@ from typing import Any, ClassVar
 import numpy as np
 
 from ehcli.api import (
-    CONTROLLER_INPUTS,
     DESIRED_MOTION_STATES,
     DIFFERENTIATOR_STATES,
     LOWPASS_COEFFICIENTS,
@@ -46,11 +45,10 @@ from ehcli.api import (
 )
 
 from .common import ForceController
-from .rows import Row
+from .rows import INPUTS, Row, pack_inputs
 
 __all__ = ["ForceLawController", "force_law_rows"]
 
-INPUTS = Row("Inputs", CONTROLLER_INPUTS)
 #: The params row: the plant, the shared keys, each variant's own, the filters.
 PARAMS = Row(
     "ForceLawParams",
@@ -397,21 +395,6 @@ def force_law_rows(controller: Any, variant: str) -> ForceLawRows:
         "c_hat": getattr(controller, "c_hat", 0.0),
     }
     return ForceLawRows(PARAMS.pack(n, values), STATE.pack(n, state), _signals(controller, variant))
-
-
-def pack_inputs(meas: Measurement, ref: ReferenceSample, inputs: np.ndarray) -> np.ndarray:
-    """A sample's :data:`~ehcli.api.CONTROLLER_INPUTS` for every case, into ``inputs`` (n, 11).
-
-    As the compiled loop gives them: NaN for what the measurement lacks,
-    ``has_estimator`` 1.0 when the estimator's states are there.
-    """
-    for name in ("x", "p_load", "x_spool", "x_hat", "v_hat", "a_hat", "force_hat", "v_true"):
-        value = getattr(meas, name)
-        inputs[:, getattr(IN, name)] = np.nan if value is None else value
-    inputs[:, IN.has_estimator] = 0.0 if meas.x_hat is None else 1.0
-    inputs[:, IN.F_d] = ref.F_d
-    inputs[:, IN.dF_d] = ref.dF_d
-    return inputs
 
 
 class ForceLawController(ForceController):

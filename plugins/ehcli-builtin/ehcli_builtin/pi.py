@@ -3,7 +3,8 @@
     e = F_d - A p_load,     u = Kp e + Ki ∫ e dt
 
 The integral is frozen while the command is saturated in the direction
-that would wind it up further (conditional integration).
+that would wind it up further (conditional integration). The law is
+:mod:`ehcli_builtin.compiled_steps`' kernel, which both loops run.
 """
 
 import numpy as np
@@ -21,6 +22,7 @@ from ehcli.api import (
 )
 
 from .compiled_steps import pi_step
+from .rows import INPUTS, pack_inputs
 
 __all__ = ["PIForce", "PIParams"]
 
@@ -50,22 +52,20 @@ class PIForce(Controller):
         super().setup()
         params, n, dt = self.params, self.n, self.dt
         self.pressure_filter = LowPass(params.pressure_cutoff, 1.0 / dt, n)
-        self.integral = np.zeros(n)
-        self._error = np.zeros(n)
+        # the law is its kernel (compiled_steps._pi): the numpy step runs it over the batch
+        self._law = pi_step(self)
+        self._state = self._law.state.copy()
+        self._inputs = np.zeros((n, INPUTS.width))
+        self._out = np.zeros((n, self._law.outputs))
 
     def step(self, t: float, meas: Measurement, ref: ReferenceSample) -> np.ndarray:
-        p = self.params
-        error = ref.F_d - self.plant.A * self.pressure_filter(meas.p_load)
-        u = p.Kp * error + p.Ki * self.integral
-        u_max = self.plant.u_max
-        winding_up = ((u >= u_max) & (error > 0.0)) | ((u <= -u_max) & (error < 0.0))
-        self.integral = self.integral + np.where(winding_up, 0.0, error * self.dt)
-        self._error = error
-        return u
+        inputs = pack_inputs(meas, ref, self._inputs)
+        self._law.kernel.each_case(t, inputs, self._law.params, self._state, self._out)
+        return self._out[:, 0].copy()
 
     def signals(self) -> dict[str, np.ndarray]:
-        return {"error": self._error, "integral": self.integral}
+        return {name: self._out[:, slot].copy() for name, slot in self._law.signals}
 
     def compiled(self) -> CompiledStep:
-        """The same law compiled (:mod:`ehcli_builtin.compiled_steps`)."""
+        """The same law for the compiled loop (:mod:`ehcli_builtin.compiled_steps`)."""
         return pi_step(self)

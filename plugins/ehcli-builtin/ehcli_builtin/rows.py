@@ -22,7 +22,9 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["Row"]
+from ehcli.api import CONTROLLER_INPUTS, Measurement, ReferenceSample
+
+__all__ = ["INPUTS", "Row", "pack_inputs"]
 
 
 class Row:
@@ -84,3 +86,22 @@ class Row:
             else:
                 rows[:, at : at + width] = np.broadcast_to(array, (n, width))
         return rows
+
+
+#: The loop's inputs row (``CONTROLLER_INPUTS``), the same for every kernel.
+INPUTS = Row("Inputs", CONTROLLER_INPUTS)
+
+
+def pack_inputs(meas: Measurement, ref: ReferenceSample, inputs: np.ndarray) -> np.ndarray:
+    """A sample's :data:`~ehcli.api.CONTROLLER_INPUTS` for every case, into ``inputs`` (n, 11).
+
+    As the compiled loop gives them: NaN for what the measurement lacks,
+    ``has_estimator`` 1.0 when the estimator's states are there.
+    """
+    for name in ("x", "p_load", "x_spool", "x_hat", "v_hat", "a_hat", "force_hat", "v_true"):
+        value = getattr(meas, name)
+        inputs[:, getattr(INPUTS.at, name)] = np.nan if value is None else value
+    inputs[:, INPUTS.at.has_estimator] = 0.0 if meas.x_hat is None else 1.0
+    inputs[:, INPUTS.at.F_d] = ref.F_d
+    inputs[:, INPUTS.at.dF_d] = ref.dF_d
+    return inputs
