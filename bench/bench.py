@@ -6,6 +6,9 @@ sensor noise, the Kalman estimator on), with overrides:
 
 (a) one case, every signal recorded and stored, through the CLI: the real-time
     factor from run.json's compute seconds (numba's start-up apart);
+(a2) the full backstepping controller's paper files (fig08, fig09, fig10), one case each,
+    through the CLI: the real-time factor, and fig10 on the numpy loop (the same
+    kernel called from Python each sample) in the same run, as the baseline;
 (b) a 1000-case Monte Carlo sweep over plant.a, plant.c_neg and controller.K3,
     metrics only, on 2 local processes, against the compiled plant alone on
     the same 1000 cases (held at their equilibrium command, on 2 threads);
@@ -276,6 +279,31 @@ def plant_alone(experiment) -> float:
     return time.perf_counter() - t0
 
 
+def full_controller(tmp: Path) -> None:
+    """(a2): fig08-10 compiled through the CLI, and fig10 on the numpy loop."""
+    from ehcli.engine.loop import loop_of, simulate_batch
+
+    print("(a2) the full controller, one case, `ehcli run` (run.json's compute seconds)")
+    factors = []
+    for name in ("fig08-full-10hz", "fig09-full-square", "fig10-full"):
+        path = REPO / "experiments/paper" / f"{name}.toml"
+        timings = run_json_timings([str(path)], tmp / name)
+        experiment = load_experiment(path)
+        duration = experiment.config.experiment.duration
+        factor = duration / timings["compute_seconds"]
+        factors.append(factor)
+        loop = "/".join(x for x in loop_of(experiment.cases) if x)
+        print(f"    {name}: {loop} loop, real-time factor {factor:.0f}x (target >= 200x)")
+    experiment = load_experiment(REPO / "experiments/paper/fig10-full.toml")
+    t0 = time.perf_counter()
+    simulate_batch(experiment.cases, None, True, compiled=False)
+    numpy_factor = experiment.config.experiment.duration / (time.perf_counter() - t0)
+    print(
+        f"    fig10 on the numpy loop: {numpy_factor:.0f}x real time; "
+        f"compiled/numpy {factors[-1] / numpy_factor:.1f}x"
+    )
+
+
 def main():
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
@@ -291,6 +319,8 @@ def main():
             f"{duration / one['compute_seconds']:.0f}x   (target >= 100x)   "
             f"numba's start-up {one['startup_seconds']:.2f} s, wall {one['wall_seconds']:.2f} s"
         )
+
+        full_controller(tmp)
 
         mc = [MONTE_CARLO % 1000, METRICS_ONLY]
         batched, experiment = timed_run(mc, tmp / "mc", jobs=2)
