@@ -20,7 +20,7 @@ from conftest import REPO, base_experiment
 
 from ehcli.api import check_compiled_step, check_friction_model
 from ehcli.config import load_experiment
-from ehcli.engine.loop import loop_of, runs_compiled, simulate_batch
+from ehcli.engine.loop import loop_of, simulate_batch
 from ehcli.plugin.registry import load_plugin
 from ehcli.run.runner import plan_batches
 
@@ -243,13 +243,30 @@ def test_a_subclass_that_does_not_declare_compiled_runs_its_own_step(write_exper
     assert not np.array_equal(result.columns["u"], plain.columns["u"])
 
 
-def test_smoothing_stays_on_the_numpy_loop_and_says_so(write_experiment):
-    cases = _cases(write_experiment, estimator={"model": "constant-acceleration", "smooth": True})
-    assert not runs_compiled(cases)
-    reason = "estimator 'constant-acceleration' smooths: its history is kept in numpy"
-    assert loop_of(cases) == ("numpy", reason)
-    result = simulate_batch(cases, None, False)
-    assert (result.loop, result.loop_reason) == ("numpy", reason)
+@pytest.mark.parametrize(
+    "estimator",
+    [
+        {"model": "constant-acceleration", "bandwidth": 58.0, "smooth": True},
+        {"model": "constant-jerk", "bandwidth": 40.0, "smooth": True},
+        {"model": "butterworth", "cutoff": 60.0, "smooth": True},
+    ],
+)
+def test_a_smoothing_estimator_runs_compiled_and_smooths_alike(estimator, write_experiment):
+    # the compiled loop fills the estimator's history; its smoother (numpy) runs after
+    cases = _cases(write_experiment, estimator=estimator, sensors=NOISY)
+    assert loop_of(cases) == ("compiled", "")
+    compiled = _assert_same(cases)
+    assert np.all(np.isfinite(compiled.columns["force_hat_smooth"]))
+
+
+def test_a_diverging_case_smooths_alike(write_experiment):
+    doc = base_experiment(
+        experiment={"duration": 0.6, "substeps": 1},
+        estimator={"model": "constant-acceleration", "bandwidth": 58.0, "smooth": True},
+        controller={"velocity": "kalman"},
+        sweep={"grid": {"plant.tau": [3e-3, 1e-5]}},
+    )
+    _assert_same(load_experiment(write_experiment(doc)).cases)
 
 
 def test_a_controller_without_a_compiled_step_says_so(write_experiment):

@@ -97,7 +97,7 @@ class EstimatorArrays:
             none.s = np.zeros((n, estimator.order))
             none.lengths = np.array([len(g) for g in sequences], dtype=np.int64)
             none.group_of = estimator.group_of.astype(np.int64)
-            none.coefficients = np.ascontiguousarray(estimator._coefficients, dtype=np.float64)
+            none.coefficients = np.ascontiguousarray(estimator.coefficients, dtype=np.float64)
         elif isinstance(estimator, ButterworthEstimator):
             none.kind = _ESTIMATOR_BUTTERWORTH
             none.filter_params = np.ascontiguousarray(pack_lowpass(estimator.motion.position))
@@ -147,7 +147,7 @@ def _run_block(  # type: ignore[no-untyped-def]
               stick_band, alive, diverged_at, friction_now, z_all, zt_all, kz_all, work_all,
               noisy, sigma, noise, quantum, ref_values, ref_derivatives, est_kind, est_s,
               gains, gain_lengths, group_of, coefficients, filter_params, filter_state,
-              est_covariance, est_plant, est_settings,
+              est_covariance, est_plant, est_settings, history,
               controller_address, cparams, cstate, estimate_address, inputs_all, out_all,
               record_all, states, readings, pressures, frictions, fstates, estimates,
               estimated_force, commands, references, signals, signal_slots) -> None:
@@ -172,6 +172,7 @@ def _run_block(  # type: ignore[no-untyped-def]
         work = np.empty((6, _HYDRAULIC_STATES, _HYDRAULIC_STATES))
         vec = np.empty((6, _HYDRAULIC_STATES))
         est_out = np.zeros(_HYDRAULIC_OUTPUTS)
+        keep_history = history.shape[0] > 0
         for k in range(k0, k1):
             t = k * dt
             F_d, dF_d = ref_values[k - k0, i], ref_derivatives[k - k0, i]
@@ -220,8 +221,13 @@ def _run_block(  # type: ignore[no-untyped-def]
                     for j in range(d):
                         s[j] += gain[j] * innovation
                 x_hat, v_hat, a_hat = s[0], s[1], s[2]
+                if keep_history:  # KalmanBank.history_s, for its smoother
+                    for j in range(d):
+                        history[k, i, j] = s[j]
             elif est_kind == 2:
                 fp, fs = filter_params[i], filter_state[i]
+                if keep_history:  # ButterworthEstimator.history_z, for its smoother
+                    history[k, i, 0] = meas0
                 v_hat = _differentiate(meas0, rate, fp, fs, _BW_VELOCITY)
                 x_hat = _lowpass(meas0, fp, fs, _BW_POSITION)
                 a_hat = _differentiate(v_hat, rate, fp, fs, _BW_ACCELERATION)
@@ -273,6 +279,25 @@ class CompiledRun:
     signals: dict[str, np.ndarray]  # (samples, n) each
 
 
+def _history(estimator: Estimator | None, n: int) -> np.ndarray:
+    """Where the loop keeps a smoothing estimator's history: its own array,
+    (samples, n, d) (a Kalman bank's states; a Butterworth's positions, d = 1),
+    or an empty one when it keeps none."""
+    if isinstance(estimator, KalmanBank) and estimator.history_s is not None:
+        return estimator.history_s
+    if isinstance(estimator, ButterworthEstimator) and estimator.history_z is not None:
+        return estimator.history_z[:, :, None]
+    return np.empty((0, n, 1))
+
+
+def _hand_over_history(estimator: Estimator | None, arrays: EstimatorArrays, samples: int) -> None:
+    """Leave the estimator as its numpy ``step`` would have after ``samples``, for ``smooth()``."""
+    if isinstance(estimator, KalmanBank):
+        estimator.filled(samples, arrays.s)
+    elif isinstance(estimator, ButterworthEstimator):
+        estimator.filled(samples)
+
+
 #: The compiled loop's numba dispatcher (what a first run compiles: ``kernels.is_cached``).
 LOOP_DISPATCHER = _run_block
 
@@ -294,7 +319,8 @@ def run_compiled_blocks(
     source : ehcli.engine.loop.SimulatedSource
         The plant, its friction and sensors, and the arrays it records into.
     estimator : KalmanBank, ButterworthEstimator, HydraulicEstimator or None
-        Without a history (no smoothing).
+        With a history (smoothing), the loop fills it, and leaves the
+        estimator ready for its ``smooth()``.
     step : CompiledStep
         The controller's compiled step for this batch.
     reference_blocks : ehcli.engine.loop.ReferenceBlocks
@@ -338,11 +364,12 @@ def run_compiled_blocks(
     out = np.zeros((n, step.outputs))
     block = _run_block  # entered once a block
     u_now = np.zeros(n)
+    history = _history(estimator, n)
     told = time.monotonic()
     for k0 in range(0, samples, NOISE_BLOCK):
         k1 = min(k0 + NOISE_BLOCK, samples)
         if sensors.noisy:
-            sensors._refill()  # the draws Sensors.read would take for these samples
+            sensors.refill()  # the draws Sensors.read would take for these samples
         values, derivatives = reference_blocks.at_block(k0, n)
         # fmt: off
         block(k0, k1, source.dt, source.substeps, source.state, source.fstate, u_now,
@@ -351,7 +378,7 @@ def run_compiled_blocks(
               sensors.draws, sensors.quantum, values, derivatives, arrays.kind, arrays.s,
               arrays.gains, arrays.lengths, arrays.group_of, arrays.coefficients,
               arrays.filter_params, arrays.filter_state, arrays.covariance, arrays.model_plant,
-              arrays.settings, step.kernel.address, cparams, cstate,
+              arrays.settings, history, step.kernel.address, cparams, cstate,
               estimate_address, inputs, out, record_all, states, readings, pressures,
               source.frictions, fstates, estimates, estimated_force, commands, references,
               signals, slots)
@@ -361,6 +388,8 @@ def run_compiled_blocks(
             told = time.monotonic()
     if progress is not None:
         progress(samples)
+    if history.shape[0] > 0:
+        _hand_over_history(estimator, arrays, samples)
     recorded: np.ndarray | None = None
     if estimator is not None:
         recorded = estimates if record_all else estimated_force

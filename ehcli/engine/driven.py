@@ -143,7 +143,7 @@ def _readings(source: SimulatedSource) -> None:
     if sensors.noisy:
         for k0 in range(0, samples, NOISE_BLOCK):
             k1 = min(k0 + NOISE_BLOCK, samples)
-            sensors._refill()
+            sensors.refill()
             # draws (n, block, 3) -> (block, 3, n), as Sensors.read takes them sample by sample
             noise = sensors.draws.transpose(1, 2, 0)[: k1 - k0]
             channels[k0:k1] += sensors.sigma * noise

@@ -209,7 +209,8 @@ class KalmanBank:
         self.P_private = np.zeros((self.n, self.order, self.order))
         self._any_private = False
         self._fast_step: Callable[..., np.ndarray] | None = None
-        self._coefficients = np.array([self.F[0, p] for p in range(self.order)])
+        #: F's first row, dt^p / p! for p = 0..d-1: ``s-_j = sum_p coefficients[p] s_{j+p}``
+        self.coefficients = np.array([self.F[0, p] for p in range(self.order)])
         self._settled = max(len(g.gains) for g in self.groups) - 1
         self._steady_gains: np.ndarray | None = None
         self.keep_history = keep_history
@@ -280,10 +281,10 @@ class KalmanBank:
                     self.s,
                     np.ascontiguousarray(self._gains(k)),
                     z,
-                    self._coefficients,
+                    self.coefficients,
                 )
             self.s = self._fast_step(
-                self.s, np.ascontiguousarray(self._gains(k)), z, self._coefficients
+                self.s, np.ascontiguousarray(self._gains(k)), z, self.coefficients
             )
             self.k += 1
             return self.s
@@ -330,6 +331,11 @@ class KalmanBank:
                 self.history_private_P[k] = (self.private.copy(), self.P_private.copy())
         self.k += 1
         return self.s
+
+    def filled(self, samples: int, s: np.ndarray) -> None:
+        """Take ``samples`` steps as done elsewhere: ``history_s`` filled, ``s`` (n, d) the last
+        state (a compiled loop's), so that :meth:`smooth` runs on them."""
+        self.k, self.s = samples, s
 
     def _initial(self, mask: np.ndarray) -> np.ndarray:
         return np.stack([_initial_covariance(self.order, r) for r in self.R[mask]])
@@ -404,6 +410,10 @@ class ButterworthEstimator:
             self.history_z[self.k] = z
         self.k += 1
         return np.stack(self.motion(z), axis=1)
+
+    def filled(self, samples: int) -> None:
+        """Take ``samples`` steps as done elsewhere (``history_z`` filled), for :meth:`smooth`."""
+        self.k = samples
 
     def smooth(self) -> np.ndarray:
         """Zero-phase [x, x', x''] over the run, shape (samples, n, 3)."""

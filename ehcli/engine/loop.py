@@ -430,22 +430,15 @@ def _build_loop(cases: list[Case], recording: Recording | None, record_all: bool
 
 def _numpy_reason(loop: _Loop) -> str:
     """Why the batch cannot run compiled whatever its controller ("" when it can)."""
-    estimator = loop.estimator
-    model = loop.cases[0].config.estimator.model
     if not isinstance(loop.source, SimulatedSource):
         return "replay: a recording is played on the numpy loop"
-    if isinstance(estimator, KalmanBank) and estimator.keep_history:
-        return f"estimator {model!r} smooths: its history is kept in numpy"
-    if isinstance(estimator, ButterworthEstimator) and estimator.history_z is not None:
-        return f"estimator {model!r} smooths: its history is kept in numpy"
     return ""
 
 
 def _compiled_step(loop: _Loop) -> tuple[CompiledStep | None, str]:
     """The controller's compiled step when the whole loop can run compiled, else None and why.
 
-    A simulation (a replay runs in Python), an estimator without a history
-    (smoothing keeps one in numpy), and a controller whose own class (not
+    A simulation (a replay runs in Python), and a controller whose own class (not
     only a parent) defines :meth:`~ehcli.api.Controller.compiled`, which
     returns a step for these settings.
     """

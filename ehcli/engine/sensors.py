@@ -66,7 +66,12 @@ class Sensors:
         self._noise = self.draws.transpose(1, 2, 0)  # the same, sample by sample: (block, 3, n)
         self._used = NOISE_BLOCK
 
-    def _refill(self) -> None:
+    def refill(self) -> None:
+        """Draw the next block of ``NOISE_BLOCK`` samples' noise into :attr:`draws`.
+
+        What :meth:`read` does every ``NOISE_BLOCK`` samples; a compiled loop
+        that reads :attr:`draws` itself calls it once a block instead.
+        """
         for i, rng in enumerate(self.rngs):
             rng.standard_normal((NOISE_BLOCK, 3), out=self.draws[i])
         self._used = 0
@@ -76,7 +81,7 @@ class Sensors:
         channels = state.T.take(_CHANNELS, axis=0)  # a new, C-ordered (3, n) array
         if self.noisy:
             if self._used == NOISE_BLOCK:
-                self._refill()
+                self.refill()
             channels += self.sigma * self._noise[self._used]
             self._used += 1
         for j in range(3):
