@@ -22,7 +22,6 @@ from __future__ import annotations
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
 
 import numba as nb
 import numpy as np
@@ -32,15 +31,13 @@ from ehcli.engine.hydraulic_estimator import HYDRAULIC_OUTPUTS, HYDRAULIC_STATES
 from ehcli.engine.kernels import controller_from_address, kernel_from_address
 from ehcli.engine.plant import advance_case
 from ehcli.engine.sensors import NOISE_BLOCK, Sensors
+from ehcli.engine.source import ReferenceBlocks, SimulatedSource
 from ehcli.plugin.compiled import (
     CONTROLLER_INPUTS,
     LOWPASS_STATES,
     CompiledStep,
     pack_lowpass,
 )
-
-if TYPE_CHECKING:
-    from ehcli.engine.loop import ReferenceBlocks, SimulatedSource
 
 __all__ = ["LOOP_DISPATCHER", "CompiledRun", "EstimatorArrays", "run_compiled_blocks"]
 
@@ -316,14 +313,14 @@ def run_compiled_blocks(
 
     Parameters
     ----------
-    source : ehcli.engine.loop.SimulatedSource
+    source : ehcli.engine.source.SimulatedSource
         The plant, its friction and sensors, and the arrays it records into.
     estimator : KalmanBank, ButterworthEstimator, HydraulicEstimator or None
         With a history (smoothing), the loop fills it, and leaves the
         estimator ready for its ``smooth()``.
     step : CompiledStep
         The controller's compiled step for this batch.
-    reference_blocks : ehcli.engine.loop.ReferenceBlocks
+    reference_blocks : ehcli.engine.source.ReferenceBlocks
         The reference, evaluated a block of samples at a time.
     samples : int
     record_all : bool

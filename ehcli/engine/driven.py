@@ -35,9 +35,9 @@ import numpy as np
 from ehcli.config import Case, resolved_plant
 from ehcli.config.recording import RECORDED_CHANNELS, Recording
 from ehcli.engine.kernels import kernel_from_address
-from ehcli.engine.loop import PROGRESS_INTERVAL, BatchResult, ProgressHook, SimulatedSource
 from ehcli.engine.plant import advance_case
 from ehcli.engine.sensors import NOISE_BLOCK
+from ehcli.engine.source import PROGRESS_INTERVAL, BatchResult, ProgressHook, SimulatedSource
 from ehcli.plugin.contracts import stack_params
 from ehcli.plugin.plant_params import PlantParams
 from ehcli.plugin.waveforms import evaluate_waveform
@@ -74,7 +74,7 @@ def _drive_block(k0, k1, dt, substeps, u, state, fstate, u_now, params, fparams,
     # fmt: on
     """Samples ``k0 .. k1 - 1`` of every case: record the state, hold ``u[k]``, integrate.
 
-    The arrays are :class:`~ehcli.engine.loop.SimulatedSource`'s (``states``
+    The arrays are :class:`~ehcli.engine.source.SimulatedSource`'s (``states``
     ``(samples, n, 4)`` or ``pressures`` ``(samples, n)``, ``frictions``,
     ``fstates``) and :func:`ehcli.engine.plant.advance_case`'s; ``u`` is the
     held command, shape ``(samples,)``, the same for every case.
