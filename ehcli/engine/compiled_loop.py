@@ -2,13 +2,16 @@
 
 The same loop as :func:`ehcli.engine.loop._run_loop` (sensors, estimator,
 controller, zero-order hold, plant), with each case run from compiled code
-for a block of samples at a time: no Python per sample. It does the same
-arithmetic in the same order as the numpy objects it stands in for
-(:class:`~ehcli.engine.sensors.Sensors`, :class:`~ehcli.engine.estimator.KalmanBank`,
-:class:`~ehcli.engine.estimator.ButterworthEstimator`, the controller's
-``step``; the hydraulic estimator's step is the function its numpy class
-calls), so a case gives the same numbers either way
-(tests/test_compiled_loop.py compares them). Blocks are the sensors' and the
+for a block of samples at a time: no Python per sample. It runs the per-case
+pieces the numpy objects it stands in for run: the Kalman bank's prediction
+and update (:func:`~ehcli.engine.estimator.kalman_predict`,
+:func:`~ehcli.engine.estimator.kalman_update`), the plugin layer's low-pass
+and differentiator for the Butterworth estimator
+(:func:`~ehcli.plugin.compiled.lowpass_step`), the hydraulic estimator's
+step, the controller's kernel (which the built-ins' numpy ``step`` runs
+too); the sensors' noise and quantization repeat
+:meth:`~ehcli.engine.sensors.Sensors.read`'s arithmetic. A case gives the
+same numbers either way (tests/test_compiled_loop.py compares them). Blocks are the sensors' and the
 reference's 1024 samples, so the noise is drawn and the reference evaluated
 by the numpy code itself; between blocks the loop reports progress.
 
@@ -26,7 +29,14 @@ from dataclasses import dataclass
 import numba as nb
 import numpy as np
 
-from ehcli.engine.estimator import ButterworthEstimator, Estimator, HydraulicEstimator, KalmanBank
+from ehcli.engine.estimator import (
+    ButterworthEstimator,
+    Estimator,
+    HydraulicEstimator,
+    KalmanBank,
+    kalman_predict,
+    kalman_update,
+)
 from ehcli.engine.hydraulic_estimator import HYDRAULIC_OUTPUTS, HYDRAULIC_STATES, hydraulic_step
 from ehcli.engine.kernels import controller_from_address, kernel_from_address
 from ehcli.engine.plant import advance_case
@@ -36,8 +46,11 @@ from ehcli.plugin.compiled import (
     CONTROLLER_INPUTS,
     LOWPASS_STATES,
     CompiledStep,
+    differentiator_step,
+    lowpass_step,
     pack_lowpass,
 )
+from ehcli.plugin.lazy_numba import ensure_numba
 
 __all__ = ["LOOP_DISPATCHER", "CompiledRun", "EstimatorArrays", "run_compiled_blocks"]
 
@@ -47,6 +60,8 @@ _IN = {name: j for j, name in enumerate(CONTROLLER_INPUTS)}
 _IN_X, _IN_P, _IN_XS = _IN["x"], _IN["p_load"], _IN["x_spool"]
 _IN_XH, _IN_VH, _IN_AH, _IN_FH = _IN["x_hat"], _IN["v_hat"], _IN["a_hat"], _IN["force_hat"]
 _IN_HAS, _IN_VT, _IN_FD, _IN_DFD = _IN["has_estimator"], _IN["v_true"], _IN["F_d"], _IN["dF_d"]
+# the plugin layer's compiled blocks (lowpass_step, ...) are typed as what they stand for
+ensure_numba()
 # the Butterworth estimator's state: position low-pass, then two differentiators
 _BW_POSITION, _BW_VELOCITY, _BW_ACCELERATION = 0, LOWPASS_STATES, 2 * LOWPASS_STATES + 2
 
@@ -105,31 +120,6 @@ class EstimatorArrays:
             none.covariance = np.zeros((n, _HYDRAULIC_STATES, _HYDRAULIC_STATES))
             none.model_plant, none.settings = estimator.plant, estimator.settings
         return none
-
-
-@nb.njit(cache=True, inline="always")
-def _lowpass(x, p, s, at):
-    """:func:`ehcli.plugin.compiled.lowpass_step` on arrays (the estimator's filters)."""
-    if p[7] != 0.0:
-        return x
-    if s[at] == 0.0:
-        s[at] = 1.0
-        s[at + 1] = p[5] * x
-        s[at + 2] = p[6] * x
-    y = p[0] * x + s[at + 1]
-    s[at + 1] = p[1] * x - p[3] * y + s[at + 2]
-    s[at + 2] = p[2] * x - p[4] * y
-    return y
-
-
-@nb.njit(cache=True, inline="always")
-def _differentiate(x, rate, p, s, at):
-    if s[at] == 0.0:
-        s[at] = 1.0
-        s[at + 1] = x
-    difference = (x - s[at + 1]) * rate
-    s[at + 1] = x
-    return _lowpass(difference, p, s, at + 2)
 
 
 # every case on its own for a block, one task a case of numba's parallel loop (also
@@ -206,17 +196,10 @@ def _run_block(  # type: ignore[no-untyped-def]
                         s[j] = 0.0
                     s[0] = 0.0 if np.isnan(z) else z
                 else:
-                    # s- = F s, in place: s_j takes the higher s_{j+p}, not yet updated
-                    for j in range(d):
-                        acc = s[j]
-                        for power in range(1, d - j):
-                            acc += coefficients[power] * s[j + power]
-                        s[j] = acc
+                    kalman_predict(s, coefficients)  # s- = F s
                 if not np.isnan(z):  # a missing position is a predict-only step
                     gain = gains[group_of[i], min(k, gain_lengths[group_of[i]] - 1)]
-                    innovation = z - s[0]
-                    for j in range(d):
-                        s[j] += gain[j] * innovation
+                    kalman_update(s, gain, z)  # s = s- + K (z - s-_0)
                 x_hat, v_hat, a_hat = s[0], s[1], s[2]
                 if keep_history:  # KalmanBank.history_s, for its smoother
                     for j in range(d):
@@ -225,9 +208,10 @@ def _run_block(  # type: ignore[no-untyped-def]
                 fp, fs = filter_params[i], filter_state[i]
                 if keep_history:  # ButterworthEstimator.history_z, for its smoother
                     history[k, i, 0] = meas0
-                v_hat = _differentiate(meas0, rate, fp, fs, _BW_VELOCITY)
-                x_hat = _lowpass(meas0, fp, fs, _BW_POSITION)
-                a_hat = _differentiate(v_hat, rate, fp, fs, _BW_ACCELERATION)
+                # ButterworthDerivatives: one low-pass (its coefficients at 0 of fp)
+                v_hat = differentiator_step(meas0, rate, fp, 0, fs, _BW_VELOCITY)
+                x_hat = lowpass_step(meas0, fp, 0, fs, _BW_POSITION)
+                a_hat = differentiator_step(v_hat, rate, fp, 0, fs, _BW_ACCELERATION)
             elif est_kind == 3:
                 # the command held over the last period: u_now, 0 V before the first
                 hydraulic_step(s, est_covariance[i], meas0, meas1, meas2, u_now[i], k == 0,

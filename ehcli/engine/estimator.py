@@ -65,6 +65,8 @@ __all__ = [
     "HydraulicEstimator",
     "KalmanBank",
     "build_estimator",
+    "kalman_predict",
+    "kalman_update",
     "kinematic_model",
     "process_variance",
     "reference_filter",
@@ -84,26 +86,42 @@ def kinematic_model(order: int, dt: float) -> tuple[np.ndarray, np.ndarray]:
     return F, H
 
 
+@nb.njit(cache=True, inline="always")
+def kalman_predict(s, coefficients):
+    """One case's prediction ``s- = F s``, in place: ``s_j <- s_j + sum_p c_p s_{j+p}``.
+
+    ``s`` (d,) the state, ``coefficients`` (d,) ``c_p = dt^p / p!`` (F's upper
+    diagonals, :attr:`KalmanBank.coefficients`). Ascending j reads the higher
+    ``s_{j+p}`` before they are updated. The one prediction both loops run.
+    """
+    d = s.shape[0]
+    for j in range(d):
+        acc = s[j]
+        for p in range(1, d - j):
+            acc += coefficients[p] * s[j + p]
+        s[j] = acc
+
+
+@nb.njit(cache=True, inline="always")
+def kalman_update(s, gain, z):
+    """One case's update on its gain, in place: ``s <- s + K (z - s_0)``; ``gain`` (d,)."""
+    innovation = z - s[0]
+    for j in range(s.shape[0]):
+        s[j] += gain[j] * innovation
+
+
 @nb.njit(cache=True)
 def _shared_gain_step(s, gains, z, coefficients):
     """One predict-update step of every case on its shared gain; returns new states.
 
-    Predict ``s_j <- s_j + sum_p c_p s_{j+p}`` (c_p = dt^p / p!, F's upper
-    diagonals) and update ``s <- s + K (z - s_0)``, case by case: the same
-    operations, in the same order, as the numpy path, so that a case's
-    numbers do not depend on its batch.
+    :func:`kalman_predict` then :func:`kalman_update`, case by case: the same
+    operations, in the same order, as the numpy path and the compiled loop,
+    so that a case's numbers do not depend on its batch.
     """
-    n, d = s.shape
-    out = np.empty((n, d))
-    for i in range(n):
-        for j in range(d):
-            acc = s[i, j]
-            for p in range(1, d - j):
-                acc += coefficients[p] * s[i, j + p]
-            out[i, j] = acc
-        innovation = z[i] - out[i, 0]
-        for j in range(d):
-            out[i, j] += gains[i, j] * innovation
+    out = s.copy()
+    for i in range(s.shape[0]):
+        kalman_predict(out[i], coefficients)
+        kalman_update(out[i], gains[i], z[i])
     return out
 
 
