@@ -8,12 +8,12 @@ and update (:func:`~ehcli.engine.estimator.kalman_predict`,
 :func:`~ehcli.engine.estimator.kalman_update`), the plugin layer's low-pass
 and differentiator for the Butterworth estimator
 (:func:`~ehcli.plugin.compiled.lowpass_step`), the hydraulic estimator's
-step, the controller's kernel (which the built-ins' numpy ``step`` runs
-too); the sensors' noise and quantization repeat
-:meth:`~ehcli.engine.sensors.Sensors.read`'s arithmetic. A case gives the
-same numbers either way (tests/test_compiled_loop.py compares them). Blocks are the sensors' and the
-reference's 1024 samples, so the noise is drawn and the reference evaluated
-by the numpy code itself; between blocks the loop reports progress.
+step, the sensors' reading (:func:`~ehcli.engine.sensors.sense`), the
+controller's kernel (which the built-ins' numpy ``step`` runs too). A case
+gives the same numbers either way (tests/test_compiled_loop.py compares
+them). Blocks are the sensors' and the reference's 1024 samples, so the
+noise is drawn and the reference evaluated by the numpy code itself;
+between blocks the loop reports progress.
 
 Cases are independent within a block, so a batch runs them on numba's
 threads, one case a task, for the whole block (one synchronisation per
@@ -40,7 +40,7 @@ from ehcli.engine.estimator import (
 from ehcli.engine.hydraulic_estimator import HYDRAULIC_OUTPUTS, HYDRAULIC_STATES, hydraulic_step
 from ehcli.engine.kernels import controller_from_address, kernel_from_address
 from ehcli.engine.plant import advance_case
-from ehcli.engine.sensors import NOISE_BLOCK, Sensors
+from ehcli.engine.sensors import NOISE_BLOCK, Sensors, sense
 from ehcli.engine.source import ReferenceBlocks, SimulatedSource
 from ehcli.plugin.compiled import (
     CONTROLLER_INPUTS,
@@ -173,18 +173,10 @@ def _run_block(  # type: ignore[no-untyped-def]
             frictions[k, i] = friction_now[i]
             for j in range(n_fstates):
                 fstates[k, i, j] = fstate[i, j]
-            meas0, meas1, meas2 = x1, x3, x4
-            if noisy:
-                row = k - k0
-                meas0 += sigma[0, i] * noise[i, row, 0]
-                meas1 += sigma[1, i] * noise[i, row, 1]
-                meas2 += sigma[2, i] * noise[i, row, 2]
-            if quantum[0, i] > 0.0:
-                meas0 = np.rint(meas0 / quantum[0, i]) * quantum[0, i]
-            if quantum[1, i] > 0.0:
-                meas1 = np.rint(meas1 / quantum[1, i]) * quantum[1, i]
-            if quantum[2, i] > 0.0:
-                meas2 = np.rint(meas2 / quantum[2, i]) * quantum[2, i]
+            row = k - k0
+            meas0 = sense(x1, sigma[0, i], noise[i, row, 0], quantum[0, i], noisy)
+            meas1 = sense(x3, sigma[1, i], noise[i, row, 1], quantum[1, i], noisy)
+            meas2 = sense(x4, sigma[2, i], noise[i, row, 2], quantum[2, i], noisy)
             if record_all:
                 readings[k, 0, i], readings[k, 1, i], readings[k, 2, i] = meas0, meas1, meas2
             # the estimator (KalmanBank.step / ButterworthEstimator.step)

@@ -36,7 +36,6 @@ from ehcli.config import Case, resolved_plant
 from ehcli.config.recording import RECORDED_CHANNELS, Recording
 from ehcli.engine.kernels import kernel_from_address
 from ehcli.engine.plant import advance_case
-from ehcli.engine.sensors import NOISE_BLOCK
 from ehcli.engine.source import PROGRESS_INTERVAL, BatchResult, ProgressHook, SimulatedSource
 from ehcli.plugin.contracts import stack_params
 from ehcli.plugin.plant_params import PlantParams
@@ -136,24 +135,7 @@ def _readings(source: SimulatedSource) -> None:
     The same draws, block by block, from each case's stream; the same
     quantization. Only when every column is recorded.
     """
-    sensors = source.sensors
-    states = source.states  # (samples, n, 4)
-    samples = states.shape[0]
-    channels = states[:, :, [0, 2, 3]].transpose(0, 2, 1).copy()  # (samples, 3, n)
-    if sensors.noisy:
-        for k0 in range(0, samples, NOISE_BLOCK):
-            k1 = min(k0 + NOISE_BLOCK, samples)
-            sensors.refill()
-            # draws (n, block, 3) -> (block, 3, n), as Sensors.read takes them sample by sample
-            noise = sensors.draws.transpose(1, 2, 0)[: k1 - k0]
-            channels[k0:k1] += sensors.sigma * noise
-    for j in range(3):
-        if sensors.quantized[j]:
-            q = sensors._safe_quantum[j]
-            channels[:, j] = np.where(
-                sensors.quantum[j] > 0.0, np.round(channels[:, j] / q) * q, channels[:, j]
-            )
-    source.readings[:] = channels
+    source.sensors.read_all(source.states, source.readings)
 
 
 def _run(source: SimulatedSource, u: np.ndarray, progress: ProgressHook | None, block: int) -> None:
