@@ -196,11 +196,14 @@ class SimulatedSource:
             self.friction_now,
         )
         self.record_all = record_all
-        if record_all:
-            self.states = np.empty((samples, n, 4))
-            self.readings = np.empty((samples, 3, n))
-        else:
-            self.pressures = np.empty((samples, n))
+        # the same attributes whatever is recorded: what is not, has no samples
+        kept, pressures_only = (samples, 0) if record_all else (0, samples)
+        #: the true states (samples, n, 4), when recording every column
+        self.states = np.empty((kept, n, 4))
+        #: the readings (samples, 3, n), when recording every column
+        self.readings = np.empty((kept, 3, n))
+        #: the load pressure alone (samples, n), when recording what the metrics need
+        self.pressures = np.empty((pressures_only, n))
         self.frictions = np.empty((samples, n))
         #: the friction model's declared states, recorded as friction.<name>
         self.state_names = list(friction_cls.STATES)[: friction_cls.n_states] if record_all else []
