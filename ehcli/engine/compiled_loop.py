@@ -2,15 +2,18 @@
 
 The same loop as :func:`ehcli.engine.loop._run_loop` (sensors, estimator,
 controller, zero-order hold, plant), with each case run from compiled code
-for a block of samples at a time: no Python per sample. It does the same
-arithmetic in the same order as the numpy objects it stands in for
-(:class:`~ehcli.engine.sensors.Sensors`, :class:`~ehcli.engine.estimator.KalmanBank`,
-:class:`~ehcli.engine.estimator.ButterworthEstimator`, the controller's
-``step``; the hydraulic estimator's step is the function its numpy class
-calls), so a case gives the same numbers either way
-(tests/test_compiled_loop.py compares them). Blocks are the sensors' and the
-reference's 1024 samples, so the noise is drawn and the reference evaluated
-by the numpy code itself; between blocks the loop reports progress.
+for a block of samples at a time: no Python per sample. It runs the per-case
+pieces the numpy objects it stands in for run: the Kalman bank's prediction
+and update (:func:`~ehcli.engine.estimator.kalman_predict`,
+:func:`~ehcli.engine.estimator.kalman_update`), the plugin layer's low-pass
+and differentiator for the Butterworth estimator
+(:func:`~ehcli.plugin.compiled.lowpass_step`), the hydraulic estimator's
+step, the sensors' reading (:func:`~ehcli.engine.sensors.sense`), the
+controller's kernel (which the built-ins' numpy ``step`` runs too). A case
+gives the same numbers either way (tests/test_compiled_loop.py compares
+them). Blocks are the sensors' and the reference's 1024 samples, so the
+noise is drawn and the reference evaluated by the numpy code itself;
+between blocks the loop reports progress.
 
 Cases are independent within a block, so a batch runs them on numba's
 threads, one case a task, for the whole block (one synchronisation per
@@ -22,25 +25,32 @@ from __future__ import annotations
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
 
 import numba as nb
 import numpy as np
 
-from ehcli.engine.estimator import ButterworthEstimator, Estimator, HydraulicEstimator, KalmanBank
+from ehcli.engine.estimator import (
+    ButterworthEstimator,
+    Estimator,
+    HydraulicEstimator,
+    KalmanBank,
+    kalman_predict,
+    kalman_update,
+)
 from ehcli.engine.hydraulic_estimator import HYDRAULIC_OUTPUTS, HYDRAULIC_STATES, hydraulic_step
 from ehcli.engine.kernels import controller_from_address, kernel_from_address
 from ehcli.engine.plant import advance_case
-from ehcli.engine.sensors import NOISE_BLOCK, Sensors
+from ehcli.engine.sensors import NOISE_BLOCK, Sensors, sense
+from ehcli.engine.source import ReferenceBlocks, SimulatedSource
 from ehcli.plugin.compiled import (
     CONTROLLER_INPUTS,
     LOWPASS_STATES,
     CompiledStep,
+    differentiator_step,
+    lowpass_step,
     pack_lowpass,
 )
-
-if TYPE_CHECKING:
-    from ehcli.engine.loop import ReferenceBlocks, SimulatedSource
+from ehcli.plugin.lazy_numba import ensure_numba
 
 __all__ = ["LOOP_DISPATCHER", "CompiledRun", "EstimatorArrays", "run_compiled_blocks"]
 
@@ -50,6 +60,8 @@ _IN = {name: j for j, name in enumerate(CONTROLLER_INPUTS)}
 _IN_X, _IN_P, _IN_XS = _IN["x"], _IN["p_load"], _IN["x_spool"]
 _IN_XH, _IN_VH, _IN_AH, _IN_FH = _IN["x_hat"], _IN["v_hat"], _IN["a_hat"], _IN["force_hat"]
 _IN_HAS, _IN_VT, _IN_FD, _IN_DFD = _IN["has_estimator"], _IN["v_true"], _IN["F_d"], _IN["dF_d"]
+# the plugin layer's compiled blocks (lowpass_step, ...) are typed as what they stand for
+ensure_numba()
 # the Butterworth estimator's state: position low-pass, then two differentiators
 _BW_POSITION, _BW_VELOCITY, _BW_ACCELERATION = 0, LOWPASS_STATES, 2 * LOWPASS_STATES + 2
 
@@ -97,7 +109,7 @@ class EstimatorArrays:
             none.s = np.zeros((n, estimator.order))
             none.lengths = np.array([len(g) for g in sequences], dtype=np.int64)
             none.group_of = estimator.group_of.astype(np.int64)
-            none.coefficients = np.ascontiguousarray(estimator._coefficients, dtype=np.float64)
+            none.coefficients = np.ascontiguousarray(estimator.coefficients, dtype=np.float64)
         elif isinstance(estimator, ButterworthEstimator):
             none.kind = _ESTIMATOR_BUTTERWORTH
             none.filter_params = np.ascontiguousarray(pack_lowpass(estimator.motion.position))
@@ -108,31 +120,6 @@ class EstimatorArrays:
             none.covariance = np.zeros((n, _HYDRAULIC_STATES, _HYDRAULIC_STATES))
             none.model_plant, none.settings = estimator.plant, estimator.settings
         return none
-
-
-@nb.njit(cache=True, inline="always")
-def _lowpass(x, p, s, at):
-    """:func:`ehcli.plugin.compiled.lowpass_step` on arrays (the estimator's filters)."""
-    if p[7] != 0.0:
-        return x
-    if s[at] == 0.0:
-        s[at] = 1.0
-        s[at + 1] = p[5] * x
-        s[at + 2] = p[6] * x
-    y = p[0] * x + s[at + 1]
-    s[at + 1] = p[1] * x - p[3] * y + s[at + 2]
-    s[at + 2] = p[2] * x - p[4] * y
-    return y
-
-
-@nb.njit(cache=True, inline="always")
-def _differentiate(x, rate, p, s, at):
-    if s[at] == 0.0:
-        s[at] = 1.0
-        s[at + 1] = x
-    difference = (x - s[at + 1]) * rate
-    s[at + 1] = x
-    return _lowpass(difference, p, s, at + 2)
 
 
 # every case on its own for a block, one task a case of numba's parallel loop (also
@@ -147,7 +134,7 @@ def _run_block(  # type: ignore[no-untyped-def]
               stick_band, alive, diverged_at, friction_now, z_all, zt_all, kz_all, work_all,
               noisy, sigma, noise, quantum, ref_values, ref_derivatives, est_kind, est_s,
               gains, gain_lengths, group_of, coefficients, filter_params, filter_state,
-              est_covariance, est_plant, est_settings,
+              est_covariance, est_plant, est_settings, history,
               controller_address, cparams, cstate, estimate_address, inputs_all, out_all,
               record_all, states, readings, pressures, frictions, fstates, estimates,
               estimated_force, commands, references, signals, signal_slots) -> None:
@@ -172,6 +159,7 @@ def _run_block(  # type: ignore[no-untyped-def]
         work = np.empty((6, _HYDRAULIC_STATES, _HYDRAULIC_STATES))
         vec = np.empty((6, _HYDRAULIC_STATES))
         est_out = np.zeros(_HYDRAULIC_OUTPUTS)
+        keep_history = history.shape[0] > 0
         for k in range(k0, k1):
             t = k * dt
             F_d, dF_d = ref_values[k - k0, i], ref_derivatives[k - k0, i]
@@ -185,18 +173,10 @@ def _run_block(  # type: ignore[no-untyped-def]
             frictions[k, i] = friction_now[i]
             for j in range(n_fstates):
                 fstates[k, i, j] = fstate[i, j]
-            meas0, meas1, meas2 = x1, x3, x4
-            if noisy:
-                row = k - k0
-                meas0 += sigma[0, i] * noise[i, row, 0]
-                meas1 += sigma[1, i] * noise[i, row, 1]
-                meas2 += sigma[2, i] * noise[i, row, 2]
-            if quantum[0, i] > 0.0:
-                meas0 = np.rint(meas0 / quantum[0, i]) * quantum[0, i]
-            if quantum[1, i] > 0.0:
-                meas1 = np.rint(meas1 / quantum[1, i]) * quantum[1, i]
-            if quantum[2, i] > 0.0:
-                meas2 = np.rint(meas2 / quantum[2, i]) * quantum[2, i]
+            row = k - k0
+            meas0 = sense(x1, sigma[0, i], noise[i, row, 0], quantum[0, i], noisy)
+            meas1 = sense(x3, sigma[1, i], noise[i, row, 1], quantum[1, i], noisy)
+            meas2 = sense(x4, sigma[2, i], noise[i, row, 2], quantum[2, i], noisy)
             if record_all:
                 readings[k, 0, i], readings[k, 1, i], readings[k, 2, i] = meas0, meas1, meas2
             # the estimator (KalmanBank.step / ButterworthEstimator.step)
@@ -208,23 +188,22 @@ def _run_block(  # type: ignore[no-untyped-def]
                         s[j] = 0.0
                     s[0] = 0.0 if np.isnan(z) else z
                 else:
-                    # s- = F s, in place: s_j takes the higher s_{j+p}, not yet updated
-                    for j in range(d):
-                        acc = s[j]
-                        for power in range(1, d - j):
-                            acc += coefficients[power] * s[j + power]
-                        s[j] = acc
+                    kalman_predict(s, coefficients)  # s- = F s
                 if not np.isnan(z):  # a missing position is a predict-only step
                     gain = gains[group_of[i], min(k, gain_lengths[group_of[i]] - 1)]
-                    innovation = z - s[0]
-                    for j in range(d):
-                        s[j] += gain[j] * innovation
+                    kalman_update(s, gain, z)  # s = s- + K (z - s-_0)
                 x_hat, v_hat, a_hat = s[0], s[1], s[2]
+                if keep_history:  # KalmanBank.history_s, for its smoother
+                    for j in range(d):
+                        history[k, i, j] = s[j]
             elif est_kind == 2:
                 fp, fs = filter_params[i], filter_state[i]
-                v_hat = _differentiate(meas0, rate, fp, fs, _BW_VELOCITY)
-                x_hat = _lowpass(meas0, fp, fs, _BW_POSITION)
-                a_hat = _differentiate(v_hat, rate, fp, fs, _BW_ACCELERATION)
+                if keep_history:  # ButterworthEstimator.history_z, for its smoother
+                    history[k, i, 0] = meas0
+                # ButterworthDerivatives: one low-pass (its coefficients at 0 of fp)
+                v_hat = differentiator_step(meas0, rate, fp, 0, fs, _BW_VELOCITY)
+                x_hat = lowpass_step(meas0, fp, 0, fs, _BW_POSITION)
+                a_hat = differentiator_step(v_hat, rate, fp, 0, fs, _BW_ACCELERATION)
             elif est_kind == 3:
                 # the command held over the last period: u_now, 0 V before the first
                 hydraulic_step(s, est_covariance[i], meas0, meas1, meas2, u_now[i], k == 0,
@@ -273,6 +252,25 @@ class CompiledRun:
     signals: dict[str, np.ndarray]  # (samples, n) each
 
 
+def _history(estimator: Estimator | None, n: int) -> np.ndarray:
+    """Where the loop keeps a smoothing estimator's history: its own array,
+    (samples, n, d) (a Kalman bank's states; a Butterworth's positions, d = 1),
+    or an empty one when it keeps none."""
+    if isinstance(estimator, KalmanBank) and estimator.history_s is not None:
+        return estimator.history_s
+    if isinstance(estimator, ButterworthEstimator) and estimator.history_z is not None:
+        return estimator.history_z[:, :, None]
+    return np.empty((0, n, 1))
+
+
+def _hand_over_history(estimator: Estimator | None, arrays: EstimatorArrays, samples: int) -> None:
+    """Leave the estimator as its numpy ``step`` would have after ``samples``, for ``smooth()``."""
+    if isinstance(estimator, KalmanBank):
+        estimator.filled(samples, arrays.s)
+    elif isinstance(estimator, ButterworthEstimator):
+        estimator.filled(samples)
+
+
 #: The compiled loop's numba dispatcher (what a first run compiles: ``kernels.is_cached``).
 LOOP_DISPATCHER = _run_block
 
@@ -291,13 +289,14 @@ def run_compiled_blocks(
 
     Parameters
     ----------
-    source : ehcli.engine.loop.SimulatedSource
+    source : ehcli.engine.source.SimulatedSource
         The plant, its friction and sensors, and the arrays it records into.
     estimator : KalmanBank, ButterworthEstimator, HydraulicEstimator or None
-        Without a history (no smoothing).
+        With a history (smoothing), the loop fills it, and leaves the
+        estimator ready for its ``smooth()``.
     step : CompiledStep
         The controller's compiled step for this batch.
-    reference_blocks : ehcli.engine.loop.ReferenceBlocks
+    reference_blocks : ehcli.engine.source.ReferenceBlocks
         The reference, evaluated a block of samples at a time.
     samples : int
     record_all : bool
@@ -338,11 +337,12 @@ def run_compiled_blocks(
     out = np.zeros((n, step.outputs))
     block = _run_block  # entered once a block
     u_now = np.zeros(n)
+    history = _history(estimator, n)
     told = time.monotonic()
     for k0 in range(0, samples, NOISE_BLOCK):
         k1 = min(k0 + NOISE_BLOCK, samples)
         if sensors.noisy:
-            sensors._refill()  # the draws Sensors.read would take for these samples
+            sensors.refill()  # the draws Sensors.read would take for these samples
         values, derivatives = reference_blocks.at_block(k0, n)
         # fmt: off
         block(k0, k1, source.dt, source.substeps, source.state, source.fstate, u_now,
@@ -351,7 +351,7 @@ def run_compiled_blocks(
               sensors.draws, sensors.quantum, values, derivatives, arrays.kind, arrays.s,
               arrays.gains, arrays.lengths, arrays.group_of, arrays.coefficients,
               arrays.filter_params, arrays.filter_state, arrays.covariance, arrays.model_plant,
-              arrays.settings, step.kernel.address, cparams, cstate,
+              arrays.settings, history, step.kernel.address, cparams, cstate,
               estimate_address, inputs, out, record_all, states, readings, pressures,
               source.frictions, fstates, estimates, estimated_force, commands, references,
               signals, slots)
@@ -361,6 +361,8 @@ def run_compiled_blocks(
             told = time.monotonic()
     if progress is not None:
         progress(samples)
+    if history.shape[0] > 0:
+        _hand_over_history(estimator, arrays, samples)
     recorded: np.ndarray | None = None
     if estimator is not None:
         recorded = estimates if record_all else estimated_force

@@ -65,6 +65,8 @@ __all__ = [
     "HydraulicEstimator",
     "KalmanBank",
     "build_estimator",
+    "kalman_predict",
+    "kalman_update",
     "kinematic_model",
     "process_variance",
     "reference_filter",
@@ -84,26 +86,42 @@ def kinematic_model(order: int, dt: float) -> tuple[np.ndarray, np.ndarray]:
     return F, H
 
 
+@nb.njit(cache=True, inline="always")
+def kalman_predict(s, coefficients):
+    """One case's prediction ``s- = F s``, in place: ``s_j <- s_j + sum_p c_p s_{j+p}``.
+
+    ``s`` (d,) the state, ``coefficients`` (d,) ``c_p = dt^p / p!`` (F's upper
+    diagonals, :attr:`KalmanBank.coefficients`). Ascending j reads the higher
+    ``s_{j+p}`` before they are updated. The one prediction both loops run.
+    """
+    d = s.shape[0]
+    for j in range(d):
+        acc = s[j]
+        for p in range(1, d - j):
+            acc += coefficients[p] * s[j + p]
+        s[j] = acc
+
+
+@nb.njit(cache=True, inline="always")
+def kalman_update(s, gain, z):
+    """One case's update on its gain, in place: ``s <- s + K (z - s_0)``; ``gain`` (d,)."""
+    innovation = z - s[0]
+    for j in range(s.shape[0]):
+        s[j] += gain[j] * innovation
+
+
 @nb.njit(cache=True)
 def _shared_gain_step(s, gains, z, coefficients):
     """One predict-update step of every case on its shared gain; returns new states.
 
-    Predict ``s_j <- s_j + sum_p c_p s_{j+p}`` (c_p = dt^p / p!, F's upper
-    diagonals) and update ``s <- s + K (z - s_0)``, case by case: the same
-    operations, in the same order, as the numpy path, so that a case's
-    numbers do not depend on its batch.
+    :func:`kalman_predict` then :func:`kalman_update`, case by case: the same
+    operations, in the same order, as the numpy path and the compiled loop,
+    so that a case's numbers do not depend on its batch.
     """
-    n, d = s.shape
-    out = np.empty((n, d))
-    for i in range(n):
-        for j in range(d):
-            acc = s[i, j]
-            for p in range(1, d - j):
-                acc += coefficients[p] * s[i, j + p]
-            out[i, j] = acc
-        innovation = z[i] - out[i, 0]
-        for j in range(d):
-            out[i, j] += gains[i, j] * innovation
+    out = s.copy()
+    for i in range(s.shape[0]):
+        kalman_predict(out[i], coefficients)
+        kalman_update(out[i], gains[i], z[i])
     return out
 
 
@@ -209,7 +227,8 @@ class KalmanBank:
         self.P_private = np.zeros((self.n, self.order, self.order))
         self._any_private = False
         self._fast_step: Callable[..., np.ndarray] | None = None
-        self._coefficients = np.array([self.F[0, p] for p in range(self.order)])
+        #: F's first row, dt^p / p! for p = 0..d-1: ``s-_j = sum_p coefficients[p] s_{j+p}``
+        self.coefficients = np.array([self.F[0, p] for p in range(self.order)])
         self._settled = max(len(g.gains) for g in self.groups) - 1
         self._steady_gains: np.ndarray | None = None
         self.keep_history = keep_history
@@ -280,10 +299,10 @@ class KalmanBank:
                     self.s,
                     np.ascontiguousarray(self._gains(k)),
                     z,
-                    self._coefficients,
+                    self.coefficients,
                 )
             self.s = self._fast_step(
-                self.s, np.ascontiguousarray(self._gains(k)), z, self._coefficients
+                self.s, np.ascontiguousarray(self._gains(k)), z, self.coefficients
             )
             self.k += 1
             return self.s
@@ -330,6 +349,11 @@ class KalmanBank:
                 self.history_private_P[k] = (self.private.copy(), self.P_private.copy())
         self.k += 1
         return self.s
+
+    def filled(self, samples: int, s: np.ndarray) -> None:
+        """Take ``samples`` steps as done elsewhere: ``history_s`` filled, ``s`` (n, d) the last
+        state (a compiled loop's), so that :meth:`smooth` runs on them."""
+        self.k, self.s = samples, s
 
     def _initial(self, mask: np.ndarray) -> np.ndarray:
         return np.stack([_initial_covariance(self.order, r) for r in self.R[mask]])
@@ -404,6 +428,10 @@ class ButterworthEstimator:
             self.history_z[self.k] = z
         self.k += 1
         return np.stack(self.motion(z), axis=1)
+
+    def filled(self, samples: int) -> None:
+        """Take ``samples`` steps as done elsewhere (``history_z`` filled), for :meth:`smooth`."""
+        self.k = samples
 
     def smooth(self) -> np.ndarray:
         """Zero-phase [x, x', x''] over the run, shape (samples, n, 3)."""
