@@ -24,6 +24,7 @@ cases.parquet) are :mod:`ehcli.analysis.sweep_plot`'s.
 
 from __future__ import annotations
 
+import io
 import json
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
@@ -42,7 +43,7 @@ from matplotlib.lines import Line2D  # noqa: E402
 
 from ehcli.analysis.compare import RunTable, read_run  # noqa: E402
 from ehcli.errors import UserError  # noqa: E402
-from ehcli.store import RunFolder  # noqa: E402
+from ehcli.store import RunFolder, atomic_write_bytes  # noqa: E402
 
 __all__ = [
     "MAX_SERIES",
@@ -597,8 +598,8 @@ def save_figure(fig: Figure, path: str | Path) -> Path:
     if path.suffix.lower() not in (".png", ".svg", ".pdf"):
         raise UserError(f"-o {path}: the file must end in .png, .svg or .pdf")
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.stem}.tmp{path.suffix}")
-    fig.savefig(tmp, dpi=120)
+    buffer = io.BytesIO()
+    fig.savefig(buffer, format=path.suffix.lower()[1:], dpi=120)
     plt.close(fig)
-    tmp.replace(path)
+    atomic_write_bytes(path, buffer.getvalue())  # a temporary of its own, never a link's
     return path

@@ -33,7 +33,7 @@ import pandas as pd
 from ehcli.analysis.compare import compare, read_run
 from ehcli.analysis.sweep_table import point_statistics, read_sweep
 from ehcli.errors import UserError
-from ehcli.store import RunFolder
+from ehcli.store import RunFolder, atomic_write_bytes
 from ehcli.store.folder import EXPERIMENT
 
 __all__ = ["MAX_ROWS", "Report", "build_report", "write_report"]
@@ -382,9 +382,7 @@ def write_report(
     report = build_report(runs, title)
     try:
         output.parent.mkdir(parents=True, exist_ok=True)
-        tmp = output.with_name(f".{output.name}.tmp")
-        tmp.write_text(report.html, encoding="utf-8")
-        tmp.replace(output)
+        atomic_write_bytes(output, report.html.encode("utf-8"))
     except OSError as exc:
         raise UserError(f"-o {output}: cannot write there: {exc.strerror or exc}") from None
     return report

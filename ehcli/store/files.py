@@ -1,4 +1,14 @@
-"""Files written whole or not at all: a temporary name, then a rename."""
+"""Files written whole or not at all, and folders that are never a symbolic link.
+
+A file is written under a temporary name made exclusively (``O_EXCL``: a
+name already there, a symbolic link included, is never opened) with
+random letters in it, then renamed onto its name: a rename replaces a
+symbolic link found there, it never writes through it. A folder the store
+writes into (the staging folder, its ``timeseries/``, the history) is
+refused when it is a symbolic link (:func:`real_folder`), before anything
+is written: else a link planted at ``.<name>.partial`` would have the run
+empty and fill the folder it points to.
+"""
 
 from __future__ import annotations
 
@@ -6,9 +16,12 @@ import contextlib
 import functools
 import json
 import os
+import secrets
 import shutil
+import stat
 from collections.abc import Iterator
 from pathlib import Path
+from typing import BinaryIO
 
 import pandas as pd
 import pyarrow as pa
@@ -20,24 +33,50 @@ from ehcli.store.lock import LOCK, RunLock
 KINDS = {"cases.parquet": "run", "tune.json": "tuning"}
 
 __all__ = [
+    "atomic_copy",
     "atomic_write_bytes",
+    "history_folder",
     "move_into_place",
     "open_locked_staging",
     "read_units",
+    "real_folder",
+    "refuse_link",
     "write_parquet",
+    "write_table",
 ]
 
 
+def history_folder(destination: Path) -> Path:
+    """The folder that keeps the earlier folders of ``destination``: ``<name>.history``."""
+    return destination.parent / f"{destination.name}.history"
+
+
+def _exclusive(path: Path) -> tuple[int, Path]:
+    """A new file beside ``path`` under an unpredictable name, opened for writing.
+
+    ``O_CREAT | O_EXCL``: never a file (or symbolic link) that was there;
+    mode 0644 less the umask, as a plain ``open`` would give.
+    """
+    flags = os.O_WRONLY | os.O_CREAT | os.O_EXCL | getattr(os, "O_NOFOLLOW", 0) | os.O_CLOEXEC
+    while True:
+        tmp = path.with_name(f".{path.name}.{secrets.token_hex(8)}.tmp")
+        try:
+            return os.open(tmp, flags, 0o644), tmp
+        except FileExistsError:  # 2**-64 per try
+            continue
+
+
 @contextlib.contextmanager
-def _replacing(path: Path) -> Iterator[Path]:
-    """A temporary name beside ``path``, renamed onto it when the block ends well.
+def _replacing(path: Path) -> Iterator[BinaryIO]:
+    """A file open under a temporary name beside ``path``, renamed onto it when the block ends well.
 
     When the block fails (a full disk), the temporary file is removed and
     ``path`` is left as it was.
     """
-    tmp = path.with_name(f".{path.name}.tmp")
+    fd, tmp = _exclusive(path)
     try:
-        yield tmp
+        with os.fdopen(fd, "wb") as handle:
+            yield handle
         os.replace(tmp, path)
     except BaseException:
         with contextlib.suppress(OSError):
@@ -47,8 +86,14 @@ def _replacing(path: Path) -> Iterator[Path]:
 
 def atomic_write_bytes(path: Path, data: bytes) -> None:
     """Write ``data`` to ``path`` under a temporary name, then rename it into place."""
-    with _replacing(path) as tmp:
-        tmp.write_bytes(data)
+    with _replacing(path) as handle:
+        handle.write(data)
+
+
+def atomic_copy(source: Path, path: Path) -> None:
+    """Copy ``source`` to ``path`` under a temporary name, then rename it into place."""
+    with _replacing(path) as handle, open(source, "rb") as stream:
+        shutil.copyfileobj(stream, handle)
 
 
 def write_parquet(
@@ -87,15 +132,70 @@ def write_parquet(
     metadata[b"ehcli.units"] = json.dumps(
         {name: units.get(name, "") for name in table.column_names}
     ).encode()
-    table = table.cast(pa.schema(fields, metadata=metadata))
-    with _replacing(path) as tmp:
-        pq.write_table(table, tmp)
+    write_table(table.cast(pa.schema(fields, metadata=metadata)), path)
+
+
+def write_table(table: pa.Table, path: Path) -> None:
+    """Write an Arrow ``table`` to ``path`` as Parquet, atomically (:func:`atomic_write_bytes`)."""
+    with _replacing(path) as handle:
+        pq.write_table(table, handle)
 
 
 @functools.cache
 def _text_type() -> pa.DataType:
     """The Arrow type pandas gives a column of text (``large_string`` in pandas 3)."""
     return pa.Table.from_pandas(pd.DataFrame({"text": ["x"]}), preserve_index=False).schema[0].type
+
+
+def refuse_link(path: Path, what: str) -> None:
+    """A UserError when ``path`` is a symbolic link: the store writes ``what`` in its own folders.
+
+    Nothing is written through a link: a link planted where a run or a
+    tuning writes would have it emptied and filled the folder it points to.
+    """
+    from ehcli.errors import UserError
+
+    if os.path.islink(path):
+        raise UserError(
+            f"{path}: is a symbolic link (to {os.readlink(path)}), and ehcli writes {what} "
+            "in a real folder only (through a link it would empty and fill what the link "
+            f"points to); remove the link (rm {path}) and try again"
+        )
+
+
+def real_folder(path: Path, what: str) -> bool:
+    """Make the folder ``path`` unless it is there; refuse a symbolic link or a file there.
+
+    Parameters
+    ----------
+    path : Path
+    what : str
+        What the store writes in it, for the message (``the run's staging``).
+
+    Returns
+    -------
+    bool
+        Whether it was made.
+
+    Raises
+    ------
+    UserError
+        When ``path`` is a symbolic link (to a folder or dangling), or not a folder;
+        nothing is written.
+    OSError
+        When it cannot be made.
+    """
+    from ehcli.errors import UserError
+
+    try:
+        path.mkdir()
+        made = True
+    except FileExistsError:
+        made = False
+    refuse_link(path, what)
+    if not stat.S_ISDIR(os.lstat(path).st_mode):
+        raise UserError(f"{path}: is a file, where ehcli writes {what} in a folder; move it away")
+    return made
 
 
 def _check_destination(destination: Path, marker: str, kind: str) -> None:
@@ -173,7 +273,8 @@ def open_locked_staging(
     ------
     UserError
         On a resume of another identity; a destination that is the current
-        folder, one above it, or a folder of something else.
+        folder, one above it, or a folder of something else; a staging or
+        history folder that is a symbolic link (what it points to is untouched).
     ~ehcli.store.lock.FolderBusy
         When another live process holds the folder.
     """
@@ -183,8 +284,10 @@ def open_locked_staging(
     _check_destination(destination, marker, kind)
     destination.parent.mkdir(parents=True, exist_ok=True)
     staging = destination.parent / f".{destination.name}.partial"
-    made = not staging.exists()
-    staging.mkdir(exist_ok=True)
+    # the history a rerun moves the folder it replaces into: a link there, refused now,
+    # before the run, not when its work is done
+    refuse_link(history_folder(destination), f"the earlier {kind}s of {destination}")
+    made = real_folder(staging, f"the {kind} it builds")
     try:
         held = RunLock(staging / LOCK)
     except BaseException:
@@ -235,10 +338,11 @@ def move_into_place(staging: Path, destination: Path, keep_as: Path | None = Non
     old = None
     if destination.exists():
         if keep_as is not None:
-            keep_as.parent.mkdir(parents=True, exist_ok=True)
+            keep_as.parent.parent.mkdir(parents=True, exist_ok=True)
+            real_folder(keep_as.parent, f"the earlier folders of {destination}")
             os.replace(destination, keep_as)
         else:
-            old = destination.parent / f".{destination.name}.old-{os.getpid()}"
+            old = destination.parent / f".{destination.name}.old-{secrets.token_hex(8)}"
             os.replace(destination, old)
     os.replace(staging, destination)
     if old is not None:

@@ -29,7 +29,7 @@ import pyarrow.parquet as pq
 import tomli_w
 
 from ehcli.errors import UserError
-from ehcli.store.files import atomic_write_bytes, read_units, write_parquet
+from ehcli.store.files import atomic_write_bytes, read_units, real_folder, write_parquet
 from ehcli.store.schema import UNITS, unify_parts, write_units_table
 from ehcli.store.staged import StagedFolder, StoreError, history_folder, oserror_line
 
@@ -192,8 +192,11 @@ class RunWriter(StagedFolder):
     def __init__(self, run_dir: Path, config_hash: str, resume: bool = False) -> None:
         super().__init__(run_dir, config_hash, resume, "a different experiment or overrides")
         try:
-            (self.staging / TIMESERIES).mkdir(exist_ok=True)
-            (self.staging / "rows").mkdir(exist_ok=True)
+            real_folder(self.staging / TIMESERIES, "the run's time series")
+            real_folder(self.staging / "rows", "the run's finished batches")
+        except UserError:
+            self.close()
+            raise
         except OSError as exc:
             self.close()
             raise UserError(

@@ -22,6 +22,7 @@ __all__ = ["LOCK", "FolderBusy", "RunLock"]
 
 #: The lock file's name in the staging folder.
 LOCK = "lock"
+_NOFOLLOW = getattr(os, "O_NOFOLLOW", 0) | os.O_CLOEXEC
 
 
 class FolderBusy(Exception):
@@ -91,7 +92,8 @@ class RunLock:
     def _acquire(self) -> int:
         while True:
             try:
-                fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o644)
+                # never through a symbolic link planted at the lock's name (ELOOP)
+                fd = os.open(self.path, os.O_RDWR | os.O_CREAT | _NOFOLLOW, 0o644)
             except FileNotFoundError:  # the folder was just moved into place by its run
                 self.path.parent.mkdir(parents=True, exist_ok=True)
                 continue

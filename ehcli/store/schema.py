@@ -20,11 +20,12 @@ for tools that do not show Parquet field metadata (DuckDB, polars)::
 from __future__ import annotations
 
 import json
-import os
 from pathlib import Path
 
 import pyarrow as pa
 import pyarrow.parquet as pq
+
+from ehcli.store.files import write_table
 
 __all__ = ["RUN_ID", "UNITS", "new_run_id", "unify_parts", "write_units_table"]
 
@@ -87,9 +88,7 @@ def unify_parts(folder: Path) -> pa.Schema | None:
             table.column(name) if name in schema.names else pa.nulls(len(table), field.type)
             for name, field in zip(names, union, strict=True)
         ]
-        tmp = part.with_name(f".{part.name}.tmp")
-        pq.write_table(pa.Table.from_arrays(columns, schema=union), tmp)
-        os.replace(tmp, part)
+        write_table(pa.Table.from_arrays(columns, schema=union), part)
     return union
 
 
@@ -116,6 +115,4 @@ def write_units_table(path: Path, cases_units: dict[str, str], series: pa.Schema
             "unit": [r[2] for r in rows],
         }
     )
-    tmp = path.with_name(f".{path.name}.tmp")
-    pq.write_table(table, tmp)
-    os.replace(tmp, path)
+    write_table(table, path)

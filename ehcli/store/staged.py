@@ -18,7 +18,7 @@ from pathlib import Path
 from typing import Any
 
 from ehcli.errors import UserError
-from ehcli.store.files import move_into_place, open_locked_staging
+from ehcli.store.files import history_folder, move_into_place, open_locked_staging
 from ehcli.store.lock import LOCK, FolderBusy
 
 __all__ = ["StagedFolder", "StoreError", "history_folder", "oserror_line"]
@@ -29,11 +29,6 @@ class StoreError(Exception):
 
     One line for the user; the staging folder stays as it is, for ``--resume``.
     """
-
-
-def history_folder(destination: Path) -> Path:
-    """The folder that keeps the earlier folders of ``destination``: ``<name>.history``."""
-    return destination.parent / f"{destination.name}.history"
 
 
 def oserror_line(exc: OSError) -> str:

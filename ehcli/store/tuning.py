@@ -20,14 +20,13 @@ budget, from a finished tuning of the same identity.
 from __future__ import annotations
 
 import json
-import shutil
 from pathlib import Path
 from typing import Any
 
 import pandas as pd
 
 from ehcli.errors import UserError
-from ehcli.store.files import atomic_write_bytes, write_parquet
+from ehcli.store.files import atomic_copy, atomic_write_bytes, write_parquet
 from ehcli.store.staged import StagedFolder, StoreError, oserror_line
 
 __all__ = ["BEST", "CONVERGENCE", "TRIALS", "TUNE_INFO", "VALIDATION", "TuneWriter"]
@@ -86,7 +85,7 @@ class TuneWriter(StagedFolder):
         finished = _identity_of(self.destination)
         if finished == identity and (self.destination / TRIALS).is_file():
             try:
-                shutil.copyfile(self.destination / TRIALS, self.staging / TRIALS)
+                atomic_copy(self.destination / TRIALS, self.staging / TRIALS)
             except OSError as exc:
                 self.close()
                 raise UserError(f"--out {out}: cannot write there: {oserror_line(exc)}") from None
