@@ -10,7 +10,6 @@ folder, the list is that run and its history.
 
 from __future__ import annotations
 
-import json
 import math
 import shlex
 from pathlib import Path
@@ -19,6 +18,8 @@ from typing import Any
 import pandas as pd
 
 from ehcli.errors import UserError
+from ehcli.store import RunFolder
+from ehcli.store.reading import damaged, read_json_object, read_table, require_columns
 
 __all__ = ["COLUMNS", "list_runs"]
 
@@ -40,6 +41,7 @@ COLUMNS = [
     "rms_error_mean",
     "best",
     "command",
+    "damaged",
 ]
 
 
@@ -86,38 +88,64 @@ def _folders_under(root: Path) -> list[tuple[str, Path]]:
     return sorted(found, key=lambda pair: (str(pair[1]), pair[0]))
 
 
+def _rows_of(kind: str, folder: Path) -> pd.DataFrame:
+    """A run's cases (checked by the store), or a tuning's trials."""
+    if kind == "run":
+        return RunFolder(folder).read_cases()[0]
+    path = folder / _KINDS[kind][0]
+    table = read_table(path)
+    if "status" in table.schema.names:
+        require_columns(path, table.schema, {"status": "text"})
+    return table.to_pandas()
+
+
+def _field(info: dict[str, Any], path: Path, key: str, kind: type | tuple[type, ...]) -> Any:
+    """``info[key]`` (None when absent); DamagedStore when it is of another type."""
+    value = info.get(key)
+    if value is not None and not isinstance(value, kind):
+        raise damaged(path, f"{key} is a {type(value).__name__}")
+    return value
+
+
 def _headline(kind: str, folder: Path) -> dict[str, Any]:
     """One row: when, what command, how many cases (a tuning's: evaluations), how they went.
 
     A run's ``rms_error_mean`` is over its ok cases; a tuning's ``best`` is its
-    best objective (in tune.json's objective and unit).
+    best objective (in tune.json's objective and unit). A DamagedStore when a
+    file of it is not what the store writes.
     """
-    table, info_name = _KINDS[kind]
-    info = json.loads((folder / info_name).read_text(encoding="utf-8"))
-    rows = pd.read_parquet(folder / table)
+    path = folder / _KINDS[kind][1]
+    info = read_json_object(path)
+    rows = _rows_of(kind, folder)
     status = rows["status"] if "status" in rows else pd.Series("ok", index=rows.index)
     ok = rows[status == "ok"]
     rms = math.nan
     if kind == "run" and "rms_error" in ok and len(ok):
         rms = float(ok["rms_error"].mean())
-    best = (info.get("best") or {}).get("objective", math.nan) if kind == "tuning" else math.nan
-    command = info.get("ehcli_command") or []
+    best = math.nan
+    if kind == "tuning":
+        objective = (_field(info, path, "best", dict) or {}).get("objective")
+        if objective is not None and not isinstance(objective, int | float):
+            raise damaged(path, f"best.objective is a {type(objective).__name__}")
+        best = math.nan if objective is None else float(objective)
+    command = _field(info, path, "ehcli_command", list) or []
     return {
         "kind": kind,
         "run": str(folder),
-        "run_id": info.get("run_id", ""),
-        "started_at": info.get("started_at", ""),
+        "run_id": _field(info, path, "run_id", str) or "",
+        "started_at": _field(info, path, "started_at", str) or "",
         "latest": folder.parent.suffix != ".history",
         "cases": len(rows),
         **{name: int((status == name).sum()) for name in _COUNTED},
         "rms_error_mean": rms,
-        "best": math.nan if best is None else float(best),
-        "command": shlex.join(["ehcli", *command[1:]]) if command else "",
+        "best": best,
+        "command": shlex.join(["ehcli", *map(str, command[1:])]) if command else "",
+        "damaged": None,
     }
 
 
 def list_runs(root: str | Path = "results") -> pd.DataFrame:
-    """Every stored run and tuning under ``root``, newest first.
+    """Every stored run and tuning under ``root``, newest first; the damaged ones last.
 
     Returns
     -------
@@ -128,24 +156,23 @@ def list_runs(root: str | Path = "results") -> pd.DataFrame:
         tuning's: its evaluations), ``failed``, ``diverged``, ``unstable``
         (cases, or a tuning's candidates, of that status), ``rms_error_mean``
         [N] (a run's, over its ok cases), ``best`` (a tuning's best
-        objective), ``command``.
+        objective), ``command``, ``damaged``: None, or for a folder whose
+        files the store cannot read (a torn cases.parquet, a run.json that
+        is a list) the one line that names the file, its other columns empty.
     """
     root = Path(root)
     if not root.is_dir():
         raise UserError(f"{root}: no such folder; runs are stored under results/ by default")
-    rows = []
+    rows, broken = [], []
     for kind, folder in _folders_under(root):
         try:
             rows.append(_headline(kind, folder))
-        except (OSError, ValueError, KeyError, TypeError, AttributeError) as exc:
-            # a torn folder: listed, not fatal
-            rows.append(
-                {
-                    "kind": kind,
-                    "run": str(folder),
-                    "started_at": "",
-                    "command": f"unreadable: {exc}",
-                }
-            )
+        except UserError as exc:  # a damaged folder: named, the others listed
+            broken.append({"kind": kind, "run": str(folder), "damaged": str(exc)})
     frame = pd.DataFrame(rows, columns=COLUMNS)
-    return frame.sort_values("started_at", ascending=False, kind="stable", ignore_index=True)
+    frame = frame.sort_values("started_at", ascending=False, kind="stable", ignore_index=True)
+    if not broken:
+        return frame
+    frame = pd.concat([frame, pd.DataFrame(broken, columns=COLUMNS)], ignore_index=True)
+    # counts stay integers beside the damaged folders' empty cells
+    return frame.astype({name: "Int64" for name in ("cases", *_COUNTED)})

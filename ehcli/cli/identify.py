@@ -14,6 +14,9 @@ from ehcli.errors import UserError
 if TYPE_CHECKING:  # the CLI imports numpy only when a command runs
     import numpy as np
 
+    from ehcli.config import ExperimentFile
+    from ehcli.store import RunFolder
+
 __all__ = ["identify"]
 
 
@@ -219,18 +222,33 @@ def identify_friction(target, case, min_speed, output, write_toml, model, keys):
         click.echo(f"friction table: {write_toml}")
 
 
+def _run_config(folder: RunFolder) -> ExperimentFile:
+    """The run's experiment.toml, validated; a DamagedStore naming it and the key when not."""
+    from pydantic import ValidationError
+
+    from ehcli.config import ExperimentFile
+    from ehcli.config.messages import describe
+    from ehcli.store.folder import EXPERIMENT
+    from ehcli.store.reading import damaged
+
+    try:
+        return ExperimentFile.model_validate(folder.experiment())
+    except ValidationError as exc:
+        raise damaged(folder.path / EXPERIMENT, describe(exc, ExperimentFile)) from None
+
+
 def _measurements(
     target: Path, case: int
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, dict[str, float], float, Path, str]:
     """t, measured position and pressure, plant, position noise, folder, friction model."""
-    from ehcli.config import ExperimentFile, load_experiment, resolved_plant
+    from ehcli.config import load_experiment, resolved_plant
     from ehcli.engine.loop import simulate_batch
     from ehcli.store import RunFolder
 
     if target.is_dir():
         folder = RunFolder(target)
         frame, _ = folder.read_case(case, ["t", "meas.x", "meas.p_load"])
-        config = ExperimentFile.model_validate(folder.experiment())
+        config = _run_config(folder)
         return (
             frame["t"].to_numpy(),
             frame["meas.x"].to_numpy(),

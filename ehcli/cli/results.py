@@ -280,7 +280,9 @@ def runs(root, fmt):
     of its name (a rerun keeps the one it replaces in <name>.history/<started>/),
     its cases (a tuning's evaluations), how many failed, diverged or ran
     away (unstable), the mean rms error of a run's ok cases or a tuning's
-    best objective, and the command that made it.
+    best objective, and the command that made it. A damaged folder (a torn
+    cases.parquet, a run.json that is no object) is listed as such, its file
+    named in an error line; the exit status is then 2.
 
     \b
     Examples:
@@ -290,20 +292,27 @@ def runs(root, fmt):
     """
     import json
 
+    import pandas as pd
+
     from ehcli.analysis.runs import list_runs
 
     frame = list_runs(root)
+    broken = frame["damaged"].notna()
     if fmt == "json":
         records = [
-            {k: (None if isinstance(v, float) and v != v else v) for k, v in r.items()}
+            {
+                k: (None if not isinstance(v, list | dict) and pd.isna(v) else v)
+                for k, v in r.items()
+            }
             for r in frame.to_dict("records")
         ]
         click.echo(json.dumps(records, indent=2, default=str))
-        return
-    if frame.empty:
+    elif frame.empty:
         click.echo(f"no runs or tunings under {root}")
-        return
-    for row in frame.itertuples(index=False):
+    for row in [] if fmt == "json" else frame.itertuples(index=False):
+        if isinstance(row.damaged, str):
+            click.echo(f"{'?':24}  {row.run}  (damaged: not read, see below)")
+            continue
         mark = "" if row.latest else "  (kept)"
         counts = f"{row.failed} failed, {row.diverged} diverged, {row.unstable} unstable"
         if row.kind == "tuning":
@@ -317,3 +326,8 @@ def runs(root, fmt):
             )
             what = f"{row.cases} case(s), {counts}, mean rms_error {rms}"
         click.echo(f"{row.started_at}  {row.run}{mark}\n    {what}\n    {row.command}")
+    # the healthy runs are listed above; each damaged one named in a line, and exit 2
+    for message in frame.loc[broken, "damaged"]:
+        click.echo(f"error: {' '.join(message.split())}", err=True)
+    if broken.any():
+        click.get_current_context().exit(2)

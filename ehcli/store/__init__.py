@@ -27,10 +27,12 @@ from ehcli.store.files import (
 )
 from ehcli.store.folder import RunFolder, RunWriter, part_name
 from ehcli.store.lock import FolderBusy, RunLock
+from ehcli.store.reading import DamagedStore
 from ehcli.store.staged import StagedFolder, StoreError, history_folder
 from ehcli.store.tuning import TuneWriter
 
 __all__ = [
+    "DamagedStore",
     "FolderBusy",
     "RunFolder",
     "RunLock",

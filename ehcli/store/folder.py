@@ -19,17 +19,26 @@ the finished folder is in place.
 from __future__ import annotations
 
 import json
+import os
+import re
 import shutil
-import tomllib
 from pathlib import Path
 from typing import Any
 
 import pandas as pd
-import pyarrow.parquet as pq
+import pyarrow as pa
 import tomli_w
 
 from ehcli.errors import UserError
-from ehcli.store.files import atomic_write_bytes, read_units, real_folder, write_parquet
+from ehcli.store.files import atomic_write_bytes, real_folder, write_parquet
+from ehcli.store.reading import (
+    damaged,
+    read_json_object,
+    read_schema,
+    read_table,
+    read_toml,
+    require_columns,
+)
 from ehcli.store.schema import UNITS, unify_parts, write_units_table
 from ehcli.store.staged import StagedFolder, StoreError, history_folder, oserror_line
 
@@ -54,12 +63,21 @@ def part_name(case: int) -> str:
     return f"case-{case:06d}.parquet"
 
 
-def _case_of(part: Path) -> int:
-    return int(part.stem.split("-")[1])
+#: A time series part's name, its case's number in it (:func:`part_name`).
+_PART = re.compile(r"case-(\d+)\.parquet")
+#: Columns of cases.parquet that hold text (``recording`` and ``role``: an identification's
+#: runs). Every other column without a dot in its name is a metric and holds numbers; one
+#: with a dot is a swept key, of any type.
+_TEXT_COLUMNS = ("run_id", "status", "error", "recording", "role")
 
 
 class RunFolder:
     """A finished run in the store, read-only: its cases, time series, units, provenance.
+
+    Every file is read through :mod:`ehcli.store.reading`: a damaged one
+    (empty, torn, foreign, of another type, a folder where a file belongs,
+    a stray ``case-*.parquet``) is a :class:`~ehcli.store.reading.DamagedStore`
+    naming it, in one line.
 
     Parameters
     ----------
@@ -70,15 +88,28 @@ class RunFolder:
     ------
     UserError
         When ``path`` is not a run folder (no ``cases.parquet``).
+    DamagedStore
+        When its ``cases.parquet`` is not one the store writes (its footer
+        is read: the columns ``case`` and ``status``, numbers in the metrics).
     """
 
     def __init__(self, path: str | Path) -> None:
         self.path = Path(path)
-        if not self.path.is_dir() or not (self.path / CASES).is_file():
+        if not self.path.is_dir() or not os.path.lexists(self.path / CASES):
             raise UserError(
                 f"{self.path}: not an ehcli run (no {CASES}); give a folder such "
                 "as results/fig14-c2"
             )
+        self._check_cases(read_schema(self.path / CASES))
+
+    def _check_cases(self, schema: pa.Schema) -> None:
+        kinds = {"case": "integer", "status": "text"}
+        for name in schema.names:
+            if name in _TEXT_COLUMNS:
+                kinds.setdefault(name, "text")
+            elif "." not in name:
+                kinds.setdefault(name, "number")
+        require_columns(self.path / CASES, schema, kinds)
 
     @property
     def name(self) -> str:
@@ -90,39 +121,85 @@ class RunFolder:
         return self.path / TIMESERIES / part_name(case)
 
     def stored_cases(self) -> list[int]:
-        """Ids of the cases whose time series are stored, ascending."""
-        folder = self.path / TIMESERIES
-        return sorted(_case_of(p) for p in folder.glob("case-*.parquet")) if folder.is_dir() else []
+        """Ids of the cases whose time series are stored, ascending.
 
-    def _checked_part(self, case: int) -> Path:
+        Raises
+        ------
+        DamagedStore
+            When ``timeseries`` is a file, or holds a ``case-*.parquet`` that is
+            no part's name (``case-abc.parquet``).
+        """
+        folder = self.path / TIMESERIES
+        if not folder.is_dir():
+            if os.path.lexists(folder):
+                raise damaged(folder, "a file, not a folder")
+            return []
+        found = []
+        for part in folder.glob("case-*.parquet"):
+            match = _PART.fullmatch(part.name)
+            if match is None or part_name(int(match[1])) != part.name:
+                raise damaged(
+                    part,
+                    "not a time series part (they are named case-NNNNNN.parquet)",
+                    f"move it out of {folder}",
+                )
+            found.append(int(match[1]))
+        return sorted(found)
+
+    def _checked_part(self, case: int) -> tuple[Path, pa.Schema]:
+        """Case ``case``'s part and its schema (``case`` and ``t`` in it)."""
         part = self.part(case)
-        if not part.is_file():
+        if not os.path.lexists(part):
             stored = self.stored_cases()
             raise UserError(
                 f"{self.path}: no time series stored for case {case} (stored: "
                 f"{', '.join(map(str, stored[:20])) or 'none'})"
             )
-        return part
+        schema = read_schema(part)
+        require_columns(part, schema, {"case": "integer", "t": "number"})
+        return part, schema
 
     def read_cases(self) -> tuple[pd.DataFrame, dict[str, str]]:
-        """``cases.parquet`` and the unit of each of its columns."""
-        try:
-            table = pq.read_table(self.path / CASES)
-        except Exception as exc:  # a torn or foreign file: say so in one line
-            raise UserError(f"{self.path}: cannot read {CASES}: {exc}") from None
+        """``cases.parquet`` and the unit of each of its columns.
+
+        Raises
+        ------
+        DamagedStore
+            When it is not a table of cases the store writes: torn, empty (no
+            row), without ``case`` or ``status``, a metric not numbers, a case twice.
+        """
+        path = self.path / CASES
+        table = read_table(path)
+        self._check_cases(table.schema)
         units = {f.name: (f.metadata or {}).get(b"unit", b"").decode() for f in table.schema}
-        return table.to_pandas(), units
+        frame = table.to_pandas()
+        if frame.empty:
+            raise damaged(path, "holds no case (a run has one at least)")
+        twice = frame["case"][frame["case"].duplicated()]
+        if len(twice):
+            raise damaged(path, f"case {twice.iloc[0]} is in it twice")
+        return frame, units
 
     def read_case(
         self, case: int, columns: list[str] | None = None
     ) -> tuple[pd.DataFrame, dict[str, str]]:
-        """One case's time series and the unit of each column."""
-        part = self._checked_part(case)
-        return pd.read_parquet(part, columns=columns), read_units(part)
+        """One case's time series and the unit of each column.
+
+        Raises
+        ------
+        DamagedStore
+            When its part is empty, torn, a folder or without ``case`` and ``t``.
+        UserError
+            When no part is stored for ``case``, or a column of ``columns`` is not in it.
+        """
+        part, _ = self._checked_part(case)
+        table = read_table(part, columns)
+        units = {f.name: (f.metadata or {}).get(b"unit", b"").decode() for f in table.schema}
+        return table.to_pandas(), units
 
     def signal_info(self, case: int) -> dict[str, dict[str, str]]:
         """Column -> its field metadata (``unit``, and ``group``/``label`` when declared)."""
-        schema = pq.read_schema(self._checked_part(case))
+        _, schema = self._checked_part(case)
         return {
             f.name: {k.decode(): v.decode() for k, v in (f.metadata or {}).items()} for f in schema
         }
@@ -135,25 +212,24 @@ class RunFolder:
         """
         import pyarrow.dataset as ds
 
-        parts = [str(self.part(case)) for case in self.stored_cases()]
+        parts = [str(self._checked_part(case)[0]) for case in self.stored_cases()]
         if not parts:
             return pd.DataFrame()
-        table = ds.dataset(parts, format="parquet").to_table()
+        try:
+            table = ds.dataset(parts, format="parquet").to_table()
+        except (OSError, pa.ArrowException, ValueError):
+            for case in self.stored_cases():  # the part that is torn, named
+                read_table(self.part(case))
+            raise
         return table.to_pandas().sort_values(["case", "t"], kind="stable", ignore_index=True)
 
     def experiment(self) -> dict[str, Any]:
         """``experiment.toml``: the file as run, overrides applied."""
-        try:
-            return tomllib.loads((self.path / EXPERIMENT).read_text(encoding="utf-8"))
-        except (OSError, tomllib.TOMLDecodeError) as exc:
-            raise UserError(f"{self.path}: cannot read {EXPERIMENT}: {exc}") from None
+        return read_toml(self.path / EXPERIMENT)
 
     def info(self) -> dict[str, Any]:
-        """``run.json``: versions, hashes, timings."""
-        try:
-            return json.loads((self.path / INFO).read_text(encoding="utf-8"))
-        except (OSError, ValueError) as exc:
-            raise UserError(f"{self.path}: cannot read {INFO}: {exc}") from None
+        """``run.json``: versions, hashes, timings (a DamagedStore when it is not an object)."""
+        return read_json_object(self.path / INFO)
 
 
 class RunWriter(StagedFolder):
