@@ -46,9 +46,13 @@ COLUMNS = [
 
 
 def _kind_of(folder: Path) -> str | None:
-    """``"run"`` or ``"tuning"`` when ``folder`` is one, else None."""
+    """``"run"`` or ``"tuning"`` when ``folder`` is one, else None.
+
+    By the names alone: one whose table or JSON is a folder, or empty, is
+    listed as damaged (:func:`list_runs`), not passed over.
+    """
     for kind, (table, info) in _KINDS.items():
-        if (folder / table).is_file() and (folder / info).is_file():
+        if (folder / table).exists() and (folder / info).exists():
             return kind
     return None
 
@@ -82,9 +86,7 @@ def _folders_under(root: Path) -> list[tuple[str, Path]]:
     for kind, (table, info) in _KINDS.items():
         for depth in range(1, _DEPTH + 1):
             pattern = "/".join(["*"] * depth) + f"/{table}"
-            found.update(
-                (kind, p.parent) for p in root.glob(pattern) if (p.parent / info).is_file()
-            )
+            found.update((kind, p.parent) for p in root.glob(pattern) if (p.parent / info).exists())
     return sorted(found, key=lambda pair: (str(pair[1]), pair[0]))
 
 
