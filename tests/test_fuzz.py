@@ -63,6 +63,25 @@ def test_the_unmutated_recordings_replay(tmp_path):
         assert result.returncode == 0, (name, result.stderr)
 
 
+def test_the_damaged_stores_are_read_by_every_reader(tmp_path):
+    """Issue 26 item 5: a family of its own, and its base is sound (every reader reads it)."""
+    stores = [m for m in mutations() if m.kind.startswith("store-")]
+    assert len(stores) >= 150
+    assert {m.command for m in stores} == {
+        "plot",
+        "export",
+        "identify",
+        "compare",
+        "runs",
+        "report",
+    }
+    fuzz._write(tmp_path, fuzz.good_store())
+    for reader in fuzz.READERS:
+        command = [sys.executable, "-m", "ehcli", *fuzz.reader_args(reader)]
+        result = subprocess.run(command, cwd=tmp_path, capture_output=True, text=True)
+        assert result.returncode == 0, (reader, result.stderr)
+
+
 def test_a_seeded_sample_is_refused_cleanly():
     sample = random.Random(16).sample(mutations(), SAMPLE)
     counts, failures = fuzz.run_all(sample, max(2, os.cpu_count() or 2), report=lambda _: None)

@@ -23,6 +23,7 @@ import collections
 import concurrent.futures
 import copy
 import io
+import json
 import math
 import os
 import random
@@ -532,6 +533,148 @@ def recording_mutations(rng: random.Random) -> Iterator[Mutation]:
     )
 
 
+# -- damaged stores ---------------------------------------------------------------------------
+
+#: The run folder a damaged-store mutation gives the readers, and the commands that read it
+#: (each with its output at the top of the mutation's folder, so that a write is seen).
+STORE = "run"
+READERS = {
+    "plot": ["--kind", "timeseries", "-o", "out.png"],
+    "sweep": ["--kind", "sweep", "-o", "out.png"],
+    "export": ["-o", "out.parquet"],
+    "identify": ["-o", "out.png"],
+    "compare": [],
+    "runs": [],
+    "report": ["-o", "out.html"],
+}
+#: Which readers read each file of a run, and how far (export and identify: the
+#: footer of cases.parquet and case 0's part; compare and runs: no part).
+READ_BY = {
+    "cases": ("plot", "sweep", "export", "identify", "compare", "runs", "report"),
+    "cases-rows": ("plot", "sweep", "compare", "runs", "report"),
+    "part": ("plot", "export", "identify", "report"),
+    "stray-part": ("plot", "report"),
+    "run-json": ("runs", "report"),
+    "run-json-fields": ("runs",),
+    "experiment": ("plot", "sweep", "identify", "compare", "report"),
+}
+
+
+def reader_args(reader: str) -> list[str]:
+    """The CLI arguments with which ``reader`` (of :data:`READERS`) reads :data:`STORE`."""
+    command = "plot" if reader == "sweep" else reader
+    where = ["friction", STORE] if reader == "identify" else [STORE]
+    return [command, *where, *READERS[reader]]
+
+
+def good_store() -> dict[str, bytes]:
+    """A small sound run folder, written by ehcli's own store: two cases of a PI Kp sweep."""
+    from ehcli.analysis.metrics import METRIC_UNITS
+    from ehcli.store import write_parquet
+
+    doc = {
+        "experiment": {"name": "fuzz-store", "duration": 0.2, "sample_rate": 250.0, "seed": 1},
+        "friction": {"model": "none"},
+        "reference": {"kind": "sine", "offset": 1000.0, "amplitude": 100.0, "frequency": 1.0},
+        "controller": {"model": "pi"},
+        "output": {"timeseries": "all"},
+        "sweep": {"grid": {"controller.Kp": [1e-3, 2e-3]}},
+    }
+    t = np.arange(50) / 250.0
+    cases = pd.DataFrame({"run_id": "fuzz-store-1", "case": [0, 1], "status": "ok", "error": None})
+    cases["controller.Kp"] = [1e-3, 2e-3]
+    for k, name in enumerate(METRIC_UNITS):
+        cases[name] = [1.0 + k, 2.0 + k]
+    signals = ["x", "v", "p_load", "x_spool", "u", "force", "force_ref", "friction"]
+    signals += ["meas.x", "meas.p_load", "meas.x_spool"]
+    info = {"run_id": "fuzz-store-1", "started_at": "2026-01-01T00:00:00+0000"}
+    info["ehcli_command"] = ["ehcli", "run", "fuzz.toml"]
+    files = {
+        "experiment.toml": dump(doc),
+        "run.json": json.dumps(info).encode(),
+    }
+    with tempfile.TemporaryDirectory(prefix="ehcli-fuzz-store-") as tmp:
+        write_parquet(cases, Path(tmp) / "cases.parquet", dict(METRIC_UNITS))
+        files["cases.parquet"] = (Path(tmp) / "cases.parquet").read_bytes()
+        for case in (0, 1):
+            frame = pd.DataFrame({"case": case, "t": t})
+            for i, name in enumerate(signals):
+                frame[name] = np.sin(2 * np.pi * t + i) * (1e-3 if "x" in name else 1e3)
+            write_parquet(frame, Path(tmp) / "part.parquet", {"t": "s"})
+            files[f"timeseries/case-{case:06d}.parquet"] = (Path(tmp) / "part.parquet").read_bytes()
+    return {f"{STORE}/{name}": data for name, data in files.items()}
+
+
+def _damages(store: dict[str, bytes], rng: random.Random) -> Iterator[tuple[str, str, str, dict]]:
+    """(what reads it, :data:`READ_BY`; the file the line names; the damage; the new bytes)."""
+    cases, part = "cases.parquet", "timeseries/case-000000.parquet"
+    for name, kind, column, bad in ((cases, "cases", "status", 1.5), (part, "part", "t", "0.1")):
+        whole = store[f"{STORE}/{name}"]
+        frame = pd.read_parquet(io.BytesIO(whole))
+        cut = rng.randrange(8, len(whole) - 8)
+        yield kind, name, "empty", {name: b""}
+        yield kind, name, f"cut at byte {cut}", {name: whole[:cut]}
+        yield kind, name, "random bytes", {name: rng.randbytes(rng.randrange(1, 2000))}
+        yield kind, name, "a folder", {name: b"<dir>"}
+        yield kind, name, "a foreign table", {name: parquet_bytes(pd.DataFrame({"a": [1]}))}
+        wrong = parquet_bytes(frame.assign(**{column: bad}))
+        yield kind, name, f"{column} = {bad!r}", {name: wrong}
+        yield kind, name, "case as text", {name: parquet_bytes(frame.astype({"case": str}))}
+        yield kind, name, "no case column", {name: parquet_bytes(frame.drop(columns="case"))}
+    frame = pd.read_parquet(io.BytesIO(store[f"{STORE}/{cases}"]))
+    texty = parquet_bytes(frame.astype({"rms_error": str}))
+    yield "cases", cases, "rms_error as text", {cases: texty}
+    yield "cases", cases, "error = 2.0", {cases: parquet_bytes(frame.assign(error=2.0))}
+    yield "cases-rows", cases, "no row", {cases: parquet_bytes(frame.iloc[:0])}
+    twice = pd.concat([frame, frame.iloc[:1]], ignore_index=True)
+    yield "cases-rows", cases, "case 0 twice", {cases: parquet_bytes(twice)}
+    yield "part", "timeseries", "a file", {"timeseries": b"a file"}
+    for stray in ("case-abc.parquet", "case-1.parquet", "case--00001.parquet"):
+        stray = f"timeseries/{stray}"
+        yield "stray-part", stray, "a stray part", {stray: store[f"{STORE}/{part}"]}
+    for bad in (b"[1, 2]", b"{", b"", b"<dir>", b'"a string"', b"\xff\xfe{}"):
+        yield (
+            "run-json",
+            "run.json",
+            "a folder" if bad == b"<dir>" else repr(bad),
+            {"run.json": bad},
+        )
+    info = json.loads(store[f"{STORE}/run.json"])
+    for key, value in (("started_at", 5), ("ehcli_command", "ehcli run"), ("run_id", [1])):
+        bad = json.dumps({**info, key: value}).encode()
+        yield "run-json-fields", "run.json", f"{key} = {value!r}", {"run.json": bad}
+    for bad in (b"", b"[experiment\n", b"# \xe9\n", b"<dir>", b"a = 1\na = 2\n"):
+        label = "a folder" if bad == b"<dir>" else repr(bad)
+        yield "experiment", "experiment.toml", label, {"experiment.toml": bad}
+
+
+def damaged_store_mutations(rng: random.Random) -> Iterator[Mutation]:
+    """About 200 damaged run folders through every reader (``store-*``: issue 26 item 5).
+
+    One file of a sound run (:func:`good_store`) torn, emptied, of another
+    schema or types, a folder, or a stray part beside them; each reader of
+    that file must refuse it in one line naming it (exit 2, nothing written).
+    """
+    store = good_store()
+    for read, named, damage, replaced in _damages(store, rng):
+        files = dict(store)
+        for name, data in replaced.items():
+            files = {k: v for k, v in files.items() if not k.startswith(f"{STORE}/{name}/")}
+            files[f"{STORE}/{name}"] = data
+        label = f"{named}: {damage}"
+        for reader in READ_BY[read]:
+            command, target, *extra = reader_args(reader)
+            yield Mutation(
+                f"store-{read}",
+                f"{reader}: {label}",
+                files,
+                target,
+                [f"{STORE}/{named}"],
+                command,
+                extra,
+            )
+
+
 # -- running them -----------------------------------------------------------------------------
 
 
@@ -544,9 +687,10 @@ def _limits() -> None:
 
 def _write(folder: Path, files: dict[str, bytes]) -> None:
     for name, data in files.items():
-        if "\0" in name or len(name) > 255 or name.startswith("/") or "/" in name:
+        if "\0" in name or len(name) > 255 or name.startswith("/") or ".." in name:
             continue  # paths the file system refuses: the experiment names them
         path = folder / name
+        path.parent.mkdir(parents=True, exist_ok=True)  # a damaged store's run/timeseries/
         if data == b"<dir>":
             path.mkdir()
         elif data == b"<fifo>":
@@ -608,6 +752,7 @@ def generate(seed: int) -> list[Mutation]:
     for mutation in mutations:
         if rng.random() < 0.1:
             mutation.command = "run"
+    mutations += damaged_store_mutations(random.Random(seed))  # each its own reader already
     return mutations
 
 
