@@ -183,7 +183,7 @@ class RunFolder:
     def read_case(
         self, case: int, columns: list[str] | None = None
     ) -> tuple[pd.DataFrame, dict[str, str]]:
-        """One case's time series and the unit of each column.
+        """One case's time series and the unit of each column of the part (read or not).
 
         Raises
         ------
@@ -192,9 +192,9 @@ class RunFolder:
         UserError
             When no part is stored for ``case``, or a column of ``columns`` is not in it.
         """
-        part, _ = self._checked_part(case)
+        part, schema = self._checked_part(case)
         table = read_table(part, columns)
-        units = {f.name: (f.metadata or {}).get(b"unit", b"").decode() for f in table.schema}
+        units = {f.name: (f.metadata or {}).get(b"unit", b"").decode() for f in schema}
         return table.to_pandas(), units
 
     def signal_info(self, case: int) -> dict[str, dict[str, str]]:
