@@ -34,7 +34,7 @@ __all__ = [
 ]
 
 #: What a damaged run's message ends with: how to get a sound one back.
-REBUILD = "rerun its experiment to rebuild the run"
+REBUILD = "rerun the command that made the folder to rebuild it"
 #: Kinds of column :func:`require_columns` checks, and what each accepts.
 _KINDS = {
     "integer": (pa.types.is_integer,),
