@@ -147,3 +147,15 @@ def test_the_python_api_refuses_a_damaged_store_in_one_line(run):
     with pytest.raises(UserError, match=r"cases\.parquet: damaged: empty") as raised:
         ehcli.open(run)
     assert "\n" not in str(raised.value)
+
+
+def test_runs_names_a_torn_tuning_beside_a_sound_run(sound_run, cli, tmp_path):
+    shutil.copytree(sound_run, tmp_path / "results" / "run")
+    tuning = tmp_path / "results" / "tuning"
+    tuning.mkdir()
+    (tuning / "tune.json").write_text(json.dumps({"started_at": "2026-01-01T00:00:00"}))
+    (tuning / "trials.parquet").write_bytes(b"PAR1 and no more")
+    result = cli("runs", "results")
+    assert result.exit_code == 2
+    assert result.stderr.startswith("error: results/tuning/trials.parquet: damaged: not a readable")
+    assert "results/run\n    2 case(s)" in result.stdout
