@@ -26,6 +26,7 @@ from ehcli.errors import UserError
 
 __all__ = [
     "DamagedStore",
+    "damaged",
     "read_json_object",
     "read_schema",
     "read_table",
@@ -54,7 +55,21 @@ class DamagedStore(UserError):
 
 
 def damaged(path: Path, what: str, fix: str = REBUILD) -> DamagedStore:
-    """The error for ``path``: ``<path>: damaged: <what>; <fix>``."""
+    """The error for a damaged file, to raise: ``<path>: damaged: <what>; <fix>``.
+
+    Parameters
+    ----------
+    path : Path
+        The file.
+    what : str
+        What is wrong with it (``empty (0 bytes)``).
+    fix : str, optional
+        How to get a sound store back (default: rerun what made the folder).
+
+    Returns
+    -------
+    DamagedStore
+    """
     return DamagedStore(f"{path}: damaged: {what}; {fix}")
 
 
