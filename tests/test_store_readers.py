@@ -55,3 +55,25 @@ def test_units_are_a_table_duckdb_users_can_join(write_experiment, cli, tmp_path
     assert as_dict["timeseries", "force"] == "N"
     assert as_dict["timeseries", "ctrl.Ka_pos"] == "s"
     assert as_dict["timeseries", "p_load"] == "Pa"
+
+
+def test_reading_a_run_imports_no_numba(write_experiment, cli, tmp_path):
+    # a reader needs the plugins' declarations (units, parameters), not their smoke step:
+    # a built-in's step runs its compiled kernel, which loads numba (a second and 150 MB,
+    # and a reader under a 1 GB address-space limit failed)
+    import subprocess
+    import sys
+
+    path = write_experiment(base_experiment(experiment={"duration": 0.2}))
+    assert cli("run", path, "--out", "r").exit_code == 0
+    code = (
+        "import sys\nfrom ehcli.cli import main\n"
+        "for args in (['plot', 'r', '-o', 'p.png'], ['compare', 'r'], ['export', 'r', '-o', 'e.parquet']):\n"
+        "    try:\n        main(args)\n    except SystemExit as exit:\n        assert not exit.code, args\n"
+        "print('numba' in sys.modules)\n"
+    )
+    out = subprocess.run(
+        [sys.executable, "-c", code], cwd=tmp_path, capture_output=True, text=True, timeout=300
+    )
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip().splitlines()[-1] == "False", out.stdout

@@ -144,7 +144,7 @@ def _plugin_keys(kind: str, table: dict[str, Any]) -> dict[str, Any]:
     if isinstance(chosen, dict):
         keys.update(chosen)  # [kind.<model>]: the chosen model's own keys
     try:
-        cls = load_plugin(kind, str(model), "compare")
+        cls = load_plugin(kind, str(model), "compare", smoke=False)  # its Params alone
         keys = cls.Params.model_validate(keys).model_dump(mode="json")
     except Exception:  # noqa: BLE001 -- not installed, or changed since: the file's keys
         pass

@@ -183,7 +183,10 @@ def experiment_plugins(raw: Mapping[str, Any], where: str = "units") -> dict[str
         found[kind] = {}
         for name in dict.fromkeys(n for n in names if isinstance(n, str)):
             try:
-                found[kind][split_name(name)[1]] = load_plugin(kind, name, where, prefer)
+                # the declarations alone: a reader of stored runs needs no smoke step (nor numba)
+                found[kind][split_name(name)[1]] = load_plugin(
+                    kind, name, where, prefer, smoke=False
+                )
             except Exception:  # noqa: BLE001 -- not installed (an old run): no units from it
                 continue
     return found

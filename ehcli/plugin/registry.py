@@ -443,9 +443,9 @@ def plugins_named(name: str, kind: str | None = None) -> list[PluginInfo]:
     return sorted(_with_conflicts(found, _offering()), key=lambda i: (i.kind, i.distribution))
 
 
-def _named(kind: str, name: str) -> list[PluginInfo]:
+def _named(kind: str, name: str, smoke: bool = True) -> list[PluginInfo]:
     """The plugins of ``kind`` registered as ``name``, loaded (no other plugin is imported)."""
-    found = [_load(k, ep) for k, ep in _entry_points() if k == kind and ep.name == name]
+    found = [_load(k, ep, smoke) for k, ep in _entry_points() if k == kind and ep.name == name]
     return sorted(_with_conflicts(found, _offering()), key=lambda info: info.distribution)
 
 
@@ -457,7 +457,12 @@ def _installed_names(kind: str) -> str:
 
 
 def resolve_plugin(
-    kind: str, name: str, where: str = "load_plugin", prefer: Sequence[str] = ()
+    kind: str,
+    name: str,
+    where: str = "load_plugin",
+    prefer: Sequence[str] = (),
+    *,
+    smoke: bool = True,
 ) -> PluginInfo:
     """The registered plugin that ``name`` means, or a UserError that says how to choose.
 
@@ -472,6 +477,11 @@ def resolve_plugin(
     prefer : sequence of str
         Distribution names, first wins, for a name that several distributions
         offer (ignored when the name is qualified or unique).
+    smoke : bool
+        Run the plugin's smoke step (once a process), so that a broken one is
+        refused here; False for what needs its declarations alone (units,
+        signals: a reader of stored runs), which then imports no numba (a
+        built-in's step runs its compiled kernel).
 
     Returns
     -------
@@ -479,7 +489,7 @@ def resolve_plugin(
         With ``cls``, ``distribution``, ``version`` and ``name`` of the one to run.
     """
     distribution, bare = split_name(name)
-    offered = _named(kind, bare)
+    offered = _named(kind, bare, smoke)
     if not offered:
         installed = _installed_names(kind)
         hint = did_you_mean(bare, installed.split(", "))
@@ -524,35 +534,55 @@ def resolve_plugin(
 
 @overload
 def load_plugin(
-    kind: Literal["controller"], name: str, where: str = ..., prefer: Sequence[str] = ()
+    kind: Literal["controller"],
+    name: str,
+    where: str = ...,
+    prefer: Sequence[str] = (),
+    *,
+    smoke: bool = ...,
 ) -> type[Controller]: ...
 
 
 @overload
 def load_plugin(
-    kind: Literal["friction"], name: str, where: str = ..., prefer: Sequence[str] = ()
+    kind: Literal["friction"],
+    name: str,
+    where: str = ...,
+    prefer: Sequence[str] = (),
+    *,
+    smoke: bool = ...,
 ) -> type[FrictionModel]: ...
 
 
 @overload
 def load_plugin(
-    kind: str, name: str, where: str = ..., prefer: Sequence[str] = ()
+    kind: str,
+    name: str,
+    where: str = ...,
+    prefer: Sequence[str] = (),
+    *,
+    smoke: bool = ...,
 ) -> type[Controller] | type[FrictionModel]: ...
 
 
 def load_plugin(
-    kind: str, name: str, where: str = "load_plugin", prefer: Sequence[str] = ()
+    kind: str,
+    name: str,
+    where: str = "load_plugin",
+    prefer: Sequence[str] = (),
+    *,
+    smoke: bool = True,
 ) -> type[Controller] | type[FrictionModel]:
     """The class of plugin ``name`` of ``kind``, or a UserError naming the choices.
 
     ``where`` says where the name came from, for the message (a file and key).
 
     ``name`` may be ``"distribution:name"``; ``prefer`` chooses among
-    distributions that offer the same name (see :func:`resolve_plugin`).
+    distributions that offer the same name; ``smoke`` as :func:`resolve_plugin`'s.
     A controller is a subclass of :class:`Controller`, a friction model of
     :class:`FrictionModel`.
     """
-    cls = resolve_plugin(kind, name, where, prefer).cls
+    cls = resolve_plugin(kind, name, where, prefer, smoke=smoke).cls
     assert cls is not None  # resolve_plugin refuses a broken plugin
     return cls
 
