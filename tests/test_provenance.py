@@ -84,3 +84,19 @@ def test_a_replayed_recording_is_hashed(write_experiment, cli, tmp_path):
     assert result.exit_code == 0, result.output
     expected = hashlib.sha256((tmp_path / "rig.csv").read_bytes()).hexdigest()
     assert _info(tmp_path / "r")["replay"]["sha256"] == expected
+
+
+def test_run_json_and_the_run_say_which_loop_each_batch_ran(write_experiment, cli, tmp_path):
+    # issue 25 item 2: nothing told the user which loop ran, nor why a batch fell back
+    path = write_experiment(
+        base_experiment(experiment={"duration": 0.2}, sweep={"grid": {"plant.c_neg": [6e9, 7e9]}})
+    )
+    result = cli("run", path, "--out", "c", "--batch-size", "1")
+    assert result.exit_code == 0, result.output
+    assert _info(tmp_path / "c")["loops"] == [{"loop": "compiled", "reason": "", "batches": 2}]
+    assert "loop: compiled (2 batches)" in result.output
+    replay = cli("run", REPO / "experiments/replay/vtnsi-act5.toml", "--out", "r")
+    assert replay.exit_code == 0, replay.output
+    [loop] = _info(tmp_path / "r")["loops"]
+    assert loop["loop"] == "numpy" and loop["reason"].startswith("replay") and loop["batches"] == 1
+    assert "loop: numpy for 1 of 1 batch(es) (replay: " in replay.output

@@ -304,6 +304,8 @@ def _summarize(
             "force error above the rule's limits: README, 'Unstable cases'); their error "
             "column says why"
         )
+    for line in _loop_lines(summary.loops):
+        click.echo(line)
     click.echo(
         f"results: {summary.run_dir}/  (cases.parquet, timeseries/, experiment.toml, run.json)"
     )
@@ -311,6 +313,21 @@ def _summarize(
         click.echo(f"previous run: kept in {folder}/  (ehcli runs {summary.run_dir} lists them)")
     if with_plot:
         _plot_run(summary.run_dir)
+
+
+def _loop_lines(loops: list[dict]) -> list[str]:
+    """``loop: compiled (3 batches)``, or a line per loop with why it was not the compiled
+    one: which loop the run's batches ran on (run.json's ``loops``)."""
+    total = sum(item["batches"] for item in loops)
+    if not total:
+        return []
+    if len(loops) == 1 and loops[0]["loop"] == "compiled":
+        return [f"loop: compiled ({total} batch{'es' * (total > 1)})"]
+    return [
+        f"loop: {item['loop']} for {item['batches']} of {total} batch(es)"
+        + (f" ({item['reason']})" if item["reason"] else "")
+        for item in loops
+    ]
 
 
 def _plot_run(run_dir: Path) -> None:

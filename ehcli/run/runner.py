@@ -18,21 +18,21 @@ import pandas as pd
 
 from ehcli.config import Experiment
 from ehcli.config.recording import Recording
-from ehcli.engine.loop import load_compiled_code
+from ehcli.engine.loop import load_compiled_code, loop_of
 from ehcli.errors import UserError
 from ehcli.run import planning
 from ehcli.run.batch import BatchJob, batch_samples, case_timeout
 from ehcli.run.executors import open_executor
 from ehcli.run.interrupts import Terminated
 from ehcli.run.options import RunOptions
-from ehcli.run.planning import CaseSummary, planned_jobs
+from ehcli.run.planning import CaseSummary, batch_key, planned_jobs
 from ehcli.run.progress import Progress
 from ehcli.run.record import ROW_UNITS, config_hash, run_info, stored_units
 from ehcli.run.time_limit import time_limit
 from ehcli.store import RunWriter, StoreError
 from ehcli.store.schema import RUN_ID, new_run_id
 
-__all__ = ["Interrupted", "RunSummary", "run_experiment", "stale_note"]
+__all__ = ["Interrupted", "LoopCount", "RunSummary", "run_experiment", "stale_note"]
 
 
 class Interrupted(Exception):
@@ -59,12 +59,17 @@ class RunSummary:
         Cases a previous run had stored.
     notes : list of str
         The analysis notes run.json keeps (:func:`ehcli.run.record.analysis_notes`).
+    loops : list of dict
+        run.json's ``loops``: the loop the batches of this run ran on, with the
+        reason where it was not the compiled one, and how many batches
+        (:class:`LoopCount`).
     """
 
     run_dir: Path
     cases: pd.DataFrame
     resumed_cases: int = 0
     notes: list[str] = field(default_factory=list)
+    loops: list[dict] = field(default_factory=list)
 
     @property
     def failed(self) -> bool:
@@ -160,7 +165,8 @@ def run_experiment(
             _load_compiled_code(jobs_list, experiment.recording)
         t0 = time.perf_counter()
         tracker = _Tracker(progress)
-        feed = tracker.register(jobs_list if jobs_list is not None else jobs_planned)
+        loops = LoopCount(experiment.recording)
+        feed = loops.count(tracker.register(jobs_list if jobs_list is not None else jobs_planned))
         if progress is not None:
             # the stored cases only: iterating experiment.cases would build every case
             stored = sum(batch_samples([experiment.cases[i]], experiment.recording) for i in done)
@@ -185,6 +191,7 @@ def run_experiment(
         }
         cases = pd.DataFrame(rows).sort_values("case", ignore_index=True)
         info = run_info(experiment, started, timings, resumed, executor, jobs, command, summary)
+        info["loops"] = loops.listed()
         info["executor"] = runner.kind
         info["processes"] = runner.processes
         info["threads_per_process"] = runner.threads
@@ -212,7 +219,7 @@ def run_experiment(
             runner.close()
         if writer is not None:
             writer.close()  # after finish() a no-op; else the staging stays for --resume
-    return RunSummary(path, cases, resumed, info["notes"])
+    return RunSummary(path, cases, resumed, info["notes"], info["loops"])
 
 
 def stale_note(writer: RunWriter) -> str | None:
@@ -224,6 +231,42 @@ def stale_note(writer: RunWriter) -> str | None:
         f"taking over {writer.staging} from run pid {stale.get('pid', '?')} (started "
         f"{stale.get('started_at', '?')}), which ended without finishing"
     )
+
+
+class LoopCount:
+    """Which loop each batch of a run runs on, and why where it is not the compiled one.
+
+    By the engine's own choice (:func:`ehcli.engine.loop.loop_of`), asked once
+    per kind of batch (its :func:`~ehcli.run.planning.batch_key`) in this
+    process, whatever executor runs the batch.
+    """
+
+    def __init__(self, recording: Recording | None) -> None:
+        self.recording = recording
+        self.by_kind: dict[str, tuple[str, str]] = {}
+        self.batches: dict[tuple[str, str], int] = {}
+
+    def count(self, jobs: Iterable[BatchJob]) -> Iterator[BatchJob]:
+        """``jobs``, each counted as it is taken."""
+        for job in jobs:
+            kind = batch_key(job.cases[0])
+            if kind not in self.by_kind:
+                try:
+                    self.by_kind[kind] = loop_of(job.cases[:1], self.recording)
+                except Exception as exc:  # noqa: BLE001 -- the batch itself fails, labelled
+                    self.by_kind[kind] = ("none", f"its plugins failed to start ({exc})")
+            loop = self.by_kind[kind]
+            self.batches[loop] = self.batches.get(loop, 0) + 1
+            yield job
+
+    def listed(self) -> list[dict]:
+        """``[{"loop", "reason", "batches"}, ...]``, the compiled loop first."""
+        return [
+            {"loop": loop, "reason": reason, "batches": n}
+            for (loop, reason), n in sorted(
+                self.batches.items(), key=lambda i: i[0][0] != "compiled"
+            )
+        ]
 
 
 class _Tracker:
