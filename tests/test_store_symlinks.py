@@ -118,3 +118,18 @@ def test_temporaries_have_unpredictable_names_and_the_usual_mode(tmp_path, monke
     os.umask(umask)
     assert stat.S_IMODE((tmp_path / "a.json").stat().st_mode) == 0o644 & ~umask
     assert sorted(p.name for p in tmp_path.iterdir()) == ["a.json"]
+
+
+def test_ehcli_new_and_identifys_written_files_go_through_no_planted_link(tmp_path, cli):
+    # their temporaries had predictable names (.NAME.new, .NAME.tmp), written through a link
+    victim = tmp_path / "victim.txt"
+    victim.write_text("keep me")
+    (tmp_path / ".e.toml.new").symlink_to(victim)
+    result = cli("new", "e.toml")
+    assert result.exit_code == 0, result.output
+    assert victim.read_text() == "keep me" and (tmp_path / "e.toml").is_file()
+    from ehcli.identify.cli import write_text
+
+    (tmp_path / ".p.toml.tmp").symlink_to(victim)
+    write_text(tmp_path / "p.toml", "x = 1\n", "--write-toml")
+    assert victim.read_text() == "keep me" and (tmp_path / "p.toml").read_text() == "x = 1\n"

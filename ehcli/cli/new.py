@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import tempfile
 from pathlib import Path
 
 import click
@@ -51,9 +52,16 @@ def new(file, controller, friction):
     folder = file.parent
     if not folder.is_dir():
         raise UserError(f"{file}: no folder {folder} to write it in; make it first")
-    temporary = folder / f".{file.name}.new"
+    # created exclusively, under an unpredictable name: no planted link is written through
     try:
-        temporary.write_text(starter.text, encoding="utf-8")
+        handle, name = tempfile.mkstemp(prefix=f".{file.name}.", suffix=".new", dir=folder)
+    except OSError as exc:
+        raise UserError(f"{file}: cannot write it: {exc.strerror or exc}") from None
+    temporary = Path(name)
+    try:
+        with os.fdopen(handle, "w", encoding="utf-8") as stream:
+            stream.write(starter.text)
+        os.chmod(temporary, 0o644 & ~_umask())
         if not starter.missing:
             load_experiment(temporary)  # what it promises: it validates as written
         os.replace(temporary, file)
@@ -67,3 +75,10 @@ def new(file, controller, friction):
     if starter.missing:
         click.echo(f"fill in (no default): {', '.join(starter.missing)}; then:")
     click.echo(f"next: ehcli validate {file}  then  ehcli run {file} --plot")
+
+
+def _umask() -> int:
+    """This process's umask (read by setting it, then put back)."""
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask

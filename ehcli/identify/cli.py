@@ -81,14 +81,12 @@ class IdentifyOptions:
 
 
 def write_text(path: Path, text: str, option: str) -> None:
-    """Write ``text`` to ``path`` whole or not at all (a temporary file, then renamed)."""
-    temporary = path.with_name(f".{path.name}.tmp")
+    """Write ``text`` to ``path`` whole or not at all (an exclusive temporary file under an
+    unpredictable name, then renamed: a link planted beside it is never written through)."""
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
-        temporary.write_text(text, encoding="utf-8")
-        temporary.replace(path)
+        atomic_write_bytes(path, text.encode("utf-8"))
     except OSError as exc:
-        temporary.unlink(missing_ok=True)
         raise UserError(f"{option} {path}: cannot write: {exc.strerror or exc}") from None
 
 
