@@ -222,11 +222,12 @@ def test_run_says_what_numba_compiles_before_it_does(write_experiment, cli, monk
         "note: compiling the compiled loop once (numba), about 30 s; later runs load it"
         in result.stderr
     ), result.stderr
-    # C2 runs the compiled loop; backstepping (no compiled step) the plant's loop
-    full = base_experiment(experiment={"duration": 0.1})
-    full["controller"] = {"model": "alleyne-full"}
-    backstepping = write_experiment(full, "full.toml")
-    result = cli("run", backstepping, "--out", "full")
+    # C2 runs the compiled loop; a controller without a compiled step the plant's loop
+    from ehcli_builtin.simplified import AlleyneC2
+
+    with monkeypatch.context() as patched:
+        patched.setattr(AlleyneC2, "compiled", lambda self: None)
+        result = cli("run", path, "--out", "numpy")
     assert "note: compiling the plant once (numba), about 6 s" in result.stderr, result.stderr
     monkeypatch.setattr(loop, "is_cached", lambda dispatcher: True)  # every later run
     result = cli("run", path)
