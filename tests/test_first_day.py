@@ -2,6 +2,7 @@
 --set value is blamed on the --set, a word TOML reads as a boolean gets a quoting hint."""
 
 import os
+import re
 
 import pytest
 
@@ -229,6 +230,15 @@ def test_run_says_what_numba_compiles_before_it_does(write_experiment, cli, monk
         patched.setattr(AlleyneC2, "compiled", lambda self: None)
         result = cli("run", path, "--out", "numpy")
     assert "note: compiling the plant once (numba), about 6 s" in result.stderr, result.stderr
+    # and how long it took, once it did (the run's start-up: here a compile of 1.2 s)
+    import time
+
+    from ehcli.run import runner
+
+    with monkeypatch.context() as patched:
+        patched.setattr(runner, "load_compiled_code", lambda *args: time.sleep(1.2))
+        result = cli("run", path, "--out", "slow")
+    assert re.search(r"note: numba compiled it in \d+ s; later runs load it", result.stderr)
     monkeypatch.setattr(loop, "is_cached", lambda dispatcher: True)  # every later run
     result = cli("run", path)
-    assert "compiling" not in result.stderr
+    assert "compiling" not in result.stderr and "compiled it" not in result.stderr

@@ -198,8 +198,9 @@ def run(
         if line is not None:
             click.echo(f"note: {line}", err=True)
         if executor == "local":  # a Dask worker compiles, or not, with its own cache
-            _compile_note(experiment, batch_size)
+            compiling.append(_compile_note(experiment, batch_size))
 
+    compiling: list[bool] = []  # whether the run said it compiles first (opened() tells)
     # where a run this one replaces goes (<name>.history/<its start>): what is new there after
     kept_before = _kept_runs(run_dir)
     options = RunOptions(
@@ -226,6 +227,10 @@ def run(
         progress.close(summary=False)  # the error's line starts a line of its own
         raise
     progress.close()
+    if any(compiling) and summary.timings.get("startup_seconds", 0.0) >= 1.0:
+        # inline, the compile is the run's start-up (workers compile in their own time)
+        seconds = summary.timings["startup_seconds"]
+        click.echo(f"note: numba compiled it in {seconds:.0f} s; later runs load it", err=True)
     if not early_notes:
         _notes(summary.notes)
     _summarize(summary, total, with_plot, sorted(_kept_runs(run_dir) - kept_before))
@@ -257,14 +262,16 @@ def _announce(experiment: Experiment, notes: bool = True) -> None:
         _notes(analysis_notes(experiment))
 
 
-def _compile_note(experiment: Experiment, batch_size: int | None) -> None:
-    """A line before a first run's silent half minute: what numba compiles, how long."""
+def _compile_note(experiment: Experiment, batch_size: int | None) -> bool:
+    """A line before a first run's silent half minute: what numba compiles, how long
+    (True when it said so)."""
     from ehcli.engine.loop import compile_note
 
     per_batch = min(len(experiment.cases), batch_size or experiment.config.sweep.batch_size)
     line = compile_note(experiment.cases[0], per_batch, experiment.recording)
     if line is not None:
         click.echo(f"note: {line}", err=True)
+    return line is not None
 
 
 def _notes(notes: Sequence[str]) -> None:

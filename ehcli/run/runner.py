@@ -63,6 +63,8 @@ class RunSummary:
         run.json's ``loops``: the loop the batches of this run ran on, with the
         reason where it was not the compiled one, and how many batches
         (:class:`LoopCount`).
+    timings : dict
+        run.json's ``timings`` [s].
     """
 
     run_dir: Path
@@ -70,6 +72,7 @@ class RunSummary:
     resumed_cases: int = 0
     notes: list[str] = field(default_factory=list)
     loops: list[dict] = field(default_factory=list)
+    timings: dict = field(default_factory=dict)
 
     @property
     def failed(self) -> bool:
@@ -219,7 +222,7 @@ def run_experiment(
             runner.close()
         if writer is not None:
             writer.close()  # after finish() a no-op; else the staging stays for --resume
-    return RunSummary(path, cases, resumed, info["notes"], info["loops"])
+    return RunSummary(path, cases, resumed, info["notes"], info["loops"], info["timings"])
 
 
 def stale_note(writer: RunWriter) -> str | None:
