@@ -63,14 +63,22 @@ def test_reading_a_run_imports_no_numba(write_experiment, cli, tmp_path):
     # and a reader under a 1 GB address-space limit failed)
     import subprocess
     import sys
+    import textwrap
 
     path = write_experiment(base_experiment(experiment={"duration": 0.2}))
     assert cli("run", path, "--out", "r").exit_code == 0
-    code = (
-        "import sys\nfrom ehcli.cli import main\n"
-        "for args in (['plot', 'r', '-o', 'p.png'], ['compare', 'r'], ['export', 'r', '-o', 'e.parquet']):\n"
-        "    try:\n        main(args)\n    except SystemExit as exit:\n        assert not exit.code, args\n"
-        "print('numba' in sys.modules)\n"
+    readers = [["plot", "r", "-o", "p.png"], ["compare", "r"], ["export", "r", "-o", "e.parquet"]]
+    code = textwrap.dedent(
+        f"""
+        import sys
+        from ehcli.cli import main
+        for args in {readers!r}:
+            try:
+                main(args)
+            except SystemExit as exit:
+                assert not exit.code, args
+        print("numba" in sys.modules)
+        """
     )
     out = subprocess.run(
         [sys.executable, "-c", code], cwd=tmp_path, capture_output=True, text=True, timeout=300
