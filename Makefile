@@ -20,8 +20,9 @@ $(STAMP): pyproject.toml plugins/ehcli-builtin/pyproject.toml
 run: $(STAMP)
 	$(BIN)/ehcli run experiments/paper/fig14-c2.toml --plot
 
+# on two processes (pytest-xdist): the suite is mostly single-threaded Python and subprocesses
 test: $(STAMP)
-	$(BIN)/python -m pytest -q
+	$(BIN)/python -m pytest -q -n 2
 
 # the plugin template, installed from its folder like a third-party plugin (CI runs this)
 test-template: $(STAMP)
