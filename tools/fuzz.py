@@ -919,6 +919,12 @@ def check(mutation: Mutation, root: Path, index: int) -> str | None:
     return "; ".join(problems) + f": {stderr.strip()[:300]!r}"
 
 
+def _ignored_by_run(mutation: Mutation) -> bool:
+    """Whether the mutation is of a table ``ehcli run`` ignores (``[tune]``, ``[identify]``)."""
+    key = mutation.label.partition(": ")[2]  # "<file>: <dotted key> = <value>", "... [table]"
+    return key.startswith(("tune.", "identify.", "[tune", "[identify"))
+
+
 def generate(seed: int) -> list[Mutation]:
     """Every mutation, in a fixed order for ``seed``; a seeded tenth given to ``run``."""
     rng = random.Random(seed)
@@ -928,7 +934,8 @@ def generate(seed: int) -> list[Mutation]:
         *input_fault_mutations(rng),
     ]
     for mutation in mutations:
-        if rng.random() < 0.1:
+        # (a [tune] or [identify] table is validate's to check: ehcli run ignores it)
+        if rng.random() < 0.1 and not _ignored_by_run(mutation):
             mutation.command = "run"
     mutations += damaged_store_mutations(random.Random(seed))  # each its own reader already
     return mutations
