@@ -19,7 +19,7 @@ import signal
 import threading
 from collections.abc import Iterator
 
-__all__ = ["CaseTimedOut", "limits_here", "time_limit"]
+__all__ = ["CaseTimedOut", "time_limit"]
 
 
 class CaseTimedOut(BaseException):
@@ -30,7 +30,7 @@ class CaseTimedOut(BaseException):
         self.seconds = seconds
 
 
-def limits_here() -> bool:
+def _limits_here() -> bool:
     """Whether a limit can be kept in this thread (the main thread, with ``SIGALRM``)."""
     return hasattr(signal, "setitimer") and threading.current_thread() is threading.main_thread()
 
@@ -39,10 +39,10 @@ def limits_here() -> bool:
 def time_limit(seconds: float | None) -> Iterator[None]:
     """Raise :class:`CaseTimedOut` in the block once ``seconds`` of wall time have passed.
 
-    No limit when ``seconds`` is None or where :func:`limits_here` is False
+    No limit when ``seconds`` is None or where no timer can be set here
     (the runner refuses a limit on an executor that cannot keep it).
     """
-    if seconds is None or not limits_here():
+    if seconds is None or not _limits_here():
         yield
         return
 
